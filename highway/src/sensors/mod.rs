@@ -1,0 +1,1 @@
+//! Observers that render the scene into caller-provided buffers, with no allocation per call.

@@ -1,0 +1,1 @@
+//! Training of the MM-DSQN family (DQN) with tch/libtorch; exports to the runtime's model format.
