@@ -5,4 +5,4 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 eval "$(scripts/setup-libtorch.sh)"
 export SPIKEDRIVE_PYTHON=$(scripts/setup-python.sh)
-cargo test --workspace --all-features --all-targets
+cargo test --workspace --all-features
