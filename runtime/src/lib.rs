@@ -2,3 +2,6 @@
 //! `model.safetensors`), the event-driven accumulate-only engine with exact op accounting, and (feature
 //! `ipc`) the zero-copy frame/decision types, iceoryx2 services and the inference daemon loop.
 //! It never links a training framework.
+
+#[cfg(feature = "ipc")]
+pub mod ipc;
