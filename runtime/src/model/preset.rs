@@ -1,0 +1,343 @@
+//! Presets: named network sizes and sensor geometry, read from `models/presets/<name>.toml`.
+//!
+//! A preset says everything the runtime needs to shape a network of any variant: the sensor
+//! geometry (BEV picture, LiDAR, pseudo-image), the convolution trunk of each modality, the fusion and
+//! head sizes, the encoder/decoder population sizes and the spiking dynamics. The shipped presets are
+//! embedded in the binary ([`Preset::by_name`]) so it works from any directory. Unknown keys are
+//! rejected, and [`Preset::validate`] rejects sizes that do not fit together, naming the reason.
+//! The optional `[train]` table belongs to the training crate: the runtime keeps it opaque.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use super::graph::Geometry;
+use super::variant::Variant;
+
+/// The presets shipped in `models/presets/`, embedded at build time: (name, TOML text).
+const SHIPPED: &[(&str, &str)] = &[
+    ("paper", include_str!("../../../models/presets/paper.toml")),
+    ("tiny", include_str!("../../../models/presets/tiny.toml")),
+];
+
+/// A parsed preset. Construct it with [`Preset::by_name`], [`Preset::load`] or [`Preset::from_toml`];
+/// all three validate, so a `Preset` in hand always has sizes that fit together.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Preset {
+    /// The preset's name: the file stem (`paper` for `paper.toml`). Not stored in the file.
+    #[serde(skip)]
+    pub name: String,
+    /// One line saying what the preset is for.
+    #[serde(default)]
+    pub description: String,
+    /// Decisions per second the policy is run at, in Hz.
+    pub policy_frequency: f64,
+    /// Sensor geometry.
+    pub sensors: SensorGeometry,
+    /// Network sizes.
+    pub network: NetworkSizes,
+    /// Spiking dynamics (ignored by the `ann` variant).
+    pub spiking: NeuronParams,
+    /// Training settings, owned and validated by `spikedrive-train`; opaque to the runtime.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub train: Option<toml::Table>,
+}
+
+/// Geometry of the two picture-like inputs and of the LiDAR they are made from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SensorGeometry {
+    /// The BEV (GrayscaleObservation) picture.
+    pub bev: BevGeometry,
+    /// The raw LiDAR.
+    pub lidar: LidarGeometry,
+    /// The LiDAR pseudo-image (occupancy grid).
+    pub pseudo: PseudoGeometry,
+}
+
+/// BEV picture geometry: `size` is [first, second] as GrayscaleObservation indexes it ([x, y]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BevGeometry {
+    /// Pixels along [first axis (road x), second axis (road y)].
+    pub size: [usize; 2],
+    /// Pixels per metre.
+    pub scaling: f64,
+    /// Picture channels (stacked frames); the pixel values are 0..=255.
+    pub channels: usize,
+}
+
+/// Raw LiDAR geometry.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LidarGeometry {
+    /// Rays (angular sectors) over 360 degrees.
+    pub cells: usize,
+    /// Maximum range in metres.
+    pub range: f64,
+}
+
+/// Pseudo-image geometry: ego-centred grid with the BEV's axes; values in [0, 1].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PseudoGeometry {
+    /// Cells along [first axis, second axis].
+    pub size: [usize; 2],
+    /// Cell edge in metres.
+    pub cell: f64,
+    /// Image channels.
+    pub channels: usize,
+}
+
+/// One convolution of a trunk: square kernel, equal stride on both axes, no padding.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ConvSize {
+    /// Kernel edge.
+    pub kernel: usize,
+    /// Stride on both axes.
+    pub stride: usize,
+    /// Output channels.
+    pub channels: usize,
+}
+
+/// Sizes of the network, shared by every variant (a variant uses the parts it has).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NetworkSizes {
+    /// Convolutions of the BEV trunk, in order (tensors `bev.conv1`, `bev.conv2`, ...).
+    pub bev_convs: Vec<ConvSize>,
+    /// Convolutions of the pseudo-image trunk, in order (tensors `lidar.conv1`, ...).
+    pub lidar_convs: Vec<ConvSize>,
+    /// Token embedding width.
+    pub embed: usize,
+    /// Attention heads; must divide `embed`.
+    pub heads: usize,
+    /// Feed-forward width.
+    pub ffn: usize,
+    /// Width of the head's hidden layer.
+    pub hidden: usize,
+    /// Discrete actions.
+    pub actions: usize,
+    /// Membership functions per input channel (N) of the fuzzy/gauss encoders.
+    pub mf_count: usize,
+    /// Output neurons per action (M) of the population variants.
+    pub population: usize,
+    /// Hidden width of the decoder MLP of the population variants.
+    #[serde(default = "default_decoder_hidden")]
+    pub decoder_hidden: usize,
+}
+
+/// Spiking dynamics of every spiking variant.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NeuronParams {
+    /// Time steps per frame (T).
+    pub time_steps: usize,
+    /// LIF membrane time constant: v <- v + (x - v) / tau_m.
+    pub tau_m: f64,
+    /// Positive firing threshold (binary and ternary neurons).
+    pub threshold: f64,
+    /// Negative firing threshold of ternary neurons.
+    pub threshold_neg: f64,
+    /// Fixed scale of the attention scores, folded into the score neurons' threshold.
+    pub attention_scale: f64,
+}
+
+/// The paper leaves the decoder's hidden width open ("single hidden layer with ReLU"); 16 is ours.
+fn default_decoder_hidden() -> usize {
+    16
+}
+
+/// Why a preset could not be read or was rejected.
+#[derive(Debug, thiserror::Error)]
+pub enum PresetError {
+    /// No shipped preset has this name.
+    #[error("no preset named `{name}` (shipped: {known})")]
+    UnknownName {
+        /// The name asked for.
+        name: String,
+        /// The shipped names, comma separated.
+        known: String,
+    },
+    /// The file could not be read.
+    #[error("cannot read preset {}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The TOML is malformed, has an unknown key or lacks one.
+    #[error("preset `{name}` is not valid TOML for a preset: {source}")]
+    Parse {
+        /// The preset's name.
+        name: String,
+        /// The cause (with line and column).
+        source: toml::de::Error,
+    },
+    /// The sizes do not fit together.
+    #[error("preset `{name}` is inconsistent: {reason}")]
+    Invalid {
+        /// The preset's name.
+        name: String,
+        /// What does not fit.
+        reason: String,
+    },
+}
+
+impl Preset {
+    /// The shipped preset `name` (embedded copy of `models/presets/<name>.toml`), validated.
+    pub fn by_name(name: &str) -> Result<Preset, PresetError> {
+        let (_, text) =
+            SHIPPED
+                .iter()
+                .find(|(n, _)| *n == name)
+                .ok_or_else(|| PresetError::UnknownName {
+                    name: name.to_owned(),
+                    known: Self::shipped_names().join(", "),
+                })?;
+        Self::from_toml(name, text)
+    }
+
+    /// The names of the shipped presets.
+    pub fn shipped_names() -> Vec<&'static str> {
+        SHIPPED.iter().map(|(n, _)| *n).collect()
+    }
+
+    /// Reads and validates the preset file at `path`; its name is the file stem.
+    pub fn load(path: &Path) -> Result<Preset, PresetError> {
+        let text = std::fs::read_to_string(path).map_err(|source| PresetError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        let name = path
+            .file_stem()
+            .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+        Self::from_toml(&name, &text)
+    }
+
+    /// Parses and validates preset `name` from TOML text.
+    pub fn from_toml(name: &str, text: &str) -> Result<Preset, PresetError> {
+        let mut preset: Preset = toml::from_str(text).map_err(|source| PresetError::Parse {
+            name: name.to_owned(),
+            source,
+        })?;
+        preset.name = name.to_owned();
+        preset.validate()?;
+        Ok(preset)
+    }
+
+    /// Checks that every size is usable and that the layers fit together: every convolution's
+    /// output is at least 1x1, `heads` divides `embed`, all counts are nonzero and all physical
+    /// quantities positive and finite. The error names the offending field or layer.
+    pub fn validate(&self) -> Result<(), PresetError> {
+        validate_parts(
+            self.policy_frequency,
+            &self.sensors,
+            &self.network,
+            Some(&self.spiking),
+        )
+        .map_err(|reason| PresetError::Invalid {
+            name: self.name.clone(),
+            reason,
+        })
+    }
+}
+
+/// [`Preset::validate`] on the parts a manifest also holds (`spiking` is `None` for `ann`).
+pub(crate) fn validate_parts(
+    policy_frequency: f64,
+    sensors: &SensorGeometry,
+    network: &NetworkSizes,
+    spiking: Option<&NeuronParams>,
+) -> Result<(), String> {
+    positive("policy_frequency", policy_frequency)?;
+    sensors.validate()?;
+    network.validate(sensors)?;
+    spiking.map_or(Ok(()), NeuronParams::validate)
+}
+
+impl SensorGeometry {
+    fn validate(&self) -> Result<(), String> {
+        nonzero_size("sensors.bev.size", self.bev.size)?;
+        positive("sensors.bev.scaling", self.bev.scaling)?;
+        nonzero("sensors.bev.channels", self.bev.channels)?;
+        nonzero("sensors.lidar.cells", self.lidar.cells)?;
+        positive("sensors.lidar.range", self.lidar.range)?;
+        nonzero_size("sensors.pseudo.size", self.pseudo.size)?;
+        positive("sensors.pseudo.cell", self.pseudo.cell)?;
+        nonzero("sensors.pseudo.channels", self.pseudo.channels)
+    }
+}
+
+impl NetworkSizes {
+    fn validate(&self, sensors: &SensorGeometry) -> Result<(), String> {
+        for (field, value) in [
+            ("network.embed", self.embed),
+            ("network.heads", self.heads),
+            ("network.ffn", self.ffn),
+            ("network.hidden", self.hidden),
+            ("network.actions", self.actions),
+            ("network.mf_count", self.mf_count),
+            ("network.population", self.population),
+            ("network.decoder_hidden", self.decoder_hidden),
+        ] {
+            nonzero(field, value)?;
+        }
+        if !self.embed.is_multiple_of(self.heads) {
+            return Err(format!(
+                "network.embed {} is not divisible by network.heads {}",
+                self.embed, self.heads
+            ));
+        }
+        // The variant changes channel counts only, never whether a spatial size fits.
+        Geometry::derive(Variant::Rate, self, sensors).map(|_| ())
+    }
+}
+
+impl NeuronParams {
+    fn validate(&self) -> Result<(), String> {
+        nonzero("spiking.time_steps", self.time_steps)?;
+        // tau_m < 1 would overshoot the input in v <- v + (x - v) / tau_m.
+        if !(self.tau_m.is_finite() && self.tau_m >= 1.0) {
+            return Err(format!("spiking.tau_m must be >= 1, got {}", self.tau_m));
+        }
+        positive("spiking.threshold", self.threshold)?;
+        if !(self.threshold_neg.is_finite() && self.threshold_neg < 0.0) {
+            return Err(format!(
+                "spiking.threshold_neg must be < 0, got {}",
+                self.threshold_neg
+            ));
+        }
+        positive("spiking.attention_scale", self.attention_scale)
+    }
+}
+
+fn nonzero(field: &str, value: usize) -> Result<(), String> {
+    if value == 0 {
+        Err(format!("{field} must be at least 1"))
+    } else {
+        Ok(())
+    }
+}
+
+fn nonzero_size(field: &str, size: [usize; 2]) -> Result<(), String> {
+    if size.contains(&0) {
+        Err(format!(
+            "{field} must be at least 1x1, got {}x{}",
+            size[0], size[1]
+        ))
+    } else {
+        Ok(())
+    }
+}
+
+fn positive(field: &str, value: f64) -> Result<(), String> {
+    if value.is_finite() && value > 0.0 {
+        Ok(())
+    } else {
+        Err(format!("{field} must be positive and finite, got {value}"))
+    }
+}
