@@ -3,6 +3,7 @@
 //! `ipc`) the zero-copy frame/decision types, iceoryx2 services and the inference daemon loop.
 //! It never links a training framework.
 
+pub mod engine;
 pub mod model;
 
 #[cfg(feature = "ipc")]

@@ -1,0 +1,368 @@
+//! Input encoders: pixels in [0, 1] -> the first layer's input events, once per time step.
+//!
+//! - **Rate** (`rate`): element e of stream s (0 = BEV, 1 = pseudo-image) spikes at step t iff
+//!   `u(seed, s, t, e) < p`, where `u` is the top 24 bits of the SplitMix64 output for counter
+//!   `c = s * 2^40 + t * 2^32 + e`, divided by 2^24. That is: `z = seed + (c + 1) * 0x9E3779B97F4A7C15`
+//!   (wrapping), then `z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9`, `z = (z ^ (z >> 27)) * 0x94D049BB133111EB`,
+//!   `z ^= z >> 31`, `u = (z >> 40) / 2^24` (exact in f32). The draw depends only on (seed, s, t, e),
+//!   so any implementation reproduces the same spikes in any order; `seed` is the frame's seed.
+//! - **Membership** (`fuzzy`, `fuzzy-nodec`, `gauss`): each element p of input channel ch is
+//!   expanded into N channels `ch * N + i` with degree `mu_i(p)` (computed once per frame), and
+//!   each expanded element is an IF neuron: `v <- v + mu; if v >= th { spike; v <- v - th }`, v = 0
+//!   at frame start, th = the manifest's `encoder.if_threshold` (1.0, DESIGN.md "Spiking rules"). Triangular (a, b, c), paper eq. (4): 0 for p <= a, `(p - a) / (b - a)` for
+//!   a < p <= b, `(c - p) / (c - b)` for b < p <= c, 0 for p > c. Gaussian (m, sigma, _):
+//!   `exp(-((p - m) * (p - m)) / (2 * sigma * sigma))`. All in f32, in that order of operations.
+//! - **Analog** (`analog-in`): the pixel values themselves, as graded events.
+//!
+//! Element e of a [first, second, channels] picture is `(x * second + y) * channels + ch`.
+
+use super::EngineError;
+use super::events::{Events, push_nonzero};
+
+/// SplitMix64's increment (Steele, Lea, Flood, "Fast splittable pseudorandom number generators",
+/// OOPSLA 2014).
+const GOLDEN_GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
+
+/// The uniform draw in [0, 1) of the rate encoder for (seed, stream, step, element); see the
+/// module doc. `step` must be below 256 and `element` below 2^32.
+pub fn rate_uniform(seed: u64, stream: u64, step: u64, element: u64) -> f32 {
+    let counter = (stream << 40) | (step << 32) | element;
+    let mut z = seed.wrapping_add(counter.wrapping_add(1).wrapping_mul(GOLDEN_GAMMA));
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^= z >> 31;
+    (z >> 40) as f32 / (1u32 << 24) as f32
+}
+
+/// Which membership function family a bank holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MembershipKind {
+    /// Triangles (a, b, c) with a <= b <= c.
+    Triangular,
+    /// Gaussians (mean, sigma > 0, unused).
+    Gaussian,
+}
+
+/// N membership functions for each input channel, from a tensor [channels, N, 3].
+#[derive(Clone, Debug)]
+pub struct MembershipBank {
+    kind: MembershipKind,
+    count: usize,
+    /// [channel][i] -> parameters.
+    params: Vec<[f32; 3]>,
+}
+
+impl MembershipBank {
+    /// Reads `channels * count` parameter triples. Fails on non-finite values, triangles out of
+    /// order (a <= b <= c is required) or non-positive sigmas.
+    pub fn new(
+        name: &str,
+        kind: MembershipKind,
+        channels: usize,
+        count: usize,
+        tensor: &[f32],
+    ) -> Result<MembershipBank, EngineError> {
+        super::conv::expect_len(name, "mf", tensor.len(), channels * count * 3)?;
+        let params: Vec<[f32; 3]> = tensor.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
+        for (k, &[a, b, c]) in params.iter().enumerate() {
+            let ok = match kind {
+                MembershipKind::Triangular => a.is_finite() && c.is_finite() && a <= b && b <= c,
+                MembershipKind::Gaussian => a.is_finite() && b.is_finite() && b > 0.0,
+            };
+            if !ok {
+                return Err(EngineError::Shape {
+                    layer: name.to_owned(),
+                    reason: format!(
+                        "membership function {k} has invalid parameters ({a}, {b}, {c})"
+                    ),
+                });
+            }
+        }
+        Ok(MembershipBank {
+            kind,
+            count,
+            params,
+        })
+    }
+
+    /// Functions per input channel (N).
+    pub fn count(&self) -> usize {
+        self.count
+    }
+
+    /// Degree of membership of `p` in function `i` of input channel `ch`.
+    pub fn degree(&self, ch: usize, i: usize, p: f32) -> f32 {
+        let [a, b, c] = self.params[ch * self.count + i];
+        match self.kind {
+            MembershipKind::Triangular => {
+                if p <= a || p > c {
+                    0.0
+                } else if p <= b {
+                    (p - a) / (b - a)
+                } else {
+                    (c - p) / (c - b)
+                }
+            }
+            MembershipKind::Gaussian => {
+                let d = p - a;
+                (-(d * d) / (2.0 * b * b)).exp()
+            }
+        }
+    }
+}
+
+/// How one modality's pixels become the first layer's input.
+#[derive(Clone, Debug)]
+pub enum Encoding {
+    /// Pixels as graded events (no neurons).
+    Analog,
+    /// Bernoulli rate code on the given stream (0 = BEV, 1 = pseudo-image).
+    Rate {
+        /// The stream number s of the module doc.
+        stream: u64,
+    },
+    /// Membership functions into IF neurons with the given threshold.
+    Membership(MembershipBank, f32),
+}
+
+/// Per-frame state of one modality's encoder, preallocated at load.
+#[derive(Clone, Debug)]
+pub struct InputEncoder {
+    encoding: Encoding,
+    channels: usize,
+    /// Input picture, values in [0, 1], [pixels][channels].
+    pixels: Vec<f32>,
+    /// Membership degrees [pixels][channels * N] (membership only).
+    degrees: Vec<f32>,
+    /// IF membranes (membership) or draw flags (rate).
+    membrane: Vec<f32>,
+    flags: Vec<i8>,
+}
+
+impl InputEncoder {
+    /// An encoder for pictures of `elements` values (positions x `channels`).
+    pub fn new(encoding: Encoding, elements: usize, channels: usize) -> InputEncoder {
+        let expanded = elements * expansion(&encoding);
+        let neurons = if matches!(encoding, Encoding::Analog) {
+            0
+        } else {
+            expanded
+        };
+        InputEncoder {
+            channels,
+            pixels: vec![0.0; elements],
+            degrees: vec![
+                0.0;
+                if matches!(encoding, Encoding::Membership(..)) {
+                    expanded
+                } else {
+                    0
+                }
+            ],
+            membrane: vec![0.0; neurons],
+            flags: vec![0; neurons],
+            encoding,
+        }
+    }
+
+    /// Elements of the encoded map (the first conv's input).
+    pub fn output_len(&self) -> usize {
+        self.pixels.len() * expansion(&self.encoding)
+    }
+
+    /// Encoder neurons (0 for analog).
+    pub fn neurons(&self) -> usize {
+        self.membrane.len()
+    }
+
+    /// The picture of the current frame, [pixels][channels], values in [0, 1].
+    pub fn pixels_mut(&mut self) -> &mut [f32] {
+        &mut self.pixels
+    }
+
+    /// Starts a frame on the picture in [`InputEncoder::pixels_mut`]: computes membership degrees
+    /// and zeroes the IF membranes. Returns the multiply-accumulates spent (one per degree).
+    pub fn begin_frame(&mut self) -> u64 {
+        self.membrane.fill(0.0);
+        let Encoding::Membership(bank, _) = &self.encoding else {
+            return 0;
+        };
+        let n = bank.count();
+        for (e, &p) in self.pixels.iter().enumerate() {
+            let ch = e % self.channels;
+            for i in 0..n {
+                self.degrees[e * n + i] = bank.degree(ch, i, p);
+            }
+        }
+        self.degrees.len() as u64
+    }
+
+    /// Emits step `t`'s events into `out` (cleared first). Returns the neuron updates done.
+    pub fn step(&mut self, seed: u64, t: usize, out: &mut Events) -> u64 {
+        out.clear();
+        match &self.encoding {
+            Encoding::Analog => {
+                for (e, &p) in self.pixels.iter().enumerate() {
+                    if p != 0.0 {
+                        out.push(e as u32, p);
+                    }
+                }
+                0
+            }
+            Encoding::Rate { stream } => {
+                for ((e, &p), f) in self.pixels.iter().enumerate().zip(self.flags.iter_mut()) {
+                    *f = i8::from(rate_uniform(seed, *stream, t as u64, e as u64) < p);
+                }
+                push_nonzero(&self.flags, 0, out);
+                self.flags.len() as u64
+            }
+            Encoding::Membership(_, threshold) => {
+                integrate_and_fire(
+                    &mut self.membrane,
+                    &self.degrees,
+                    *threshold,
+                    &mut self.flags,
+                );
+                push_nonzero(&self.flags, 0, out);
+                self.flags.len() as u64
+            }
+        }
+    }
+}
+
+fn expansion(encoding: &Encoding) -> usize {
+    match encoding {
+        Encoding::Membership(bank, _) => bank.count(),
+        Encoding::Analog | Encoding::Rate { .. } => 1,
+    }
+}
+
+/// One step of IF neurons with subtractive reset (DESIGN.md "Spiking rules").
+fn integrate_and_fire(v: &mut [f32], x: &[f32], threshold: f32, flags: &mut [i8]) {
+    for ((v, &x), f) in v.iter_mut().zip(x).zip(flags.iter_mut()) {
+        let vn = *v + x;
+        let spike = vn >= threshold;
+        *v = if spike { vn - threshold } else { vn };
+        *f = i8::from(spike);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn paper_triangles() -> MembershipBank {
+        // paper §IV-A worked example: (0, .2, .4), (.3, .5, .7), (.6, .8, 1).
+        let t = [0.0, 0.2, 0.4, 0.3, 0.5, 0.7, 0.6, 0.8, 1.0];
+        MembershipBank::new("mf", MembershipKind::Triangular, 1, 3, &t).unwrap()
+    }
+
+    #[test]
+    fn triangles_out_of_order_and_bad_sigmas_are_rejected() {
+        assert!(
+            MembershipBank::new("mf", MembershipKind::Triangular, 1, 1, &[0.5, 0.2, 0.9]).is_err()
+        );
+        assert!(
+            MembershipBank::new(
+                "mf",
+                MembershipKind::Triangular,
+                1,
+                1,
+                &[f32::NAN, 0.2, 0.9]
+            )
+            .is_err()
+        );
+        assert!(
+            MembershipBank::new("mf", MembershipKind::Gaussian, 1, 1, &[0.5, 0.0, 0.0]).is_err()
+        );
+        assert!(
+            MembershipBank::new("mf", MembershipKind::Gaussian, 1, 2, &[0.5, 0.1, 0.0]).is_err()
+        );
+    }
+
+    #[test]
+    fn triangles_match_the_papers_worked_example() {
+        let bank = paper_triangles();
+        let close = |a: f32, b: f32| (a - b).abs() < 1e-6;
+        let d = |p| [0, 1, 2].map(|i| bank.degree(0, i, p));
+        let [a, b, c] = d(0.35);
+        assert!(close(a, 0.25) && close(b, 0.25) && c == 0.0);
+        let [a, b, c] = d(0.75);
+        assert!(a == 0.0 && b == 0.0 && close(c, 0.75));
+        // Edges: 0 at a and beyond c, 1 at b.
+        assert_eq!(d(0.0)[0], 0.0);
+        assert_eq!(d(0.2)[0], 1.0);
+        assert_eq!(d(1.0)[2], 0.0);
+    }
+
+    #[test]
+    fn degenerate_triangle_sides_do_not_divide_by_zero() {
+        let bank =
+            MembershipBank::new("mf", MembershipKind::Triangular, 1, 1, &[0.5, 0.5, 0.5]).unwrap();
+        assert_eq!(
+            [0.4, 0.5, 0.6].map(|p| bank.degree(0, 0, p)),
+            [0.0, 0.0, 0.0]
+        );
+    }
+
+    #[test]
+    fn gaussian_is_one_at_the_mean() {
+        let bank =
+            MembershipBank::new("mf", MembershipKind::Gaussian, 1, 1, &[0.5, 0.1, 0.0]).unwrap();
+        assert_eq!(bank.degree(0, 0, 0.5), 1.0);
+        assert!((bank.degree(0, 0, 0.6) - (-0.5f32).exp()).abs() < 1e-6);
+    }
+
+    #[test]
+    fn rate_draws_are_reproducible_and_uniform() {
+        assert_eq!(rate_uniform(7, 0, 3, 11), rate_uniform(7, 0, 3, 11));
+        assert_ne!(rate_uniform(7, 0, 3, 11), rate_uniform(8, 0, 3, 11));
+        assert_ne!(rate_uniform(7, 0, 3, 11), rate_uniform(7, 1, 3, 11));
+        let n = 20_000;
+        let mean = (0..n).map(|e| rate_uniform(1, 0, 0, e) as f64).sum::<f64>() / n as f64;
+        assert!((mean - 0.5).abs() < 0.01, "mean {mean}");
+        assert!((0..n).all(|e| (0.0..1.0).contains(&rate_uniform(2, 1, 4, e))));
+    }
+
+    #[test]
+    fn rate_code_extremes_are_exact() {
+        let mut enc = InputEncoder::new(Encoding::Rate { stream: 0 }, 4, 1);
+        enc.pixels_mut().copy_from_slice(&[0.0, 1.0, 0.0, 1.0]);
+        enc.begin_frame();
+        let mut ev = Events::with_capacity(4);
+        for t in 0..5 {
+            enc.step(99, t, &mut ev);
+            assert_eq!(ev.indices(), &[1, 3]);
+        }
+    }
+
+    #[test]
+    fn if_encoder_fires_at_the_rate_of_the_degree() {
+        let mut enc = InputEncoder::new(Encoding::Membership(paper_triangles(), 1.0), 1, 1);
+        enc.pixels_mut()[0] = 0.35; // degrees 0.25, 0.25, 0
+        assert_eq!(enc.begin_frame(), 3);
+        let mut ev = Events::with_capacity(3);
+        let mut spikes = [0; 3];
+        // Nine steps give two spikes whether 0.25 rounds up or down in f32.
+        for t in 0..9 {
+            assert_eq!(enc.step(0, t, &mut ev), 3);
+            for i in ev.indices() {
+                spikes[*i as usize] += 1;
+            }
+        }
+        assert_eq!(spikes, [2, 2, 0]);
+    }
+
+    #[test]
+    fn analog_events_are_the_nonzero_pixels() {
+        let mut enc = InputEncoder::new(Encoding::Analog, 3, 1);
+        enc.pixels_mut().copy_from_slice(&[0.0, 0.5, 0.25]);
+        assert_eq!(enc.begin_frame(), 0);
+        let mut ev = Events::with_capacity(3);
+        assert_eq!(enc.step(0, 0, &mut ev), 0);
+        assert_eq!(
+            (ev.indices(), ev.values()),
+            (&[1u32, 2][..], &[0.5f32, 0.25][..])
+        );
+    }
+}

@@ -1,0 +1,167 @@
+//! Event-driven linear layers, applied to each token independently (embeddings, Q/K/V/O
+//! projections, feed-forward) or to one flattened vector (the head, `tokens = 1`).
+//!
+//! Input element (token t, feature i) is at `t * in_features + i`; output (t, o) at
+//! `t * out_features + o`. The file's weights [out, in] are transposed at load to [in][out], so
+//! each input event adds one contiguous row. The current of an output is
+//! `rest + sum of value * weight` over its events in ascending input index (the dense order),
+//! where `rest` is the bias, plus the positional term per token for the embeddings (summed once at
+//! load as `bias + pos`). Each event touches `out_features` connections.
+
+use super::EngineError;
+use super::conv::expect_len;
+use super::events::Events;
+
+/// A token-wise linear layer ready for event-driven evaluation.
+#[derive(Clone, Debug)]
+pub struct EventLinear {
+    in_features: usize,
+    out_features: usize,
+    tokens: usize,
+    /// [in][out].
+    weights: Vec<f32>,
+    /// Resting current per output: [tokens][out].
+    rest: Vec<f32>,
+}
+
+impl EventLinear {
+    /// Builds the layer from PyTorch-layout `weight` [out, in] and `bias` [out], for `tokens`
+    /// tokens; `pos` ([tokens, out], optional) is a per-token constant current added to the bias.
+    pub fn new(
+        name: &str,
+        tokens: usize,
+        weight: &[f32],
+        bias: &[f32],
+        pos: Option<&[f32]>,
+    ) -> Result<EventLinear, EngineError> {
+        let out_features = bias.len();
+        if out_features == 0
+            || tokens == 0
+            || !weight.len().is_multiple_of(out_features)
+            || weight.is_empty()
+        {
+            return Err(EngineError::Shape {
+                layer: name.to_owned(),
+                reason: format!(
+                    "weight of {} values does not fit bias of {out_features}",
+                    weight.len()
+                ),
+            });
+        }
+        let in_features = weight.len() / out_features;
+        let mut weights = vec![0.0; weight.len()];
+        for o in 0..out_features {
+            for i in 0..in_features {
+                weights[i * out_features + o] = weight[o * in_features + i];
+            }
+        }
+        let mut rest: Vec<f32> = bias.repeat(tokens);
+        if let Some(pos) = pos {
+            expect_len(name, "pos", pos.len(), tokens * out_features)?;
+            for (r, &p) in rest.iter_mut().zip(pos) {
+                *r += p;
+            }
+        }
+        Ok(EventLinear {
+            in_features,
+            out_features,
+            tokens,
+            weights,
+            rest,
+        })
+    }
+
+    /// Input features per token.
+    pub fn in_features(&self) -> usize {
+        self.in_features
+    }
+
+    /// Output features per token.
+    pub fn out_features(&self) -> usize {
+        self.out_features
+    }
+
+    /// Tokens.
+    pub fn tokens(&self) -> usize {
+        self.tokens
+    }
+
+    /// Elements of the output (tokens x out_features).
+    pub fn output_len(&self) -> usize {
+        self.rest.len()
+    }
+
+    /// Dense multiply-accumulates of one application: tokens x in x out.
+    pub fn dense_macs(&self) -> u64 {
+        (self.tokens * self.in_features * self.out_features) as u64
+    }
+
+    /// Sets `current` (length [`EventLinear::output_len`]) to the resting current.
+    pub fn reset_current(&self, current: &mut [f32]) {
+        current.copy_from_slice(&self.rest);
+    }
+
+    /// Adds `value * weight row` of every event into `current`; returns connections touched.
+    pub fn scatter(&self, events: &Events, current: &mut [f32]) -> u64 {
+        let (fi, fo) = (self.in_features, self.out_features);
+        for (index, value) in events.iter() {
+            let (t, i) = (index as usize / fi, index as usize % fi);
+            let w = &self.weights[i * fo..][..fo];
+            for (c, &w) in current[t * fo..][..fo].iter_mut().zip(w) {
+                *c += w * value;
+            }
+        }
+        (events.len() * fo) as u64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mismatched_tensors_are_rejected() {
+        assert!(EventLinear::new("l", 1, &[1.0; 5], &[0.0; 2], None).is_err());
+        assert!(EventLinear::new("l", 1, &[], &[], None).is_err());
+        assert!(EventLinear::new("l", 2, &[1.0; 4], &[0.0; 2], Some(&[0.0; 2])).is_err());
+    }
+
+    #[test]
+    fn rest_is_bias_plus_pos_per_token() {
+        let l = EventLinear::new(
+            "l",
+            2,
+            &[1.0; 6],
+            &[1.0, 2.0],
+            Some(&[0.5, 0.25, -1.0, 0.0]),
+        )
+        .unwrap();
+        let mut cur = vec![0.0; 4];
+        l.reset_current(&mut cur);
+        assert_eq!(cur, vec![1.5, 2.25, 0.0, 2.0]);
+    }
+
+    #[test]
+    fn scatter_equals_dense_per_token() {
+        // 2 tokens, 3 -> 2.
+        let w = [0.1f32, 0.2, 0.3, -0.4, 0.5, -0.6];
+        let l = EventLinear::new("l", 2, &w, &[0.01, 0.02], None).unwrap();
+        let x = [1.0f32, 0.0, -1.0, 0.0, 2.0, 1.0];
+        let mut ev = Events::with_capacity(6);
+        for (i, &v) in x.iter().enumerate().filter(|(_, v)| **v != 0.0) {
+            ev.push(i as u32, v);
+        }
+        let mut cur = vec![0.0; 4];
+        l.reset_current(&mut cur);
+        assert_eq!(l.scatter(&ev, &mut cur), 4 * 2);
+        for t in 0..2 {
+            for o in 0..2 {
+                let mut acc = [0.01f32, 0.02][o];
+                for i in 0..3 {
+                    acc += w[o * 3 + i] * x[t * 3 + i];
+                }
+                assert_eq!(cur[t * 2 + o], acc);
+            }
+        }
+    }
+}

@@ -1,0 +1,169 @@
+//! Leaky integrate-and-fire neurons, binary and ternary (DESIGN.md "Spiking rules").
+//!
+//! One step of one neuron with input current `x` (already summed for this step):
+//! ```text
+//! v <- v + (x - v) * beta                      beta = 1 / tau_m, rounded once to f32
+//! if v >= theta        { emit +1; v <- v - theta }        theta = +1.0 (score neurons: 1 / s_att)
+//! else if v <= theta_n { emit -1; v <- v - theta_n }      ternary only, theta_n = -4.0
+//! ```
+//! Every membrane starts at 0 for each frame. Binary neurons are ternary neurons whose negative
+//! threshold is -infinity. The step runs in two passes: a branch-free update over the whole layer
+//! that the compiler vectorises, then a scan of the spike flags that emits events.
+
+use super::events::{Events, push_nonzero};
+
+/// Parameters of one population of LIF neurons.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Lif {
+    /// Leak factor 1 / tau_m.
+    pub beta: f32,
+    /// Positive threshold (> 0).
+    pub threshold: f32,
+    /// Negative threshold (< 0); `f32::NEG_INFINITY` for binary neurons.
+    pub threshold_neg: f32,
+}
+
+impl Lif {
+    /// Binary neurons with time constant `tau_m` (>= 1) and threshold `threshold` (> 0).
+    pub fn binary(tau_m: f64, threshold: f64) -> Lif {
+        Lif {
+            beta: (1.0 / tau_m) as f32,
+            threshold: threshold as f32,
+            threshold_neg: f32::NEG_INFINITY,
+        }
+    }
+
+    /// Ternary neurons: as [`Lif::binary`] plus a negative threshold `threshold_neg` (< 0).
+    pub fn ternary(tau_m: f64, threshold: f64, threshold_neg: f64) -> Lif {
+        Lif {
+            threshold_neg: threshold_neg as f32,
+            ..Lif::binary(tau_m, threshold)
+        }
+    }
+
+    /// Advances every neuron by one step with inputs `x` and writes its output (-1, 0, +1) to
+    /// `flags`. `v`, `x` and `flags` must have the same length.
+    pub fn update<X: Copy + Into<f32>>(&self, v: &mut [f32], x: &[X], flags: &mut [i8]) {
+        assert!(
+            v.len() == x.len() && v.len() == flags.len(),
+            "LIF buffers of different lengths"
+        );
+        let (beta, up, down) = (self.beta, self.threshold, self.threshold_neg);
+        for ((v, &x), f) in v.iter_mut().zip(x).zip(flags.iter_mut()) {
+            let vn = *v + (x.into() - *v) * beta;
+            let pos = vn >= up;
+            let neg = vn <= down;
+            *v = if pos {
+                vn - up
+            } else if neg {
+                vn - down
+            } else {
+                vn
+            };
+            // theta > 0 > theta_n, so at most one of the two holds.
+            *f = i8::from(pos) - i8::from(neg);
+        }
+    }
+
+    /// [`Lif::update`] followed by one event per spike, indexed `base + neuron`, appended to `out`.
+    /// Returns the number of spikes.
+    pub fn step<X: Copy + Into<f32>>(
+        &self,
+        v: &mut [f32],
+        x: &[X],
+        flags: &mut [i8],
+        base: u32,
+        out: &mut Events,
+    ) -> u64 {
+        let before = out.len();
+        self.update(v, x, flags);
+        push_nonzero(flags, base, out);
+        (out.len() - before) as u64
+    }
+
+    /// One step with zero input for every neuron of `v`, without spike checks: exactly the
+    /// arithmetic of [`Lif::update`] with `x = 0`. Valid only where no neuron can reach a
+    /// threshold by leaking, i.e. `theta_n < v < theta` holds for all of `v`.
+    pub fn leak(&self, v: &mut [f32]) {
+        for v in v.iter_mut() {
+            *v += (0.0 - *v) * self.beta;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn paper_binary() -> Lif {
+        // paper §V-B: tau_m = 2, thresholds (1.0, -4).
+        Lif::binary(2.0, 1.0)
+    }
+
+    #[test]
+    fn empty_layer_is_a_no_op() {
+        let mut ev = Events::with_capacity(0);
+        assert_eq!(
+            paper_binary().step::<f32>(&mut [], &[], &mut [], 0, &mut ev),
+            0
+        );
+    }
+
+    #[test]
+    fn binary_lif_integrates_fires_and_resets_subtractively() {
+        let lif = paper_binary();
+        let (mut v, mut f) = ([0.0f32], [0i8]);
+        // 0 -> 0.75 -> 1.125 (spike, 0.125) -> 0.8125.
+        let mut seen = Vec::new();
+        for _ in 0..3 {
+            lif.update(&mut v, &[1.5f32], &mut f);
+            seen.push((v[0], f[0]));
+        }
+        assert_eq!(seen, vec![(0.75, 0), (0.125, 1), (0.8125, 0)]);
+    }
+
+    #[test]
+    fn binary_lif_never_fires_negative() {
+        let lif = paper_binary();
+        let (mut v, mut f) = ([0.0f32], [0i8]);
+        for _ in 0..10 {
+            lif.update(&mut v, &[-100.0f32], &mut f);
+            assert_eq!(f[0], 0);
+        }
+    }
+
+    #[test]
+    fn ternary_lif_emits_both_signs_at_asymmetric_thresholds() {
+        let lif = Lif::ternary(2.0, 1.0, -4.0);
+        let (mut v, mut f) = ([0.0f32, 0.0], [0i8; 2]);
+        lif.update(&mut v, &[2.0f32, -8.0], &mut f);
+        assert_eq!(f, [1, -1]);
+        assert_eq!(v, [0.0, 0.0]);
+        // -6 alone gives -3: above -4, no spike.
+        lif.update(&mut v, &[0.0f32, -6.0], &mut f);
+        assert_eq!((f, v[1]), ([0, 0], -3.0));
+    }
+
+    #[test]
+    fn step_emits_events_at_base_offset() {
+        let lif = paper_binary();
+        let mut v = [0.0f32; 10];
+        let mut f = [0i8; 10];
+        let mut x = [0i8; 10];
+        x[3] = 4;
+        x[9] = 2;
+        let mut ev = Events::with_capacity(10);
+        assert_eq!(lif.step(&mut v, &x, &mut f, 50, &mut ev), 2);
+        assert_eq!(ev.indices(), &[53, 59]);
+    }
+
+    #[test]
+    fn leak_equals_update_with_zero_input() {
+        let lif = Lif::binary(3.0, 1.0);
+        let mut a = [0.9f32, -2.5, 0.3];
+        let mut b = a;
+        lif.leak(&mut a);
+        lif.update(&mut b, &[0.0f32; 3], &mut [0; 3]);
+        assert_eq!(a, b);
+    }
+}

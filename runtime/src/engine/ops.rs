@@ -1,0 +1,145 @@
+//! Op accounting: per-layer and per-frame counts of events, synaptic accumulates, MACs, neuron
+//! updates and spikes, and the energy estimate with the 45 nm constants next to the dense-ANN cost
+//! of the same network (anchors note §2).
+//!
+//! Definitions. `input_events`: nonzero inputs that reached the layer, summed over steps.
+//! `synaptic_ops`: accumulates driven by spikes: the events' fan-out (exact at conv borders and
+//! with stride), or for spike x spike products the coincidences. A residual count of 2 is one event
+//! carrying the doubled weight (a shift, not a multiply) and costs one accumulate per connection.
+//! `macs`: real multiply-accumulates (membership degrees, the analog first layer, the decoder MLP,
+//! every layer of `ann`). `neuron_updates`: membrane updates computed. `spikes`: events emitted
+//! (ternary -1 and +1 alike). `neurons`: the layer's neurons; firing rate = spikes / (neurons x T).
+//! `dense_macs`: the MACs of this layer in the same network run once as a dense ANN.
+
+use serde::Serialize;
+
+/// 45 nm, 0.9 V energies in picojoules (Horowitz, "Computing's energy problem", ISSCC 2014).
+pub mod energy {
+    /// fp32 add (accumulate).
+    pub const FP32_AC_PJ: f64 = 0.9;
+    /// fp32 multiply + add.
+    pub const FP32_MAC_PJ: f64 = 4.6;
+    /// int8 add.
+    pub const INT8_AC_PJ: f64 = 0.03;
+    /// int8 multiply + add.
+    pub const INT8_MAC_PJ: f64 = 0.23;
+}
+
+/// Counts of one layer (or of a whole frame) over all time steps of a frame.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct OpCounts {
+    /// Nonzero inputs received.
+    pub input_events: u64,
+    /// Spike-driven accumulates.
+    pub synaptic_ops: u64,
+    /// Multiply-accumulates.
+    pub macs: u64,
+    /// Membrane updates.
+    pub neuron_updates: u64,
+    /// Events emitted.
+    pub spikes: u64,
+}
+
+impl OpCounts {
+    /// Adds `other` into `self`.
+    pub fn add(&mut self, other: &OpCounts) {
+        self.input_events += other.input_events;
+        self.synaptic_ops += other.synaptic_ops;
+        self.macs += other.macs;
+        self.neuron_updates += other.neuron_updates;
+        self.spikes += other.spikes;
+    }
+}
+
+/// One layer's counts for one frame, with its size and dense-ANN cost.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct LayerOps {
+    /// Layer name (tensor prefix, e.g. `bev.conv1`, or `attn.score`).
+    pub name: String,
+    /// Counts over the frame.
+    pub counts: OpCounts,
+    /// Neurons of the layer (0 for layers without neurons).
+    pub neurons: u64,
+    /// MACs of the layer in the dense ANN form of the network, one pass.
+    pub dense_macs: u64,
+    /// spikes / (neurons x T), 0 for layers without neurons.
+    pub firing_rate: f64,
+}
+
+/// Energy of one frame in picojoules, event-driven vs the same network as a dense ANN.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Energy {
+    /// fp32: synaptic ops x E_AC + MACs x E_MAC.
+    pub fp32_pj: f64,
+    /// fp32 dense ANN: dense MACs x E_MAC.
+    pub ann_fp32_pj: f64,
+    /// int8: synaptic ops x E_AC + MACs x E_MAC.
+    pub int8_pj: f64,
+    /// int8 dense ANN.
+    pub ann_int8_pj: f64,
+}
+
+impl Energy {
+    /// The estimate for `counts` against `dense_macs`. It ignores memory traffic and neuron
+    /// updates, as the SOP x pJ convention does (see the caveats in the anchors note §2).
+    pub fn estimate(counts: &OpCounts, dense_macs: u64) -> Energy {
+        use energy::*;
+        let (ac, mac, dense) = (
+            counts.synaptic_ops as f64,
+            counts.macs as f64,
+            dense_macs as f64,
+        );
+        Energy {
+            fp32_pj: ac * FP32_AC_PJ + mac * FP32_MAC_PJ,
+            ann_fp32_pj: dense * FP32_MAC_PJ,
+            int8_pj: ac * INT8_AC_PJ + mac * INT8_MAC_PJ,
+            ann_int8_pj: dense * INT8_MAC_PJ,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn no_work_costs_nothing() {
+        assert_eq!(Energy::estimate(&OpCounts::default(), 0), Energy::default());
+    }
+
+    #[test]
+    fn energy_uses_the_45nm_constants() {
+        let counts = OpCounts {
+            synaptic_ops: 10,
+            macs: 2,
+            ..OpCounts::default()
+        };
+        let e = Energy::estimate(&counts, 100);
+        assert!((e.fp32_pj - (9.0 + 9.2)).abs() < 1e-9);
+        assert!((e.ann_fp32_pj - 460.0).abs() < 1e-9);
+        assert!((e.int8_pj - (0.3 + 0.46)).abs() < 1e-9);
+        assert!((e.ann_int8_pj - 23.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn counts_add_fieldwise() {
+        let mut a = OpCounts {
+            input_events: 1,
+            synaptic_ops: 2,
+            macs: 3,
+            neuron_updates: 4,
+            spikes: 5,
+        };
+        a.add(&a.clone());
+        assert_eq!(
+            a,
+            OpCounts {
+                input_events: 2,
+                synaptic_ops: 4,
+                macs: 6,
+                neuron_updates: 8,
+                spikes: 10
+            }
+        );
+    }
+}

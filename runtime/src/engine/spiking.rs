@@ -1,0 +1,584 @@
+//! The spiking network of every spiking variant, evaluated event by event (DESIGN.md "Spiking
+//! dataflow, one time step t"); the order of operations is documented in the module doc of
+//! [`crate::engine`].
+
+use super::attention::{AttentionShape, SpikingAttention};
+use super::conv::{ConvShape, EventConv};
+use super::decoder::PopulationDecoder;
+use super::encoder::{Encoding, InputEncoder, MembershipBank, MembershipKind};
+use super::events::Events;
+use super::linear::EventLinear;
+use super::network::{Layers, Trace};
+use super::neuron::Lif;
+use super::{EngineError, Weights};
+use crate::model::{EncoderKind, Model, Trunk};
+
+/// One LIF population with its input current, membranes and output events.
+#[derive(Clone, Debug)]
+struct Population {
+    lif: Lif,
+    layer: usize,
+    current: Vec<f32>,
+    membrane: Vec<f32>,
+    flags: Vec<i8>,
+    out: Events,
+}
+
+impl Population {
+    fn new(lif: Lif, neurons: usize, layer: usize) -> Population {
+        Population {
+            lif,
+            layer,
+            current: vec![0.0; neurons],
+            membrane: vec![0.0; neurons],
+            flags: vec![0; neurons],
+            out: Events::with_capacity(neurons),
+        }
+    }
+
+    /// One LIF step on `current`; records updates, spikes and the trace.
+    fn fire(&mut self, layers: &mut Layers, trace: Option<&mut Trace>, t: usize) {
+        self.out.clear();
+        let spikes = self.lif.step(
+            &mut self.membrane,
+            &self.current,
+            &mut self.flags,
+            0,
+            &mut self.out,
+        );
+        let counts = &mut layers[self.layer].counts;
+        counts.neuron_updates += self.membrane.len() as u64;
+        counts.spikes += spikes;
+        if let Some(trace) = trace {
+            trace.record(self.layer, t, &self.out);
+        }
+    }
+}
+
+/// A synaptic layer (conv or token-wise linear) feeding a LIF population.
+#[derive(Clone, Debug)]
+struct Synaptic<L> {
+    kernel: L,
+    pop: Population,
+}
+
+/// The two kernels share this interface.
+trait Scatter {
+    fn reset_current(&self, current: &mut [f32]);
+    fn scatter(&self, events: &Events, current: &mut [f32]) -> u64;
+}
+
+impl Scatter for EventConv {
+    fn reset_current(&self, current: &mut [f32]) {
+        EventConv::reset_current(self, current)
+    }
+    fn scatter(&self, events: &Events, current: &mut [f32]) -> u64 {
+        EventConv::scatter(self, events, current)
+    }
+}
+
+impl Scatter for EventLinear {
+    fn reset_current(&self, current: &mut [f32]) {
+        EventLinear::reset_current(self, current)
+    }
+    fn scatter(&self, events: &Events, current: &mut [f32]) -> u64 {
+        EventLinear::scatter(self, events, current)
+    }
+}
+
+impl<L: Scatter> Synaptic<L> {
+    /// Sets the current to rest + the events' weights and counts them as synaptic ops.
+    fn drive(&mut self, input: &Events, layers: &mut Layers) {
+        self.kernel.reset_current(&mut self.pop.current);
+        let touched = self.kernel.scatter(input, &mut self.pop.current);
+        let counts = &mut layers[self.pop.layer].counts;
+        counts.input_events += input.len() as u64;
+        counts.synaptic_ops += touched;
+    }
+}
+
+/// One modality: encoder and conv stack.
+#[derive(Clone, Debug)]
+struct TrunkNet {
+    encoder: InputEncoder,
+    encoder_layer: usize,
+    analog: bool,
+    input: Events,
+    convs: Vec<Synaptic<EventConv>>,
+}
+
+impl TrunkNet {
+    fn begin_frame(&mut self, layers: &mut Layers) {
+        layers[self.encoder_layer].counts.macs += self.encoder.begin_frame();
+        for conv in &mut self.convs {
+            conv.pop.membrane.fill(0.0);
+        }
+    }
+
+    fn step(&mut self, seed: u64, t: usize, layers: &mut Layers, mut trace: Option<&mut Trace>) {
+        let updates = self.encoder.step(seed, t, &mut self.input);
+        let counts = &mut layers[self.encoder_layer].counts;
+        counts.neuron_updates += updates;
+        if !self.analog {
+            counts.spikes += self.input.len() as u64;
+            if let Some(trace) = trace.as_deref_mut() {
+                trace.record(self.encoder_layer, t, &self.input);
+            }
+        }
+        for i in 0..self.convs.len() {
+            let (done, rest) = self.convs.split_at_mut(i);
+            let conv = &mut rest[0];
+            let input = done.last().map_or(&self.input, |prev| &prev.pop.out);
+            if i == 0 && self.analog {
+                // Constant analog current: one dense pass per frame, kept for the later steps.
+                if t == 0 {
+                    conv.kernel.reset_current(&mut conv.pop.current);
+                    let counts = &mut layers[conv.pop.layer].counts;
+                    counts.input_events += input.len() as u64;
+                    counts.macs += conv.kernel.scatter(input, &mut conv.pop.current);
+                }
+            } else {
+                conv.drive(input, layers);
+            }
+            conv.pop.fire(layers, trace.as_deref_mut(), t);
+        }
+    }
+
+    fn tokens(&self) -> &Events {
+        &self
+            .convs
+            .last()
+            .expect("a trunk has at least one conv")
+            .pop
+            .out
+    }
+}
+
+/// Every spiking variant's network with its preallocated per-frame state.
+#[derive(Clone, Debug)]
+pub(crate) struct SpikingNet {
+    time_steps: usize,
+    bev: TrunkNet,
+    lidar: TrunkNet,
+    embed_bev: Synaptic<EventLinear>,
+    embed_lidar: Synaptic<EventLinear>,
+    q: Synaptic<EventLinear>,
+    k: Synaptic<EventLinear>,
+    v: Synaptic<EventLinear>,
+    attention: SpikingAttention,
+    score_layer: usize,
+    score_trace: Events,
+    o: Population,
+    proj: Synaptic<EventLinear>,
+    residual: Events,
+    ffn1: Synaptic<EventLinear>,
+    ffn2: Synaptic<EventLinear>,
+    head: Synaptic<EventLinear>,
+    out: EventLinear,
+    out_layer: usize,
+    y: Vec<f32>,
+    lambda: Vec<f32>,
+    decoder: Option<(PopulationDecoder, usize)>,
+}
+
+impl SpikingNet {
+    /// Builds the network of a spiking `model`, registering its layers in `layers`.
+    pub(crate) fn new(model: &Model, layers: &mut Layers) -> Result<SpikingNet, EngineError> {
+        let w = Weights(model);
+        let g = model.geometry();
+        let neuron = model
+            .manifest()
+            .neuron
+            .as_ref()
+            .ok_or_else(|| EngineError::Unsupported {
+                reason: format!(
+                    "spiking variant {} without neuron parameters",
+                    model.variant()
+                ),
+            })?;
+        let time_steps = neuron.time_steps;
+        if g.head_dim > i8::MAX as usize {
+            // Scores are summed in i8.
+            return Err(EngineError::Unsupported {
+                reason: format!("head_dim {} above 127", g.head_dim),
+            });
+        }
+        if time_steps > u8::MAX as usize - 1 {
+            return Err(EngineError::Unsupported {
+                reason: format!("{time_steps} time steps (at most 254)"),
+            });
+        }
+        let binary = Lif::binary(neuron.tau_m, neuron.threshold);
+        let ternary = Lif::ternary(neuron.tau_m, neuron.threshold, neuron.threshold_neg);
+        let (d, nq, nk) = (g.embed, g.lidar.tokens, g.bev.tokens);
+        let bev = build_trunk(model, &w, "bev", &g.bev, 0, binary, layers)?;
+        let lidar = build_trunk(model, &w, "lidar", &g.lidar, 1, binary, layers)?;
+        let embed_bev = linear(&w, "embed.bev", nk, binary, layers, true)?;
+        let embed_lidar = linear(&w, "embed.lidar", nq, binary, layers, true)?;
+        let q = linear(&w, "attn.q", nq, ternary, layers, false)?;
+        let k = linear(&w, "attn.k", nk, ternary, layers, false)?;
+        let v = linear(&w, "attn.v", nk, binary, layers, false)?;
+        let shape = AttentionShape {
+            heads: g.heads,
+            head_dim: g.head_dim,
+            queries: nq,
+            keys: nk,
+        };
+        let attention =
+            SpikingAttention::new(shape, binary.beta, neuron.threshold, neuron.attention_scale);
+        let score_layer = layers.register("attn.score", shape.score_neurons(), shape.dense_macs());
+        let o = Population::new(
+            binary,
+            nq * d,
+            layers.register("attn.av", nq * d, shape.dense_macs()),
+        );
+        let proj = linear(&w, "attn.o", nq, binary, layers, false)?;
+        let ffn1 = linear(&w, "ffn.1", nq, binary, layers, false)?;
+        let ffn2 = linear(&w, "ffn.2", nq, binary, layers, false)?;
+        let head = linear(&w, "head.hidden", 1, binary, layers, false)?;
+        let out = EventLinear::new(
+            "head.out",
+            1,
+            w.get("head.out.weight")?,
+            w.get("head.out.bias")?,
+            None,
+        )?;
+        let out_layer = layers.register("head.out", 0, out.dense_macs());
+        let decoder = match g.decoder {
+            Some(p) => {
+                let dec = PopulationDecoder::new(
+                    p.population,
+                    w.get("decoder.1.weight")?,
+                    w.get("decoder.1.bias")?,
+                    w.get("decoder.2.weight")?,
+                    w.get("decoder.2.bias")?,
+                )?;
+                let layer = layers.register("decoder", 0, dec.macs(g.actions));
+                Some((dec, layer))
+            }
+            None => None,
+        };
+        Ok(SpikingNet {
+            time_steps,
+            bev,
+            lidar,
+            embed_bev,
+            embed_lidar,
+            q,
+            k,
+            v,
+            attention,
+            score_layer,
+            score_trace: Events::with_capacity(0),
+            o,
+            proj,
+            residual: Events::with_capacity(nq * d),
+            ffn1,
+            ffn2,
+            head,
+            y: vec![0.0; out.output_len()],
+            lambda: vec![0.0; out.output_len()],
+            out,
+            out_layer,
+            decoder,
+        })
+    }
+
+    /// Time steps per frame.
+    pub(crate) fn time_steps(&self) -> usize {
+        self.time_steps
+    }
+
+    /// The picture buffers of the two encoders (BEV, pseudo-image), values in [0, 1].
+    pub(crate) fn pixels_mut(&mut self) -> (&mut [f32], &mut [f32]) {
+        (
+            self.bev.encoder.pixels_mut(),
+            self.lidar.encoder.pixels_mut(),
+        )
+    }
+
+    /// Runs one frame on the pictures already in [`SpikingNet::pixels_mut`] and writes the
+    /// Q-values into `q`.
+    pub(crate) fn run(
+        &mut self,
+        seed: u64,
+        q: &mut [f32],
+        layers: &mut Layers,
+        mut trace: Option<&mut Trace>,
+    ) {
+        self.begin_frame(layers, trace.is_some());
+        for t in 0..self.time_steps {
+            self.step(seed, t, layers, trace.as_deref_mut());
+        }
+        match &mut self.decoder {
+            Some((dec, layer)) => {
+                dec.decode(&self.lambda, q);
+                layers[*layer].counts.macs += dec.macs(q.len());
+            }
+            None => q.copy_from_slice(&self.lambda),
+        }
+    }
+
+    fn begin_frame(&mut self, layers: &mut Layers, tracing: bool) {
+        self.bev.begin_frame(layers);
+        self.lidar.begin_frame(layers);
+        for pop in [
+            &mut self.embed_bev.pop,
+            &mut self.embed_lidar.pop,
+            &mut self.q.pop,
+            &mut self.k.pop,
+            &mut self.v.pop,
+            &mut self.o,
+            &mut self.proj.pop,
+            &mut self.ffn1.pop,
+            &mut self.ffn2.pop,
+            &mut self.head.pop,
+        ] {
+            pop.membrane.fill(0.0);
+        }
+        self.attention.begin_frame();
+        self.lambda.fill(0.0);
+        let score_neurons = self.attention.shape().score_neurons();
+        if tracing && self.score_trace.capacity() < score_neurons {
+            self.score_trace = Events::with_capacity(score_neurons);
+        }
+    }
+
+    fn step(&mut self, seed: u64, t: usize, layers: &mut Layers, mut trace: Option<&mut Trace>) {
+        self.bev.step(seed, t, layers, trace.as_deref_mut());
+        self.lidar.step(seed, t, layers, trace.as_deref_mut());
+        let tr = &mut trace;
+        self.embed_bev.drive(self.bev.tokens(), layers);
+        self.embed_bev.pop.fire(layers, tr.as_deref_mut(), t);
+        self.embed_lidar.drive(self.lidar.tokens(), layers);
+        self.embed_lidar.pop.fire(layers, tr.as_deref_mut(), t);
+        let (e1, e2) = (&self.embed_bev.pop.out, &self.embed_lidar.pop.out);
+        for (layer, input) in [(&mut self.q, e2), (&mut self.k, e1), (&mut self.v, e1)] {
+            layer.drive(input, layers);
+            layer.pop.fire(layers, tr.as_deref_mut(), t);
+        }
+        self.attend(t, layers, tr.as_deref_mut());
+        self.proj.drive(&self.o.out, layers);
+        self.proj.pop.fire(layers, tr.as_deref_mut(), t);
+        merge_counts(
+            &self.proj.pop.out,
+            &self.embed_lidar.pop.out,
+            &mut self.residual,
+        );
+        self.ffn1.drive(&self.residual, layers);
+        self.ffn1.pop.fire(layers, tr.as_deref_mut(), t);
+        self.ffn2.drive(&self.ffn1.pop.out, layers);
+        for (i, r) in self.residual.iter() {
+            self.ffn2.pop.current[i as usize] += r;
+        }
+        layers[self.ffn2.pop.layer].counts.synaptic_ops += self.residual.len() as u64;
+        self.ffn2.pop.fire(layers, tr.as_deref_mut(), t);
+        self.head.drive(&self.ffn2.pop.out, layers);
+        self.head.pop.fire(layers, tr.as_deref_mut(), t);
+        self.readout(layers);
+    }
+
+    fn attend(&mut self, t: usize, layers: &mut Layers, mut trace: Option<&mut Trace>) {
+        let score_trace = trace.is_some().then_some(&mut self.score_trace);
+        if let Some(st) = &score_trace {
+            debug_assert!(st.is_empty());
+        }
+        let step = self.attention.step(
+            t,
+            &self.q.pop.out,
+            &self.k.pop.out,
+            &self.v.pop.out,
+            &mut self.o.current,
+            score_trace,
+        );
+        let counts = &mut layers[self.score_layer].counts;
+        counts.input_events += step.query_events;
+        counts.synaptic_ops += step.score_ops;
+        counts.neuron_updates += step.score_updates;
+        counts.spikes += step.score_spikes;
+        let av = &mut layers[self.o.layer].counts;
+        av.input_events += step.score_spikes;
+        av.synaptic_ops += step.value_ops;
+        if let Some(trace) = trace.as_deref_mut() {
+            trace.record(self.score_layer, t, &self.score_trace);
+            self.score_trace.clear();
+        }
+        self.o.fire(layers, trace, t);
+    }
+
+    /// `y_t = W_out G_t + b_out`, accumulated into lambda.
+    fn readout(&mut self, layers: &mut Layers) {
+        let input = &self.head.pop.out;
+        self.out.reset_current(&mut self.y);
+        let touched = self.out.scatter(input, &mut self.y);
+        let counts = &mut layers[self.out_layer].counts;
+        counts.input_events += input.len() as u64;
+        counts.synaptic_ops += touched;
+        for (l, &y) in self.lambda.iter_mut().zip(&self.y) {
+            *l += y;
+        }
+    }
+}
+
+/// R = Z + E2 as spike counts: merges two ascending event lists, summing values at equal indices.
+fn merge_counts(a: &Events, b: &Events, out: &mut Events) {
+    out.clear();
+    let (mut ia, mut ib) = (a.iter().peekable(), b.iter().peekable());
+    loop {
+        let next = match (ia.peek(), ib.peek()) {
+            (Some(&(i, x)), Some(&(j, y))) if i == j => {
+                ia.next();
+                ib.next();
+                (i, x + y)
+            }
+            (Some(&(i, _)), Some(&(j, _))) if i < j => ia.next().expect("peeked"),
+            (Some(_), Some(_)) | (None, Some(_)) => ib.next().expect("peeked"),
+            (Some(_), None) => ia.next().expect("peeked"),
+            (None, None) => return,
+        };
+        out.push(next.0, next.1);
+    }
+}
+
+fn build_trunk(
+    model: &Model,
+    w: &Weights,
+    prefix: &'static str,
+    trunk: &Trunk,
+    stream: u64,
+    lif: Lif,
+    layers: &mut Layers,
+) -> Result<TrunkNet, EngineError> {
+    let first = trunk
+        .convs
+        .first()
+        .ok_or_else(|| EngineError::Unsupported {
+            reason: format!("{prefix} trunk without convolutions"),
+        })?;
+    let elements = first.input[0] * first.input[1] * trunk.sensor_channels;
+    let encoding = encoding(model, w, prefix, trunk.sensor_channels, stream)?;
+    let analog = matches!(encoding, Encoding::Analog);
+    let encoder = InputEncoder::new(encoding, elements, trunk.sensor_channels);
+    let encoder_layer = layers.register(
+        if stream == 0 { "enc.bev" } else { "enc.lidar" },
+        encoder.neurons(),
+        0,
+    );
+    let input = Events::with_capacity(encoder.output_len());
+    let mut convs = Vec::with_capacity(trunk.convs.len());
+    for shape in &trunk.convs {
+        let cs = ConvShape {
+            in_channels: shape.in_channels,
+            out_channels: shape.out_channels,
+            kernel: shape.kernel,
+            stride: shape.stride,
+            input: shape.input,
+        };
+        let kernel = EventConv::new(
+            &shape.name,
+            cs,
+            w.get(&format!("{}.weight", shape.name))?,
+            w.get(&format!("{}.bias", shape.name))?,
+        )?;
+        let layer = layers.register(
+            &shape.name,
+            kernel.output_len(),
+            cs.dense_macs(kernel.output()),
+        );
+        convs.push(Synaptic {
+            pop: Population::new(lif, kernel.output_len(), layer),
+            kernel,
+        });
+    }
+    Ok(TrunkNet {
+        encoder,
+        encoder_layer,
+        analog,
+        input,
+        convs,
+    })
+}
+
+fn encoding(
+    model: &Model,
+    w: &Weights,
+    prefix: &str,
+    channels: usize,
+    stream: u64,
+) -> Result<Encoding, EngineError> {
+    let enc = &model.manifest().encoder;
+    let kind = match enc.kind {
+        EncoderKind::Analog => return Ok(Encoding::Analog),
+        EncoderKind::Rate => return Ok(Encoding::Rate { stream }),
+        EncoderKind::Triangular => MembershipKind::Triangular,
+        EncoderKind::Gaussian => MembershipKind::Gaussian,
+    };
+    let name = format!("enc.{prefix}.mf");
+    let count = enc.mf_count.ok_or_else(|| EngineError::Unsupported {
+        reason: "membership encoder without mf_count".into(),
+    })?;
+    let threshold = enc.if_threshold.ok_or_else(|| EngineError::Unsupported {
+        reason: "membership encoder without if_threshold".into(),
+    })?;
+    let bank = MembershipBank::new(&name, kind, channels, count, w.get(&name)?)?;
+    Ok(Encoding::Membership(bank, threshold as f32))
+}
+
+fn linear(
+    w: &Weights,
+    name: &str,
+    tokens: usize,
+    lif: Lif,
+    layers: &mut Layers,
+    positional: bool,
+) -> Result<Synaptic<EventLinear>, EngineError> {
+    let pos = if positional {
+        Some(w.get(&format!("{name}.pos"))?)
+    } else {
+        None
+    };
+    let kernel = EventLinear::new(
+        name,
+        tokens,
+        w.get(&format!("{name}.weight"))?,
+        w.get(&format!("{name}.bias"))?,
+        pos,
+    )?;
+    let layer = layers.register(name, kernel.output_len(), kernel.dense_macs());
+    Ok(Synaptic {
+        pop: Population::new(lif, kernel.output_len(), layer),
+        kernel,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ev(pairs: &[(u32, f32)]) -> Events {
+        let mut e = Events::with_capacity(pairs.len().max(1));
+        for &(i, v) in pairs {
+            e.push(i, v);
+        }
+        e
+    }
+
+    #[test]
+    fn merge_of_nothing_is_empty() {
+        let mut out = Events::with_capacity(4);
+        merge_counts(&ev(&[]), &ev(&[]), &mut out);
+        assert!(out.is_empty());
+    }
+
+    #[test]
+    fn merge_sums_coincident_spikes() {
+        let mut out = Events::with_capacity(8);
+        merge_counts(
+            &ev(&[(1, 1.0), (4, 1.0), (9, 1.0)]),
+            &ev(&[(0, 1.0), (4, 1.0), (10, 1.0)]),
+            &mut out,
+        );
+        assert_eq!(out.indices(), &[0, 1, 4, 9, 10]);
+        assert_eq!(out.values(), &[1.0, 1.0, 2.0, 1.0, 1.0]);
+    }
+}
