@@ -200,25 +200,22 @@ impl Grid<'_> {
     fn shadow(&mut self, direction: [f64; 2], from: f64, range: f64, value: f64) {
         let g = self.to_grid(from * direction[0], from * direction[1]);
         let (mut i, mut j) = (g[0].floor() as i64, g[1].floor() as i64);
-        let mut x_axis = Axis::new(g[0], i, direction[0], self.cell, from);
-        let mut y_axis = Axis::new(g[1], j, direction[1], self.cell, from);
+        let x = Axis::new(g[0], i, direction[0], self.cell, from);
+        let y = Axis::new(g[1], j, direction[1], self.cell, from);
+        let (mut tx, mut ty) = (x.next_t, y.next_t);
         let mut value = value;
         while let Some(index) = self.index(i, j) {
             self.raise(index, value);
-            let x_first = x_axis.next_t <= y_axis.next_t;
-            let next_t = if x_first {
-                x_axis.next_t
-            } else {
-                y_axis.next_t
-            };
-            if next_t >= range {
+            // Which boundary comes first follows no pattern the branch predictor could learn, so the
+            // step is written as selects rather than branches (the hot loop of this sensor).
+            let x_first = tx <= ty;
+            if tx.min(ty) >= range {
                 break;
             }
-            if x_first {
-                i += x_axis.advance();
-            } else {
-                j += y_axis.advance();
-            }
+            i += if x_first { x.step } else { 0 };
+            j += if x_first { 0 } else { y.step };
+            tx = if x_first { tx + x.delta_t } else { tx };
+            ty = if x_first { ty } else { ty + y.delta_t };
             value *= SHADOW_DECAY;
         }
     }
@@ -278,12 +275,6 @@ impl Axis {
                 step: 0,
             }
         }
-    }
-
-    /// Crosses the next boundary; returns the cell step.
-    fn advance(&mut self) -> i64 {
-        self.next_t += self.delta_t;
-        self.step
     }
 }
 
