@@ -14,10 +14,12 @@ pub mod policy;
 pub mod rng;
 pub mod road;
 pub mod sensors;
+pub mod suite;
 mod traffic;
 pub mod vehicle;
 
 pub use action::{Action, InvalidAction};
 pub use config::{ConfigError, HighwayConfig};
 pub use env::{Env, Info, Rewards, StepOutcome};
-pub use policy::{EpisodeSummary, FixedPolicy, run_episode};
+pub use policy::{EpisodeSummary, FixedPolicy, PolicyDriver, run_episode, run_episode_observed};
+pub use suite::SensorSuite;

@@ -2,6 +2,8 @@
 //! (`python_highway_baseline.py`, spec §13) runs them: one episode per seed, `reset(seed=s)`, then
 //! steps until terminated or truncated; the random policy draws `default_rng(1000 + s).integers(5)`.
 
+use std::convert::Infallible;
+
 use crate::action::Action;
 use crate::env::Env;
 use crate::rng::Generator;
@@ -34,28 +36,63 @@ pub struct EpisodeSummary {
     pub crashed: bool,
 }
 
+/// The action stream of a [`FixedPolicy`] for one episode seed.
+#[derive(Debug, Clone)]
+pub struct PolicyDriver {
+    policy: FixedPolicy,
+    rng: Generator,
+}
+
+impl PolicyDriver {
+    /// The driver for the episode on `seed` (the random policy seeds its own RNG with 1000 + seed).
+    pub fn new(policy: FixedPolicy, seed: u64) -> Self {
+        Self {
+            policy,
+            rng: Generator::from_seed(seed.wrapping_add(RANDOM_POLICY_SEED_OFFSET)),
+        }
+    }
+
+    /// The next action; the random policy makes one `integers(5)` draw per call.
+    pub fn next_action(&mut self) -> Action {
+        match self.policy {
+            FixedPolicy::Idle => Action::Idle,
+            FixedPolicy::Faster => Action::Faster,
+            // `Generator.integers(5)` is the same buffered Lemire draw as `choice(5)`.
+            FixedPolicy::Random => Action::ALL[self.rng.choice(ACTION_COUNT) as usize],
+        }
+    }
+}
+
 /// Runs one episode of `policy` on `reset(Some(seed))` until terminated or truncated.
 pub fn run_episode(env: &mut Env, seed: u64, policy: FixedPolicy) -> EpisodeSummary {
+    let Ok(summary) = run_episode_observed(env, seed, policy, |_, _| Ok::<(), Infallible>(()));
+    summary
+}
+
+/// [`run_episode`] that calls `observe(env, k)` after the reset (k = 0) and after each step k = 1, 2, …;
+/// the first error of `observe` ends the episode and is returned.
+pub fn run_episode_observed<E>(
+    env: &mut Env,
+    seed: u64,
+    policy: FixedPolicy,
+    mut observe: impl FnMut(&Env, usize) -> Result<(), E>,
+) -> Result<EpisodeSummary, E> {
     env.reset(Some(seed));
-    let mut rng = Generator::from_seed(seed.wrapping_add(RANDOM_POLICY_SEED_OFFSET));
+    observe(env, 0)?;
+    let mut driver = PolicyDriver::new(policy, seed);
     let mut summary = EpisodeSummary {
         total_reward: 0.0,
         length: 0,
         crashed: false,
     };
     loop {
-        let action = match policy {
-            FixedPolicy::Idle => Action::Idle,
-            FixedPolicy::Faster => Action::Faster,
-            // `Generator.integers(5)` is the same buffered Lemire draw as `choice(5)`.
-            FixedPolicy::Random => Action::ALL[rng.choice(ACTION_COUNT) as usize],
-        };
-        let out = env.step(action);
+        let out = env.step(driver.next_action());
         summary.total_reward += out.reward;
         summary.length += 1;
+        observe(env, summary.length)?;
         if out.terminated || out.truncated {
             summary.crashed = out.info.crashed;
-            return summary;
+            return Ok(summary);
         }
     }
 }
@@ -84,6 +121,28 @@ mod tests {
             "{}",
             s.total_reward
         );
+    }
+
+    #[test]
+    fn observer_sees_reset_and_every_step_and_can_stop() {
+        let config = HighwayConfig {
+            vehicles_count: 0,
+            duration: 4.0,
+            ..Default::default()
+        };
+        let mut env = Env::new(config).expect("valid");
+        let mut seen = Vec::new();
+        let s = run_episode_observed(&mut env, 1, FixedPolicy::Faster, |env, k| {
+            seen.push((k, env.time()));
+            Ok::<(), ()>(())
+        })
+        .expect("observer never fails");
+        assert_eq!(s.length, 4);
+        assert_eq!(seen, [(0, 0.0), (1, 1.0), (2, 2.0), (3, 3.0), (4, 4.0)]);
+        let stopped = run_episode_observed(&mut env, 1, FixedPolicy::Idle, |_, k| {
+            if k == 2 { Err(k) } else { Ok(()) }
+        });
+        assert_eq!(stopped, Err(2));
     }
 
     #[test]
