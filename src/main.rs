@@ -17,10 +17,13 @@ struct Cli {
 enum Command {
     /// Run the native highway-v0 simulator: scripted or fixed policies, recordings, pictures, benchmark.
     Sim(cli::sim::Args),
+    /// Write a model folder with seeded random weights (before a trained model exists).
+    InitModel(cli::init_model::Args),
 }
 
 fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Sim(args) => cli::sim::run(args),
+        Command::InitModel(args) => cli::init_model::run(args),
     }
 }

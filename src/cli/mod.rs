@@ -1,3 +1,4 @@
 //! One module per subcommand.
 
+pub mod init_model;
 pub mod sim;

@@ -10,7 +10,8 @@
 //! use spikedrive_runtime::model::{Model, Preset, Variant};
 //! let preset = Preset::by_name("tiny").unwrap();
 //! let model = Model::random(Variant::Fuzzy, &preset, 7).unwrap();
-//! assert_eq!(model.tensor("head.out.weight").unwrap().shape, [5 * 5, preset.network.hidden]);
+//! let rows = preset.network.actions * preset.network.population; // action-major population rows
+//! assert_eq!(model.tensor("head.out.weight").unwrap().shape, [rows, preset.network.hidden]);
 //! ```
 
 mod error;
