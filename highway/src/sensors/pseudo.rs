@@ -4,19 +4,20 @@
 //! Geometry. The grid has `size = [rows, cols]` cells of `cell_size` metres, world-aligned like the BEV:
 //! rows along the road's x axis, columns along y, index `row * cols + col`. Cell (i, j) covers the
 //! offsets from the ego x ∈ [(i − rows/2)·c, (i − rows/2 + 1)·c) and y ∈ [(j − cols/2)·c, …), so its
-//! centre is at ((i + ½ − rows/2)·c, (j + ½ − cols/2)·c); a point on a cell boundary belongs to the
-//! cell above it (floor). For the paper preset (150 × 150, 0.5 m) the ego sits on the corner shared by
-//! cells (74, 74) and (75, 75), matching the BEV whose ego pixel covers [0, 0.5) m.
+//! centre is at ((i + ½ − rows/2)·c, (j + ½ − cols/2)·c). For the paper preset (150 × 150, 0.5 m) the
+//! ego sits on the corner shared by cells (74, 74) and (75, 75), matching the BEV whose ego pixel covers
+//! [0, 0.5) m.
 //!
-//! Rays. Ray i has the LiDAR's world direction i·2π/cells. A ray hits when its distance is below the
-//! range (an empty ray reads exactly the range; a hit at exactly the range is indistinguishable from
-//! one and drawn as empty). The hit point is at distance max(d, 0) from the ego (negative distances
-//! occur when vehicles overlap). From the hit cell the ray is walked cell by cell with an exact grid
-//! traversal (Amanatides–Woo: always into the neighbour whose boundary the ray crosses first; when it
-//! crosses a corner exactly, the x neighbour is visited first) until the next cell would be entered at
-//! or beyond the LiDAR range, or the ray leaves the grid (a ray from the centre never re-enters it).
-//! The hit cell gets v = 0.1 + 0.9·clip((v_rel + 30)/60, 0, 1) with v_rel the ray's relative radial
-//! velocity in m/s, and the k-th cell behind it v·0.98^k (the occluded shadow).
+//! Rays. Ray i has the LiDAR's world direction i·2π/cells and starts at the ego. It passes through a
+//! sequence of cells, each for a positive length (exact grid traversal, Amanatides–Woo; crossing a
+//! corner exactly visits no cell in between), until it reaches the LiDAR range or leaves the grid (a ray
+//! from the centre never re-enters it). A ray hits when its distance d is below the range (an empty ray
+//! reads exactly the range; a hit at exactly the range is indistinguishable from one and drawn as
+//! empty). The hit cell is the cell the ray is in just after distance max(d, 0) (negative distances
+//! occur when vehicles overlap): it gets v = 0.1 + 0.9·clip((v_rel + 30)/60, 0, 1), v_rel being the ray's
+//! relative radial velocity in m/s, and the k-th cell after it along the ray v·0.98^k (the occluded
+//! shadow). Hits beyond the grid draw nothing. The cell sequences depend only on the geometry, so they
+//! are traced once when the sensor is built.
 //!
 //! Ego. Cells whose centre lies in the ego's 5 m × 2 m footprint, rotated by its heading (closed
 //! rectangle), get clip(speed/40, 0, 1). Every cell keeps the largest value written to it; free cells
@@ -82,22 +83,49 @@ impl PseudoImageConfig {
 #[derive(Debug, Clone)]
 pub struct PseudoImageSensor {
     config: PseudoImageConfig,
-    lidar: LidarSensor,
+    lidar: LidarConfig,
+    /// Empty-ray reading and the factor that turns readings into metres (m/s).
+    empty: f32,
+    scale: f64,
+    rays: RayCells,
+    /// 0.98^k for every shadow position k a ray can reach.
+    decay: Vec<f64>,
 }
 
 impl PseudoImageSensor {
-    /// Validates both configurations; `lidar` describes the scans `render` will receive.
+    /// Validates both configurations (`lidar` describes the scans `render` will receive) and traces
+    /// every ray through the grid.
     pub fn new(config: PseudoImageConfig, lidar: LidarConfig) -> Result<Self, SensorError> {
         config.validate()?;
+        let tracer = LidarSensor::new(lidar.clone())?;
+        let rays = RayCells::trace(&config, &tracer);
+        let longest = rays.longest();
+        let decay = std::iter::successors(Some(1.0), |v| Some(v * SHADOW_DECAY))
+            .take(longest)
+            .collect();
+        let scale = if lidar.normalize {
+            lidar.maximum_range
+        } else {
+            1.0
+        };
         Ok(Self {
+            empty: lidar.empty_value(),
+            scale,
             config,
-            lidar: LidarSensor::new(lidar)?,
+            lidar,
+            rays,
+            decay,
         })
     }
 
     /// The validated grid configuration.
     pub fn config(&self) -> &PseudoImageConfig {
         &self.config
+    }
+
+    /// The LiDAR configuration whose scans `render` expects.
+    pub fn lidar_config(&self) -> &LidarConfig {
+        &self.lidar
     }
 
     /// Output length: `rows · cols` floats, `[row][col]`.
@@ -115,7 +143,7 @@ impl PseudoImageSensor {
     ///
     /// Errors: wrong `lidar` or `out` length, a non-finite value in `lidar`, or a non-finite ego state.
     pub fn render(&self, lidar: &[f32], ego: &Vehicle, out: &mut [f32]) -> Result<(), SensorError> {
-        check_len(SENSOR, self.lidar.len(), lidar.len())?;
+        check_len(SENSOR, self.lidar.cells * 2, lidar.len())?;
         check_len(SENSOR, self.len(), out.len())?;
         if let Some(i) = lidar.iter().position(|v| !v.is_finite()) {
             return Err(SensorError::InvalidInput {
@@ -133,32 +161,40 @@ impl PseudoImageSensor {
             });
         }
         out.fill(0.0);
+        for (i, reading) in lidar.chunks_exact(2).enumerate() {
+            if reading[0] < self.empty {
+                let distance = (f64::from(reading[0]) * self.scale).max(0.0);
+                let value = hit_value(f64::from(reading[1]) * self.scale);
+                self.shadow(out, i, distance, value);
+            }
+        }
         let mut grid = Grid {
             cells: out,
             rows: self.config.size[0],
             cols: self.config.size[1],
             cell: self.config.cell_size,
         };
-        let lidar_config = self.lidar.config();
-        let empty = lidar_config.empty_value();
-        let scale = if lidar_config.normalize {
-            lidar_config.maximum_range
-        } else {
-            1.0
-        };
-        for (i, ray) in lidar.chunks_exact(2).enumerate() {
-            if ray[0] >= empty {
-                continue;
-            }
-            let Some(direction) = self.lidar.direction(i) else {
-                break;
-            };
-            let distance = (f64::from(ray[0]) * scale).max(0.0);
-            let value = hit_value(f64::from(ray[1]) * scale);
-            grid.shadow(direction, distance, lidar_config.maximum_range, value);
-        }
         grid.footprint(ego);
         Ok(())
+    }
+
+    /// Writes ray `ray`'s hit at `distance` and its shadow, keeping the larger value in every cell.
+    fn shadow(&self, out: &mut [f32], ray: usize, distance: f64, value: f64) {
+        let (cells, entries, limit) = self.rays.ray(ray);
+        if distance >= limit {
+            return; // beyond the grid (or the range)
+        }
+        // The hit cell is the last one entered at or before `distance`; the first is entered at 0.
+        let hit = entries
+            .partition_point(|&e| e <= distance)
+            .saturating_sub(1);
+        for (&cell, &decay) in cells[hit..].iter().zip(&self.decay) {
+            let v = (value * decay) as f32;
+            let slot = &mut out[cell as usize];
+            if v > *slot {
+                *slot = v;
+            }
+        }
     }
 }
 
@@ -167,81 +203,85 @@ fn hit_value(v_rel: f64) -> f64 {
     HIT_BASE + HIT_SPAN * ((v_rel + VELOCITY_OFFSET) / VELOCITY_WINDOW).clamp(0.0, 1.0)
 }
 
-/// The output buffer seen as an ego-centred grid.
-struct Grid<'a> {
-    cells: &'a mut [f32],
-    rows: usize,
-    cols: usize,
-    cell: f64,
+/// Every ray's cells from the ego outwards, in compressed rows: ray r owns `cells[offsets[r]..
+/// offsets[r + 1]]` (grid indices), the distances at which it enters them, and the distance at which it
+/// leaves the last one (the range, or where it leaves the grid).
+#[derive(Debug, Clone)]
+struct RayCells {
+    offsets: Vec<usize>,
+    cells: Vec<u32>,
+    entries: Vec<f64>,
+    limits: Vec<f64>,
 }
 
-impl Grid<'_> {
-    /// Cell coordinates (fractional, in cells) of an offset from the ego.
-    fn to_grid(&self, x: f64, y: f64) -> [f64; 2] {
-        [
-            x / self.cell + self.rows as f64 / 2.0,
-            y / self.cell + self.cols as f64 / 2.0,
-        ]
-    }
-
-    fn index(&self, i: i64, j: i64) -> Option<usize> {
-        let inside = (0..self.rows as i64).contains(&i) && (0..self.cols as i64).contains(&j);
-        inside.then(|| i as usize * self.cols + j as usize)
-    }
-
-    fn raise(&mut self, index: usize, value: f64) {
-        let v = value as f32;
-        if v > self.cells[index] {
-            self.cells[index] = v;
+impl RayCells {
+    fn trace(config: &PseudoImageConfig, lidar: &LidarSensor) -> RayCells {
+        let mut rays = RayCells {
+            offsets: vec![0],
+            cells: Vec::new(),
+            entries: Vec::new(),
+            limits: Vec::new(),
+        };
+        let range = lidar.config().maximum_range;
+        for direction in (0..lidar.config().cells).filter_map(|i| lidar.direction(i)) {
+            let limit = rays.trace_ray(config, direction, range);
+            rays.limits.push(limit);
+            rays.offsets.push(rays.cells.len());
         }
+        rays
     }
 
-    /// Walks the ray `direction` from distance `from` to `range`, writing `value` decayed per cell.
-    fn shadow(&mut self, direction: [f64; 2], from: f64, range: f64, value: f64) {
-        let g = self.to_grid(from * direction[0], from * direction[1]);
+    /// Appends one ray's cells (those it crosses for a positive length before `range`); returns the
+    /// distance at which it leaves the last of them.
+    fn trace_ray(&mut self, config: &PseudoImageConfig, direction: [f64; 2], range: f64) -> f64 {
+        let [rows, cols] = config.size;
+        let cell = config.cell_size;
+        let g = [rows as f64 / 2.0, cols as f64 / 2.0];
         let (mut i, mut j) = (g[0].floor() as i64, g[1].floor() as i64);
-        let x = Axis::new(g[0], i, direction[0], self.cell, from);
-        let y = Axis::new(g[1], j, direction[1], self.cell, from);
+        let x = Axis::new(g[0], i, direction[0], cell);
+        let y = Axis::new(g[1], j, direction[1], cell);
         let (mut tx, mut ty) = (x.next_t, y.next_t);
-        let mut value = value;
-        while let Some(index) = self.index(i, j) {
-            self.raise(index, value);
-            // Which boundary comes first follows no pattern the branch predictor could learn, so the
-            // step is written as selects rather than branches (the hot loop of this sensor).
-            let x_first = tx <= ty;
-            if tx.min(ty) >= range {
-                break;
+        let mut entry = 0.0;
+        while (0..rows as i64).contains(&i) && (0..cols as i64).contains(&j) {
+            let exit = tx.min(ty).min(range);
+            if exit > entry {
+                self.cells.push((i as usize * cols + j as usize) as u32);
+                self.entries.push(entry);
             }
-            i += if x_first { x.step } else { 0 };
-            j += if x_first { 0 } else { y.step };
-            tx = if x_first { tx + x.delta_t } else { tx };
-            ty = if x_first { ty } else { ty + y.delta_t };
-            value *= SHADOW_DECAY;
+            if tx.min(ty) >= range {
+                return range;
+            }
+            // Cross the nearer boundary; on a corner the x neighbour comes first (for zero length).
+            if tx <= ty {
+                entry = tx;
+                tx += x.delta_t;
+                i += x.step;
+            } else {
+                entry = ty;
+                ty += y.delta_t;
+                j += y.step;
+            }
         }
+        entry
     }
 
-    /// Raises every cell whose centre lies in the ego's rotated footprint to clip(speed/40, 0, 1).
-    fn footprint(&mut self, ego: &Vehicle) {
-        let value = (ego.speed / EGO_SPEED_SCALE).clamp(0.0, 1.0);
-        let (c, s) = (ego.heading.cos(), ego.heading.sin());
-        let (hl, hw) = (LENGTH / 2.0, WIDTH / 2.0);
-        // Only cells within the footprint's circumradius can hold a corner of it.
-        let reach = (hl.hypot(hw) / self.cell).ceil() as i64 + 1;
-        let (ci, cj) = ((self.rows / 2) as i64, (self.cols / 2) as i64);
-        for i in ci - reach..=ci + reach {
-            for j in cj - reach..=cj + reach {
-                let Some(index) = self.index(i, j) else {
-                    continue;
-                };
-                let x = (i as f64 + 0.5 - self.rows as f64 / 2.0) * self.cell;
-                let y = (j as f64 + 0.5 - self.cols as f64 / 2.0) * self.cell;
-                // Body frame: along the heading, and across it.
-                let (along, across) = (c * x + s * y, -s * x + c * y);
-                if along.abs() <= hl && across.abs() <= hw {
-                    self.raise(index, value);
-                }
-            }
-        }
+    /// Ray `r`'s cells, their entry distances, and its exit distance.
+    fn ray(&self, r: usize) -> (&[u32], &[f64], f64) {
+        let span = self.offsets[r]..self.offsets[r + 1];
+        (
+            &self.cells[span.clone()],
+            &self.entries[span],
+            self.limits[r],
+        )
+    }
+
+    /// The most cells any ray crosses.
+    fn longest(&self) -> usize {
+        self.offsets
+            .windows(2)
+            .map(|w| w[1] - w[0])
+            .max()
+            .unwrap_or(0)
     }
 }
 
@@ -253,18 +293,18 @@ struct Axis {
 }
 
 impl Axis {
-    /// `g`: the start's coordinate in cells, `cell_index` = floor(g), `d`: the direction component,
-    /// `t0`: the ray distance of the start.
-    fn new(g: f64, cell_index: i64, d: f64, cell: f64, t0: f64) -> Axis {
+    /// `g`: the start's coordinate in cells (at ray distance 0), `cell_index` = floor(g), `d`: the
+    /// direction component.
+    fn new(g: f64, cell_index: i64, d: f64, cell: f64) -> Axis {
         if d > 0.0 {
             Axis {
-                next_t: t0 + ((cell_index + 1) as f64 - g) * cell / d,
+                next_t: ((cell_index + 1) as f64 - g) * cell / d,
                 delta_t: cell / d,
                 step: 1,
             }
         } else if d < 0.0 {
             Axis {
-                next_t: t0 + (cell_index as f64 - g) * cell / d,
+                next_t: (cell_index as f64 - g) * cell / d,
                 delta_t: -cell / d,
                 step: -1,
             }
@@ -273,6 +313,38 @@ impl Axis {
                 next_t: f64::INFINITY,
                 delta_t: f64::INFINITY,
                 step: 0,
+            }
+        }
+    }
+}
+
+/// The output buffer seen as an ego-centred grid.
+struct Grid<'a> {
+    cells: &'a mut [f32],
+    rows: usize,
+    cols: usize,
+    cell: f64,
+}
+
+impl Grid<'_> {
+    /// Raises every cell whose centre lies in the ego's rotated footprint to clip(speed/40, 0, 1).
+    fn footprint(&mut self, ego: &Vehicle) {
+        let value = (ego.speed / EGO_SPEED_SCALE).clamp(0.0, 1.0) as f32;
+        let (c, s) = (ego.heading.cos(), ego.heading.sin());
+        let (hl, hw) = (LENGTH / 2.0, WIDTH / 2.0);
+        // Only cells within the footprint's circumradius can hold a corner of it.
+        let reach = (hl.hypot(hw) / self.cell).ceil() as i64 + 1;
+        let (ci, cj) = ((self.rows / 2) as i64, (self.cols / 2) as i64);
+        for i in (ci - reach).max(0)..(ci + reach + 1).min(self.rows as i64) {
+            for j in (cj - reach).max(0)..(cj + reach + 1).min(self.cols as i64) {
+                let x = (i as f64 + 0.5 - self.rows as f64 / 2.0) * self.cell;
+                let y = (j as f64 + 0.5 - self.cols as f64 / 2.0) * self.cell;
+                // Body frame: along the heading, and across it.
+                let (along, across) = (c * x + s * y, -s * x + c * y);
+                let slot = &mut self.cells[i as usize * self.cols + j as usize];
+                if along.abs() <= hl && across.abs() <= hw && value > *slot {
+                    *slot = value;
+                }
             }
         }
     }
@@ -466,6 +538,62 @@ mod tests {
             .flat_map(|i| (2..=7).map(move |j| (i, j)))
             .collect();
         assert_eq!(lit, expected);
+    }
+
+    #[test]
+    fn hit_on_a_cell_boundary_starts_in_the_cell_entered() {
+        // Ray 0 at exactly 2 m: the ray enters row 7 at 2 m, so row 6 stays free.
+        let mut scan = empty_scan();
+        scan[0] = 2.0;
+        scan[1] = 30.0;
+        let out = render(&scan, &ego(0.0, 0.0));
+        assert_eq!(cell(&out, 6, 5), 0.0);
+        assert_eq!(cell(&out, 7, 5), 1.0);
+    }
+
+    #[test]
+    fn overlapping_vehicle_hit_starts_at_the_ego_cell() {
+        // A negative distance (overlapping bodies) is drawn from the ego's own cell outwards.
+        let mut scan = empty_scan();
+        scan[0] = -0.5;
+        scan[1] = 30.0;
+        let out = render(&scan, &ego(0.0, 0.0));
+        assert_eq!(cell(&out, 4, 5), 0.0);
+        assert_eq!(cell(&out, 5, 5), 1.0);
+        assert_eq!(cell(&out, 6, 5), 0.98);
+    }
+
+    #[test]
+    fn rays_from_the_centre_visit_each_cell_once_for_a_positive_length() {
+        let lidar = LidarConfig {
+            cells: 800,
+            maximum_range: 60.0,
+            normalize: true,
+        };
+        let tracer = LidarSensor::new(lidar).expect("valid");
+        let rays = RayCells::trace(&PseudoImageConfig::paper(), &tracer);
+        for r in 0..800 {
+            let (cells, entries, limit) = rays.ray(r);
+            assert_eq!(entries[0], 0.0, "ray {r} starts at the ego");
+            assert!(
+                entries.windows(2).all(|w| w[0] < w[1]),
+                "ray {r}: strictly increasing entries"
+            );
+            assert!(
+                entries.last().is_some_and(|&e| e < limit),
+                "ray {r}: last cell has a length"
+            );
+            let mut seen = cells.to_vec();
+            seen.sort_unstable();
+            seen.dedup();
+            assert_eq!(seen.len(), cells.len(), "ray {r} revisits a cell");
+            // 37.5 m to the edge: at least 75 cells, at most 75 per axis.
+            assert!(
+                (75..=150).contains(&cells.len()),
+                "ray {r}: {} cells",
+                cells.len()
+            );
+        }
     }
 
     #[test]
