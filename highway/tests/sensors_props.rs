@@ -112,3 +112,59 @@ proptest! {
         prop_assert!(out.iter().all(|v| (0.0..=1.0).contains(v)));
     }
 }
+
+#[test]
+fn bev_and_pseudo_image_share_their_axes() {
+    // One car 12 m ahead and 4 m to the right (+y, the next lane): both pictures put it at larger
+    // first-axis (x) and second-axis (y) indices than the ego.
+    let ego = Vehicle {
+        kind: VehicleKind::Ego,
+        position: [200.0, 4.0],
+        heading: 0.0,
+        speed: 0.0,
+        crashed: false,
+    };
+    let car = Vehicle {
+        kind: VehicleKind::Idm,
+        position: [212.0, 8.0],
+        heading: 0.0,
+        speed: 20.0,
+        crashed: false,
+    };
+    let scene = [ego, car];
+    let gray = GrayscaleSensor::new(GrayscaleConfig::paper()).expect("valid");
+    let mut bev = vec![0u8; gray.len()];
+    gray.render(&road(), &scene, &mut bev).expect("renders");
+    let car_pixels: Vec<(usize, usize)> = (0..bev.len())
+        .filter(|&i| bev[i] == 176)
+        .map(|i| (i / 128, i % 128))
+        .collect();
+    assert!(!car_pixels.is_empty());
+    // pix(212 - 168) = 88 is the centre column; the body spans 83..=92 and rows 71..=74.
+    assert!(
+        car_pixels
+            .iter()
+            .all(|&(x, y)| (83..=92).contains(&x) && (71..=74).contains(&y)),
+        "{car_pixels:?}"
+    );
+
+    let lidar = LidarSensor::new(LidarConfig::paper()).expect("valid");
+    let pseudo =
+        PseudoImageSensor::new(PseudoImageConfig::paper(), LidarConfig::paper()).expect("valid");
+    let mut scan = vec![0f32; lidar.len()];
+    lidar.observe(&scene, &mut scan).expect("observes");
+    let mut grid = vec![0f32; pseudo.len()];
+    pseudo.render(&scan, &scene[0], &mut grid).expect("renders");
+    let lit: Vec<(usize, usize)> = (0..grid.len())
+        .filter(|&i| grid[i] > 0.0)
+        .map(|i| (i / 150, i % 150))
+        .collect();
+    assert!(!lit.is_empty());
+    // The car's rear face is at x = +9.5 m, its left side at y = +3 m: rows from 75 + 19, columns from
+    // 75 + 6 (cells of 0.5 m), shadows only further out.
+    assert!(
+        lit.iter().all(|&(i, j)| i >= 94 && j >= 81),
+        "{:?}",
+        &lit[..lit.len().min(10)]
+    );
+}
