@@ -160,10 +160,11 @@ fn bev_and_pseudo_image_share_their_axes() {
         .map(|i| (i / 150, i % 150))
         .collect();
     assert!(!lit.is_empty());
-    // The car's rear face is at x = +9.5 m, its left side at y = +3 m: rows from 75 + 19, columns from
-    // 75 + 6 (cells of 0.5 m), shadows only further out.
+    // The car's rear face is at x = +9.5 m, its left side at y = +3 m: with cells of 0.5 m that is row
+    // 75 + 19 and column 75 + 6, give or take the cell a hit exactly on a face rounds into; shadows
+    // only lie further out.
     assert!(
-        lit.iter().all(|&(i, j)| i >= 94 && j >= 81),
+        lit.iter().all(|&(i, j)| i >= 93 && j >= 80),
         "{:?}",
         &lit[..lit.len().min(10)]
     );
