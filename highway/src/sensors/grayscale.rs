@@ -39,11 +39,11 @@ const MARKING_GREY: u8 = 254;
 const EGO_GREYS: (u8, u8) = (132, 171);
 const IDM_GREYS: (u8, u8) = (176, 222);
 const CRASHED_GREYS: (u8, u8) = (146, 179);
-/// `LaneGraphics.STRIPE_SPACING` / `STRIPE_LENGTH` / `STRIPE_WIDTH` [m] (spec §2).
+/// `LaneGraphics.STRIPE_SPACING` / `STRIPE_LENGTH` / `STRIPE_WIDTH` (m) (spec §2).
 const STRIPE_SPACING: f64 = 4.33;
 const STRIPE_LENGTH: f64 = 3.0;
 const STRIPE_WIDTH: f64 = 0.3;
-/// `WorldSurface.is_visible` margin [px]: vehicles further off-picture are skipped (spec §9.1 4.1).
+/// `WorldSurface.is_visible` margin (px): vehicles further off-picture are skipped (spec §9.1 4.1).
 const VISIBILITY_MARGIN: i64 = 50;
 /// Headings at most this large are drawn unrotated (`VehicleGraphics.display`, 2°).
 const NO_ROTATION_HEADING: f64 = 2.0 * PI / 180.0;

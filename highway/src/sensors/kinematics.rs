@@ -19,9 +19,9 @@ use crate::vehicle::{LENGTH, Vehicle};
 
 const SENSOR: &str = "kinematics";
 
-/// `Vehicle.MAX_SPEED` [m/s] (spec §2); the feature ranges are multiples of it.
+/// `Vehicle.MAX_SPEED` (m/s) (spec §2); the feature ranges are multiples of it.
 const MAX_SPEED: f64 = 40.0;
-/// `AbstractEnv.PERCEPTION_DISTANCE` = 5 · MAX_SPEED [m] (spec §2).
+/// `AbstractEnv.PERCEPTION_DISTANCE` = 5 · MAX_SPEED (m) (spec §2).
 const PERCEPTION_DISTANCE: f64 = 5.0 * MAX_SPEED;
 /// Largest supported table (a sanity bound, not a HighwayEnv limit).
 pub const MAX_VEHICLES: usize = 1024;
@@ -32,15 +32,15 @@ pub const MAX_VEHICLES: usize = 1024;
 pub enum Feature {
     /// 1 for an observed vehicle (0 in a missing row).
     Presence,
-    /// Position [m] (normalised by ±200 m).
+    /// Position (m) (normalised by ±200 m).
     X,
-    /// Lateral position [m] (normalised by ±4·lanes_count m).
+    /// Lateral position (m) (normalised by ±4·lanes_count m).
     Y,
-    /// Velocity speed·cos(heading) [m/s] (normalised by ±80 m/s).
+    /// Velocity speed·cos(heading) (m/s) (normalised by ±80 m/s).
     Vx,
-    /// Velocity speed·sin(heading) [m/s] (normalised by ±80 m/s).
+    /// Velocity speed·sin(heading) (m/s) (normalised by ±80 m/s).
     Vy,
-    /// Heading [rad], raw (not wrapped, not normalised).
+    /// Heading (rad), raw (not wrapped, not normalised).
     Heading,
     /// cos(heading).
     CosH,

@@ -24,7 +24,7 @@ const SENSOR: &str = "lidar";
 pub struct LidarConfig {
     /// Number of rays over the full circle (≥ 1).
     pub cells: usize,
-    /// Ray length [m] (finite, > 0).
+    /// Ray length (m) (finite, > 0).
     pub maximum_range: f64,
     /// Divide both columns by `maximum_range`.
     pub normalize: bool,
@@ -66,7 +66,7 @@ impl LidarConfig {
         Ok(())
     }
 
-    /// Angular width of one ray's sector, 2π/cells [rad].
+    /// Angular width of one ray's sector, 2π/cells (rad).
     pub fn angle(&self) -> f64 {
         2.0 * PI / self.cells as f64
     }

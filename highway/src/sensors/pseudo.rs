@@ -48,7 +48,7 @@ pub const MAX_SIDE: usize = 4096;
 pub struct PseudoImageConfig {
     /// [rows (along x), cols (along y)], each 1..=MAX_SIDE.
     pub size: [usize; 2],
-    /// Side of a cell [m] (finite, > 0).
+    /// Side of a cell (m) (finite, > 0).
     pub cell_size: f64,
 }
 

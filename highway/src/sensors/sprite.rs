@@ -12,9 +12,9 @@ use crate::vehicle::{LENGTH, WIDTH};
 
 /// Grey of the 1-px body outline, RGB (60,60,60) (spec §9.1 palette, `VehicleGraphics.BLACK`).
 const OUTLINE_GREY: u8 = 60;
-/// Tyre length that pads the sprite on both ends [m] (`VehicleGraphics.display`, `tire_length`).
+/// Tyre length that pads the sprite on both ends (m) (`VehicleGraphics.display`, `tire_length`).
 const TIRE_LENGTH: f64 = 1.0;
-/// Headlight size [m] (`VehicleGraphics.display`, `headlight_length` / `headlight_width`).
+/// Headlight size (m) (`VehicleGraphics.display`, `headlight_length` / `headlight_width`).
 const HEADLIGHT_LENGTH: f64 = 0.72;
 const HEADLIGHT_WIDTH: f64 = 0.6;
 /// pygame-ce `VECTOR_EPSILON`, the tolerance of `Vector2.rotate`'s quarter-turn special case.
@@ -173,8 +173,9 @@ impl Rotated {
         }
         let rad = angle * ROTATE_DEG_TO_RAD;
         let (sa, ca) = (rad.sin(), rad.cos());
-        let w = size as f64;
-        let (cx, cy, sx, sy) = (ca * w, ca * w, sa * w, sa * w);
+        // The sprite is square: w = h.
+        let (w, h) = (size as f64, size as f64);
+        let (cx, cy, sx, sy) = (ca * w, ca * h, sa * w, sa * h);
         let width = max4(
             (cx + sy).abs(),
             (cx - sy).abs(),
