@@ -14,11 +14,52 @@ pub(crate) struct Contact {
     pub translation: [f64; 2],
 }
 
+/// HighwayEnv's pre-check radius seen from a vehicle of `speed`: (diag + diag)/2 + speed·dt.
+fn reach(speed: f64, dt: f64) -> f64 {
+    let diagonal = (LENGTH * LENGTH + WIDTH * WIDTH).sqrt();
+    (diagonal + diagonal) / 2.0 + speed * dt
+}
+
+/// Finds the pairs that can pass the pre-check with a sweep along x, instead of testing all n²/2
+/// pairs. Buffers are reused between sub-steps.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Sweep {
+    order: Vec<usize>,
+    pairs: Vec<(usize, usize)>,
+}
+
+impl Sweep {
+    /// Every pair (i, j), i < j, whose |dx| is within the largest pre-check radius, in the (i, j)
+    /// lexicographic order of HighwayEnv's double loop. Pairs left out fail `check`'s pre-check
+    /// anyway, because |dx| above a vehicle's radius puts the centre distance above it too.
+    pub fn candidate_pairs(&mut self, vehicles: &[Vehicle], dt: f64) -> &[(usize, usize)] {
+        let max_speed = vehicles
+            .iter()
+            .map(|v| v.speed)
+            .fold(f64::NEG_INFINITY, f64::max);
+        let radius = reach(max_speed, dt);
+        let x = |i: usize| vehicles[i].position[0];
+        self.order.clear();
+        self.order.extend(0..vehicles.len());
+        self.order.sort_unstable_by(|&a, &b| x(a).total_cmp(&x(b)));
+        self.pairs.clear();
+        for (k, &i) in self.order.iter().enumerate() {
+            for &j in self.order[k + 1..]
+                .iter()
+                .take_while(|&&j| x(j) - x(i) <= radius)
+            {
+                self.pairs.push((i.min(j), i.max(j)));
+            }
+        }
+        self.pairs.sort_unstable();
+        &self.pairs
+    }
+}
+
 /// `RoadObject._is_colliding(b, dt)` seen from `a`. `None` when they neither intersect nor will.
 pub(crate) fn check(a: &Vehicle, b: &Vehicle, dt: f64) -> Option<Contact> {
-    let diagonal = (LENGTH * LENGTH + WIDTH * WIDTH).sqrt();
     // Pre-check on the centre distance; only `a`'s speed widens it (HighwayEnv's rule).
-    let reach = (diagonal + diagonal) / 2.0 + a.speed * dt;
+    let reach = reach(a.speed, dt);
     let (dx, dy) = (b.position[0] - a.position[0], b.position[1] - a.position[1]);
     // |dx| > reach implies the Euclidean norm exceeds it too: skip the square root for far pairs.
     if dx.abs() > reach || (dx * dx + dy * dy).sqrt() > reach {
@@ -125,6 +166,42 @@ mod tests {
             speed,
             crashed: false,
         }
+    }
+
+    #[test]
+    fn sweep_keeps_every_pair_that_passes_the_pre_check() {
+        let cars: Vec<Vehicle> = (0..40)
+            .map(|k| {
+                car(
+                    ((k * 37) % 23) as f64 * 2.9,
+                    ((k * 11) % 4) as f64 * 4.0,
+                    0.0,
+                    20.0 + (k % 7) as f64,
+                )
+            })
+            .collect();
+        let mut sweep = Sweep::default();
+        let pairs = sweep.candidate_pairs(&cars, 1.0 / 15.0).to_vec();
+        assert!(
+            pairs.windows(2).all(|w| w[0] < w[1]),
+            "lexicographic and unique"
+        );
+        for i in 0..cars.len() {
+            for j in i + 1..cars.len() {
+                if check(&cars[i], &cars[j], 1.0 / 15.0).is_some() {
+                    assert!(pairs.contains(&(i, j)), "pair ({i}, {j}) missing");
+                }
+            }
+        }
+        assert!(
+            pairs.len() < cars.len() * (cars.len() - 1) / 2,
+            "the sweep prunes far pairs"
+        );
+    }
+
+    #[test]
+    fn sweep_of_empty_scene() {
+        assert!(Sweep::default().candidate_pairs(&[], 0.1).is_empty());
     }
 
     #[test]

@@ -159,7 +159,10 @@ impl HighwayConfig {
                 ),
             ));
         }
-        if !self.simulation_frequency.is_multiple_of(self.policy_frequency) {
+        if !self
+            .simulation_frequency
+            .is_multiple_of(self.policy_frequency)
+        {
             return Err(ConfigError::new(
                 "policy_frequency",
                 format!(

@@ -11,7 +11,7 @@ use crate::config::{ConfigError, HighwayConfig};
 use crate::numeric::{clip, lmap};
 use crate::rng::{Generator, Pcg64State};
 use crate::road::Road;
-use crate::traffic::Scene;
+use crate::traffic::{LaneMembers, Scene};
 use crate::vehicle::{self, Control, Driver, LaneShift, Vehicle, VehicleKind};
 
 /// The ego's initial speed [m/s] (spec §2, `HighwayEnv._create_vehicles`).
@@ -76,6 +76,10 @@ pub struct Env {
     rng: Generator,
     vehicles: Vec<Vehicle>,
     controls: Vec<Control>,
+    /// Per-sub-step neighbour candidates (a reused buffer).
+    members: LaneMembers,
+    /// Per-sub-step collision candidates (a reused buffer).
+    sweep: collision::Sweep,
     time: f64,
     dt: f64,
 }
@@ -90,6 +94,8 @@ impl Env {
             rng: Generator::from_seed(entropy_seed()),
             vehicles: Vec::with_capacity(n),
             controls: Vec::with_capacity(n),
+            members: LaneMembers::default(),
+            sweep: collision::Sweep::default(),
             time: 0.0,
             dt: 1.0 / f64::from(config.simulation_frequency),
             config,
@@ -278,6 +284,7 @@ impl Env {
 
     /// `road.act()`: each vehicle decides in list order, seeing the decisions taken before it.
     fn act_all(&mut self) {
+        self.members.rebuild(&self.road, &self.vehicles);
         for i in 0..self.vehicles.len() {
             match self.controls[i].driver {
                 Driver::Mdp { .. } => {
@@ -288,6 +295,7 @@ impl Env {
                         vehicles: &self.vehicles,
                         controls: &self.controls,
                         road: &self.road,
+                        members: &self.members,
                     };
                     if let Some(decided) = scene.idm_decision(i, timer, delta) {
                         self.controls[i] = decided;
@@ -303,24 +311,22 @@ impl Env {
         }
     }
 
-    /// Pairwise `handle_collisions(i, j)` for i < j in list order (later impacts overwrite earlier ones).
+    /// Pairwise `handle_collisions(i, j)` for i < j in list order (later impacts overwrite earlier ones);
+    /// the sweep only skips pairs that cannot pass the pre-check.
     fn resolve_collisions(&mut self) {
-        let n = self.vehicles.len();
-        for i in 0..n {
-            for j in i + 1..n {
-                let Some(contact) = collision::check(&self.vehicles[i], &self.vehicles[j], self.dt)
-                else {
-                    continue;
-                };
-                if contact.will_intersect {
-                    let [tx, ty] = contact.translation;
-                    self.controls[i].impact = Some([tx / 2.0, ty / 2.0]);
-                    self.controls[j].impact = Some([-tx / 2.0, -ty / 2.0]);
-                }
-                if contact.intersecting {
-                    self.vehicles[i].crashed = true;
-                    self.vehicles[j].crashed = true;
-                }
+        for &(i, j) in self.sweep.candidate_pairs(&self.vehicles, self.dt) {
+            let Some(contact) = collision::check(&self.vehicles[i], &self.vehicles[j], self.dt)
+            else {
+                continue;
+            };
+            if contact.will_intersect {
+                let [tx, ty] = contact.translation;
+                self.controls[i].impact = Some([tx / 2.0, ty / 2.0]);
+                self.controls[j].impact = Some([-tx / 2.0, -ty / 2.0]);
+            }
+            if contact.intersecting {
+                self.vehicles[i].crashed = true;
+                self.vehicles[j].crashed = true;
             }
         }
     }

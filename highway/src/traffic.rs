@@ -22,12 +22,40 @@ const NEIGHBOUR_LANE_MARGIN: f64 = 1.0;
 /// Vehicles slower than this do not consider lane changes (spec §5.3).
 const MIN_LANE_CHANGE_SPEED: f64 = 1.0;
 
+/// The neighbour candidates of every lane (`on_lane(margin=1)`), in list order. Positions do not change
+/// while vehicles decide, so one O(n·lanes) pass per sub-step serves every search of that sub-step.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct LaneMembers {
+    lanes: Vec<Vec<usize>>,
+}
+
+impl LaneMembers {
+    /// Recomputes the members from the current positions, reusing the buffers.
+    pub fn rebuild(&mut self, road: &Road, vehicles: &[Vehicle]) {
+        self.lanes.resize_with(road.lanes_count, Vec::new);
+        for (lane, members) in self.lanes.iter_mut().enumerate() {
+            members.clear();
+            members.extend(
+                (0..vehicles.len())
+                    .filter(|&j| road.on_lane(lane, vehicles[j].position, NEIGHBOUR_LANE_MARGIN)),
+            );
+        }
+    }
+
+    /// Indices of the vehicles on `lane`, in list order.
+    fn on(&self, lane: usize) -> &[usize] {
+        &self.lanes[lane]
+    }
+}
+
 /// A read-only view of the scene for one vehicle's decision.
 #[derive(Clone, Copy)]
 pub(crate) struct Scene<'a> {
     pub vehicles: &'a [Vehicle],
     pub controls: &'a [Control],
     pub road: &'a Road,
+    /// Must be rebuilt from `vehicles`' current positions.
+    pub members: &'a LaneMembers,
 }
 
 /// The preceding and following vehicle of `me` on `lane` (indices into the scene).
@@ -38,17 +66,17 @@ pub(crate) struct Neighbours {
 }
 
 impl Scene<'_> {
-    /// `Road.neighbour_vehicles(me, lane)`: one O(n) scan in list order. Front: the smallest s_v >= s,
-    /// later vehicles winning ties; rear: the largest s_v < s, earlier vehicles winning ties.
+    /// `Road.neighbour_vehicles(me, lane)`: one scan of the lane's candidates in list order. Front: the
+    /// smallest s_v >= s, later vehicles winning ties; rear: the largest s_v < s, earlier ones winning.
     pub fn neighbours(&self, me: usize, lane: usize) -> Neighbours {
         let s = self.vehicles[me].position[0];
         let mut front: Option<(usize, f64)> = None;
         let mut rear: Option<(usize, f64)> = None;
-        for (j, v) in self.vehicles.iter().enumerate() {
-            if j == me || !self.road.on_lane(lane, v.position, NEIGHBOUR_LANE_MARGIN) {
+        for &j in self.members.on(lane) {
+            if j == me {
                 continue;
             }
-            let s_v = v.position[0];
+            let s_v = self.vehicles[j].position[0];
             if s <= s_v && front.is_none_or(|(_, s_front)| s_v <= s_front) {
                 front = Some((j, s_v));
             }
@@ -198,15 +226,23 @@ mod tests {
             .collect()
     }
 
+    fn members_for(road: &Road, vehicles: &[Vehicle]) -> LaneMembers {
+        let mut members = LaneMembers::default();
+        members.rebuild(road, vehicles);
+        members
+    }
+
     #[test]
     fn alone_on_the_road() {
         let road = Road::new(2);
         let vehicles = [idm_vehicle(0.0, 0.0, 20.0)];
         let controls = controls_for(&road, &vehicles);
+        let members = members_for(&road, &vehicles);
         let scene = Scene {
             vehicles: &vehicles,
             controls: &controls,
             road: &road,
+            members: &members,
         };
         assert_eq!(
             scene.neighbours(0, 0),
@@ -233,10 +269,12 @@ mod tests {
             idm_vehicle(55.0, 4.0, 20.0),
         ];
         let controls = controls_for(&road, &vehicles);
+        let members = members_for(&road, &vehicles);
         let scene = Scene {
             vehicles: &vehicles,
             controls: &controls,
             road: &road,
+            members: &members,
         };
         assert_eq!(
             scene.neighbours(0, 0),
@@ -259,10 +297,12 @@ mod tests {
         let road = Road::new(2);
         let vehicles = [idm_vehicle(50.0, 0.0, 20.0), idm_vehicle(50.0, 4.0, 20.0)];
         let controls = controls_for(&road, &vehicles);
+        let members = members_for(&road, &vehicles);
         let scene = Scene {
             vehicles: &vehicles,
             controls: &controls,
             road: &road,
+            members: &members,
         };
         assert_eq!(
             scene.neighbours(0, 1),
@@ -278,10 +318,12 @@ mod tests {
         let road = Road::new(1);
         let vehicles = [idm_vehicle(0.0, 0.0, 20.0), idm_vehicle(15.0, 0.0, 10.0)];
         let controls = controls_for(&road, &vehicles);
+        let members = members_for(&road, &vehicles);
         let scene = Scene {
             vehicles: &vehicles,
             controls: &controls,
             road: &road,
+            members: &members,
         };
         // d* = 10 + 20·1.5 + 20·10/(2·sqrt(15)).
         let expected_gap = 10.0 + 30.0 + 200.0 / (2.0 * 15f64.sqrt());
@@ -297,10 +339,12 @@ mod tests {
         let road = Road::new(2);
         let vehicles = [idm_vehicle(0.0, 0.0, 20.0), idm_vehicle(20.0, 0.0, 10.0)];
         let controls = controls_for(&road, &vehicles);
+        let members = members_for(&road, &vehicles);
         let scene = Scene {
             vehicles: &vehicles,
             controls: &controls,
             road: &road,
+            members: &members,
         };
         let early = scene.idm_decision(0, 0.5, 4.0).expect("not crashed");
         assert_eq!(early.target_lane, 0);
@@ -321,10 +365,12 @@ mod tests {
         let mut vehicles = [idm_vehicle(0.0, 0.0, 20.0)];
         vehicles[0].crashed = true;
         let controls = controls_for(&road, &vehicles);
+        let members = members_for(&road, &vehicles);
         let scene = Scene {
             vehicles: &vehicles,
             controls: &controls,
             road: &road,
+            members: &members,
         };
         assert_eq!(scene.idm_decision(0, 2.0, 4.0), None);
     }
@@ -337,10 +383,12 @@ mod tests {
         let mut controls = controls_for(&road, &vehicles);
         controls[0].target_lane = 1;
         controls[1].target_lane = 1;
+        let members = members_for(&road, &vehicles);
         let scene = Scene {
             vehicles: &vehicles,
             controls: &controls,
             road: &road,
+            members: &members,
         };
         let decided = scene.idm_decision(0, 0.3, 4.0).expect("not crashed");
         assert_eq!(decided.target_lane, 0);
