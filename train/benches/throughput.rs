@@ -1,0 +1,123 @@
+//! Training throughput at the `cpu` and `paper` presets (fuzzy variant): environment steps per second
+//! (simulate + render the sensors + one greedy forward pass, as the DQN loop does per step) and
+//! gradient steps per second (batch of the preset, online + target forward, backward, Adam).
+//! `cargo bench -p spikedrive-train --bench throughput [-- PRESET...] [--env-steps N] [--grad-steps N]`.
+
+use std::time::Instant;
+
+use spikedrive_highway::{Action, Env};
+use spikedrive_runtime::model::{Model, Variant};
+use spikedrive_train::config::{TrainConfig, resolve_preset};
+use spikedrive_train::dqn::Dqn;
+use spikedrive_train::nets::NetSpec;
+use spikedrive_train::observe::Observer;
+use spikedrive_train::replay::{Batch, Replay};
+use spikedrive_train::rng::Rng;
+use spikedrive_train::run::{Device, env_config};
+
+fn flag(args: &[String], name: &str, default: u64) -> u64 {
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let env_steps = flag(&args, "--env-steps", 200);
+    let grad_steps = flag(&args, "--grad-steps", 20);
+    let mut presets: Vec<&str> = vec![];
+    let mut i = 0;
+    while i < args.len() {
+        match args[i].as_str() {
+            "--env-steps" | "--grad-steps" => i += 2,
+            a if a.starts_with("--") => i += 1, // `cargo bench` passes `--bench`
+            a => {
+                presets.push(a);
+                i += 1;
+            }
+        }
+    }
+    if presets.is_empty() {
+        presets = vec!["cpu", "paper"];
+    }
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .saturating_sub(1)
+        .max(1);
+    tch::set_num_threads(threads as i32);
+    println!("libtorch threads: {threads}");
+    for name in presets {
+        let preset = resolve_preset(name, &[]).expect("preset");
+        let hp = TrainConfig::from_preset(&preset).expect("[train]");
+        let init =
+            Model::random_with_gain(Variant::Fuzzy, &preset, 0, hp.init_gain as f32).expect("init");
+        let mut dqn = Dqn::new(
+            NetSpec::new(&preset, Variant::Fuzzy),
+            &init,
+            Device::Cpu,
+            &hp,
+        )
+        .expect("dqn");
+        let mut observer = Observer::new(&preset.sensors).expect("sensors");
+        let mut env = Env::new(env_config(&preset)).expect("env");
+        let mut replay = Replay::new(
+            hp.replay.min(4096),
+            observer.bev_len(),
+            observer.pseudo_len(),
+        );
+        let (mut bev, mut pseudo) = (vec![0; observer.bev_len()], vec![0; observer.pseudo_len()]);
+        let mut rng = Rng::new(1);
+        env.reset(Some(1));
+        observer
+            .observe_u8(&env, &mut bev, &mut pseudo)
+            .expect("observe");
+        replay.push_start(&bev, &pseudo).expect("replay");
+        let t0 = Instant::now();
+        for _ in 0..env_steps {
+            let greedy = dqn.greedy(&bev, &pseudo, &[rng.next_u64()])[0];
+            let action = if rng.uniform() < 0.5 {
+                rng.below(5) as usize
+            } else {
+                greedy as usize
+            };
+            let out = env.step(Action::ALL[action]);
+            observer
+                .observe_u8(&env, &mut bev, &mut pseudo)
+                .expect("observe");
+            replay
+                .push_step(
+                    action as u8,
+                    out.reward as f32,
+                    out.terminated,
+                    &bev,
+                    &pseudo,
+                )
+                .expect("replay");
+            if out.terminated || out.truncated {
+                replay.end_episode();
+                env.reset(Some(rng.next_u64() % 100_000));
+                observer
+                    .observe_u8(&env, &mut bev, &mut pseudo)
+                    .expect("observe");
+                replay.push_start(&bev, &pseudo).expect("replay");
+            }
+        }
+        let env_rate = env_steps as f64 / t0.elapsed().as_secs_f64();
+        let mut batch = Batch::default();
+        let t1 = Instant::now();
+        for _ in 0..grad_steps {
+            replay
+                .sample(&mut rng, hp.batch, &mut batch)
+                .expect("sample");
+            let seeds: Vec<u64> = (0..2 * hp.batch).map(|_| rng.next_u64()).collect();
+            dqn.train_step(&batch, &seeds);
+        }
+        let grad_rate = grad_steps as f64 / t1.elapsed().as_secs_f64();
+        println!(
+            "{name:>6}: {env_rate:8.2} env steps/s ({env_steps} steps), {grad_rate:8.3} gradient steps/s ({grad_steps} steps, batch {})",
+            hp.batch
+        );
+    }
+}

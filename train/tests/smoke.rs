@@ -1,0 +1,131 @@
+//! End-to-end smoke test of a training run on the tiny preset: train a few hundred steps with
+//! checkpoints, stop part-way, resume, finish; the resumed run's evaluations equal an uninterrupted
+//! run's; the exported models load in the runtime, which drives an episode with them.
+
+use std::fs;
+use std::path::Path;
+
+use serde_json::Value;
+use spikedrive_highway::{Action, Env};
+use spikedrive_runtime::engine::{Engine, FrameInput};
+use spikedrive_runtime::model::{Model, Variant};
+use spikedrive_train::config::resolve_preset;
+use spikedrive_train::observe::Observer;
+use spikedrive_train::run::{self, Device, RunOptions, RunSpec, env_config};
+
+const STEPS: u64 = 300;
+
+fn spec() -> RunSpec {
+    let overrides: Vec<String> = [
+        "policy_frequency=1",
+        "sensors.bev.scaling=1",
+        "train.steps=300",
+        "train.learning_starts=50",
+        "train.batch=8",
+        "train.replay=200",
+        "train.target_update=40",
+        "train.epsilon_steps=200",
+        "train.eval_every=100",
+        "train.eval_episodes=2",
+    ]
+    .map(String::from)
+    .to_vec();
+    let preset = resolve_preset("tiny", &overrides).unwrap();
+    RunSpec::new(Variant::Fuzzy, 4, &preset, "test".into())
+}
+
+fn opts(stop_after: Option<u64>) -> RunOptions {
+    RunOptions {
+        device: Device::Cpu,
+        progress: false,
+        stop_after,
+    }
+}
+
+/// Evaluation rows without the wall-clock throughput fields.
+fn evals(dir: &Path) -> Vec<Value> {
+    fs::read_to_string(dir.join("eval.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut v: Value = serde_json::from_str(l).unwrap();
+            let o = v.as_object_mut().unwrap();
+            o.remove("env_steps_per_s");
+            o.remove("grad_steps_per_s");
+            v
+        })
+        .collect()
+}
+
+#[test]
+fn train_checkpoint_resume_export_and_drive() {
+    let tmp = std::env::temp_dir().join(format!("spikedrive-smoke-{}", std::process::id()));
+    let (whole, split) = (tmp.join("whole"), tmp.join("split"));
+    let _ = fs::remove_dir_all(&tmp);
+
+    let full = run::start(&whole, spec(), &opts(None)).unwrap();
+    assert_eq!(full.steps, STEPS);
+    assert!(full.gradient_steps > 200);
+
+    // Interrupted after 150 steps (between the checkpoints at 100 and 200), then resumed.
+    let part = run::start(&split, spec(), &opts(Some(150))).unwrap();
+    assert_eq!(part.steps, 150);
+    assert!(
+        run::start(&split, spec(), &opts(None)).is_err(),
+        "a second start must refuse the folder"
+    );
+    let rest = run::resume(&split, &opts(None)).unwrap();
+    assert_eq!(
+        (rest.steps, rest.gradient_steps, rest.episodes),
+        (full.steps, full.gradient_steps, full.episodes)
+    );
+    assert_eq!(
+        evals(&split),
+        evals(&whole),
+        "resumed run must continue exactly"
+    );
+    assert_eq!(evals(&whole).len(), 3);
+    let csv = fs::read_to_string(split.join("eval.csv")).unwrap();
+    assert_eq!(
+        csv.lines().count(),
+        4,
+        "header + one row per evaluation:\n{csv}"
+    );
+
+    for name in ["last", "best"] {
+        let model = Model::load(&split.join(name)).unwrap();
+        let prov = &model.manifest().provenance;
+        assert_eq!(prov["variant"], "fuzzy");
+        assert!(prov["evaluation"]["mean_return"].is_f64());
+    }
+    let model = Model::load(&split.join("last")).unwrap();
+    assert_eq!(model.manifest().provenance["steps"], STEPS);
+
+    // The runtime drives an episode with the exported model.
+    let preset = run::run_preset(&spec()).unwrap();
+    let mut observer = Observer::new(&preset.sensors).unwrap();
+    let mut engine = Engine::new(&model).unwrap();
+    let mut env = Env::new(env_config(&preset)).unwrap();
+    env.reset(Some(0));
+    let (mut bev, mut pseudo_q) = (vec![0; observer.bev_len()], vec![0; observer.pseudo_len()]);
+    let mut steps = 0;
+    loop {
+        observer.observe_u8(&env, &mut bev, &mut pseudo_q).unwrap();
+        let pseudo: Vec<f32> = pseudo_q.iter().map(|&q| f32::from(q) / 255.0).collect();
+        let action = engine
+            .infer(&FrameInput {
+                bev: &bev,
+                pseudo: &pseudo,
+                seed: steps,
+            })
+            .unwrap()
+            .action;
+        let out = env.step(Action::ALL[action]);
+        steps += 1;
+        if out.terminated || out.truncated {
+            break;
+        }
+    }
+    assert!(steps >= 1);
+    fs::remove_dir_all(&tmp).unwrap();
+}
