@@ -241,36 +241,40 @@ impl GrayscaleSensor {
             let centre = lane as f64 * LANE_WIDTH;
             for (side, line) in line_types(lane, road.lanes_count).into_iter().enumerate() {
                 let y = centre + (side as f64 - 0.5) * LANE_WIDTH;
+                let row = pix(y - origin[1], self.config.scaling);
+                // A line off the picture draws nothing; skipping it keeps the cost independent of
+                // the number of lanes.
+                if !(0..canvas.height as i64).contains(&row) {
+                    continue;
+                }
                 match line {
                     Line::None => {}
                     Line::Striped => {
                         for k in 0..self.stripes_count {
                             let start = s0 + k as f64 * STRIPE_SPACING;
-                            self.draw_stripe(canvas, origin, start, start + STRIPE_LENGTH, y);
+                            self.draw_stripe(canvas, origin[0], start, start + STRIPE_LENGTH, row);
                         }
                     }
                     Line::Continuous => {
                         let end = s0 + self.stripes_count as f64 * STRIPE_SPACING + STRIPE_LENGTH;
-                        self.draw_stripe(canvas, origin, s0, end, y);
+                        self.draw_stripe(canvas, origin[0], s0, end, row);
                     }
                 }
             }
         }
     }
 
-    /// `LaneGraphics.draw_stripes` for one stripe: clipped to the lane, skipped when shorter than half a
-    /// stripe, then a horizontal 1-px `pygame.draw.line` (both ends inclusive).
-    fn draw_stripe(&self, canvas: &mut Canvas<'_>, origin: [f64; 2], start: f64, end: f64, y: f64) {
+    /// `LaneGraphics.draw_stripes` for one stripe on picture row `row`: clipped to the lane, skipped
+    /// when shorter than half a stripe, then a horizontal 1-px `pygame.draw.line` (both ends
+    /// inclusive). `origin_x` is the camera origin's x.
+    fn draw_stripe(&self, canvas: &mut Canvas<'_>, origin_x: f64, start: f64, end: f64, row: i64) {
         let (start, end) = (start.clamp(0.0, LANE_LENGTH), end.clamp(0.0, LANE_LENGTH));
         if (start - end).abs() <= 0.5 * STRIPE_LENGTH {
             return;
         }
-        let [xa, row] = self.pos2pix(origin, start, y);
-        let [xb, _] = self.pos2pix(origin, end, y);
+        let s = self.config.scaling;
+        let (xa, xb) = (pix(start - origin_x, s), pix(end - origin_x, s));
         let (w, h) = (canvas.width as i64, canvas.height as i64);
-        if !(0..h).contains(&row) {
-            return;
-        }
         let (lo, hi) = (xa.min(xb).max(0), xa.max(xb).min(w - 1));
         for x in lo..=hi {
             canvas.pixels[(x * h + row) as usize] = MARKING_GREY;
