@@ -35,6 +35,8 @@ impl LaneMembers {
         self.lanes.resize_with(road.lanes_count, Vec::new);
         for (lane, members) in self.lanes.iter_mut().enumerate() {
             members.clear();
+            // Room for every vehicle, so the buffers never grow again (allocation-free sub-steps).
+            members.reserve(vehicles.len());
             members.extend(
                 (0..vehicles.len())
                     .filter(|&j| road.on_lane(lane, vehicles[j].position, NEIGHBOUR_LANE_MARGIN)),
