@@ -189,11 +189,9 @@ impl PseudoImageSensor {
             .partition_point(|&e| e <= distance)
             .saturating_sub(1);
         for (&cell, &decay) in cells[hit..].iter().zip(&self.decay) {
-            let v = (value * decay) as f32;
+            // Overlapping rays make `v > slot` unpredictable: a branch-free max.
             let slot = &mut out[cell as usize];
-            if v > *slot {
-                *slot = v;
-            }
+            *slot = slot.max((value * decay) as f32);
         }
     }
 }
