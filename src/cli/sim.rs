@@ -24,9 +24,8 @@ const DEFAULT_BENCH_STEPS: usize = 2000;
 /// Arguments of `spikedrive sim`.
 #[derive(clap::Args, Debug)]
 #[command(
-    about = "Run the native highway-v0 simulator (HighwayEnv 1.12.1 dynamics)",
-    long_about = "Run the native highway-v0 simulator (a re-implementation of HighwayEnv 1.12.1's dynamics, \
-bit-compatible seeding).\n\n\
+    after_long_help = "The simulator re-implements HighwayEnv 1.12.1's highway-v0 (numpy-compatible seeding, same \
+dynamics), so seeds and actions reproduce the Python environment's episodes.\n\n\
 Modes (at least one):\n  \
 --actions LIST   play a scripted action list on --seed, one line per step\n  \
 --policy P       run --episodes episodes of a fixed policy on seeds --seed, --seed+1, ... and print mean\n                   \
