@@ -44,7 +44,8 @@ impl Sweep {
         self.order.sort_unstable_by(|&a, &b| x(a).total_cmp(&x(b)));
         self.pairs.clear();
         // Room for all pairs, so the buffer never grows again (allocation-free sub-steps).
-        self.pairs.reserve(vehicles.len() * vehicles.len().saturating_sub(1) / 2);
+        self.pairs
+            .reserve(vehicles.len() * vehicles.len().saturating_sub(1) / 2);
         for (k, &i) in self.order.iter().enumerate() {
             for &j in self.order[k + 1..]
                 .iter()
