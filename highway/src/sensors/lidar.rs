@@ -17,12 +17,15 @@ use crate::vehicle::{LENGTH, Vehicle, WIDTH};
 
 const SENSOR: &str = "lidar";
 
+/// Largest supported number of rays (a sanity bound, not a HighwayEnv limit).
+pub const MAX_CELLS: usize = 1 << 20;
+
 /// Number of rays, range and normalisation (HighwayEnv's `LidarObservation` keys and defaults:
 /// 16 cells, 60 m, normalised; spec §2).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LidarConfig {
-    /// Number of rays over the full circle (≥ 1).
+    /// Number of rays over the full circle (1..=MAX_CELLS).
     pub cells: usize,
     /// Ray length (m) (finite, > 0).
     pub maximum_range: f64,
@@ -51,8 +54,11 @@ impl LidarConfig {
 
     /// Checks the ranges documented on the fields.
     pub fn validate(&self) -> Result<(), SensorError> {
-        if self.cells == 0 {
-            return Err(invalid_config(SENSOR, "cells must be at least 1"));
+        if !(1..=MAX_CELLS).contains(&self.cells) {
+            return Err(invalid_config(
+                SENSOR,
+                format!("cells {} outside 1..={MAX_CELLS}", self.cells),
+            ));
         }
         if !self.maximum_range.is_finite() || self.maximum_range <= 0.0 {
             return Err(invalid_config(
@@ -316,6 +322,10 @@ mod tests {
         for config in [
             LidarConfig {
                 cells: 0,
+                ..LidarConfig::default()
+            },
+            LidarConfig {
+                cells: MAX_CELLS + 1,
                 ..LidarConfig::default()
             },
             LidarConfig {

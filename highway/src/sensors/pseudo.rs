@@ -41,6 +41,8 @@ const SHADOW_DECAY: f64 = 0.98;
 const EGO_SPEED_SCALE: f64 = 40.0;
 /// Largest supported grid side (a sanity bound).
 pub const MAX_SIDE: usize = 4096;
+/// Largest supported rays × (rows + cols), the size bound of the traced ray table (about 200 MB).
+pub const MAX_TRACED_CELLS: usize = 1 << 24;
 
 /// Grid geometry of the pseudo-image.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -98,6 +100,17 @@ impl PseudoImageSensor {
     pub fn new(config: PseudoImageConfig, lidar: LidarConfig) -> Result<Self, SensorError> {
         config.validate()?;
         let tracer = LidarSensor::new(lidar.clone())?;
+        // A ray from the centre crosses at most rows + cols cells; bound the traced table's size.
+        let bound = lidar.cells.saturating_mul(config.size[0] + config.size[1]);
+        if bound > MAX_TRACED_CELLS {
+            return Err(invalid_config(
+                SENSOR,
+                format!(
+                    "{} rays over a {}x{} grid may trace {bound} cells, more than {MAX_TRACED_CELLS}",
+                    lidar.cells, config.size[0], config.size[1]
+                ),
+            ));
+        }
         let rays = RayCells::trace(&config, &tracer);
         let longest = rays.longest();
         let decay = std::iter::successors(Some(1.0), |v| Some(v * SHADOW_DECAY))
@@ -417,6 +430,18 @@ mod tests {
                 Err(SensorError::InvalidConfig { .. })
             ));
         }
+        let huge = PseudoImageConfig {
+            size: [MAX_SIDE, MAX_SIDE],
+            cell_size: 0.01,
+        };
+        let many = LidarConfig {
+            cells: 4096,
+            ..LidarConfig::default()
+        };
+        assert!(matches!(
+            PseudoImageSensor::new(huge, many),
+            Err(SensorError::InvalidConfig { .. })
+        ));
         let bad_lidar = LidarConfig {
             cells: 0,
             ..LidarConfig::default()
