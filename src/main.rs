@@ -2,6 +2,7 @@
 //! wires arguments to the library crates.
 
 mod cli;
+mod publisher;
 
 use clap::{Parser, Subcommand};
 
@@ -17,6 +18,12 @@ struct Cli {
 enum Command {
     /// Run the native highway-v0 simulator: scripted or fixed policies, recordings, pictures, benchmark.
     Sim(cli::sim::Args),
+    /// Sensor publisher: simulator (or a replayed recording) -> zero-copy frames at 10 Hz; applies decisions.
+    Publish(cli::publish::Args),
+    /// On-board inference daemon: waits for frames, validates, infers, publishes decisions; summary at exit.
+    Daemon(cli::daemon::Args),
+    /// Main job: publisher + daemon in a closed loop on the shipped model, live status and episode summary.
+    Drive(cli::drive::Args),
     /// Write a model folder with seeded random weights (before a trained model exists).
     InitModel(cli::init_model::Args),
 }
@@ -24,6 +31,9 @@ enum Command {
 fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Sim(args) => cli::sim::run(args),
+        Command::Publish(args) => cli::publish::run(args),
+        Command::Daemon(args) => cli::daemon::run(args),
+        Command::Drive(args) => cli::drive::run(args),
         Command::InitModel(args) => cli::init_model::run(args),
     }
 }

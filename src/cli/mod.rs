@@ -2,3 +2,6 @@
 
 pub mod init_model;
 pub mod sim;
+pub mod daemon;
+pub mod drive;
+pub mod publish;

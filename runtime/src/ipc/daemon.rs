@@ -9,6 +9,8 @@
 //! engine through it.
 
 use core::time::Duration;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
@@ -50,6 +52,9 @@ pub struct DaemonConfig {
     pub max_frames: Option<u64>,
     /// Log rejections, engine errors and new streams to stderr.
     pub log: bool,
+    /// In-process stop request: checked at every wake-up (a frame notification or the safety tick);
+    /// whoever sets it should notify the frame channel ([`services::frame_waker`]) to stop at once.
+    pub shutdown: Option<Arc<AtomicBool>>,
 }
 
 /// Why the loop stopped with an error.
@@ -76,6 +81,8 @@ pub enum StopReason {
     Signal,
     /// `max_frames` frames were processed.
     FrameLimit,
+    /// The in-process shutdown flag was set.
+    Shutdown,
 }
 
 /// Counters and latency percentiles of one daemon run.
@@ -261,14 +268,20 @@ impl<P: Policy> Daemon<P> {
         )?;
         let tick_guard = iox("WaitSet interval", waitset.attach_interval(SAFETY_TICK))?;
         let mut failure = None;
-        let mut limit_reached = false;
+        let mut stop = None;
+        let shutdown = self.config.shutdown.clone();
+        let shutdown_requested = || shutdown.as_ref().is_some_and(|f| f.load(Ordering::Acquire));
         loop {
             let on_event = |id: WaitSetAttachmentId<ipc::Service>| {
+                if shutdown_requested() {
+                    stop = Some(StopReason::Shutdown);
+                    return CallbackProgression::Stop;
+                }
                 if id.has_event_from(&frame_guard) || id.has_event_from(&tick_guard) {
                     match self.serve_pending(&frames, &decisions) {
                         Ok(true) => {}
                         Ok(false) => {
-                            limit_reached = true;
+                            stop = Some(StopReason::FrameLimit);
                             return CallbackProgression::Stop;
                         }
                         Err(e) => {
@@ -287,8 +300,8 @@ impl<P: Policy> Daemon<P> {
                 WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => {
                     return Ok(self.counters.summary(StopReason::Signal));
                 }
-                WaitSetRunResult::StopRequest if limit_reached => {
-                    return Ok(self.counters.summary(StopReason::FrameLimit));
+                WaitSetRunResult::StopRequest if let Some(reason) = stop => {
+                    return Ok(self.counters.summary(reason));
                 }
                 WaitSetRunResult::StopRequest | WaitSetRunResult::AllEventsHandled => {}
             }
@@ -459,6 +472,7 @@ mod tests {
             node_name: "unit-daemon".into(),
             max_frames: Some(5),
             log: false,
+            shutdown: None,
         };
         let node = services::create_node("unit-publisher").unwrap();
         let decisions = services::decision_receiver(&node, &names).unwrap();

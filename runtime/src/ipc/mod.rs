@@ -5,6 +5,7 @@
 
 pub mod daemon;
 pub mod decision;
+pub mod engine_policy;
 pub mod frame;
 pub mod services;
 pub mod stats;

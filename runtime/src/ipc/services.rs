@@ -244,6 +244,19 @@ pub fn frame_receiver(
     receiver(node, &names.frames, FRAME_BUFFER)
 }
 
+/// A notifier on the frame channel's event service without a publisher: wakes a daemon (e.g. to make it
+/// see an in-process shutdown request at once).
+pub fn frame_waker(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+) -> Result<Notifier<ipc::Service>, ServiceError> {
+    iox(
+        "create a notifier",
+        &names.frames,
+        event(node, &names.frames)?.notifier_builder().create(),
+    )
+}
+
 /// The daemon side of the decision channel.
 pub fn decision_sender(
     node: &Node<ipc::Service>,

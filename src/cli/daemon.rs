@@ -1,0 +1,103 @@
+//! `spikedrive daemon`: the on-board inference daemon. Loads a model, then serves frames from the
+//! publisher until SIGINT/SIGTERM (or `--frames N`), printing a summary at the end. Also home of the
+//! model-resolution rules the publisher and `drive` share.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use spikedrive_runtime::ipc::daemon::{Daemon, DaemonConfig, DaemonSummary};
+use spikedrive_runtime::ipc::engine_policy::EnginePolicy;
+use spikedrive_runtime::ipc::services::{DEFAULT_PREFIX, ServiceNames};
+use spikedrive_runtime::model::Model;
+
+/// The shipped default model (a trained `fuzzy` model put there by the release process).
+pub fn shipped_model_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("models")
+        .join("default")
+}
+
+/// Loads `dir`, or the shipped default model when `dir` is `None`.
+pub fn load_model(dir: Option<&Path>) -> anyhow::Result<(Model, PathBuf)> {
+    let dir = dir.map_or_else(shipped_model_dir, Path::to_path_buf);
+    let model = Model::load(&dir).with_context(|| {
+        format!("cannot load the model in {} (pass --model DIR, or create one with `spikedrive init-model`)", dir.display())
+    })?;
+    Ok((model, dir))
+}
+
+/// Silences iceoryx2's per-process "no config file" warning unless IOX2_LOG_LEVEL asks for more.
+pub fn quiet_iceoryx() {
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+}
+
+/// Arguments of `spikedrive daemon`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Model folder (manifest.json + model.safetensors); default: the shipped model in models/default.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Prefix of the iceoryx2 service names (`<prefix>/frames`, `<prefix>/decisions`).
+    #[arg(long, default_value = DEFAULT_PREFIX)]
+    pub service_prefix: String,
+    /// Exit after answering this many frames (default: run until SIGINT/SIGTERM).
+    #[arg(long)]
+    pub frames: Option<u64>,
+    /// Print the summary as one JSON object on stdout.
+    #[arg(long)]
+    pub json: bool,
+    /// Do not log rejected frames and new publisher streams to stderr.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// Prints a daemon summary for people.
+pub fn print_summary(s: &DaemonSummary) {
+    println!(
+        "daemon: {} frames, {} decisions, {} rejected, {} skipped, {} engine errors, {} publisher streams",
+        s.frames, s.decisions, s.rejected, s.skipped, s.engine_errors, s.streams
+    );
+    for (reason, n) in s.rejected_by_reason.iter().filter(|(_, n)| *n > 0) {
+        println!("  rejected {reason}: {n}");
+    }
+    for (what, l) in [
+        ("transport", &s.transport_us),
+        ("frame->decision", &s.frame_to_decision_us),
+        ("inference", &s.inference_us),
+    ] {
+        println!(
+            "  {what:<16} p50 {:>9.1} us  p90 {:>9.1} us  p99 {:>9.1} us  max {:>9.1} us",
+            l.p50, l.p90, l.p99, l.max
+        );
+    }
+    println!("  synaptic ops per frame: {:.0}", s.sops_per_frame);
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    quiet_iceoryx();
+    let (model, dir) = load_model(args.model.as_deref())?;
+    let policy = EnginePolicy::new(&model)
+        .with_context(|| format!("model {} cannot drive the daemon", dir.display()))?;
+    if !args.quiet {
+        eprintln!(
+            "daemon: serving {} ({:?}) on {}/frames",
+            dir.display(),
+            model.variant(),
+            args.service_prefix
+        );
+    }
+    let config = DaemonConfig {
+        names: ServiceNames::new(&args.service_prefix)?,
+        node_name: "spikedrive-daemon".into(),
+        max_frames: args.frames,
+        log: !args.quiet,
+        shutdown: None,
+    };
+    let summary = Daemon::new(policy, config).run()?;
+    if args.json {
+        println!("{}", serde_json::to_string(&summary)?);
+    } else {
+        print_summary(&summary);
+    }
+    Ok(())
+}
