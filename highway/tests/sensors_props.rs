@@ -59,7 +59,7 @@ proptest! {
     #![proptest_config(ProptestConfig::with_cases(64))]
 
     #[test]
-    fn grayscale_uses_only_palette_greys(scene in scene(), scaling in 1.0..6.6f64, w in 1..90usize, h in 1..90usize) {
+    fn grayscale_uses_only_palette_greys(scene in scene(), scaling in 0.1..6.6f64, w in 1..90usize, h in 1..90usize) {
         let config = GrayscaleConfig { observation_shape: [w, h], scaling, centering_position: [0.5, 0.5], stack_size: 1 };
         let sensor = GrayscaleSensor::new(config).expect("valid");
         let mut out = vec![0u8; sensor.len()];

@@ -1,7 +1,8 @@
 //! The sensors against the real HighwayEnv on stress scenes (`make_sensor_reference.py`): traffic placed
 //! around the ego with quarter-turn, near-2° and random headings, crashed vehicles and reversing speeds,
-//! observed with several grayscale geometries (paper preset, HighwayEnv's fallbacks at 5.5 px/m and a
-//! non-square 1.75 px/m view), three LiDAR configurations and two Kinematics variants. Configurations
+//! observed with several grayscale geometries (paper preset, HighwayEnv's fallbacks at 5.5 px/m, a
+//! non-square 1.75 px/m view and coarse views down to 0.1 px/m), three LiDAR configurations and two
+//! Kinematics variants. Configurations
 //! are read from the file's metadata through the sensors' serde configs.
 
 mod common;
@@ -94,7 +95,8 @@ fn grayscale_stress_frames_are_pixel_exact() {
             checked += 1;
         }
     }
-    assert_eq!(checked, 3 * data.scenes.len());
+    let configs = data.meta["gray"].as_object().expect("gray configs").len();
+    assert_eq!(checked, configs * data.scenes.len());
 }
 
 #[test]

@@ -27,6 +27,8 @@ pub const HIGHWAY_SCALING: f64 = 5.5;
 pub const HIGHWAY_CENTERING: [f64; 2] = [0.3, 0.5];
 /// Largest supported picture side in pixels (a sanity bound, not a HighwayEnv limit).
 pub const MAX_SIDE: usize = 4096;
+/// Smallest supported scaling (px/m), the coarsest view checked against HighwayEnv (a sanity bound).
+pub const MIN_SCALING: f64 = 0.1;
 /// Largest supported frame stack (a sanity bound, not a HighwayEnv limit).
 pub const MAX_STACK: usize = 64;
 
@@ -58,7 +60,7 @@ const NO_ROTATION_HEADING: f64 = 2.0 * PI / 180.0;
 pub struct GrayscaleConfig {
     /// Picture size (W, H) in pixels: W along the road (first output axis), H across it.
     pub observation_shape: [usize; 2],
-    /// Pixels per metre.
+    /// Pixels per metre, in [MIN_SCALING, 20/3) (lane markings stay 1 px wide).
     #[serde(default = "default_scaling")]
     pub scaling: f64,
     /// Ego position as a fraction of (W, H).
@@ -107,13 +109,13 @@ impl GrayscaleConfig {
                 format!("stack_size {} outside 1..={MAX_STACK}", self.stack_size),
             ));
         }
-        // Below 1 px/m the sprite rectangles degenerate; from 20/3 px/m the lane markings become 2 px
-        // wide, whose pygame line rasterisation is not reproduced here.
+        // From 20/3 px/m the lane markings become 2 px wide, whose pygame line rasterisation is not
+        // reproduced here; below MIN_SCALING the stripe count explodes for no visible change.
         let s = self.scaling;
-        if !s.is_finite() || s < 1.0 || pix(STRIPE_WIDTH, s) > 1 {
+        if !s.is_finite() || s < MIN_SCALING || pix(STRIPE_WIDTH, s) > 1 {
             return Err(invalid_config(
                 SENSOR,
-                format!("scaling {s} outside [1, 20/3) px/m"),
+                format!("scaling {s} outside [{MIN_SCALING}, 20/3) px/m"),
             ));
         }
         if !self.centering_position.iter().all(|c| c.is_finite()) {
@@ -411,7 +413,7 @@ mod tests {
                 ..GrayscaleConfig::paper()
             },
             GrayscaleConfig {
-                scaling: 0.5,
+                scaling: 0.05,
                 ..GrayscaleConfig::paper()
             },
             GrayscaleConfig {

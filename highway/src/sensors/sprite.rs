@@ -96,7 +96,11 @@ impl Sprite {
     }
 
     /// `pygame.draw.rect(surface, colour, rect, 1)`: the 1-px border of the same pixel range.
+    /// An empty rect (no width or no height) draws nothing, as in pygame.
     fn outline_rect(&mut self, [x, y, w, h]: [i64; 4], grey: u8) {
+        if w <= 0 || h <= 0 {
+            return;
+        }
         let (x1, y1) = (x + w - 1, y + h - 1);
         for i in x..=x1 {
             self.set(i, y, grey);

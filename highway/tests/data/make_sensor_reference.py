@@ -33,6 +33,13 @@ GRAY = {
     "env_defaults": {"observation_shape": (160, 96), "stack_size": 1, "weights": [0.299, 0.587, 0.114]},
     "doc_example": {"observation_shape": (100, 60), "stack_size": 1, "weights": [0.299, 0.587, 0.114],
                     "scaling": 1.75, "centering_position": [0.5, 0.5]},
+    # Coarse views whose sprites degenerate (empty headlights, then empty body rects).
+    "s050": {"observation_shape": (64, 32), "stack_size": 1, "weights": [0.299, 0.587, 0.114],
+             "scaling": 0.5, "centering_position": [0.5, 0.5]},
+    "s025": {"observation_shape": (48, 48), "stack_size": 1, "weights": [0.299, 0.587, 0.114],
+             "scaling": 0.25, "centering_position": [0.5, 0.5]},
+    "s010": {"observation_shape": (40, 40), "stack_size": 1, "weights": [0.299, 0.587, 0.114],
+             "scaling": 0.1, "centering_position": [0.5, 0.5]},
 }
 LIDAR = {
     "paper": {"cells": 800, "maximum_range": 60},
