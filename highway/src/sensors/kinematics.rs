@@ -26,7 +26,8 @@ const PERCEPTION_DISTANCE: f64 = 5.0 * MAX_SPEED;
 /// Largest supported table (a sanity bound, not a HighwayEnv limit).
 pub const MAX_VEHICLES: usize = 1024;
 
-/// One column of the kinematics table (HighwayEnv feature names).
+/// One column of the kinematics table (HighwayEnv feature names). HighwayEnv's route and lane-offset
+/// features (cos_d, sin_d, long_off, lat_off, ang_off) are not modelled and fail to deserialise.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Feature {
