@@ -9,6 +9,32 @@
 //! - [`lidar`]: HighwayEnv's `LidarObservation` (spec §9.2).
 //! - [`kinematics`]: HighwayEnv's `KinematicObservation` (spec §9.3) and the ego "IMU" reading.
 //! - [`pseudo`]: spikedrive's LiDAR pseudo-image (DESIGN.md "The sensors").
+//!
+//! ```
+//! use spikedrive_highway::road::Road;
+//! use spikedrive_highway::sensors::{
+//!     GrayscaleConfig, GrayscaleSensor, LidarConfig, LidarSensor, PseudoImageConfig, PseudoImageSensor,
+//! };
+//! use spikedrive_highway::vehicle::{Vehicle, VehicleKind};
+//!
+//! let road = Road { lanes_count: 4, speed_limit: 30.0 };
+//! let car = |kind, x: f64, speed| Vehicle { kind, position: [x, 12.0], heading: 0.0, speed, crashed: false };
+//! let scene = [car(VehicleKind::Ego, 180.0, 25.0), car(VehicleKind::Idm, 200.0, 22.0)];
+//!
+//! let bev = GrayscaleSensor::new(GrayscaleConfig::paper())?;
+//! let mut frame = vec![0u8; bev.len()]; // [x][y], the ego at pixel (64, 64)
+//! bev.render(&road, &scene, &mut frame)?;
+//!
+//! let lidar = LidarSensor::new(LidarConfig::paper())?;
+//! let mut scan = vec![0f32; lidar.len()]; // [ray][distance, radial velocity] / 60 m
+//! lidar.observe(&scene, &mut scan)?;
+//! assert_eq!(scan[..2], [17.5 / 60.0, -3.0 / 60.0]); // ray 0 meets the car's rear 17.5 m ahead
+//!
+//! let pseudo = PseudoImageSensor::new(PseudoImageConfig::paper(), LidarConfig::paper())?;
+//! let mut grid = vec![0f32; pseudo.len()]; // [row along x][column along y], values in [0, 1]
+//! pseudo.render(&scan, &scene[0], &mut grid)?;
+//! # Ok::<(), spikedrive_highway::sensors::SensorError>(())
+//! ```
 
 pub mod grayscale;
 pub mod kinematics;
