@@ -14,6 +14,9 @@ pub(crate) struct Contact {
     pub translation: [f64; 2],
 }
 
+/// Candidate pairs per vehicle the sweep's buffer is sized for beyond small scenes.
+const MAX_PAIRS_PER_VEHICLE: usize = 64;
+
 /// HighwayEnv's pre-check radius seen from a vehicle of `speed`: (diag + diag)/2 + speed·dt.
 fn reach(speed: f64, dt: f64) -> f64 {
     let diagonal = (LENGTH * LENGTH + WIDTH * WIDTH).sqrt();
@@ -43,9 +46,11 @@ impl Sweep {
         self.order.extend(0..vehicles.len());
         self.order.sort_unstable_by(|&a, &b| x(a).total_cmp(&x(b)));
         self.pairs.clear();
-        // Room for all pairs, so the buffer never grows again (allocation-free sub-steps).
+        // Room for every pair of highway-v0-sized scenes (or 64 per vehicle in larger ones), so the
+        // buffer does not grow during episodes (allocation-free sub-steps).
+        let n = vehicles.len();
         self.pairs
-            .reserve(vehicles.len() * vehicles.len().saturating_sub(1) / 2);
+            .reserve(n * n.saturating_sub(1).min(2 * MAX_PAIRS_PER_VEHICLE) / 2);
         for (k, &i) in self.order.iter().enumerate() {
             for &j in self.order[k + 1..]
                 .iter()

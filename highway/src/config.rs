@@ -13,6 +13,11 @@ pub struct ConfigError {
     pub reason: String,
 }
 
+/// Largest supported lane count (a sanity bound, not a HighwayEnv limit).
+pub const MAX_LANES: usize = 100;
+/// Largest supported traffic size (a sanity bound: decisions and collisions cost O(n²) per sub-step).
+pub const MAX_VEHICLES: usize = 10_000;
+
 impl ConfigError {
     fn new(key: &'static str, reason: impl Into<String>) -> Self {
         Self {
@@ -111,8 +116,20 @@ impl HighwayConfig {
                 "the road needs at least one lane",
             ));
         }
-        if u32::try_from(self.lanes_count).is_err() {
-            return Err(ConfigError::new("lanes_count", "must fit in 32 bits"));
+        if self.lanes_count > MAX_LANES {
+            return Err(ConfigError::new(
+                "lanes_count",
+                format!("{} exceeds the supported {MAX_LANES}", self.lanes_count),
+            ));
+        }
+        if self.vehicles_count > MAX_VEHICLES {
+            return Err(ConfigError::new(
+                "vehicles_count",
+                format!(
+                    "{} exceeds the supported {MAX_VEHICLES}",
+                    self.vehicles_count
+                ),
+            ));
         }
         if self.controlled_vehicles != 1 {
             return Err(ConfigError::new(
@@ -259,6 +276,25 @@ mod tests {
             ..Default::default()
         };
         assert_eq!(key_of(&c), "lanes_count");
+    }
+
+    #[test]
+    fn sizes_are_bounded() {
+        let c = HighwayConfig {
+            lanes_count: MAX_LANES + 1,
+            ..Default::default()
+        };
+        assert_eq!(key_of(&c), "lanes_count");
+        let c = HighwayConfig {
+            vehicles_count: MAX_VEHICLES + 1,
+            ..Default::default()
+        };
+        assert_eq!(key_of(&c), "vehicles_count");
+        let c = HighwayConfig {
+            vehicles_count: 0,
+            ..Default::default()
+        };
+        assert_eq!(c.validate(), Ok(()));
     }
 
     #[test]

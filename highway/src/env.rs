@@ -198,7 +198,7 @@ impl Env {
     }
 
     fn lanes(&self) -> NonZeroU32 {
-        // Validated: at least one lane, and the count fits in 32 bits.
+        // Validated: 1 ..= MAX_LANES lanes, so the count fits in 32 bits.
         NonZeroU32::new(self.config.lanes_count as u32).unwrap_or(NonZeroU32::MIN)
     }
 
