@@ -66,3 +66,27 @@ fn initial_lane_id_skips_the_lane_draw() {
     default.reset(Some(0));
     assert_ne!(env.vehicles()[1].position, default.vehicles()[1].position);
 }
+
+#[test]
+fn unseeded_reset_continues_the_numpy_stream() {
+    // highway-env 1.12.1: reset(seed=0), then reset() without a seed.
+    let reference = load_json("reset_unseeded_after_seed0.json");
+    let expected = reference["vehicles"].as_array().expect("vehicles");
+    let mut env = Env::new(HighwayConfig::default()).expect("default config is valid");
+    env.reset(Some(0));
+    env.reset(None);
+    assert_eq!(env.vehicles().len(), expected.len());
+    for (k, ((v, c), e)) in env
+        .vehicles()
+        .iter()
+        .zip(env.controls())
+        .zip(expected)
+        .enumerate()
+    {
+        assert_eq!(v.position, [f(&e[0]), f(&e[1])], "vehicle {k} position");
+        assert_eq!(v.speed, f(&e[2]), "vehicle {k} speed");
+        if let Driver::Idm { delta, .. } = c.driver {
+            assert_eq!(delta, f(&e[3]), "vehicle {k} DELTA");
+        }
+    }
+}
