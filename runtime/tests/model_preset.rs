@@ -5,7 +5,7 @@ mod model_common;
 
 use model_common::Scratch;
 use spikedrive_runtime::model::{
-    Dtype, Geometry, Model, Preset, PresetError, Variant, tensor_specs,
+    Dtype, Geometry, Model, Preset, PresetError, Variant, default_gain, tensor_specs,
 };
 
 const PAPER: &str = include_str!("../../models/presets/paper.toml");
@@ -299,13 +299,21 @@ fn random_models_are_seeded_and_follow_the_init_rules() {
             .all(|v| *v == 0.0)
     );
     let w = &a.tensor("ffn.1.weight").unwrap().data;
-    let bound = (3.0f32 / 8.0).sqrt();
+    let bound = default_gain(Variant::Fuzzy) * (3.0f32 / 8.0).sqrt();
     assert!(w.iter().all(|v| v.abs() <= bound));
     assert!(w.iter().any(|v| v.abs() > bound / 2.0));
-    // The gain scales every weight.
-    let doubled = Model::random_with_gain(Variant::Fuzzy, &preset, 5, 2.0).unwrap();
+    // The gain scales the weights of the spiking layers, not the decoder's.
+    let doubled = Model::random_with_gain(
+        Variant::Fuzzy,
+        &preset,
+        5,
+        2.0 * default_gain(Variant::Fuzzy),
+    )
+    .unwrap();
     let w2 = &doubled.tensor("ffn.1.weight").unwrap().data;
-    assert!(w.iter().zip(w2).all(|(x, y)| (2.0 * x - y).abs() < 1e-6));
+    assert!(w.iter().zip(w2).all(|(x, y)| (2.0 * x - y).abs() < 1e-5));
+    let decoder = |m: &Model| m.tensor("decoder.1.weight").unwrap().clone();
+    assert_eq!(decoder(&a), decoder(&doubled));
     assert!(Model::random_with_gain(Variant::Fuzzy, &preset, 5, 0.0).is_err());
     assert_eq!(a.manifest().provenance["seed"], 5);
 }

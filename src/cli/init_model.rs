@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
-use spikedrive_runtime::model::{DEFAULT_GAIN, MANIFEST_FILE, Model, Preset, Variant};
+use spikedrive_runtime::model::{MANIFEST_FILE, Model, Preset, Variant, default_gain};
 
 /// Arguments of `spikedrive init-model`.
 #[derive(clap::Args)]
@@ -22,9 +22,10 @@ pub struct Args {
     /// Seed of the weight initialisation.
     #[arg(long)]
     seed: u64,
-    /// Scale of every weight bound (uniform in +-gain*sqrt(3/fan_in)); raise it for busier spiking layers.
-    #[arg(long, default_value_t = DEFAULT_GAIN, allow_negative_numbers = true)]
-    gain: f32,
+    /// Scale of the weight bounds (uniform in +-gain*sqrt(3/fan_in)) [default: 4 for spiking
+    /// variants, sqrt(2) for ann]; raise it for busier spiking layers.
+    #[arg(long, allow_negative_numbers = true)]
+    gain: Option<f32>,
     /// Replace an existing model folder.
     #[arg(long)]
     force: bool,
@@ -40,7 +41,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             args.dir.display()
         );
     }
-    let model = Model::random_with_gain(args.variant, &preset, args.seed, args.gain)?;
+    let gain = args.gain.unwrap_or_else(|| default_gain(args.variant));
+    let model = Model::random_with_gain(args.variant, &preset, args.seed, gain)?;
     model
         .save(&args.dir)
         .with_context(|| format!("writing the model to {}", args.dir.display()))?;
@@ -51,7 +53,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.variant,
         preset.name,
         args.seed,
-        args.gain,
+        gain,
         args.dir.display(),
         model.tensors().count(),
         model.parameter_count(),

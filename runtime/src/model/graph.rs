@@ -312,7 +312,13 @@ mod tests {
         assert_eq!(outputs, [[42, 42], [20, 20], [18, 18]]);
         let outputs: Vec<_> = g.lidar.convs.iter().map(|c| c.output).collect();
         assert_eq!(outputs, [[48, 48], [15, 15], [13, 13]]);
-        assert_eq!((g.bev.tokens, g.lidar.tokens, g.head_input), (324, 169, 5408));
-        assert_eq!((g.bev.convs[0].in_channels, g.head_outputs, g.head_dim), (3, 25, 4));
+        assert_eq!(
+            (g.bev.tokens, g.lidar.tokens, g.head_input),
+            (324, 169, 5408)
+        );
+        assert_eq!(
+            (g.bev.convs[0].in_channels, g.head_outputs, g.head_dim),
+            (3, 25, 4)
+        );
     }
 }

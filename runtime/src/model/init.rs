@@ -4,8 +4,8 @@
 //! Rules, per tensor (every tensor draws from its own stream, seeded from the model seed and the
 //! tensor's name, so adding a tensor to a variant leaves the others' values unchanged):
 //! - weights (`*.weight` of conv/linear layers): uniform in ±gain·sqrt(3 / fan_in), i.e. variance
-//!   gain² / fan_in (fan_in = in_channels·k·k for conv, in for linear); with gain 1 a neuron whose
-//!   inputs all spike once sees a unit-variance input current;
+//!   gain² / fan_in (fan_in = in_channels·k·k for conv, in for linear). The decoder MLP of the
+//!   population variants is a dense ReLU net and always uses Kaiming's gain sqrt(2);
 //! - biases: 0 (a bias is a constant current; zero keeps silent inputs silent);
 //! - positional terms `embed.*.pos`: uniform with the bound of that embedding's weights;
 //! - LayerNorm (`norm.*`): weight 1, bias 0;
@@ -13,6 +13,15 @@
 //!   b_i = i / (N - 1) (0.5 for N = 1), triangles (b_i - w, b_i, b_i + w) with w = 1 / (N - 1)
 //!   (1 for N = 1), so neighbours cross at 0.5 and the degrees sum to 1 on [0, 1];
 //!   Gaussians (b_i, w / 2, 0).
+//!
+//! Default gains ([`default_gain`]): `ann` uses Kaiming's sqrt(2) for ReLU nets (He et al. 2015).
+//! The spiking variants use 4: spiking inputs are sparse and a LIF neuron needs its current to
+//! reach the threshold 1, so unit-variance currents go silent after the first layer. Measured with
+//! the engine on the paper preset and highway-v0 frames (seed 0, 3 steps of IDLE), mean firing
+//! rates per layer were: gain 1, conv1 0.02 and zero from conv2 on (all Q-values 0); gain 4, BEV
+//! convs 0.17-0.26, embeddings 0.07-0.21, Q/K/V 0.06-0.15, FFN 0.05, head 0.03 (fuzzy, rate and
+//! analog-in alike), with nonzero, frame-dependent Q-values. The attention score neurons (threshold
+//! 1 / s_att = 4 coincidences) stay silent at any gain that keeps the other layers sparse.
 
 use std::collections::BTreeMap;
 
@@ -25,19 +34,30 @@ use super::preset::Preset;
 use super::variant::{EncoderKind, Variant};
 use super::{Model, Tensor};
 
-/// Gain of [`Model::random`].
-pub const DEFAULT_GAIN: f32 = 1.0;
+/// Kaiming's gain for ReLU layers (He et al. 2015).
+const RELU_GAIN: f32 = std::f32::consts::SQRT_2;
+/// Gain that keeps random spiking layers firing at realistic rates (measurement in the module docs).
+const SPIKING_GAIN: f32 = 4.0;
+
+/// The gain [`Model::random`] uses for `variant`: sqrt(2) for `ann`, 4 for the spiking variants.
+pub fn default_gain(variant: Variant) -> f32 {
+    if variant.is_spiking() {
+        SPIKING_GAIN
+    } else {
+        RELU_GAIN
+    }
+}
 
 impl Model {
     /// A `variant` model at `preset`'s sizes with deterministic random weights from `seed`
-    /// (same seed, same bits on every platform) and [`DEFAULT_GAIN`]. See the module docs for
+    /// (same seed, same bits on every platform) and [`default_gain`]. See the module docs for
     /// the rules.
     pub fn random(variant: Variant, preset: &Preset, seed: u64) -> Result<Model, ModelError> {
-        Self::random_with_gain(variant, preset, seed, DEFAULT_GAIN)
+        Self::random_with_gain(variant, preset, seed, default_gain(variant))
     }
 
-    /// As [`Model::random`] with weight bounds scaled by `gain` (> 0 and finite; raise it if
-    /// randomly initialised spiking layers fire too little).
+    /// As [`Model::random`] with every weight bound but the decoder's scaled by `gain` (> 0 and
+    /// finite; raise it if randomly initialised spiking layers fire too little).
     pub fn random_with_gain(
         variant: Variant,
         preset: &Preset,
@@ -79,6 +99,11 @@ fn weight_bounds(specs: &[TensorSpec], gain: f32) -> BTreeMap<&str, f32> {
             let layer = s.name.strip_suffix(".weight")?;
             // Weights are [out, in, ...]: fan-in is the product of all axes but the first.
             let fan_in: usize = s.shape[1..].iter().product();
+            let gain = if layer.starts_with("decoder.") {
+                RELU_GAIN
+            } else {
+                gain
+            };
             Some((layer, gain * (3.0 / fan_in as f32).sqrt()))
         })
         .collect()

@@ -29,7 +29,7 @@ pub use error::ModelError;
 pub use graph::{
     ConvShape, DecoderParams, Dtype, Geometry, TensorSpec, Trunk, conv_output, tensor_specs,
 };
-pub use init::DEFAULT_GAIN;
+pub use init::default_gain;
 pub use manifest::{EncoderParams, FORMAT_VERSION, Manifest, Provenance};
 pub use preset::{
     BevGeometry, ConvSize, LidarGeometry, NetworkSizes, NeuronParams, Preset, PresetError,
