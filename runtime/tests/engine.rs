@@ -175,8 +175,12 @@ proptest! {
         let (bev, pseudo) = frame(&engine, frame_seed, 30);
         let q = engine.infer(&FrameInput { bev: &bev, pseudo: &pseudo, seed: 0 }).unwrap().q.clone();
         let want = engine_dense::ann::forward(&model, &bev, &pseudo);
+        // The oracle sums convolutions in (c, ky, kx) order, the engine in (ky, kx, c): f32
+        // rounding differs and grows through LayerNorm and softmax, so the bound is relative to
+        // the Q-vector's scale.
+        let scale = want.iter().fold(1.0f32, |m, v| m.max(v.abs()));
         for (a, b) in q.iter().zip(&want) {
-            prop_assert!((a - b).abs() <= 1e-5 * b.abs().max(1.0), "{:?} vs {:?}", q, want);
+            prop_assert!((a - b).abs() <= 1e-4 * scale, "{:?} vs {:?}", q, want);
         }
     }
 }
@@ -246,10 +250,13 @@ fn all_zero_frame_drives_no_first_layer_synapse() {
             seed: 2,
         })
         .unwrap();
-    assert_eq!(layer(inf, "enc.bev").1.counts.spikes, 0);
-    // Zero biases (Model::random) and no input: the whole network stays silent.
-    assert_eq!(inf.total.spikes, 0);
-    assert_eq!(inf.total.synaptic_ops, 0);
+    // Zero biases (Model::random) and no input: the trunks stay silent (the embeddings' positional
+    // currents may still make the later layers fire).
+    for l in inf.layers.iter().filter(|l| l.name.contains("conv") || l.name.starts_with("enc.")) {
+        assert_eq!((l.counts.spikes, l.counts.synaptic_ops), (0, 0), "{}", l.name);
+    }
+    let embed = layer(inf, "embed.bev").1.counts;
+    assert_eq!((embed.input_events, embed.synaptic_ops), (0, 0));
 }
 
 #[test]

@@ -14,7 +14,7 @@
 //! the order a dense loop over (ky, kx, c) visits them.
 
 use super::EngineError;
-use super::events::Events;
+use super::events::{Events, IndexSplit, add_rows};
 
 /// Sizes of one unpadded square-kernel convolution over a map of `input` = [first, second].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -53,6 +53,9 @@ impl ConvShape {
     }
 }
 
+/// Most events of one input position updated together (more are split into several groups).
+const GROUP: usize = 16;
+
 /// One valid kernel tap of an input position: which kernel offset, and where its output row starts.
 #[derive(Clone, Copy, Debug)]
 struct Tap {
@@ -73,6 +76,7 @@ pub struct EventConv {
     /// Taps of input position p are `taps[tap_start[p]..tap_start[p + 1]]`.
     tap_start: Vec<u32>,
     taps: Vec<Tap>,
+    channel_split: IndexSplit,
 }
 
 impl EventConv {
@@ -102,13 +106,15 @@ impl EventConv {
                 }
             }
         }
-        let (tap_start, taps) = build_taps(&shape, output);
+        let too_large = || EngineError::Shape {
+            layer: name.to_owned(),
+            reason: "map too large for u32 event indices".into(),
+        };
         if output[0] * output[1] * co > u32::MAX as usize {
-            return Err(EngineError::Shape {
-                layer: name.to_owned(),
-                reason: "output too large".into(),
-            });
+            return Err(too_large());
         }
+        let channel_split = IndexSplit::new(ci, shape.input_len()).ok_or_else(too_large)?;
+        let (tap_start, taps) = build_taps(&shape, output);
         Ok(EventConv {
             shape,
             output,
@@ -116,6 +122,7 @@ impl EventConv {
             bias: bias.to_vec(),
             tap_start,
             taps,
+            channel_split,
         })
     }
 
@@ -145,23 +152,54 @@ impl EventConv {
     /// number of connections touched (the events' total fan-out). Event indices must lie in the
     /// input map.
     pub fn scatter(&self, events: &Events, current: &mut [f32]) -> u64 {
-        let (ci, co, kk) = (
-            self.shape.in_channels,
-            self.shape.out_channels,
-            self.shape.kernel.pow(2),
-        );
+        // Common widths get a copy with the row length known at compile time (unrolled,
+        // bounds checks hoisted); width 0 stands for "any".
+        match self.shape.out_channels {
+            4 => self.scatter_rows::<4>(events, current),
+            8 => self.scatter_rows::<8>(events, current),
+            16 => self.scatter_rows::<16>(events, current),
+            32 => self.scatter_rows::<32>(events, current),
+            _ => self.scatter_rows::<0>(events, current),
+        }
+    }
+
+    /// Events of one input position are consecutive (index = position * in_channels + c); each
+    /// tap's output row is updated by all of them in event order while it sits in registers,
+    /// which keeps the per-row order of additions exactly that of one event at a time.
+    fn scatter_rows<const WIDTH: usize>(&self, events: &Events, current: &mut [f32]) -> u64 {
+        let co = if WIDTH == 0 {
+            self.shape.out_channels
+        } else {
+            WIDTH
+        };
+        let kk = self.shape.kernel.pow(2);
+        let (index, value) = (events.indices(), events.values());
+        let mut bases = [0usize; GROUP];
         let mut touched = 0u64;
-        for (index, value) in events.iter() {
-            let (pos, c) = (index as usize / ci, index as usize % ci);
+        let mut i = 0;
+        while i < index.len() {
+            let (pos, _) = self.channel_split.split(index[i]);
+            let mut n = 0;
+            while n < GROUP && i + n < index.len() {
+                let (p, c) = self.channel_split.split(index[i + n]);
+                if p != pos {
+                    break;
+                }
+                bases[n] = c * kk * co;
+                n += 1;
+            }
+            let values = &value[i..i + n];
             let taps = &self.taps[self.tap_start[pos] as usize..self.tap_start[pos + 1] as usize];
             for tap in taps {
-                let w = &self.weights[(c * kk + tap.kernel_offset as usize) * co..][..co];
-                let out = &mut current[tap.out_base as usize..][..co];
-                for (o, &w) in out.iter_mut().zip(w) {
-                    *o += w * value;
-                }
+                let offset = tap.kernel_offset as usize * co;
+                let rows = bases[..n]
+                    .iter()
+                    .zip(values)
+                    .map(|(&b, &v)| (&self.weights[b + offset..][..co], v));
+                add_rows::<WIDTH>(&mut current[tap.out_base as usize..][..co], rows);
             }
-            touched += (taps.len() * co) as u64;
+            touched += (taps.len() * co * n) as u64;
+            i += n;
         }
         touched
     }

@@ -84,6 +84,58 @@ impl Events {
     }
 }
 
+/// Division of event indices by a constant layer width without a hardware divide:
+/// `n / d = (n * ceil(2^40 / d)) >> 40`, exact whenever `n * d < 2^40`.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct IndexSplit {
+    divisor: u32,
+    magic: u64,
+}
+
+impl IndexSplit {
+    /// Splits indices below `limit` by `divisor` (> 0); `None` when the product reaches 2^40.
+    pub(crate) fn new(divisor: usize, limit: usize) -> Option<IndexSplit> {
+        let ok = divisor > 0 && (divisor as u128) * (limit as u128) < 1 << 40;
+        ok.then(|| IndexSplit {
+            divisor: divisor as u32,
+            magic: (1u64 << 40).div_ceil(divisor as u64),
+        })
+    }
+
+    /// (index / divisor, index % divisor).
+    pub(crate) fn split(&self, index: u32) -> (usize, usize) {
+        let q = ((u64::from(index) * self.magic) >> 40) as u32;
+        (q as usize, (index - q * self.divisor) as usize)
+    }
+}
+
+/// `out += w * value` for every (w, value) of `rows`, in order, element-wise over `out.len()`
+/// values (each `w` at least that long). `WIDTH > 0` states the length at compile time: the row is
+/// then kept in registers across all of `rows` and stored once.
+#[inline(always)]
+pub(crate) fn add_rows<'a, const WIDTH: usize>(
+    out: &mut [f32],
+    rows: impl Iterator<Item = (&'a [f32], f32)>,
+) {
+    if WIDTH == 0 {
+        for (w, value) in rows {
+            for (o, &w) in out.iter_mut().zip(w) {
+                *o += w * value;
+            }
+        }
+    } else {
+        let out: &mut [f32; WIDTH] = (&mut out[..WIDTH]).try_into().expect("row of WIDTH values");
+        let mut row = *out;
+        for (w, value) in rows {
+            let w: &[f32; WIDTH] = w[..WIDTH].try_into().expect("row of WIDTH values");
+            for (o, &w) in row.iter_mut().zip(w) {
+                *o += w * value;
+            }
+        }
+        *out = row;
+    }
+}
+
 /// Appends one event per nonzero entry of `flags` to `out`, with index `base + position` and the
 /// flag as value. Scans eight flags at a time so that silent stretches cost one compare.
 pub(crate) fn push_nonzero(flags: &[i8], base: u32, out: &mut Events) {
@@ -140,6 +192,19 @@ mod tests {
         assert_eq!(ev.indices(), &[100, 107, 108, 118]);
         assert_eq!(ev.values(), &[1.0, -1.0, 1.0, 1.0]);
         assert_eq!(ev.to_dense(120)[107], -1.0);
+    }
+
+    #[test]
+    fn index_split_is_exact_up_to_its_limit() {
+        assert!(IndexSplit::new(0, 10).is_none());
+        assert!(IndexSplit::new(1 << 16, 1 << 24).is_none());
+        for d in [1usize, 2, 3, 5, 7, 8, 16, 24, 32, 96, 5408] {
+            let limit = 200_000;
+            let s = IndexSplit::new(d, limit).unwrap();
+            for n in (0..limit as u32).step_by(7).chain([limit as u32 - 1]) {
+                assert_eq!(s.split(n), (n as usize / d, n as usize % d), "{n} / {d}");
+            }
+        }
     }
 
     #[test]

@@ -10,7 +10,7 @@
 
 use super::EngineError;
 use super::conv::expect_len;
-use super::events::Events;
+use super::events::{Events, IndexSplit, add_rows};
 
 /// A token-wise linear layer ready for event-driven evaluation.
 #[derive(Clone, Debug)]
@@ -22,6 +22,7 @@ pub struct EventLinear {
     weights: Vec<f32>,
     /// Resting current per output: [tokens][out].
     rest: Vec<f32>,
+    feature_split: IndexSplit,
 }
 
 impl EventLinear {
@@ -62,12 +63,22 @@ impl EventLinear {
                 *r += p;
             }
         }
+        let feature_split =
+            IndexSplit::new(in_features, tokens * in_features).ok_or_else(|| {
+                EngineError::Shape {
+                    layer: name.to_owned(),
+                    reason: format!(
+                        "{tokens} tokens of {in_features} features: too large for u32 indices"
+                    ),
+                }
+            })?;
         Ok(EventLinear {
             in_features,
             out_features,
             tokens,
             weights,
             rest,
+            feature_split,
         })
     }
 
@@ -103,13 +114,11 @@ impl EventLinear {
 
     /// Adds `value * weight row` of every event into `current`; returns connections touched.
     pub fn scatter(&self, events: &Events, current: &mut [f32]) -> u64 {
-        let (fi, fo) = (self.in_features, self.out_features);
+        let fo = self.out_features;
         for (index, value) in events.iter() {
-            let (t, i) = (index as usize / fi, index as usize % fi);
+            let (t, i) = self.feature_split.split(index);
             let w = &self.weights[i * fo..][..fo];
-            for (c, &w) in current[t * fo..][..fo].iter_mut().zip(w) {
-                *c += w * value;
-            }
+            add_rows::<0>(&mut current[t * fo..][..fo], std::iter::once((w, value)));
         }
         (events.len() * fo) as u64
     }
