@@ -59,18 +59,23 @@ fn bench(c: &mut Criterion) {
     group.finish();
 }
 
-/// Seconds per step over RATIO_STEPS steps, with or without the sensors.
+/// Median seconds per step over RATIO_STEPS steps, with or without the sensors (the median, as in
+/// the Python baseline, so that preemption on a busy machine does not skew the ratio).
 fn seconds_per_step(with_sensors: bool) -> f64 {
     let mut drive = Drive::new();
     let mut suite = SensorSuite::paper().expect("paper preset is valid");
-    let start = Instant::now();
-    for _ in 0..RATIO_STEPS {
-        drive.step();
-        if with_sensors {
-            suite.observe(black_box(&drive.env)).expect("valid scene");
-        }
-    }
-    start.elapsed().as_secs_f64() / RATIO_STEPS as f64
+    let mut times: Vec<f64> = (0..RATIO_STEPS)
+        .map(|_| {
+            let start = Instant::now();
+            drive.step();
+            if with_sensors {
+                suite.observe(black_box(&drive.env)).expect("valid scene");
+            }
+            start.elapsed().as_secs_f64()
+        })
+        .collect();
+    times.sort_unstable_by(f64::total_cmp);
+    times[times.len() / 2]
 }
 
 fn main() {
