@@ -18,6 +18,8 @@ struct Cli {
 enum Command {
     /// Run the native highway-v0 simulator: scripted or fixed policies, recordings, pictures, benchmark.
     Sim(cli::sim::Args),
+    /// Run a model on recorded or random frames: Q-values, action, op counts and time per frame.
+    Infer(cli::infer::Args),
     /// Sensor publisher: simulator (or a replayed recording) -> zero-copy frames at 10 Hz; applies decisions.
     Publish(cli::publish::Args),
     /// On-board inference daemon: waits for frames, validates, infers, publishes decisions; summary at exit.
@@ -31,6 +33,7 @@ enum Command {
 fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Sim(args) => cli::sim::run(args),
+        Command::Infer(args) => cli::infer::run(args),
         Command::Publish(args) => cli::publish::run(args),
         Command::Daemon(args) => cli::daemon::run(args),
         Command::Drive(args) => cli::drive::run(args),

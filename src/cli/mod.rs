@@ -1,5 +1,6 @@
 //! One module per subcommand.
 
+pub mod infer;
 pub mod init_model;
 pub mod sim;
 pub mod daemon;

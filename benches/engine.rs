@@ -1,0 +1,216 @@
+//! Engine benchmark at the paper preset: the event-driven engine vs the dense reference of the
+//! same maths (`runtime/tests/engine_dense`, every neuron and connection every step) on the same
+//! core, on BEV and pseudo-image frames rendered by the native highway-v0 simulator. Prints the
+//! measured firing rates, per-frame latency percentiles, frames/s and the speed ratio.
+//!
+//! Weights: `Model::random_with_gain` with the smallest gain of [`GAINS`] whose trunk-to-head
+//! firing rate reaches [`TARGET_RATE`] (random weights at gain 1 leave deep layers nearly silent).
+//! `cargo bench --bench engine`; `SPIKEDRIVE_BENCH_FRAMES` sets the number of frames (default 40).
+
+#[path = "../runtime/tests/engine_dense/mod.rs"]
+mod engine_dense;
+
+use std::hint::black_box;
+use std::time::{Duration, Instant};
+
+use spikedrive_highway::sensors::{
+    GrayscaleConfig, GrayscaleSensor, LidarConfig, LidarSensor, PseudoImageConfig,
+    PseudoImageSensor,
+};
+use spikedrive_highway::{Action, Env, HighwayConfig};
+use spikedrive_runtime::engine::{Engine, FrameInput, Inference};
+use spikedrive_runtime::model::{Model, Preset, Variant};
+
+/// Initialisation gains tried, smallest first.
+const GAINS: [f32; 7] = [1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0];
+/// Lower end of the realistic range of firing rates (brief: 5-20%).
+const TARGET_RATE: f64 = 0.05;
+/// Frames between episode resets when collecting frames.
+const STEPS_PER_EPISODE: usize = 10;
+/// Timed passes over the frame set for the engine.
+const ENGINE_PASSES: usize = 5;
+
+/// CPU time of the calling thread: unlike wall time it does not count the time other processes
+/// held the core (the build machine is shared).
+fn thread_cpu_time() -> Duration {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; CLOCK_THREAD_CPUTIME_ID is always supported on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32)
+}
+
+/// Wall-clock and thread-CPU time of `f`.
+fn timed<T>(f: impl FnOnce() -> T) -> (T, Duration, Duration) {
+    let (wall, cpu) = (Instant::now(), thread_cpu_time());
+    let out = f();
+    (out, wall.elapsed(), thread_cpu_time() - cpu)
+}
+
+type Frame = (Vec<u8>, Vec<f32>, u64);
+
+fn main() -> anyhow::Result<()> {
+    let n: usize = std::env::var("SPIKEDRIVE_BENCH_FRAMES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(40);
+    let preset = Preset::by_name("paper")?;
+    let frames = simulator_frames(n)?;
+    let (gain, model) = calibrated_model(&preset, &frames)?;
+    let mut engine = Engine::new(&model)?;
+    let (mut wall, mut cpu) = (
+        Vec::with_capacity(n * ENGINE_PASSES),
+        Vec::with_capacity(n * ENGINE_PASSES),
+    );
+    for _ in 0..ENGINE_PASSES {
+        for (bev, pseudo, seed) in &frames {
+            let (result, w, c) = timed(|| {
+                engine
+                    .infer(&FrameInput {
+                        bev,
+                        pseudo,
+                        seed: *seed,
+                    })
+                    .map(|inf| inf.q[0])
+            });
+            black_box(result?);
+            wall.push(w);
+            cpu.push(c);
+        }
+    }
+    let sample = engine
+        .infer(&FrameInput {
+            bev: &frames[0].0,
+            pseudo: &frames[0].1,
+            seed: frames[0].2,
+        })?
+        .clone();
+    let mut dense = engine_dense::DenseNet::new(&model, false);
+    let (_, dense_wall, dense_cpu) = timed(|| {
+        for (bev, pseudo, seed) in &frames {
+            black_box(dense.run(bev, pseudo, *seed).q);
+        }
+    });
+    report(
+        gain,
+        &sample,
+        &mut wall,
+        &mut cpu,
+        (dense_wall / n as u32, dense_cpu / n as u32),
+    );
+    Ok(())
+}
+
+/// `n` frames from seeded highway-v0 episodes under the IDLE action.
+fn simulator_frames(n: usize) -> anyhow::Result<Vec<Frame>> {
+    let mut env = Env::new(HighwayConfig::default())?;
+    let bev_sensor = GrayscaleSensor::new(GrayscaleConfig::paper())?;
+    let lidar_sensor = LidarSensor::new(LidarConfig::paper())?;
+    let pseudo_sensor = PseudoImageSensor::new(PseudoImageConfig::paper(), LidarConfig::paper())?;
+    let mut lidar = vec![0.0; lidar_sensor.len()];
+    let mut frames = Vec::with_capacity(n);
+    for k in 0..n {
+        if k % STEPS_PER_EPISODE == 0 {
+            env.reset(Some(k as u64));
+        } else {
+            env.step(Action::Idle);
+        }
+        let (mut bev, mut pseudo) = (vec![0; bev_sensor.len()], vec![0.0; pseudo_sensor.len()]);
+        bev_sensor.render(env.road(), env.vehicles(), &mut bev)?;
+        lidar_sensor.observe(env.vehicles(), &mut lidar)?;
+        pseudo_sensor.render(&lidar, env.ego(), &mut pseudo)?;
+        frames.push((bev, pseudo, k as u64));
+    }
+    Ok(frames)
+}
+
+/// Spikes / (neurons x T) over the conv, embedding, attention-projection, feed-forward and head
+/// LIF layers (encoders and score neurons excluded).
+fn network_rate(inf: &Inference) -> f64 {
+    let hidden = inf
+        .layers
+        .iter()
+        .filter(|l| l.neurons > 0 && !l.name.starts_with("enc.") && l.name != "attn.score");
+    let (spikes, slots) = hidden.fold((0u64, 0u64), |(s, n), l| {
+        (s + l.counts.spikes, n + l.neurons)
+    });
+    spikes as f64 / (slots as f64 * inf.time_steps as f64)
+}
+
+fn calibrated_model(preset: &Preset, frames: &[Frame]) -> anyhow::Result<(f32, Model)> {
+    let probe = &frames[..frames.len().min(4)];
+    for gain in GAINS {
+        let model = Model::random_with_gain(Variant::Fuzzy, preset, 1, gain)?;
+        let mut engine = Engine::new(&model)?;
+        let mut rate = 0.0;
+        for (bev, pseudo, seed) in probe {
+            rate += network_rate(engine.infer(&FrameInput {
+                bev,
+                pseudo,
+                seed: *seed,
+            })?) / probe.len() as f64;
+        }
+        if rate >= TARGET_RATE || gain == GAINS[GAINS.len() - 1] {
+            return Ok((gain, model));
+        }
+    }
+    unreachable!("the last gain always returns")
+}
+
+fn percentile(sorted: &[Duration], p: f64) -> Duration {
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+fn report(
+    gain: f32,
+    inf: &Inference,
+    wall: &mut [Duration],
+    cpu: &mut [Duration],
+    dense: (Duration, Duration),
+) {
+    println!(
+        "engine benchmark: paper preset, fuzzy variant, random weights gain {gain}, one thread"
+    );
+    println!(
+        "{:<14} {:>9} {:>12} {:>9}",
+        "layer", "rate %", "syn ops", "MACs"
+    );
+    for l in &inf.layers {
+        println!(
+            "{:<14} {:>9.2} {:>12} {:>9}",
+            l.name,
+            100.0 * l.firing_rate,
+            l.counts.synaptic_ops,
+            l.counts.macs
+        );
+    }
+    println!(
+        "network firing rate (conv..head LIF layers): {:.2}%",
+        100.0 * network_rate(inf)
+    );
+    println!(
+        "synaptic ops/frame {}  MACs/frame {}  dense-ANN MACs {}  energy {:.1} nJ vs ANN {:.1} nJ (fp32)",
+        inf.total.synaptic_ops,
+        inf.total.macs,
+        inf.dense_macs,
+        inf.energy.fp32_pj / 1e3,
+        inf.energy.ann_fp32_pj / 1e3
+    );
+    for (clock, times, dense) in [("thread CPU", cpu, dense.1), ("wall", wall, dense.0)] {
+        times.sort();
+        let mean = times.iter().sum::<Duration>() / times.len() as u32;
+        println!(
+            "{clock:>10}: event-driven p50 {:?} p99 {:?} max {:?} mean {:?} ({:.0} frames/s); dense {:?} ({:.1} frames/s); ratio {:.1}x",
+            percentile(times, 0.5),
+            percentile(times, 0.99),
+            times[times.len() - 1],
+            mean,
+            1.0 / mean.as_secs_f64(),
+            dense,
+            1.0 / dense.as_secs_f64(),
+            dense.as_secs_f64() / mean.as_secs_f64()
+        );
+    }
+}
