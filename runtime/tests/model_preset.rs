@@ -145,6 +145,22 @@ fn zero_and_indivisible_sizes_are_rejected() {
 }
 
 #[test]
+fn sizes_too_large_to_hold_are_rejected() {
+    let huge = PAPER.replace("hidden = 512", "hidden = 9223372036854775807");
+    assert!(
+        reason(&huge).contains("head.hidden.weight"),
+        "{}",
+        reason(&huge)
+    );
+    let big_pop = PAPER.replace("population = 5 ", "population = 4611686018427387904 ");
+    assert!(
+        reason(&big_pop).contains("overflows"),
+        "{}",
+        reason(&big_pop)
+    );
+}
+
+#[test]
 fn empty_trunk_is_rejected() {
     let start = PAPER.find("bev_convs = [").unwrap();
     let end = start + PAPER[start..].find("]\n").unwrap() + 2;

@@ -8,6 +8,9 @@ use serde::{Deserialize, Serialize};
 use super::preset::{ConvSize, NetworkSizes, SensorGeometry};
 use super::variant::Variant;
 
+/// Largest tensor the format holds, in elements (4 GiB of f32; the paper's largest has 2.8 M).
+pub const MAX_TENSOR_ELEMENTS: usize = 1 << 30;
+
 /// Element type of a tensor. The format holds only 32-bit floats (little-endian).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Dtype {
@@ -143,9 +146,16 @@ impl Geometry {
             population: network.population,
             hidden: network.decoder_hidden,
         });
-        let head_outputs = decoder.map_or(network.actions, |d| d.population * network.actions);
+        let head_outputs = match decoder {
+            Some(d) => mul(
+                d.population,
+                network.actions,
+                "network.population x network.actions",
+            )?,
+            None => network.actions,
+        };
         Ok(Geometry {
-            head_input: lidar.tokens * network.embed,
+            head_input: mul(lidar.tokens, network.embed, "lidar tokens x network.embed")?,
             bev,
             lidar,
             embed: network.embed,
@@ -175,7 +185,12 @@ impl Trunk {
             ));
         }
         let mut convs = Vec::with_capacity(sizes.len());
-        let (mut size, mut channels) = (input, sensor_channels * expansion);
+        let encoded = mul(
+            sensor_channels,
+            expansion,
+            "sensor channels x network.mf_count",
+        )?;
+        let (mut size, mut channels) = (input, encoded);
         for (i, conv) in sizes.iter().enumerate() {
             let name = format!("{prefix}.conv{}", i + 1);
             let output = conv_shape(&name, size, conv)?;
@@ -193,10 +208,16 @@ impl Trunk {
         Ok(Trunk {
             sensor_channels,
             convs,
-            tokens: size[0] * size[1],
+            tokens: mul(size[0], size[1], "token count")?,
             token_channels: channels,
         })
     }
+}
+
+/// `a * b`, or an error naming `what` overflowed.
+fn mul(a: usize, b: usize, what: &str) -> Result<usize, String> {
+    a.checked_mul(b)
+        .ok_or_else(|| format!("{what} overflows ({a} x {b})"))
 }
 
 /// Output size of convolution `name` on an input of `size`, or why it has none.
@@ -264,6 +285,20 @@ pub fn tensor_specs(variant: Variant, geometry: &Geometry) -> Vec<TensorSpec> {
         }
     }
     specs.0
+}
+
+/// Rejects tensors over [`MAX_TENSOR_ELEMENTS`] elements, naming the first.
+pub(crate) fn check_sizes(specs: &[TensorSpec]) -> Result<(), String> {
+    for spec in specs {
+        let elements = spec.shape.iter().try_fold(1usize, |n, &d| n.checked_mul(d));
+        if elements.is_none_or(|n| n > MAX_TENSOR_ELEMENTS) {
+            return Err(format!(
+                "tensor `{}` of shape {:?} has more than {MAX_TENSOR_ELEMENTS} elements",
+                spec.name, spec.shape
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// Accumulates [`TensorSpec`]s in order.

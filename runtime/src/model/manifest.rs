@@ -200,6 +200,7 @@ impl Manifest {
         neuron: Option<NeuronParams>,
     ) -> Result<Manifest, String> {
         let geometry = Geometry::derive(variant, network, sensors)?;
+        let tensors = tensor_specs(variant, &geometry);
         Ok(Manifest {
             format_version: FORMAT_VERSION,
             variant,
@@ -210,7 +211,7 @@ impl Manifest {
             neuron,
             encoder: EncoderParams::derive(variant, network),
             decoder: geometry.decoder,
-            tensors: tensor_specs(variant, &geometry),
+            tensors,
             geometry,
             provenance: Provenance::new(),
             safetensors_sha256: String::new(),

@@ -27,7 +27,8 @@ use std::collections::BTreeMap;
 
 pub use error::ModelError;
 pub use graph::{
-    ConvShape, DecoderParams, Dtype, Geometry, TensorSpec, Trunk, conv_output, tensor_specs,
+    ConvShape, DecoderParams, Dtype, Geometry, MAX_TENSOR_ELEMENTS, TensorSpec, Trunk, conv_output,
+    tensor_specs,
 };
 pub use init::default_gain;
 pub use manifest::{EncoderParams, FORMAT_VERSION, Manifest, Provenance};

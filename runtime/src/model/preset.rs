@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use super::graph::Geometry;
+use super::graph::{Geometry, check_sizes, tensor_specs};
 use super::variant::Variant;
 
 /// The presets shipped in `models/presets/`, embedded at build time: (name, TOML text).
@@ -292,8 +292,12 @@ impl NetworkSizes {
                 self.embed, self.heads
             ));
         }
-        // The variant changes channel counts only, never whether a spatial size fits.
-        Geometry::derive(Variant::Rate, self, sensors).map(|_| ())
+        // Every variant must fit: they differ in channel counts and tensors, not in spatial sizes.
+        for variant in Variant::ALL {
+            let geometry = Geometry::derive(variant, self, sensors)?;
+            check_sizes(&tensor_specs(variant, &geometry))?;
+        }
+        Ok(())
     }
 }
 

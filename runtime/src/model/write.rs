@@ -157,7 +157,13 @@ impl Target {
         if let Some(old) = &old {
             rename(&self.dir, old)?;
         }
-        rename(staging, &self.dir)?;
+        if let Err(e) = rename(staging, &self.dir) {
+            if let Some(old) = &old {
+                // Put the old model back rather than leave no model at all.
+                let _ = fs::rename(old, &self.dir);
+            }
+            return Err(e);
+        }
         sync_dir(&self.parent)?;
         if let Some(old) = old {
             fs::remove_dir_all(&old).map_err(|source| ModelError::Write { path: old, source })?;
