@@ -3,204 +3,15 @@
 //! malformed-frame test, is the sender). Every test uses its own service prefix, so they run in parallel,
 //! and every wait is bounded.
 
-use std::io::Read;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+mod common;
+
 use std::time::{Duration, Instant};
 
-use serde_json::Value;
-use spikedrive_runtime::ipc::decision::{Decision, DecisionStatus};
+use common::{Monitor, Scratch, TIMEOUT, finish, signal, streams, u};
+use spikedrive_runtime::ipc::decision::DecisionStatus;
 use spikedrive_runtime::ipc::frame::{SensorFrame, SensorGeometry};
-use spikedrive_runtime::ipc::services::{self, Receiver, ServiceNames};
-use spikedrive_runtime::model::{Model, Preset, Variant};
-
-/// Upper bound for any single wait in these tests (they finish in seconds when healthy).
-const TIMEOUT: Duration = Duration::from_secs(90);
-
-fn bin() -> Command {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_spikedrive"));
-    cmd.env("IOX2_LOG_LEVEL", "Error");
-    cmd
-}
-
-/// A unique scratch folder and service prefix for one test.
-struct Scratch {
-    dir: PathBuf,
-    prefix: String,
-}
-
-impl Scratch {
-    fn new(test: &str) -> Scratch {
-        let tag = format!(
-            "{test}-{}-{:x}",
-            std::process::id(),
-            spikedrive_runtime::ipc::monotonic_ns()
-        );
-        let dir = std::env::temp_dir().join(format!("spikedrive-it-{tag}"));
-        std::fs::create_dir_all(&dir).unwrap();
-        Scratch {
-            dir,
-            prefix: format!("spikedrive-it/{tag}"),
-        }
-    }
-
-    /// A random `fuzzy` model at the tiny preset's sizes (milliseconds per frame even in debug builds),
-    /// with the BEV at 1 px/m: the grayscale sensor renders 1..20/3 px/m, the tiny preset says 0.5.
-    fn model(&self) -> PathBuf {
-        let path = self.dir.join("model");
-        let mut preset = Preset::by_name("tiny").unwrap();
-        preset.sensors.bev.scaling = 1.0;
-        let model = Model::random(Variant::Fuzzy, &preset, 11).unwrap();
-        model.save(&path).unwrap();
-        path
-    }
-
-    fn names(&self) -> ServiceNames {
-        ServiceNames::new(&self.prefix).unwrap()
-    }
-
-    fn daemon(&self, model: &Path, extra: &[&str]) -> Child {
-        bin()
-            .args(["daemon", "--json", "--model"])
-            .arg(model)
-            .args(["--service-prefix", &self.prefix])
-            .args(extra)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap()
-    }
-
-    fn publisher(&self, model: &Path, extra: &[&str]) -> Child {
-        bin()
-            .args(["publish", "--json", "--vehicles", "8", "--model"])
-            .arg(model)
-            .args(["--service-prefix", &self.prefix])
-            .args(extra)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap()
-    }
-}
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.dir);
-    }
-}
-
-/// Waits for `child` to exit (killing it after [`TIMEOUT`]) and returns its JSON summary; panics with
-/// its stderr if it failed.
-fn finish(mut child: Child, what: &str) -> Value {
-    let start = Instant::now();
-    let status = loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            break status;
-        }
-        if start.elapsed() > TIMEOUT {
-            child.kill().unwrap();
-            panic!("{what} did not exit within {TIMEOUT:?}");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
-    let mut out = String::new();
-    let mut err = String::new();
-    child
-        .stdout
-        .take()
-        .unwrap()
-        .read_to_string(&mut out)
-        .unwrap();
-    child
-        .stderr
-        .take()
-        .unwrap()
-        .read_to_string(&mut err)
-        .unwrap();
-    assert!(status.success(), "{what} failed ({status}):\n{err}");
-    serde_json::from_str(out.trim())
-        .unwrap_or_else(|e| panic!("{what} printed no JSON ({e}): {out:?}\n{err}"))
-}
-
-fn signal(child: &Child, sig: &str) {
-    let ok = Command::new("kill")
-        .args([sig, &child.id().to_string()])
-        .status()
-        .unwrap()
-        .success();
-    assert!(ok, "kill {sig} failed");
-}
-
-/// The decision channel as a test participant sees it: a thread that collects every decision.
-struct Monitor {
-    seen: Arc<Mutex<Vec<Decision>>>,
-    stop: Arc<AtomicBool>,
-    thread: Option<std::thread::JoinHandle<()>>,
-}
-
-impl Monitor {
-    /// Starts collecting; returns once the subscriber exists.
-    fn new(names: &ServiceNames) -> Monitor {
-        let seen = Arc::new(Mutex::new(Vec::new()));
-        let stop = Arc::new(AtomicBool::new(false));
-        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
-        let (names, seen2, stop2) = (names.clone(), seen.clone(), stop.clone());
-        let thread = std::thread::spawn(move || {
-            let node = services::create_node("it-monitor").unwrap();
-            let decisions: Receiver<Decision> = services::decision_receiver(&node, &names).unwrap();
-            ready_tx.send(()).unwrap();
-            while !stop2.load(Ordering::Acquire) {
-                decisions.wait(Duration::from_millis(20)).unwrap();
-                while let Some(d) = decisions.subscriber.receive().unwrap() {
-                    seen2.lock().unwrap().push(*d.payload());
-                }
-            }
-        });
-        ready_rx
-            .recv_timeout(TIMEOUT)
-            .expect("monitor did not start");
-        Monitor {
-            seen,
-            stop,
-            thread: Some(thread),
-        }
-    }
-
-    /// Waits until `done` holds for the decisions seen so far (bounded by [`TIMEOUT`]).
-    fn until(&self, what: &str, done: impl Fn(&[Decision]) -> bool) {
-        let start = Instant::now();
-        while !done(&self.seen.lock().unwrap()) {
-            let n = self.seen.lock().unwrap().len();
-            assert!(
-                start.elapsed() < TIMEOUT,
-                "timed out waiting for {what}; saw {n} decisions"
-            );
-            std::thread::sleep(Duration::from_millis(10));
-        }
-    }
-
-    /// Stops collecting and returns everything seen.
-    fn stop(mut self) -> Vec<Decision> {
-        self.stop.store(true, Ordering::Release);
-        self.thread.take().unwrap().join().unwrap();
-        self.seen.lock().unwrap().clone()
-    }
-}
-
-fn streams(seen: &[Decision]) -> Vec<u64> {
-    let mut streams: Vec<u64> = seen.iter().map(|d| d.stream_id).collect();
-    streams.dedup();
-    streams
-}
-
-fn u(v: &Value, key: &str) -> u64 {
-    v[key]
-        .as_u64()
-        .unwrap_or_else(|| panic!("no integer {key} in {v}"))
-}
+use spikedrive_runtime::ipc::services;
+use spikedrive_runtime::model::Model;
 
 #[test]
 fn hundred_frames_are_answered_once_in_order() {
@@ -395,6 +206,7 @@ fn publisher_keeps_driving_across_a_daemon_restart() {
         .unwrap();
     let second = s.daemon(&model, &[]);
     let p = finish(publisher, "publisher");
+    monitor.until("the last frame's decision", |seen| seen.iter().any(|d| d.frame_id == 199));
     signal(&second, "-TERM");
     let d = finish(second, "restarted daemon");
     let seen = monitor.stop();

@@ -16,6 +16,8 @@ use crate::publisher::{DriveSummary, Publisher, PublisherConfig, Source, Status}
 
 /// Frame rate of the on-board sensors [Hz] (DESIGN.md "Deployment"; paper §III: "around 10 Hz").
 pub const DEFAULT_RATE: f64 = 10.0;
+/// Longest wait for one decision in `--lockstep` mode.
+const LOCKSTEP_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// Options shared by `publish` and `drive`.
 #[derive(clap::Args, Clone)]
@@ -32,8 +34,8 @@ pub struct DriveArgs {
     /// Number of other vehicles (highway-v0: 50).
     #[arg(long)]
     pub vehicles: Option<usize>,
-    /// Wait for each frame's decision before sending the next (deterministic closed loop even when
-    /// inference is slower than the frame period).
+    /// Wait for each frame's decision (up to 10 s) before sending the next (deterministic closed loop
+    /// even when inference is slower than the frame period).
     #[arg(long)]
     pub lockstep: bool,
     /// Record every published frame to FILE (written atomically when the drive ends).
@@ -95,7 +97,7 @@ pub fn build_publisher(
         node_name: "spikedrive-publisher".into(),
         rate: args.rate,
         frames: args.frames,
-        lockstep: args.lockstep,
+        lockstep: args.lockstep.then_some(LOCKSTEP_TIMEOUT),
         wait_for_daemon,
         record: args.record.clone(),
     };

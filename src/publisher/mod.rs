@@ -49,9 +49,10 @@ pub struct PublisherConfig {
     pub rate: f64,
     /// Stop after this many frames (`None`: until a signal, or the end of a replay).
     pub frames: Option<u64>,
-    /// Wait for each frame's decision (up to one frame period past its deadline) before the next frame,
-    /// instead of keeping the wall-clock schedule when decisions are late.
-    pub lockstep: bool,
+    /// Lockstep: wait up to this long for each frame's decision before the next frame, and start the
+    /// next frame period when it arrives (deterministic closed loop even when inference is slower than
+    /// the frame period). `None` keeps the wall-clock schedule whatever the decisions do.
+    pub lockstep: Option<Duration>,
     /// How long to wait for a daemon to subscribe before the first frame (zero: do not wait).
     pub wait_for_daemon: Duration,
     /// Record every published frame to this file.
@@ -196,7 +197,7 @@ impl Publisher {
             return self.finish();
         }
         let period = Duration::from_secs_f64(1.0 / self.config.rate);
-        let start = Instant::now();
+        let mut start = Instant::now();
         let mut next_due = start;
         let mut k = 0u64;
         while self.config.frames.is_none_or(|n| k < n) {
@@ -209,10 +210,16 @@ impl Publisher {
             };
             k += 1;
             next_due = start + period.mul_f64(k as f64);
-            if self.config.lockstep
-                && !self.await_decision(&node, &decisions, k - 1, next_due + period)?
-            {
-                break;
+            if let Some(timeout) = self.config.lockstep {
+                if !self.await_decision(&node, &decisions, k - 1, Instant::now() + timeout)? {
+                    break;
+                }
+                // A slow decision shifts the schedule instead of making the next frames catch up.
+                let now = Instant::now();
+                if now > next_due {
+                    start += now - next_due;
+                    next_due = now;
+                }
             }
             let (episode, speed) = match &self.source {
                 Source::Sim(sim) => (sim.episode(), sim.speed()),

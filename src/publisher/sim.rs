@@ -152,7 +152,8 @@ impl Simulation {
 
     /// Whether the next sub-step starts a policy step (so it needs a decision).
     fn at_boundary(&self) -> bool {
-        self.substeps.is_multiple_of(self.env.substeps_per_step() as u64)
+        self.substeps
+            .is_multiple_of(self.env.substeps_per_step() as u64)
     }
 
     /// Runs every sub-step due before the episode's next frame; `latest` gives the newest decision at a
