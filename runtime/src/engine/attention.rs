@@ -16,6 +16,11 @@
 //! can stay above threshold after its reset, i.e. `beta * (dh - theta) < theta`; otherwise every
 //! row is updated every step.
 //!
+//! Note: for tau_m > 1 a membrane that starts at 0 stays a convex combination of 0 and its past
+//! inputs, hence strictly below the largest score dh until it first fires: a score neuron can only
+//! fire if `dh > theta / s_att`. With dh = 4, theta = 1 and the default s_att = 0.25 the folded
+//! threshold is 4 and **A is always 0**, so the attention branch is silent.
+//!
 //! Counting (anchors note §2, spike x spike): score synaptic ops are the coincidences, the nonzero
 //! products Q * K; attention x V ops are the coincident A * V pairs. Neuron updates count every
 //! score-neuron step actually computed, deferred leaks included.
@@ -327,6 +332,26 @@ mod tests {
         let step = att.step(0, &Events::with_capacity(0), &k, &k, &mut o, None);
         assert_eq!(step, AttentionStep::default());
         assert!(o.iter().all(|&x| x == 0.0));
+    }
+
+    #[test]
+    fn default_scale_never_fires_at_head_dim_4() {
+        // tau_m 2, theta 1, s_att 0.25: threshold 4 = the largest possible score.
+        let shape = AttentionShape {
+            heads: 1,
+            head_dim: 4,
+            queries: 1,
+            keys: 1,
+        };
+        let mut att = SpikingAttention::new(shape, 0.5, 1.0, 0.25);
+        let ones = events(&[1.0; 4]);
+        let mut o = vec![0.0; 4];
+        for t in 0..50 {
+            assert_eq!(
+                att.step(t, &ones, &ones, &ones, &mut o, None).score_spikes,
+                0
+            );
+        }
     }
 
     #[test]

@@ -152,21 +152,34 @@ impl EventConv {
     /// number of connections touched (the events' total fan-out). Event indices must lie in the
     /// input map.
     pub fn scatter(&self, events: &Events, current: &mut [f32]) -> u64 {
+        // Binary spikes add the weights without the (exact, but not free) multiply by 1.
+        if events.all_unit() {
+            self.scatter_width::<true>(events, current)
+        } else {
+            self.scatter_width::<false>(events, current)
+        }
+    }
+
+    fn scatter_width<const UNIT: bool>(&self, events: &Events, current: &mut [f32]) -> u64 {
         // Common widths get a copy with the row length known at compile time (unrolled,
         // bounds checks hoisted); width 0 stands for "any".
         match self.shape.out_channels {
-            4 => self.scatter_rows::<4>(events, current),
-            8 => self.scatter_rows::<8>(events, current),
-            16 => self.scatter_rows::<16>(events, current),
-            32 => self.scatter_rows::<32>(events, current),
-            _ => self.scatter_rows::<0>(events, current),
+            4 => self.scatter_rows::<4, UNIT>(events, current),
+            8 => self.scatter_rows::<8, UNIT>(events, current),
+            16 => self.scatter_rows::<16, UNIT>(events, current),
+            32 => self.scatter_rows::<32, UNIT>(events, current),
+            _ => self.scatter_rows::<0, UNIT>(events, current),
         }
     }
 
     /// Events of one input position are consecutive (index = position * in_channels + c); each
     /// tap's output row is updated by all of them in event order while it sits in registers,
     /// which keeps the per-row order of additions exactly that of one event at a time.
-    fn scatter_rows<const WIDTH: usize>(&self, events: &Events, current: &mut [f32]) -> u64 {
+    fn scatter_rows<const WIDTH: usize, const UNIT: bool>(
+        &self,
+        events: &Events,
+        current: &mut [f32],
+    ) -> u64 {
         let co = if WIDTH == 0 {
             self.shape.out_channels
         } else {
@@ -196,7 +209,7 @@ impl EventConv {
                     .iter()
                     .zip(values)
                     .map(|(&b, &v)| (&self.weights[b + offset..][..co], v));
-                add_rows::<WIDTH>(&mut current[tap.out_base as usize..][..co], rows);
+                add_rows::<WIDTH, UNIT>(&mut current[tap.out_base as usize..][..co], rows);
             }
             touched += (taps.len() * co * n) as u64;
             i += n;

@@ -13,6 +13,8 @@
 pub struct Events {
     index: Vec<u32>,
     value: Vec<f32>,
+    /// Events whose value is not exactly 1.
+    non_unit: usize,
 }
 
 impl Events {
@@ -21,6 +23,7 @@ impl Events {
         Events {
             index: Vec::with_capacity(capacity),
             value: Vec::with_capacity(capacity),
+            non_unit: 0,
         }
     }
 
@@ -28,6 +31,7 @@ impl Events {
     pub fn clear(&mut self) {
         self.index.clear();
         self.value.clear();
+        self.non_unit = 0;
     }
 
     /// Appends one event. Callers push indices in ascending order.
@@ -42,6 +46,13 @@ impl Events {
         );
         self.index.push(index);
         self.value.push(value);
+        self.non_unit += usize::from(value != 1.0);
+    }
+
+    /// True when every event has value 1 (binary spikes): consumers may then add weights
+    /// without multiplying, with identical results.
+    pub fn all_unit(&self) -> bool {
+        self.non_unit == 0
     }
 
     /// Number of events.
@@ -111,16 +122,17 @@ impl IndexSplit {
 
 /// `out += w * value` for every (w, value) of `rows`, in order, element-wise over `out.len()`
 /// values (each `w` at least that long). `WIDTH > 0` states the length at compile time: the row is
-/// then kept in registers across all of `rows` and stored once.
+/// then kept in registers across all of `rows` and stored once. `UNIT` promises every value is 1,
+/// so the weights are added as they are (`w * 1.0 == w` exactly).
 #[inline(always)]
-pub(crate) fn add_rows<'a, const WIDTH: usize>(
+pub(crate) fn add_rows<'a, const WIDTH: usize, const UNIT: bool>(
     out: &mut [f32],
     rows: impl Iterator<Item = (&'a [f32], f32)>,
 ) {
     if WIDTH == 0 {
         for (w, value) in rows {
             for (o, &w) in out.iter_mut().zip(w) {
-                *o += w * value;
+                *o += if UNIT { w } else { w * value };
             }
         }
     } else {
@@ -129,7 +141,7 @@ pub(crate) fn add_rows<'a, const WIDTH: usize>(
         for (w, value) in rows {
             let w: &[f32; WIDTH] = w[..WIDTH].try_into().expect("row of WIDTH values");
             for (o, &w) in row.iter_mut().zip(w) {
-                *o += w * value;
+                *o += if UNIT { w } else { w * value };
             }
         }
         *out = row;

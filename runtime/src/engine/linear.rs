@@ -114,11 +114,19 @@ impl EventLinear {
 
     /// Adds `value * weight row` of every event into `current`; returns connections touched.
     pub fn scatter(&self, events: &Events, current: &mut [f32]) -> u64 {
+        if events.all_unit() {
+            self.scatter_rows::<true>(events, current)
+        } else {
+            self.scatter_rows::<false>(events, current)
+        }
+    }
+
+    fn scatter_rows<const UNIT: bool>(&self, events: &Events, current: &mut [f32]) -> u64 {
         let fo = self.out_features;
         for (index, value) in events.iter() {
             let (t, i) = self.feature_split.split(index);
             let w = &self.weights[i * fo..][..fo];
-            add_rows::<0>(&mut current[t * fo..][..fo], std::iter::once((w, value)));
+            add_rows::<0, UNIT>(&mut current[t * fo..][..fo], std::iter::once((w, value)));
         }
         (events.len() * fo) as u64
     }

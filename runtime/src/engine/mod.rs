@@ -18,11 +18,12 @@
 //! `analog-in`, conv1's current) are computed once. Then for t = 0..T, in this order:
 //! 1. encoders ([`encoder`]): BEV then pseudo-image events of step t;
 //! 2. each trunk, conv by conv: current = bias + sum of weights of this step's input events,
-//!    then LIF ([`neuron`]): `v <- v + (x - v) * (1/tau_m)`, spike at `v >= 1` with `v -= 1`;
+//!    then LIF ([`neuron`]): `v <- v + (x - v) * (1/tau_m)`, spike at `v >= theta` with
+//!    `v -= theta` (tau_m, theta, theta_n from the manifest's neuron parameters; paper: 2, +1, -4);
 //! 3. E1, E2 = LIF(W_e S + (b + P)) per token;
-//! 4. Q = LIF3(W_q E2 + b), K = LIF3(W_k E1 + b) (ternary: +1 at v >= 1 with v -= 1, -1 at
-//!    v <= -4 with v += 4), V = LIF(W_v E1 + b);
-//! 5. scores per head as integer counts, A = LIF(score) with threshold `1 / s_att`,
+//! 4. Q = LIF3(W_q E2 + b), K = LIF3(W_k E1 + b) (ternary: +1 at v >= theta with v -= theta, -1
+//!    at v <= theta_n with v -= theta_n), V = LIF(W_v E1 + b);
+//! 5. scores per head as integer counts, A = LIF(score) with threshold `theta / s_att`,
 //!    O = LIF(sum_j A V) ([`attention`]);
 //! 6. Z = LIF(W_o O + b); R = Z + E2 as spike counts in {0, 1, 2};
 //! 7. H = LIF(W_1 R + b_1); F = LIF((W_2 H + b_2) + R) (the residual added after the synaptic sum);
