@@ -18,8 +18,9 @@
 //!
 //! Note: for tau_m > 1 a membrane that starts at 0 stays a convex combination of 0 and its past
 //! inputs, hence strictly below the largest score dh until it first fires: a score neuron can only
-//! fire if `dh > theta / s_att`. With dh = 4, theta = 1 and the default s_att = 0.25 the folded
-//! threshold is 4 and **A is always 0**, so the attention branch is silent.
+//! fire if `dh > theta / s_att` (in f32 the gap to dh rounds away only after about 24 steps). With
+//! dh = 4, theta = 1 and the default s_att = 0.25 the folded threshold is 4 and **A is always 0**
+//! for any practical T (the paper's T is 5), so the attention branch is silent.
 //!
 //! Counting (anchors note §2, spike x spike): score synaptic ops are the coincidences, the nonzero
 //! products Q * K; attention x V ops are the coincident A * V pairs. Neuron updates count every
@@ -335,7 +336,7 @@ mod tests {
     }
 
     #[test]
-    fn default_scale_never_fires_at_head_dim_4() {
+    fn default_scale_does_not_fire_at_head_dim_4() {
         // tau_m 2, theta 1, s_att 0.25: threshold 4 = the largest possible score.
         let shape = AttentionShape {
             heads: 1,
@@ -346,7 +347,8 @@ mod tests {
         let mut att = SpikingAttention::new(shape, 0.5, 1.0, 0.25);
         let ones = events(&[1.0; 4]);
         let mut o = vec![0.0; 4];
-        for t in 0..50 {
+        // 20 steps: f32 rounding closes the gap to 4 at step 24.
+        for t in 0..20 {
             assert_eq!(
                 att.step(t, &ones, &ones, &ones, &mut o, None).score_spikes,
                 0
