@@ -13,8 +13,9 @@
 //! nonzero spike in head h get input this step; the others leak, and their leak is deferred until
 //! the row next gets input (the same `v + (0 - v) * beta` per skipped step, so results are
 //! bit-identical to updating every row every step). Deferring is exact only when no score neuron
-//! can stay above threshold after its reset, i.e. `beta * (dh - theta) < theta`; otherwise every
-//! row is updated every step.
+//! can stay above threshold after its reset: after a step v <= (1 - beta) theta + beta dh, so we
+//! require `beta * (dh - theta) < 0.999 theta` (0.1% margin for f32 rounding); otherwise every row
+//! is updated every step.
 //!
 //! Note: for tau_m > 1 a membrane that starts at 0 stays a convex combination of 0 and its past
 //! inputs, hence strictly below the largest score dh until it first fires: a score neuron can only
@@ -103,7 +104,7 @@ impl SpikingAttention {
             threshold: (threshold / scale) as f32,
             threshold_neg: f32::NEG_INFINITY,
         };
-        let defer_leak = beta * (shape.head_dim as f32 - lif.threshold) < lif.threshold;
+        let defer_leak = beta * (shape.head_dim as f32 - lif.threshold) < 0.999 * lif.threshold;
         let (d, nk, rows) = (shape.width(), shape.keys, shape.queries * shape.heads);
         SpikingAttention {
             shape,
