@@ -6,9 +6,10 @@
 use std::time::Instant;
 
 use spikedrive_highway::{Action, Env};
-use spikedrive_runtime::model::{Model, Variant};
+use spikedrive_runtime::model::Variant;
 use spikedrive_train::config::{TrainConfig, resolve_preset};
 use spikedrive_train::dqn::Dqn;
+use spikedrive_train::export::initial_model;
 use spikedrive_train::nets::NetSpec;
 use spikedrive_train::observe::Observer;
 use spikedrive_train::replay::{Batch, Replay};
@@ -51,8 +52,7 @@ fn main() {
     for name in presets {
         let preset = resolve_preset(name, &[]).expect("preset");
         let hp = TrainConfig::from_preset(&preset).expect("[train]");
-        let init =
-            Model::random_with_gain(Variant::Fuzzy, &preset, 0, hp.init_gain as f32).expect("init");
+        let init = initial_model(Variant::Fuzzy, &preset, 0, hp.init_gain).expect("init");
         let mut dqn = Dqn::new(
             NetSpec::new(&preset, Variant::Fuzzy),
             &init,

@@ -60,8 +60,9 @@ pub struct TrainConfig {
     pub eval_seed: u64,
     /// Global gradient-norm clip; 0 disables it (ours: 10, Stable-Baselines3's DQN default).
     pub grad_clip: f64,
-    /// Gain on the synaptic weights of spiking variants at initialisation (ours).
-    pub init_gain: f64,
+    /// Gain of the runtime's seeded initialisation (`Model::random_with_gain`); absent: the
+    /// runtime's default for the variant (`default_gain`).
+    pub init_gain: Option<f64>,
     /// Huber loss transition point (ours: 1, i.e. smooth L1).
     pub huber_delta: f64,
 }
@@ -84,7 +85,7 @@ impl Default for TrainConfig {
             eval_episodes: 20,
             eval_seed: 0,
             grad_clip: 10.0,
-            init_gain: 2.0,
+            init_gain: None,
             huber_delta: 1.0,
         }
     }
@@ -145,8 +146,11 @@ impl TrainConfig {
         if !(self.grad_clip.is_finite() && self.grad_clip >= 0.0) {
             return bad("grad_clip", "must be >= 0 (0 disables clipping)");
         }
-        if !(self.init_gain.is_finite() && self.init_gain > 0.0 && self.huber_delta > 0.0) {
-            return bad("init_gain", "init_gain and huber_delta must be positive");
+        if self.init_gain.is_some_and(|g| !(g.is_finite() && g > 0.0)) {
+            return bad("init_gain", "must be positive");
+        }
+        if !(self.huber_delta.is_finite() && self.huber_delta > 0.0) {
+            return bad("huber_delta", "must be positive");
         }
         Ok(())
     }
@@ -163,17 +167,22 @@ pub fn resolve_preset(name_or_path: &str, overrides: &[String]) -> Result<Preset
     } else {
         Preset::by_name(name_or_path)?
     };
+    with_overrides(&base, overrides)
+}
+
+/// `preset` with `overrides` applied (see [`resolve_preset`]), validated.
+pub fn with_overrides(preset: &Preset, overrides: &[String]) -> Result<Preset, ConfigError> {
     if overrides.is_empty() {
-        return Ok(base);
+        return Ok(preset.clone());
     }
-    let mut table = toml::Table::try_from(&base)
+    let mut table = toml::Table::try_from(preset)
         .map_err(|e| ConfigError::Override(String::new(), e.to_string()))?;
     for o in overrides {
         apply_override(&mut table, o)?;
     }
     let text =
         toml::to_string(&table).map_err(|e| ConfigError::Override(String::new(), e.to_string()))?;
-    Ok(Preset::from_toml(&base.name, &text)?)
+    Ok(Preset::from_toml(&preset.name, &text)?)
 }
 
 /// Sets one dotted key in a TOML table, creating intermediate tables (`train.lr=3e-4`).

@@ -39,6 +39,20 @@ pub enum ExportError {
     },
 }
 
+/// The starting point of training: the runtime's seeded initialisation of `variant` at `preset`'s
+/// sizes, with `gain` or the runtime's default gain for the variant.
+pub fn initial_model(
+    variant: Variant,
+    preset: &Preset,
+    seed: u64,
+    gain: Option<f64>,
+) -> Result<Model, ExportError> {
+    Ok(match gain {
+        Some(g) => Model::random_with_gain(variant, preset, seed, g as f32)?,
+        None => Model::random(variant, preset, seed)?,
+    })
+}
+
 /// The network in `vs` as a runtime model of `variant` at `preset`'s sizes, with `provenance`.
 pub fn to_model(
     vs: &nn::VarStore,

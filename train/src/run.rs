@@ -21,14 +21,14 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 use spikedrive_highway::{Action, Env, HighwayConfig};
-use spikedrive_runtime::model::{Model, Preset, Provenance, Variant};
+use spikedrive_runtime::model::{Preset, Provenance, Variant};
 pub use tch::Device;
 use tch::Tensor;
 
-use crate::config::{ConfigError, TrainConfig};
+use crate::config::{ConfigError, TrainConfig, with_overrides};
 use crate::dqn::Dqn;
 use crate::eval::{EvalResult, evaluate};
-use crate::export::{ExportError, to_model};
+use crate::export::{ExportError, initial_model, to_model};
 use crate::nets::NetSpec;
 use crate::observe::Observer;
 use crate::replay::{Batch, Replay, ReplayError};
@@ -233,11 +233,21 @@ pub fn start(dir: &Path, spec: RunSpec, opts: &RunOptions) -> Result<Summary, Ru
 }
 
 /// Continues the run in `dir` from its last checkpoint (from the start if it has none yet).
-pub fn resume(dir: &Path, opts: &RunOptions) -> Result<Summary, RunError> {
+/// `overrides` change the recorded preset first (e.g. `train.steps=40000` to extend the budget);
+/// changes to the network sizes make the checkpoint unloadable and are reported as such.
+pub fn resume(dir: &Path, overrides: &[String], opts: &RunOptions) -> Result<Summary, RunError> {
     let path = dir.join(RUN_FILE);
     let text = fs::read(&path).map_err(|e| io(&path, e))?;
-    let spec: RunSpec =
+    let mut spec: RunSpec =
         serde_json::from_slice(&text).map_err(|e| folder(dir, &format!("{RUN_FILE}: {e}")))?;
+    if !overrides.is_empty() {
+        let preset = with_overrides(&run_preset(&spec)?, overrides)?;
+        spec = RunSpec::new(spec.variant, spec.seed, &preset, spec.commit);
+        write_atomic(
+            &path,
+            &serde_json::to_vec_pretty(&spec).expect("RunSpec serialises"),
+        )?;
+    }
     let ckpt = find_checkpoint(dir);
     Trainer::new(dir, spec, opts, ckpt)?.run()
 }
@@ -292,7 +302,7 @@ impl<'a> Trainer<'a> {
         }
         set_threads();
         let net = NetSpec::new(&preset, spec.variant);
-        let init = Model::random_with_gain(spec.variant, &preset, spec.seed, hp.init_gain as f32)?;
+        let init = initial_model(spec.variant, &preset, spec.seed, hp.init_gain)?;
         let mut dqn = Dqn::new(net, &init, opts.device, &hp)?;
         let env_cfg = env_config(&preset);
         let mut observer = Observer::new(&preset.sensors)?;

@@ -5,10 +5,10 @@
 
 use spikedrive_highway::{Action, Env};
 use spikedrive_runtime::engine::{Engine, FrameInput};
-use spikedrive_runtime::model::{Model, Provenance, Variant};
+use spikedrive_runtime::model::{Provenance, Variant};
 use spikedrive_train::config::{TrainConfig, resolve_preset};
 use spikedrive_train::dqn::{Dqn, frames};
-use spikedrive_train::export::to_model;
+use spikedrive_train::export::{initial_model, to_model};
 use spikedrive_train::nets::{NetSpec, Trace};
 use spikedrive_train::observe::Observer;
 use spikedrive_train::replay::{Batch, Replay};
@@ -51,10 +51,10 @@ fn engine_order(name: &str, t: &Tensor) -> Tensor {
     ordered.reshape([steps, -1])
 }
 
-/// (matching, total) spike slots between the training trace and the engine trace.
-fn compare_spikes(engine: &Engine, names: &[String], trace: &Trace) -> (usize, usize) {
+/// (matching, nonzero, total) spike slots between the training trace and the engine trace.
+fn compare_spikes(engine: &Engine, names: &[String], trace: &Trace) -> (usize, usize, usize) {
     let et = engine.trace().expect("tracing is on");
-    let (mut same, mut total) = (0, 0);
+    let (mut same, mut active, mut total) = (0, 0, 0);
     for (name, t) in trace {
         let layer = names
             .iter()
@@ -69,9 +69,10 @@ fn compare_spikes(engine: &Engine, names: &[String], trace: &Trace) -> (usize, u
             }
         }
         same += ours.iter().zip(&theirs).filter(|(a, b)| a == b).count();
+        active += ours.iter().filter(|&&a| a != 0.0).count();
         total += ours.len();
     }
-    (same, total)
+    (same, active, total)
 }
 
 fn check_variant(variant: Variant) -> f64 {
@@ -85,7 +86,7 @@ fn check_variant(variant: Variant) -> f64 {
         lr: 1e-3,
         ..TrainConfig::default()
     };
-    let init = Model::random_with_gain(variant, &preset, 11, hp.init_gain as f32).unwrap();
+    let init = initial_model(variant, &preset, 11, hp.init_gain).unwrap();
     let spec = NetSpec::new(&preset, variant);
     let mut dqn = Dqn::new(spec.clone(), &init, Device::Cpu, &hp).unwrap();
     let mut observer = Observer::new(&preset.sensors).unwrap();
@@ -110,7 +111,7 @@ fn check_variant(variant: Variant) -> f64 {
     let mut engine = Engine::new(&model).unwrap();
     engine.set_trace(true);
     let mut names = vec![];
-    let (mut same, mut total) = (0, 0);
+    let (mut same, mut active, mut total) = (0, 0, 0);
     for (i, (b, p)) in drive(&mut observer, &mut env, &mut rng, FRAMES)
         .iter()
         .enumerate()
@@ -144,14 +145,22 @@ fn check_variant(variant: Variant) -> f64 {
             .enumerate()
             .fold(0, |best, (j, v)| if *v > q[best] { j } else { best });
         assert_eq!(greedy, inf.action, "{variant:?} frame {i}: greedy action");
-        let (s, t) = compare_spikes(&engine, &names, &trace);
+        let (s, a, t) = compare_spikes(&engine, &names, &trace);
         same += s;
+        active += a;
         total += t;
     }
     let agreement = same as f64 / total as f64;
+    let rate = active as f64 / total as f64;
     println!(
-        "{variant:?}: spikes agree in {same} of {total} slots ({:.5}%)",
-        100.0 * agreement
+        "{variant:?}: spikes agree in {same} of {total} slots ({:.5}%), firing rate {:.2}%",
+        100.0 * agreement,
+        100.0 * rate
+    );
+    // A silent network would agree trivially.
+    assert!(
+        rate > 0.01,
+        "{variant:?}: firing rate {rate} too low for a meaningful comparison"
     );
     assert!(
         agreement >= 0.999,

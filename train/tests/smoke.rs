@@ -74,7 +74,7 @@ fn train_checkpoint_resume_export_and_drive() {
         run::start(&split, spec(), &opts(None)).is_err(),
         "a second start must refuse the folder"
     );
-    let rest = run::resume(&split, &opts(None)).unwrap();
+    let rest = run::resume(&split, &[], &opts(None)).unwrap();
     assert_eq!(
         (rest.steps, rest.gradient_steps, rest.episodes),
         (full.steps, full.gradient_steps, full.episodes)
