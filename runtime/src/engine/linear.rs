@@ -50,12 +50,7 @@ impl EventLinear {
             });
         }
         let in_features = weight.len() / out_features;
-        let mut weights = vec![0.0; weight.len()];
-        for o in 0..out_features {
-            for i in 0..in_features {
-                weights[i * out_features + o] = weight[o * in_features + i];
-            }
-        }
+        let weights = transpose(weight, out_features, in_features);
         let mut rest: Vec<f32> = bias.repeat(tokens);
         if let Some(pos) = pos {
             expect_len(name, "pos", pos.len(), tokens * out_features)?;
@@ -132,9 +127,39 @@ impl EventLinear {
     }
 }
 
+/// `m` [rows][cols] -> [cols][rows], in square tiles so that both sides stay in cache (the head
+/// matrix is 512 x 5408).
+fn transpose(m: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    const TILE: usize = 32;
+    let mut t = vec![0.0; m.len()];
+    for r0 in (0..rows).step_by(TILE) {
+        for c0 in (0..cols).step_by(TILE) {
+            for r in r0..(r0 + TILE).min(rows) {
+                for c in c0..(c0 + TILE).min(cols) {
+                    t[c * rows + r] = m[r * cols + c];
+                }
+            }
+        }
+    }
+    t
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn transpose_handles_partial_tiles() {
+        let (rows, cols) = (37, 70);
+        let m: Vec<f32> = (0..rows * cols).map(|v| v as f32).collect();
+        let t = transpose(&m, rows, cols);
+        for r in 0..rows {
+            for c in 0..cols {
+                assert_eq!(t[c * rows + r], m[r * cols + c]);
+            }
+        }
+        assert!(transpose(&[], 0, 0).is_empty());
+    }
 
     #[test]
     fn mismatched_tensors_are_rejected() {
