@@ -16,6 +16,7 @@ use super::variant::Variant;
 
 /// The presets shipped in `models/presets/`, embedded at build time: (name, TOML text).
 const SHIPPED: &[(&str, &str)] = &[
+    ("cpu", include_str!("../../../models/presets/cpu.toml")),
     ("paper", include_str!("../../../models/presets/paper.toml")),
     ("tiny", include_str!("../../../models/presets/tiny.toml")),
 ];
