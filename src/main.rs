@@ -26,6 +26,8 @@ enum Command {
     Daemon(cli::daemon::Args),
     /// Main job: publisher + daemon in a closed loop on the shipped model, live status and episode summary.
     Drive(cli::drive::Args),
+    /// Latency percentiles, deadline misses, per-layer op counts and energy of a drive: JSON + SVG.
+    Report(cli::report::Args),
     /// Write a model folder with seeded random weights (before a trained model exists).
     InitModel(cli::init_model::Args),
 }
@@ -37,6 +39,7 @@ fn main() -> anyhow::Result<()> {
         Command::Publish(args) => cli::publish::run(args),
         Command::Daemon(args) => cli::daemon::run(args),
         Command::Drive(args) => cli::drive::run(args),
+        Command::Report(args) => cli::report::run(args),
         Command::InitModel(args) => cli::init_model::run(args),
     }
 }

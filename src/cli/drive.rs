@@ -16,7 +16,7 @@ use spikedrive_runtime::ipc::services::{self, ServiceNames};
 use spikedrive_runtime::model::{Model, Preset, Variant};
 
 use super::publish::{DriveArgs, build_publisher, print_summary, status_line};
-use crate::publisher::DriveSummary;
+use crate::publisher::{DriveSummary, Status};
 
 /// Preset and seed of the untrained stand-in model.
 const UNTRAINED_PRESET: &str = "paper";
@@ -50,7 +50,7 @@ pub fn untrained_model_dir() -> PathBuf {
 }
 
 /// The model to drive and whether it is the untrained stand-in.
-fn resolve_model(arg: Option<&std::path::Path>) -> anyhow::Result<(Model, PathBuf, bool)> {
+pub fn resolve_model(arg: Option<&std::path::Path>) -> anyhow::Result<(Model, PathBuf, bool)> {
     let shipped = super::daemon::shipped_model_dir();
     if arg.is_some()
         || shipped
@@ -92,30 +92,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             dir.display()
         );
     }
-    let names = ServiceNames::new(&args.drive.service_prefix)?;
-    let publisher = build_publisher(&model, &args.drive, DAEMON_START)?;
-    let policy = EnginePolicy::new(&model)
-        .with_context(|| format!("model {} cannot drive", dir.display()))?;
-    let shutdown = Arc::new(AtomicBool::new(false));
-    let config = DaemonConfig {
-        names: names.clone(),
-        node_name: "spikedrive-drive-daemon".into(),
-        max_frames: None,
-        log: true,
-        shutdown: Some(shutdown.clone()),
-    };
-    let daemon = std::thread::spawn(move || Daemon::new(policy, config).run());
     let json = args.drive.json;
-    let result = publisher.run(|s| {
+    let (summary, daemon_summary) = closed_loop(&model, &dir, &args.drive, |s| {
         if !json {
             eprint!("{}", status_line(s));
         }
-    });
-    stop_daemon(&names, &shutdown)?;
-    let daemon_summary = daemon
-        .join()
-        .map_err(|_| anyhow::anyhow!("the daemon thread panicked"))??;
-    let summary = result?;
+    })?;
     if !json {
         eprintln!();
     }
@@ -132,6 +114,35 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         super::daemon::print_summary(&daemon_summary);
     }
     Ok(())
+}
+
+/// Runs the in-process daemon on `model` and the publisher against it until the drive ends; returns
+/// both summaries. `status` sees every frame.
+pub fn closed_loop(
+    model: &Model,
+    dir: &std::path::Path,
+    args: &DriveArgs,
+    status: impl FnMut(&Status),
+) -> anyhow::Result<(DriveSummary, DaemonSummary)> {
+    let names = ServiceNames::new(&args.service_prefix)?;
+    let publisher = build_publisher(model, args, DAEMON_START)?;
+    let policy = EnginePolicy::new(model)
+        .with_context(|| format!("model {} cannot drive", dir.display()))?;
+    let shutdown = Arc::new(AtomicBool::new(false));
+    let config = DaemonConfig {
+        names: names.clone(),
+        node_name: "spikedrive-drive-daemon".into(),
+        max_frames: None,
+        log: true,
+        shutdown: Some(shutdown.clone()),
+    };
+    let daemon = std::thread::spawn(move || Daemon::new(policy, config).run());
+    let result = publisher.run(status);
+    stop_daemon(&names, &shutdown)?;
+    let daemon_summary = daemon
+        .join()
+        .map_err(|_| anyhow::anyhow!("the daemon thread panicked"))??;
+    Ok((result?, daemon_summary))
 }
 
 /// Sets the daemon's shutdown flag and wakes it.

@@ -6,3 +6,4 @@ pub mod sim;
 pub mod daemon;
 pub mod drive;
 pub mod publish;
+pub mod report;

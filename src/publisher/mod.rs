@@ -201,17 +201,18 @@ impl Publisher {
         let mut next_due = start;
         let mut k = 0u64;
         while self.config.frames.is_none_or(|n| k < n) {
-            if !sleep_until(&node, next_due)? {
+            // Decisions are booked the moment they arrive (the wait wakes on them), so latency and
+            // deadlines are measured at arrival, not at the next frame tick.
+            if !self.await_decision(&node, &decisions, None, next_due)? {
                 break;
             }
-            self.drain(&decisions)?;
             let Some((reward, action)) = self.publish(&frames, k)? else {
                 break;
             };
             k += 1;
             next_due = start + period.mul_f64(k as f64);
             if let Some(timeout) = self.config.lockstep {
-                if !self.await_decision(&node, &decisions, k - 1, Instant::now() + timeout)? {
+                if !self.await_decision(&node, &decisions, Some(k - 1), Instant::now() + timeout)? {
                     break;
                 }
                 // A slow decision shifts the schedule instead of making the next frames catch up.
@@ -237,7 +238,7 @@ impl Publisher {
         // The last frame's decision gets its deadline plus one period to arrive (late rather than never).
         if k > 0 {
             let end = Instant::now() + period * 2;
-            self.await_decision(&node, &decisions, k - 1, end)?;
+            self.await_decision(&node, &decisions, Some(k - 1), end)?;
         }
         self.finish()
     }
@@ -370,19 +371,22 @@ impl Publisher {
         }
     }
 
-    /// Waits until frame `id` is answered or `until` passes; false on a termination signal.
+    /// Books decisions as they arrive until `until` passes or, with `Some(id)`, frame `id` is answered;
+    /// false on a termination signal.
     fn await_decision(
         &mut self,
         node: &Node<ipc::Service>,
         decisions: &Receiver<Decision>,
-        id: u64,
+        id: Option<u64>,
         until: Instant,
     ) -> anyhow::Result<bool> {
         loop {
             self.drain(decisions)?;
-            let slot = self.window[(id % WINDOW as u64) as usize];
-            if slot.frame_id == id && slot.answered {
-                return Ok(true);
+            if let Some(id) = id {
+                let slot = self.window[(id % WINDOW as u64) as usize];
+                if slot.frame_id == id && slot.answered {
+                    return Ok(true);
+                }
             }
             let left = until.saturating_duration_since(Instant::now());
             if left.is_zero() {
@@ -423,12 +427,6 @@ fn sim_episode_of(window: &[Slot; WINDOW], id: Option<u64>) -> Option<u32> {
     let id = id?;
     let slot = window[(id % WINDOW as u64) as usize];
     (slot.used && slot.frame_id == id).then_some(slot.episode)
-}
-
-/// Sleeps until `due` (returns at once when it has passed); false on SIGINT/SIGTERM.
-fn sleep_until(node: &Node<ipc::Service>, due: Instant) -> anyhow::Result<bool> {
-    let left = due.saturating_duration_since(Instant::now());
-    Ok(node.wait(left).is_ok())
 }
 
 /// Waits up to `timeout` for a subscriber on the frame channel; false on a signal. A timeout is an error

@@ -1,0 +1,322 @@
+//! `spikedrive report`: drives the model in the closed loop (daemon + publisher, recording the frames),
+//! then runs the recorded frames through a fresh engine for per-layer op counts and writes
+//! `report.json` (for tools) and `report.svg` (for people): latency percentiles, deadline misses, mean
+//! per-layer synaptic ops / MACs / spikes / firing rates, and the 45 nm energy estimate next to the same
+//! network run densely as an ANN.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use serde::Serialize;
+use spikedrive_runtime::engine::{Energy, Engine, FrameInput, OpCounts};
+use spikedrive_runtime::ipc::daemon::DaemonSummary;
+use spikedrive_runtime::ipc::frame::SensorFrame;
+use spikedrive_runtime::model::Model;
+
+use super::publish::DriveArgs;
+use crate::publisher::DriveSummary;
+use crate::publisher::recording::Replay;
+
+/// Arguments of `spikedrive report`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Model folder (default: the shipped model, or the untrained stand-in `drive` uses).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Folder for report.json, report.svg and the recorded drive (created if missing).
+    #[arg(long, default_value = "report")]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub drive: DriveArgs,
+}
+
+/// One layer's mean counts per frame.
+#[derive(Debug, Clone, Serialize)]
+pub struct LayerRow {
+    pub name: String,
+    pub input_events: f64,
+    pub synaptic_ops: f64,
+    pub macs: f64,
+    pub neuron_updates: f64,
+    pub spikes: f64,
+    pub firing_rate: f64,
+    pub dense_macs: u64,
+}
+
+/// What `report.json` holds.
+#[derive(Serialize)]
+pub struct Report<'a> {
+    pub model: String,
+    pub variant: String,
+    pub drive: &'a DriveSummary,
+    pub daemon: &'a DaemonSummary,
+    /// Frames replayed through the engine for the op counts.
+    pub frames_counted: u64,
+    pub layers: Vec<LayerRow>,
+    /// Mean per frame, all layers.
+    pub synaptic_ops_per_frame: f64,
+    pub macs_per_frame: f64,
+    pub dense_macs_per_frame: u64,
+    /// Mean energy per frame [pJ] and the dense-ANN / event-driven ratio (fp32).
+    pub energy_pj: Energy,
+    pub ann_to_snn_energy_ratio: f64,
+}
+
+/// Replays every frame of `recording` through an engine for `model`; mean per-layer counts.
+fn count_layers(
+    model: &Model,
+    recording: &Path,
+) -> anyhow::Result<(u64, Vec<LayerRow>, OpCounts, u64)> {
+    let mut engine = Engine::new(model)?;
+    let mut replay = Replay::open(recording)?;
+    let mut frame = SensorFrame::boxed_zeroed();
+    let mut sums: Vec<(String, [f64; 6], u64)> = Vec::new();
+    let (mut n, mut total, mut dense) = (0u64, OpCounts::default(), 0u64);
+    while replay.next_into(&mut frame)? {
+        let input = FrameInput {
+            bev: frame.bev(),
+            pseudo: frame.pseudo(),
+            seed: frame.header.frame_id,
+        };
+        let inference = engine.infer(&input)?;
+        if sums.is_empty() {
+            sums = inference
+                .layers
+                .iter()
+                .map(|l| (l.name.clone(), [0.0; 6], l.dense_macs))
+                .collect();
+        }
+        for (sum, layer) in sums.iter_mut().zip(&inference.layers) {
+            let c = &layer.counts;
+            let values = [
+                c.input_events,
+                c.synaptic_ops,
+                c.macs,
+                c.neuron_updates,
+                c.spikes,
+            ]
+            .map(|v| v as f64);
+            for (s, v) in sum
+                .1
+                .iter_mut()
+                .zip(values.iter().chain([layer.firing_rate].iter()))
+            {
+                *s += v;
+            }
+        }
+        total.add(&inference.total);
+        dense = inference.dense_macs;
+        n += 1;
+    }
+    anyhow::ensure!(n > 0, "the drive recorded no frames to count");
+    let mean = |v: f64| v / n as f64;
+    let rows = sums
+        .into_iter()
+        .map(|(name, s, dense_macs)| LayerRow {
+            name,
+            input_events: mean(s[0]),
+            synaptic_ops: mean(s[1]),
+            macs: mean(s[2]),
+            neuron_updates: mean(s[3]),
+            spikes: mean(s[4]),
+            firing_rate: mean(s[5]),
+            dense_macs,
+        })
+        .collect();
+    Ok((n, rows, total, dense))
+}
+
+/// Writes `bytes` to `path` atomically (temp file + rename).
+fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, path)
+        .with_context(|| format!("cannot rename onto {}", path.display()))?;
+    Ok(())
+}
+
+/// Escapes text for SVG.
+fn esc(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+}
+
+/// The picture: a text header (latency, misses, energy) and per-layer bars on a log scale of ops per
+/// frame: synaptic ops (event-driven), MACs, and the dense-ANN MACs of the same layer.
+pub fn svg(report: &Report) -> String {
+    const ROW: f64 = 22.0;
+    const LEFT: f64 = 170.0;
+    const WIDTH: f64 = 560.0;
+    let top = 150.0;
+    let height = top + ROW * report.layers.len() as f64 + 40.0;
+    let max = report
+        .layers
+        .iter()
+        .map(|l| l.dense_macs as f64)
+        .fold(1.0, f64::max)
+        .max(1.0);
+    let scale = |v: f64| {
+        if v < 1.0 {
+            0.0
+        } else {
+            WIDTH * (v.log10() / max.log10().max(1.0))
+        }
+    };
+    let mut s = String::new();
+    let _ = write!(
+        s,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{height}" font-family="monospace" font-size="12">"#,
+        w = LEFT + WIDTH + 40.0
+    );
+    s.push_str(r#"<rect width="100%" height="100%" fill="white"/>"#);
+    let d = report.drive;
+    let lines = [
+        format!("spikedrive report: {} ({})", report.model, report.variant),
+        format!(
+            "frames {}  decisions {}  rejected {}  skipped {}  deadline misses {}",
+            d.frames, d.decisions, d.rejected, d.skipped, d.deadline_misses
+        ),
+        format!(
+            "frame->decision p50 {:.0} us  p99 {:.0} us  max {:.0} us   inference p50 {:.0} us  p99 {:.0} us",
+            d.latency_us.p50,
+            d.latency_us.p99,
+            d.latency_us.max,
+            report.daemon.inference_us.p50,
+            report.daemon.inference_us.p99
+        ),
+        format!(
+            "per frame: {:.0} synaptic ops, {:.0} MACs (dense ANN {} MACs)",
+            report.synaptic_ops_per_frame, report.macs_per_frame, report.dense_macs_per_frame
+        ),
+        format!(
+            "energy per frame (45 nm fp32): {:.1} nJ event-driven vs {:.1} nJ dense ANN = {:.1}x",
+            report.energy_pj.fp32_pj / 1000.0,
+            report.energy_pj.ann_fp32_pj / 1000.0,
+            report.ann_to_snn_energy_ratio
+        ),
+    ];
+    for (i, line) in lines.iter().enumerate() {
+        let _ = write!(
+            s,
+            r#"<text x="10" y="{}">{}</text>"#,
+            20.0 + 18.0 * i as f64,
+            esc(line)
+        );
+    }
+    let legend = [
+        ("#1f77b4", "synaptic ops"),
+        ("#ff7f0e", "MACs"),
+        ("#bbbbbb", "dense ANN MACs"),
+    ];
+    for (i, (color, label)) in legend.iter().enumerate() {
+        let x = LEFT + 170.0 * i as f64;
+        let _ = write!(
+            s,
+            r#"<rect x="{x}" y="118" width="12" height="12" fill="{color}"/>"#
+        );
+        let _ = write!(
+            s,
+            r#"<text x="{}" y="129">{label} (log scale)</text>"#,
+            x + 16.0
+        );
+    }
+    for (i, l) in report.layers.iter().enumerate() {
+        let y = top + ROW * i as f64;
+        let _ = write!(
+            s,
+            r#"<text x="10" y="{}">{}</text>"#,
+            y + 14.0,
+            esc(&l.name)
+        );
+        for (k, (v, color)) in [
+            (l.dense_macs as f64, "#bbbbbb"),
+            (l.synaptic_ops, "#1f77b4"),
+            (l.macs, "#ff7f0e"),
+        ]
+        .iter()
+        .enumerate()
+        {
+            let _ = write!(
+                s,
+                r#"<rect x="{LEFT}" y="{}" width="{:.1}" height="6" fill="{color}"/>"#,
+                y + 2.0 + 6.0 * k as f64,
+                scale(*v)
+            );
+        }
+    }
+    s.push_str("</svg>\n");
+    s
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    super::daemon::quiet_iceoryx();
+    let (model, dir, untrained) = super::drive::resolve_model(args.model.as_deref())?;
+    if untrained {
+        eprintln!(
+            "report: no trained model is shipped yet; reporting on the UNTRAINED stand-in {}",
+            dir.display()
+        );
+    }
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    let mut drive = args.drive.clone();
+    let recording = args.out.join("drive.rec");
+    drive.record = Some(recording.clone());
+    let (summary, daemon) = super::drive::closed_loop(&model, &dir, &drive, |s| {
+        eprint!("{}", super::publish::status_line(s));
+    })?;
+    eprintln!();
+    let (n, layers, total, dense) = count_layers(&model, &recording)?;
+    let mean = |v: u64| v as f64 / n as f64;
+    let per_frame = OpCounts {
+        synaptic_ops: total.synaptic_ops / n,
+        macs: total.macs / n,
+        ..OpCounts::default()
+    };
+    let energy = Energy::estimate(&per_frame, dense);
+    let report = Report {
+        model: dir.display().to_string(),
+        variant: format!("{:?}", model.variant()),
+        drive: &summary,
+        daemon: &daemon,
+        frames_counted: n,
+        layers,
+        synaptic_ops_per_frame: mean(total.synaptic_ops),
+        macs_per_frame: mean(total.macs),
+        dense_macs_per_frame: dense,
+        ann_to_snn_energy_ratio: if energy.fp32_pj > 0.0 {
+            energy.ann_fp32_pj / energy.fp32_pj
+        } else {
+            0.0
+        },
+        energy_pj: energy,
+    };
+    let json = serde_json::to_string_pretty(&report)?;
+    write_atomic(&args.out.join("report.json"), json.as_bytes())?;
+    write_atomic(&args.out.join("report.svg"), svg(&report).as_bytes())?;
+    if args.drive.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        super::publish::print_summary(&summary);
+        println!(
+            "report: {n} frames counted, {:.0} synaptic ops + {:.0} MACs per frame, energy {:.1}x below the dense ANN; wrote {}",
+            report.synaptic_ops_per_frame,
+            report.macs_per_frame,
+            report.ann_to_snn_energy_ratio,
+            args.out.join("report.{json,svg}").display()
+        );
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn svg_escapes_names_and_closes() {
+        assert_eq!(esc("a<b>&c"), "a&lt;b&gt;&amp;c");
+    }
+}
