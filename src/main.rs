@@ -30,6 +30,11 @@ enum Command {
     Report(cli::report::Args),
     /// Write a model folder with seeded random weights (before a trained model exists).
     InitModel(cli::init_model::Args),
+    /// Train a Q-network with DQN (feature `train`, needs libtorch); `--resume RUN` continues a run.
+    #[cfg(feature = "train")]
+    Train(cli::train::Args),
+    /// Evaluate an exported model through the runtime on held-out seeds (mean return, speed, crashes).
+    Eval(cli::eval::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -41,5 +46,8 @@ fn main() -> anyhow::Result<()> {
         Command::Drive(args) => cli::drive::run(args),
         Command::Report(args) => cli::report::run(args),
         Command::InitModel(args) => cli::init_model::run(args),
+        #[cfg(feature = "train")]
+        Command::Train(args) => cli::train::run(args),
+        Command::Eval(args) => cli::eval::run(args),
     }
 }

@@ -7,3 +7,6 @@ pub mod daemon;
 pub mod drive;
 pub mod publish;
 pub mod report;
+pub mod eval;
+#[cfg(feature = "train")]
+pub mod train;
