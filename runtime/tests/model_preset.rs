@@ -175,7 +175,7 @@ fn physical_quantities_must_be_positive_and_finite() {
     );
     assert!(reason(&PAPER.replace("range = 60.0", "range = nan")).contains("sensors.lidar.range"));
     assert!(
-        reason(&PAPER.replace("policy_frequency = 10.0", "policy_frequency = 0.0"))
+        reason(&PAPER.replace("policy_frequency = 1.0", "policy_frequency = 0.0"))
             .contains("policy_frequency")
     );
     assert!(reason(&PAPER.replace("tau_m = 2.0", "tau_m = 0.5")).contains("tau_m"));
