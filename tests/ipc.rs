@@ -206,7 +206,9 @@ fn publisher_keeps_driving_across_a_daemon_restart() {
         .unwrap();
     let second = s.daemon(&model, &[]);
     let p = finish(publisher, "publisher");
-    monitor.until("the last frame's decision", |seen| seen.iter().any(|d| d.frame_id == 199));
+    monitor.until("the last frame's decision", |seen| {
+        seen.iter().any(|d| d.frame_id == 199)
+    });
     signal(&second, "-TERM");
     let d = finish(second, "restarted daemon");
     let seen = monitor.stop();
@@ -225,4 +227,41 @@ fn publisher_keeps_driving_across_a_daemon_restart() {
     assert_eq!(streams(&seen).len(), 1, "the publisher kept its stream");
     assert_eq!(u(&p, "frames"), 200);
     assert!(u(&p, "decisions") >= 20 + u(&d, "decisions") - 1);
+}
+
+#[test]
+fn recorded_drive_replays_to_identical_decisions() {
+    let s = Scratch::new("replay");
+    let model = s.model();
+    let monitor = Monitor::new(&s.names());
+    let daemon = s.daemon(&model, &[]);
+    let rec = s.dir.join("drive.rec");
+    let rec_arg = rec.to_str().unwrap();
+    let lockstep = ["--rate", "50", "--lockstep"];
+    let recording = s.publisher(
+        &model,
+        &[&lockstep[..], &["--frames", "25", "--record", rec_arg]].concat(),
+    );
+    let p1 = finish(recording, "recording publisher");
+    assert_eq!((u(&p1, "frames"), u(&p1, "recorded")), (25, 25));
+    let replay = s.publisher_raw(&model, &[&lockstep[..], &["--replay", rec_arg]].concat());
+    let p2 = finish(replay, "replaying publisher");
+    assert_eq!(
+        (u(&p2, "frames"), u(&p2, "decisions"), u(&p2, "episodes")),
+        (25, 25, 0)
+    );
+    monitor.until("50 decisions", |seen| seen.len() >= 50);
+    signal(&daemon, "-TERM");
+    finish(daemon, "daemon");
+    let seen = monitor.stop();
+    let streams = streams(&seen);
+    assert_eq!(streams.len(), 2);
+    let of = |stream| -> Vec<(u64, u32, [f32; 5])> {
+        seen.iter()
+            .filter(|d| d.stream_id == stream)
+            .map(|d| (d.frame_id, d.action, d.q))
+            .collect()
+    };
+    // Same frames and the same frame ids (the rate encoder's seeds): the same decisions, bit for bit.
+    assert_eq!(of(streams[0]), of(streams[1]));
 }

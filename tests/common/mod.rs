@@ -73,9 +73,17 @@ impl Scratch {
             .unwrap()
     }
 
+    /// A simulator publisher with a light traffic (8 vehicles).
     pub fn publisher(&self, model: &Path, extra: &[&str]) -> Child {
+        let mut args = vec!["--vehicles", "8"];
+        args.extend_from_slice(extra);
+        self.publisher_raw(model, &args)
+    }
+
+    /// A publisher with exactly these extra arguments.
+    pub fn publisher_raw(&self, model: &Path, extra: &[&str]) -> Child {
         bin()
-            .args(["publish", "--json", "--vehicles", "8", "--model"])
+            .args(["publish", "--json", "--model"])
             .arg(model)
             .args(["--service-prefix", &self.prefix])
             .args(extra)
