@@ -67,13 +67,17 @@ fn main() {
             observer.bev_len(),
             observer.pseudo_len(),
         );
-        let (mut bev, mut pseudo) = (vec![0; observer.bev_len()], vec![0; observer.pseudo_len()]);
+        let (mut bev, mut pseudo) = (
+            vec![0; observer.bev_len()],
+            vec![0.0; observer.pseudo_len()],
+        );
+        let mut pseudo_q = vec![0; observer.pseudo_len()];
         let mut rng = Rng::new(1);
         env.reset(Some(1));
         observer
-            .observe_u8(&env, &mut bev, &mut pseudo)
+            .observe_quantised(&env, &mut bev, &mut pseudo, &mut pseudo_q)
             .expect("observe");
-        replay.push_start(&bev, &pseudo).expect("replay");
+        replay.push_start(&bev, &pseudo_q).expect("replay");
         let t0 = Instant::now();
         for _ in 0..env_steps {
             let greedy = dqn.greedy(&bev, &pseudo, &[rng.next_u64()])[0];
@@ -84,7 +88,7 @@ fn main() {
             };
             let out = env.step(Action::ALL[action]);
             observer
-                .observe_u8(&env, &mut bev, &mut pseudo)
+                .observe_quantised(&env, &mut bev, &mut pseudo, &mut pseudo_q)
                 .expect("observe");
             replay
                 .push_step(
@@ -92,16 +96,16 @@ fn main() {
                     out.reward as f32,
                     out.terminated,
                     &bev,
-                    &pseudo,
+                    &pseudo_q,
                 )
                 .expect("replay");
             if out.terminated || out.truncated {
                 replay.end_episode();
                 env.reset(Some(rng.next_u64() % 100_000));
                 observer
-                    .observe_u8(&env, &mut bev, &mut pseudo)
+                    .observe_quantised(&env, &mut bev, &mut pseudo, &mut pseudo_q)
                     .expect("observe");
-                replay.push_start(&bev, &pseudo).expect("replay");
+                replay.push_start(&bev, &pseudo_q).expect("replay");
             }
         }
         let env_rate = env_steps as f64 / t0.elapsed().as_secs_f64();

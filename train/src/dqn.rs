@@ -1,6 +1,7 @@
 //! DQN (Mnih et al. 2015) as DESIGN.md "Training" describes it: an online and a target Q-network, a
 //! Huber TD loss against `r + gamma (1 - terminated) max_a' Q_target(s', a')`, Adam, and a target copy
-//! every `target_update` environment steps. Frames enter as u8 (BEV pixels, quantised pseudo-image) and
+//! every `target_update` environment steps. Acting sees the sensors' exact frames (BEV bytes, f32
+//! pseudo-image), as the runtime does; replayed frames enter as u8 (BEV pixels, quantised pseudo-image) and
 //! become f32 in [0, 1] on the training device.
 
 use tch::{Device, Kind, Tensor, nn};
@@ -36,6 +37,13 @@ pub fn frames(pixels: &[u8], n: usize, shape: [i64; 3], device: Device) -> Tenso
         .reshape([n as i64, shape[0], shape[1], shape[2]])
         .to_kind(Kind::Float)
         * (1.0 / 255.0)
+}
+
+/// n pseudo-images (f32 in [0, 1]) as `[n, C, X, Y]` on `device`, values unchanged.
+pub fn images(values: &[f32], n: usize, shape: [i64; 3], device: Device) -> Tensor {
+    Tensor::from_slice(values)
+        .to_device(device)
+        .reshape([n as i64, shape[0], shape[1], shape[2]])
 }
 
 impl Dqn {
@@ -83,20 +91,20 @@ impl Dqn {
 
     /// Q-values `[n, actions]` of the online network for n frames (no gradient); `seeds` holds one
     /// rate-encoder seed per frame.
-    pub fn q_values(&self, bev: &[u8], pseudo: &[u8], seeds: &[u64]) -> Tensor {
+    pub fn q_values(&self, bev: &[u8], pseudo: &[f32], seeds: &[u64]) -> Tensor {
         let spec = self.online.spec();
         let (d, n) = (self.device(), seeds.len());
         tch::no_grad(|| {
             self.online.forward(
                 &frames(bev, n, spec.bev_input, d),
-                &frames(pseudo, n, spec.lidar_input, d),
+                &images(pseudo, n, spec.lidar_input, d),
                 seeds,
             )
         })
     }
 
     /// Greedy actions of the online network for `seeds.len()` frames.
-    pub fn greedy(&self, bev: &[u8], pseudo: &[u8], seeds: &[u64]) -> Vec<i64> {
+    pub fn greedy(&self, bev: &[u8], pseudo: &[f32], seeds: &[u64]) -> Vec<i64> {
         Vec::<i64>::try_from(
             self.q_values(bev, pseudo, seeds)
                 .argmax(-1, false)

@@ -78,9 +78,9 @@ pub fn evaluate(
     let (mut bev, mut pseudo) = (vec![], vec![]);
     while !alive.is_empty() {
         bev.resize(alive.len() * bl, 0);
-        pseudo.resize(alive.len() * pl, 0);
+        pseudo.resize(alive.len() * pl, 0.0);
         for (j, &i) in alive.iter().enumerate() {
-            observer.observe_u8(
+            observer.observe(
                 &envs[i],
                 &mut bev[j * bl..(j + 1) * bl],
                 &mut pseudo[j * pl..(j + 1) * pl],

@@ -1,7 +1,7 @@
 //! The training view of the simulator: the sensors of a preset's geometry (BEV picture, LiDAR, its
-//! pseudo-image) built once, rendering one observation of an [`Env`] into caller buffers. Training
-//! stores the pseudo-image quantised to u8 (see `replay`), and acts on that same quantised image so
-//! that what the network sees when acting and when learning is identical.
+//! pseudo-image) built once, rendering one observation of an [`Env`] into caller buffers. Acting and
+//! evaluation use the exact f32 pseudo-image (what the runtime receives); the replay stores it
+//! quantised to u8 (see `replay`).
 
 use spikedrive_highway::env::Env;
 use spikedrive_highway::sensors::SensorError;
@@ -22,7 +22,6 @@ pub struct Observer {
     lidar: LidarSensor,
     pseudo: PseudoImageSensor,
     scan: Vec<f32>,
-    image: Vec<f32>,
 }
 
 impl Observer {
@@ -49,7 +48,6 @@ impl Observer {
         )?;
         Ok(Observer {
             scan: vec![0.0; lidar.len()],
-            image: vec![0.0; pseudo.len()],
             bev,
             lidar,
             pseudo,
@@ -78,19 +76,19 @@ impl Observer {
         self.pseudo.render(&self.scan, env.ego(), pseudo)
     }
 
-    /// As [`Observer::observe`] with the pseudo-image quantised to u8.
-    pub fn observe_u8(
+    /// As [`Observer::observe`], also writing the pseudo-image quantised to u8 (for the replay)
+    /// into `quantised`.
+    pub fn observe_quantised(
         &mut self,
         env: &Env,
         bev: &mut [u8],
-        pseudo: &mut [u8],
+        pseudo: &mut [f32],
+        quantised: &mut [u8],
     ) -> Result<(), SensorError> {
-        let mut image = std::mem::take(&mut self.image);
-        let result = self.observe(env, bev, &mut image);
-        for (q, &p) in pseudo.iter_mut().zip(&image) {
+        self.observe(env, bev, pseudo)?;
+        for (q, &p) in quantised.iter_mut().zip(pseudo.iter()) {
             *q = quantise(p);
         }
-        self.image = image;
-        result
+        Ok(())
     }
 }

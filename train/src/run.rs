@@ -278,7 +278,9 @@ struct Trainer<'a> {
     env_cfg: HighwayConfig,
     observer: Observer,
     bev: Vec<u8>,
-    pseudo: Vec<u8>,
+    /// The current pseudo-image (exact, for acting) and its quantised copy (for the replay).
+    pseudo: Vec<f32>,
+    pseudo_q: Vec<u8>,
     batch: Batch,
     clock: (Instant, u64, i64),
     bar: indicatif::ProgressBar,
@@ -320,14 +322,14 @@ impl<'a> Trainer<'a> {
             truncate_metrics(dir, state.step)?;
         }
         let mut env = Env::new(env_cfg.clone())?;
-        let (mut bev, mut pseudo) = (vec![0; bl], vec![0; pl]);
+        let (mut bev, mut pseudo, mut pseudo_q) = (vec![0; bl], vec![0.0; pl], vec![0; pl]);
         env.reset(Some(episode_seed(spec.seed, state.episode.index)));
         for &a in &state.episode.actions {
             env.step(Action::ALL[usize::from(a)]);
         }
-        observer.observe_u8(&env, &mut bev, &mut pseudo)?;
+        observer.observe_quantised(&env, &mut bev, &mut pseudo, &mut pseudo_q)?;
         if ckpt.is_none() {
-            replay.push_start(&bev, &pseudo)?;
+            replay.push_start(&bev, &pseudo_q)?;
         }
         let bar = progress_bar(opts.progress, hp.steps, state.step);
         let clock = (Instant::now(), state.step, dqn.gradient_steps());
@@ -345,6 +347,7 @@ impl<'a> Trainer<'a> {
             observer,
             bev,
             pseudo,
+            pseudo_q,
             batch: Batch::default(),
             clock,
             bar,
@@ -386,14 +389,18 @@ impl<'a> Trainer<'a> {
             self.dqn.greedy(&self.bev, &self.pseudo, &[seed])[0] as u8
         };
         let out = self.env.step(Action::ALL[usize::from(action)]);
-        self.observer
-            .observe_u8(&self.env, &mut self.bev, &mut self.pseudo)?;
+        self.observer.observe_quantised(
+            &self.env,
+            &mut self.bev,
+            &mut self.pseudo,
+            &mut self.pseudo_q,
+        )?;
         self.replay.push_step(
             action,
             out.reward as f32,
             out.terminated,
             &self.bev,
-            &self.pseudo,
+            &self.pseudo_q,
         )?;
         let ep = &mut self.state.episode;
         ep.actions.push(action);
@@ -432,9 +439,13 @@ impl<'a> Trainer<'a> {
         self.state.episode.index = ep.index + 1;
         self.env
             .reset(Some(episode_seed(self.spec.seed, self.state.episode.index)));
-        self.observer
-            .observe_u8(&self.env, &mut self.bev, &mut self.pseudo)?;
-        self.replay.push_start(&self.bev, &self.pseudo)?;
+        self.observer.observe_quantised(
+            &self.env,
+            &mut self.bev,
+            &mut self.pseudo,
+            &mut self.pseudo_q,
+        )?;
+        self.replay.push_start(&self.bev, &self.pseudo_q)?;
         Ok(())
     }
 

@@ -1,13 +1,13 @@
 //! Training forward pass == runtime engine: for every spiking variant, a model trained for a few
 //! gradient steps on real simulator frames (tiny preset), exported, and run by the event-driven
-//! engine gives the same greedy actions, Q-values within 1e-4 and the same spikes in at least 99.9%
+//! engine gives the same greedy actions, on the sensors' exact frames,, Q-values within 1e-4 and the same spikes in at least 99.9%
 //! of (layer, neuron, step) slots as the training network on the same frames.
 
 use spikedrive_highway::{Action, Env};
 use spikedrive_runtime::engine::{Engine, FrameInput};
 use spikedrive_runtime::model::{Provenance, Variant};
 use spikedrive_train::config::{TrainConfig, resolve_preset};
-use spikedrive_train::dqn::{Dqn, frames};
+use spikedrive_train::dqn::{Dqn, frames, images};
 use spikedrive_train::export::{initial_model, to_model};
 use spikedrive_train::nets::{NetSpec, Trace};
 use spikedrive_train::observe::Observer;
@@ -18,19 +18,25 @@ use tch::{Device, Kind, Tensor};
 
 const FRAMES: usize = 12;
 
-/// Frames of a random drive: (bev bytes, quantised pseudo bytes) per frame.
+/// Frames of a random drive: (bev bytes, exact pseudo-image, quantised pseudo-image) per frame.
 fn drive(
     observer: &mut Observer,
     env: &mut Env,
     rng: &mut Rng,
     n: usize,
-) -> Vec<(Vec<u8>, Vec<u8>)> {
+) -> Vec<(Vec<u8>, Vec<f32>, Vec<u8>)> {
     env.reset(Some(3));
     let mut out = vec![];
     while out.len() < n {
-        let (mut b, mut p) = (vec![0; observer.bev_len()], vec![0; observer.pseudo_len()]);
-        observer.observe_u8(env, &mut b, &mut p).unwrap();
-        out.push((b, p));
+        let (mut b, mut p) = (
+            vec![0; observer.bev_len()],
+            vec![0.0; observer.pseudo_len()],
+        );
+        let mut q = vec![0; observer.pseudo_len()];
+        observer
+            .observe_quantised(env, &mut b, &mut p, &mut q)
+            .unwrap();
+        out.push((b, p, q));
         let o = env.step(Action::ALL[rng.below(5) as usize]);
         if o.terminated || o.truncated {
             env.reset(Some(rng.next_u64() % 1000));
@@ -95,8 +101,8 @@ fn check_variant(variant: Variant) -> f64 {
 
     let history = drive(&mut observer, &mut env, &mut rng, 30);
     let mut replay = Replay::new(64, observer.bev_len(), observer.pseudo_len());
-    replay.push_start(&history[0].0, &history[0].1).unwrap();
-    for (b, p) in &history[1..] {
+    replay.push_start(&history[0].0, &history[0].2).unwrap();
+    for (b, _, p) in &history[1..] {
         replay
             .push_step(rng.below(5) as u8, rng.uniform() as f32, false, b, p)
             .unwrap();
@@ -112,16 +118,15 @@ fn check_variant(variant: Variant) -> f64 {
     engine.set_trace(true);
     let mut names = vec![];
     let (mut same, mut active, mut total) = (0, 0, 0);
-    for (i, (b, p)) in drive(&mut observer, &mut env, &mut rng, FRAMES)
+    for (i, (b, pseudo, _)) in drive(&mut observer, &mut env, &mut rng, FRAMES)
         .iter()
         .enumerate()
     {
         let seed = 1000 + i as u64;
-        let pseudo: Vec<f32> = p.iter().map(|&q| f32::from(q) * (1.0 / 255.0)).collect();
         let inf = engine
             .infer(&FrameInput {
                 bev: b,
-                pseudo: &pseudo,
+                pseudo,
                 seed,
             })
             .unwrap()
@@ -130,7 +135,7 @@ fn check_variant(variant: Variant) -> f64 {
             names = inf.layers.iter().map(|l| l.name.clone()).collect();
         }
         let x1 = frames(b, 1, spec.bev_input, Device::Cpu);
-        let x2 = frames(p, 1, spec.lidar_input, Device::Cpu);
+        let x2 = images(pseudo, 1, spec.lidar_input, Device::Cpu);
         let (q, trace) = tch::no_grad(|| dqn.online.forward_trace(&x1, &x2, &[seed])).unwrap();
         let q = Vec::<f32>::try_from(q.to_kind(Kind::Float).flatten(0, -1)).unwrap();
         for (a, e) in q.iter().zip(&inf.q) {

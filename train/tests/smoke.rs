@@ -107,11 +107,13 @@ fn train_checkpoint_resume_export_and_drive() {
     let mut engine = Engine::new(&model).unwrap();
     let mut env = Env::new(env_config(&preset)).unwrap();
     env.reset(Some(0));
-    let (mut bev, mut pseudo_q) = (vec![0; observer.bev_len()], vec![0; observer.pseudo_len()]);
+    let (mut bev, mut pseudo) = (
+        vec![0; observer.bev_len()],
+        vec![0.0; observer.pseudo_len()],
+    );
     let mut steps = 0;
     loop {
-        observer.observe_u8(&env, &mut bev, &mut pseudo_q).unwrap();
-        let pseudo: Vec<f32> = pseudo_q.iter().map(|&q| f32::from(q) / 255.0).collect();
+        observer.observe(&env, &mut bev, &mut pseudo).unwrap();
         let action = engine
             .infer(&FrameInput {
                 bev: &bev,
