@@ -69,6 +69,7 @@ pub fn run(args: Args) -> Result<()> {
         device: parse_device(&args.device)?,
         progress: !args.no_progress,
         stop_after: args.stop_after,
+        handle_signals: true,
     };
     let summary = if let Some(dir) = &args.resume {
         run::resume(dir, &args.overrides, &opts)

@@ -15,3 +15,4 @@ pub mod optim;
 pub mod replay;
 pub mod rng;
 pub mod run;
+pub mod signal;

@@ -156,6 +156,8 @@ pub struct RunOptions {
     /// Stop (with a checkpoint) after this many environment steps in this process, for tests of
     /// interruption; `None` runs to the configured budget.
     pub stop_after: Option<u64>,
+    /// On SIGINT/SIGTERM, finish the current step, checkpoint and return (see `signal`).
+    pub handle_signals: bool,
 }
 
 /// Where a run ended.
@@ -359,13 +361,23 @@ impl<'a> Trainer<'a> {
             .opts
             .stop_after
             .map_or(self.hp.steps, |n| (self.state.step + n).min(self.hp.steps));
+        if self.opts.handle_signals {
+            crate::signal::install();
+        }
         while self.state.step < stop {
             self.env_step()?;
             let step = self.state.step;
+            let interrupted = self.opts.handle_signals && crate::signal::stop_requested();
             if step.is_multiple_of(self.hp.eval_every) || step == self.hp.steps {
                 self.evaluate_and_checkpoint()?;
-            } else if step == stop {
+            } else if step == stop || interrupted {
                 self.checkpoint()?;
+            }
+            if interrupted {
+                self.bar.println(format!(
+                    "stopped by a signal at step {step}; checkpoint written"
+                ));
+                break;
             }
         }
         self.bar.finish_and_clear();

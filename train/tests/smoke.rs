@@ -39,6 +39,7 @@ fn opts(stop_after: Option<u64>) -> RunOptions {
         device: Device::Cpu,
         progress: false,
         stop_after,
+        handle_signals: false,
     }
 }
 
