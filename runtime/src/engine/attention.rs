@@ -27,7 +27,7 @@
 //! products Q * K; attention x V ops are the coincident A * V pairs. Neuron updates count every
 //! score-neuron step actually computed, deferred leaks included.
 
-use super::events::{Events, push_nonzero};
+use super::events::Events;
 use super::neuron::Lif;
 
 /// Sizes of one cross-attention.
@@ -229,7 +229,7 @@ impl SpikingAttention {
         }
         self.row_spikes.clear();
         self.lif.update(membrane, &self.scores, &mut self.flags);
-        push_nonzero(&self.flags, 0, &mut self.row_spikes);
+        self.row_spikes.push_flags(&self.flags, 0);
         self.last_update[row] = (t + 1) as u8;
         ((deferred + 1) * nk) as u64
     }

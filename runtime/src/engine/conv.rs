@@ -14,7 +14,7 @@
 //! the order a dense loop over (ky, kx, c) visits them.
 
 use super::EngineError;
-use super::events::{Events, IndexSplit, add_rows};
+use super::events::{Events, IndexSplit, add_row, add_rows_fixed};
 
 /// Sizes of one unpadded square-kernel convolution over a map of `input` = [first, second].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -56,13 +56,15 @@ impl ConvShape {
 /// Most events of one input position updated together (more are split into several groups).
 const GROUP: usize = 16;
 
-/// One valid kernel tap of an input position: which kernel offset, and where its output row starts.
+/// One valid kernel tap of an input position, both sides counted in rows of `out_channels` values
+/// (weight row `c * kernel² + kernel_offset` for input channel c; output row = output position), so
+/// the fixed-width kernels index `[[f32; WIDTH]]` slices with one bounds check per row.
 #[derive(Clone, Copy, Debug)]
 struct Tap {
     /// ky * kernel + kx.
     kernel_offset: u32,
-    /// Index of output channel 0 at the tap's output position.
-    out_base: u32,
+    /// The tap's output position ox * output[1] + oy.
+    out_row: u32,
 }
 
 /// A convolution ready for event-driven evaluation.
@@ -172,46 +174,83 @@ impl EventConv {
         }
     }
 
-    /// Events of one input position are consecutive (index = position * in_channels + c); each
-    /// tap's output row is updated by all of them in event order while it sits in registers,
-    /// which keeps the per-row order of additions exactly that of one event at a time.
+    /// Each tap's output row is updated by all events of one input position in event order
+    /// while it sits in registers, which keeps the per-row order of additions exactly that of one
+    /// event at a time.
     fn scatter_rows<const WIDTH: usize, const UNIT: bool>(
         &self,
         events: &Events,
         current: &mut [f32],
     ) -> u64 {
-        let co = if WIDTH == 0 {
-            self.shape.out_channels
+        if WIDTH > 0 {
+            // Rows of WIDTH values, split once per call rather than sliced (and checked) per tap.
+            let weights = self.weights.as_chunks::<WIDTH>().0;
+            let current = current.as_chunks_mut::<WIDTH>().0;
+            let kk = self.shape.kernel.pow(2);
+            self.for_each_position(events, |taps, rows, values| {
+                if let (&[row], &[value]) = (rows, values) {
+                    // One event at this position (the common case below ~50% firing): its
+                    // channel's kernel block, one row per tap, no loop over events.
+                    let block = &weights[row..][..kk];
+                    for tap in taps {
+                        let w = std::iter::once((&block[tap.kernel_offset as usize], value));
+                        add_rows_fixed::<WIDTH, UNIT>(&mut current[tap.out_row as usize], w);
+                    }
+                    return;
+                }
+                for tap in taps {
+                    let offset = tap.kernel_offset as usize;
+                    let w = rows
+                        .iter()
+                        .zip(values)
+                        .map(|(&r, &v)| (&weights[r + offset], v));
+                    add_rows_fixed::<WIDTH, UNIT>(&mut current[tap.out_row as usize], w);
+                }
+            })
         } else {
-            WIDTH
-        };
+            let co = self.shape.out_channels;
+            self.for_each_position(events, |taps, rows, values| {
+                for tap in taps {
+                    let out = &mut current[tap.out_row as usize * co..][..co];
+                    for (&r, &v) in rows.iter().zip(values) {
+                        let w = &self.weights[(r + tap.kernel_offset as usize) * co..][..co];
+                        add_row::<UNIT>(out, w, v);
+                    }
+                }
+            })
+        }
+    }
+
+    /// Calls `apply(taps, rows, values)` for each run of up to [`GROUP`] consecutive events of
+    /// one input position (index = position * in_channels + c, so they are adjacent): the
+    /// position's valid taps, the weight row of (c, tap 0) of each event (`c * kernel²`) and the
+    /// event values. Returns the connections touched.
+    #[inline(always)]
+    fn for_each_position(
+        &self,
+        events: &Events,
+        mut apply: impl FnMut(&[Tap], &[usize], &[f32]),
+    ) -> u64 {
         let kk = self.shape.kernel.pow(2);
         let (index, value) = (events.indices(), events.values());
-        let mut bases = [0usize; GROUP];
+        let mut rows = [0usize; GROUP];
         let mut touched = 0u64;
         let mut i = 0;
         while i < index.len() {
-            let (pos, _) = self.channel_split.split(index[i]);
-            let mut n = 0;
+            let (pos, c) = self.channel_split.split(index[i]);
+            rows[0] = c * kk;
+            let mut n = 1;
             while n < GROUP && i + n < index.len() {
                 let (p, c) = self.channel_split.split(index[i + n]);
                 if p != pos {
                     break;
                 }
-                bases[n] = c * kk * co;
+                rows[n] = c * kk;
                 n += 1;
             }
-            let values = &value[i..i + n];
             let taps = &self.taps[self.tap_start[pos] as usize..self.tap_start[pos + 1] as usize];
-            for tap in taps {
-                let offset = tap.kernel_offset as usize * co;
-                let rows = bases[..n]
-                    .iter()
-                    .zip(values)
-                    .map(|(&b, &v)| (&self.weights[b + offset..][..co], v));
-                add_rows::<WIDTH, UNIT>(&mut current[tap.out_base as usize..][..co], rows);
-            }
-            touched += (taps.len() * co * n) as u64;
+            apply(taps, &rows[..n], &value[i..i + n]);
+            touched += (taps.len() * self.shape.out_channels * n) as u64;
             i += n;
         }
         touched
@@ -240,10 +279,9 @@ fn build_taps(shape: &ConvShape, output: [usize; 2]) -> (Vec<u32>, Vec<Tap>) {
                     let Some(oy) = tap_position(y, kx, s, output[1]) else {
                         continue;
                     };
-                    let out_base = ((ox * output[1] + oy) * shape.out_channels) as u32;
                     taps.push(Tap {
                         kernel_offset: (ky * k + kx) as u32,
-                        out_base,
+                        out_row: (ox * output[1] + oy) as u32,
                     });
                 }
             }

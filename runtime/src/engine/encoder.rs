@@ -17,7 +17,7 @@
 //! Element e of a [first, second, channels] picture is `(x * second + y) * channels + ch`.
 
 use super::EngineError;
-use super::events::{Events, push_nonzero};
+use super::events::Events;
 
 /// SplitMix64's increment (Steele, Lea, Flood, "Fast splittable pseudorandom number generators",
 /// OOPSLA 2014).
@@ -213,7 +213,7 @@ impl InputEncoder {
                 for ((e, &p), f) in self.pixels.iter().enumerate().zip(self.flags.iter_mut()) {
                     *f = i8::from(rate_uniform(seed, *stream, t as u64, e as u64) < p);
                 }
-                push_nonzero(&self.flags, 0, out);
+                out.push_flags(&self.flags, 0);
                 self.flags.len() as u64
             }
             Encoding::Membership(_, threshold) => {
@@ -223,7 +223,7 @@ impl InputEncoder {
                     *threshold,
                     &mut self.flags,
                 );
-                push_nonzero(&self.flags, 0, out);
+                out.push_flags(&self.flags, 0);
                 self.flags.len() as u64
             }
         }

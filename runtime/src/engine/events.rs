@@ -9,10 +9,16 @@
 /// A preallocated list of events. Pushing never allocates as long as at most `capacity()` events
 /// are pushed between two [`Events::clear`] calls; every producer in the engine pushes at most one
 /// event per neuron of its layer, and the list is sized to that neuron count.
+///
+/// The buffers are allocated at their full length once and `len` marks the events held, so a push
+/// is a plain store into the next slot (no capacity test and growth path of `Vec::push` on the
+/// hot path of [`Events::push_flags`]).
 #[derive(Clone, Debug)]
 pub struct Events {
+    /// `index[..len]` are the events; the rest is scratch of the same length as `value`.
     index: Vec<u32>,
     value: Vec<f32>,
+    len: usize,
     /// Events whose value is not exactly 1.
     non_unit: usize,
 }
@@ -21,32 +27,83 @@ impl Events {
     /// An empty list that holds up to `capacity` events without allocating.
     pub fn with_capacity(capacity: usize) -> Events {
         Events {
-            index: Vec::with_capacity(capacity),
-            value: Vec::with_capacity(capacity),
+            index: vec![0; capacity],
+            value: vec![0.0; capacity],
+            len: 0,
             non_unit: 0,
         }
     }
 
     /// Removes every event, keeping the buffers.
     pub fn clear(&mut self) {
-        self.index.clear();
-        self.value.clear();
+        self.len = 0;
         self.non_unit = 0;
     }
 
-    /// Appends one event. Callers push indices in ascending order.
+    /// Appends one event. Callers push indices in ascending order. Past `capacity()` the buffers
+    /// grow (an allocation), which no producer in the engine needs.
     pub fn push(&mut self, index: u32, value: f32) {
         debug_assert!(
-            self.index.len() < self.index.capacity(),
+            self.len < self.index.len(),
             "event list over its load-time capacity"
         );
         debug_assert!(
-            self.index.last().is_none_or(|&last| last < index),
+            self.indices().last().is_none_or(|&last| last < index),
             "events out of order"
         );
-        self.index.push(index);
-        self.value.push(value);
+        self.store(index, value);
         self.non_unit += usize::from(value != 1.0);
+    }
+
+    /// Writes one event into the next slot (growing the buffers only past `capacity()`).
+    #[inline(always)]
+    fn store(&mut self, index: u32, value: f32) {
+        if self.len == self.index.len() {
+            self.index.push(index);
+            self.value.push(value);
+        } else {
+            self.index[self.len] = index;
+            self.value[self.len] = value;
+        }
+        self.len += 1;
+    }
+
+    /// Appends one event per nonzero entry of `flags` (values -1, 0 or +1), with index
+    /// `base + position` and the flag as value; `base` must lie above every index held.
+    ///
+    /// Eight flags are read as one word: a silent stretch costs one compare, and in a stretch with
+    /// spikes the set bits are visited with `trailing_zeros`, so the work is proportional to the
+    /// spikes and the only branch is the loop over them (a test per neuron mispredicts often at
+    /// 5-30% firing).
+    pub(crate) fn push_flags(&mut self, flags: &[i8], base: u32) {
+        debug_assert!(
+            flags.is_empty() || self.indices().last().is_none_or(|&last| last < base),
+            "events out of order"
+        );
+        if self.len + flags.len() > self.index.len() {
+            // Fewer free slots than flags (a list sized below its producer): the growing path.
+            for (k, &f) in flags.iter().enumerate().filter(|(_, f)| **f != 0) {
+                self.push(base + k as u32, f32::from(f));
+            }
+            return;
+        }
+        // Locals, so the loop keeps the length in a register instead of reloading `self`.
+        let (index, value) = (&mut self.index[..], &mut self.value[..]);
+        let (mut len, mut negative) = (self.len, 0);
+        let (words, rest) = flags.as_chunks::<8>();
+        let mut offset = base;
+        for chunk in words {
+            // One 8-byte load.
+            let word = u64::from_le_bytes(chunk.map(|f| f as u8));
+            if word != 0 {
+                negative += push_word(word, offset, &mut index[len..], &mut value[len..], &mut len);
+            }
+            offset += 8;
+        }
+        let word = u64::from_le_bytes(std::array::from_fn(|k| rest.get(k).map_or(0, |&f| f as u8)));
+        negative += push_word(word, offset, &mut index[len..], &mut value[len..], &mut len);
+        self.len = len;
+        self.non_unit += negative;
     }
 
     /// True when every event has value 1 (binary spikes): consumers may then add weights
@@ -57,32 +114,35 @@ impl Events {
 
     /// Number of events.
     pub fn len(&self) -> usize {
-        self.index.len()
+        self.len
     }
 
     /// True when no event is held.
     pub fn is_empty(&self) -> bool {
-        self.index.is_empty()
+        self.len == 0
     }
 
     /// Events held without reallocation.
     pub fn capacity(&self) -> usize {
-        self.index.capacity()
+        self.index.len()
     }
 
     /// The event indices, ascending.
     pub fn indices(&self) -> &[u32] {
-        &self.index
+        &self.index[..self.len]
     }
 
     /// The event values, parallel to [`Events::indices`].
     pub fn values(&self) -> &[f32] {
-        &self.value
+        &self.value[..self.len]
     }
 
     /// (index, value) pairs in ascending index order.
     pub fn iter(&self) -> impl Iterator<Item = (u32, f32)> + '_ {
-        self.index.iter().copied().zip(self.value.iter().copied())
+        self.indices()
+            .iter()
+            .copied()
+            .zip(self.values().iter().copied())
     }
 
     /// Writes the events into a dense vector of `len` zeros (test and trace helper).
@@ -93,6 +153,33 @@ impl Events {
         }
         dense
     }
+}
+
+/// Writes the events of eight flags packed little-endian in `word` (flag k in byte k, index
+/// `base + k`) to the front of `index` / `value` (room for eight), advances `len` by their number
+/// and returns how many are negative. A flag byte is 0x00, 0x01 (+1) or 0xFF (-1): bit 0 of a
+/// byte says "spike", bit 1 "negative".
+#[inline(always)]
+fn push_word(word: u64, base: u32, index: &mut [u32], value: &mut [f32], len: &mut usize) -> usize {
+    const LOW_BITS: u64 = 0x0101_0101_0101_0101;
+    // Ternary layers only; binary ones skip the (software, on baseline x86-64) popcount.
+    let negative = (word >> 1) & LOW_BITS;
+    let negative = if negative == 0 {
+        0
+    } else {
+        negative.count_ones() as usize
+    };
+    let mut spikes = word & LOW_BITS;
+    let mut n = 0;
+    while spikes != 0 {
+        let k = spikes.trailing_zeros() / 8;
+        index[n] = base + k;
+        value[n] = f32::from((word >> (8 * k)) as i8);
+        n += 1;
+        spikes &= spikes - 1;
+    }
+    *len += n;
+    negative
 }
 
 /// Division of event indices by a constant layer width without a hardware divide:
@@ -120,64 +207,30 @@ impl IndexSplit {
     }
 }
 
-/// `out += w * value` for every (w, value) of `rows`, in order, element-wise over `out.len()`
-/// values (each `w` at least that long). `WIDTH > 0` states the length at compile time: the row is
-/// then kept in registers across all of `rows` and stored once. `UNIT` promises every value is 1,
-/// so the weights are added as they are (`w * 1.0 == w` exactly).
+/// `out += w * value` element-wise over `out.len()` values (`w` at least that long). `UNIT`
+/// promises `value == 1`, so the weights are added as they are (`w * 1.0 == w` exactly).
 #[inline(always)]
-pub(crate) fn add_rows<'a, const WIDTH: usize, const UNIT: bool>(
-    out: &mut [f32],
-    rows: impl Iterator<Item = (&'a [f32], f32)>,
+pub(crate) fn add_row<const UNIT: bool>(out: &mut [f32], w: &[f32], value: f32) {
+    for (o, &w) in out.iter_mut().zip(w) {
+        *o += if UNIT { w } else { w * value };
+    }
+}
+
+/// `out += w * value` for every (w, value) of `rows`, in order, with the row length known at
+/// compile time: the row stays in registers across all of `rows` and is stored once, and no
+/// length checks remain in the loop. `UNIT` as in [`add_row`].
+#[inline(always)]
+pub(crate) fn add_rows_fixed<'a, const WIDTH: usize, const UNIT: bool>(
+    out: &mut [f32; WIDTH],
+    rows: impl Iterator<Item = (&'a [f32; WIDTH], f32)>,
 ) {
-    if WIDTH == 0 {
-        for (w, value) in rows {
-            for (o, &w) in out.iter_mut().zip(w) {
-                *o += if UNIT { w } else { w * value };
-            }
-        }
-    } else {
-        let out: &mut [f32; WIDTH] = (&mut out[..WIDTH]).try_into().expect("row of WIDTH values");
-        let mut row = *out;
-        for (w, value) in rows {
-            let w: &[f32; WIDTH] = w[..WIDTH].try_into().expect("row of WIDTH values");
-            for (o, &w) in row.iter_mut().zip(w) {
-                *o += if UNIT { w } else { w * value };
-            }
-        }
-        *out = row;
-    }
-}
-
-/// Appends one event per nonzero entry of `flags` to `out`, with index `base + position` and the
-/// flag as value. Scans eight flags at a time so that silent stretches cost one compare.
-pub(crate) fn push_nonzero(flags: &[i8], base: u32, out: &mut Events) {
-    let mut chunks = flags.chunks_exact(8);
-    let mut offset = base;
-    for chunk in chunks.by_ref() {
-        let word = u64::from_ne_bytes([
-            chunk[0] as u8,
-            chunk[1] as u8,
-            chunk[2] as u8,
-            chunk[3] as u8,
-            chunk[4] as u8,
-            chunk[5] as u8,
-            chunk[6] as u8,
-            chunk[7] as u8,
-        ]);
-        if word != 0 {
-            push_each(chunk, offset, out);
-        }
-        offset += 8;
-    }
-    push_each(chunks.remainder(), offset, out);
-}
-
-fn push_each(flags: &[i8], base: u32, out: &mut Events) {
-    for (k, &f) in flags.iter().enumerate() {
-        if f != 0 {
-            out.push(base + k as u32, f32::from(f));
+    let mut row = *out;
+    for (w, value) in rows {
+        for (o, &w) in row.iter_mut().zip(w) {
+            *o += if UNIT { w } else { w * value };
         }
     }
+    *out = row;
 }
 
 #[cfg(test)]
@@ -187,8 +240,8 @@ mod tests {
     #[test]
     fn empty_flags_push_nothing() {
         let mut ev = Events::with_capacity(4);
-        push_nonzero(&[], 0, &mut ev);
-        push_nonzero(&[0; 17], 5, &mut ev);
+        ev.push_flags(&[], 0);
+        ev.push_flags(&[0; 17], 5);
         assert!(ev.is_empty());
     }
 
@@ -200,10 +253,28 @@ mod tests {
         flags[8] = 1;
         flags[18] = 1;
         let mut ev = Events::with_capacity(19);
-        push_nonzero(&flags, 100, &mut ev);
+        ev.push_flags(&flags, 100);
         assert_eq!(ev.indices(), &[100, 107, 108, 118]);
         assert_eq!(ev.values(), &[1.0, -1.0, 1.0, 1.0]);
         assert_eq!(ev.to_dense(120)[107], -1.0);
+    }
+
+    #[test]
+    fn negative_flags_mark_the_list_non_unit_in_words_and_remainder() {
+        for at in [3usize, 17] {
+            let mut flags = [0i8; 19];
+            flags[at] = -1;
+            flags[at + 1] = 1;
+            let mut ev = Events::with_capacity(19);
+            ev.push_flags(&flags, 0);
+            assert!(!ev.all_unit());
+            assert_eq!(ev.values(), &[-1.0, 1.0]);
+            assert_eq!(ev.indices(), &[at as u32, at as u32 + 1]);
+        }
+        let mut ev = Events::with_capacity(9);
+        ev.push_flags(&[1; 9], 0);
+        assert!(ev.all_unit());
+        assert_eq!(ev.len(), 9);
     }
 
     #[test]

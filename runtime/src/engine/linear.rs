@@ -10,7 +10,7 @@
 
 use super::EngineError;
 use super::conv::expect_len;
-use super::events::{Events, IndexSplit, add_rows};
+use super::events::{Events, IndexSplit, add_row};
 
 /// A token-wise linear layer ready for event-driven evaluation.
 #[derive(Clone, Debug)]
@@ -121,7 +121,7 @@ impl EventLinear {
         for (index, value) in events.iter() {
             let (t, i) = self.feature_split.split(index);
             let w = &self.weights[i * fo..][..fo];
-            add_rows::<0, UNIT>(&mut current[t * fo..][..fo], std::iter::once((w, value)));
+            add_row::<UNIT>(&mut current[t * fo..][..fo], w, value);
         }
         (events.len() * fo) as u64
     }

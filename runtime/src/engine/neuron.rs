@@ -10,7 +10,7 @@
 //! threshold is -infinity. The step runs in two passes: a branch-free update over the whole layer
 //! that the compiler vectorises, then a scan of the spike flags that emits events.
 
-use super::events::{Events, push_nonzero};
+use super::events::Events;
 
 /// Parameters of one population of LIF neurons.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -53,13 +53,16 @@ impl Lif {
             let vn = *v + (x.into() - *v) * beta;
             let pos = vn >= up;
             let neg = vn <= down;
-            *v = if pos {
-                vn - up
+            // A select of the reset, then one subtraction: branch-free, so the loop vectorises.
+            // `vn - 0.0 == vn` for every vn (-0.0 included), so silent neurons are unchanged.
+            let reset = if pos {
+                up
             } else if neg {
-                vn - down
+                down
             } else {
-                vn
+                0.0
             };
+            *v = vn - reset;
             // theta > 0 > theta_n, so at most one of the two holds.
             *f = i8::from(pos) - i8::from(neg);
         }
@@ -77,7 +80,7 @@ impl Lif {
     ) -> u64 {
         let before = out.len();
         self.update(v, x, flags);
-        push_nonzero(flags, base, out);
+        out.push_flags(flags, base);
         (out.len() - before) as u64
     }
 
