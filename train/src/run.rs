@@ -441,6 +441,17 @@ impl<'a> Trainer<'a> {
 
     fn end_episode(&mut self, eps: f64, crashed: bool) -> Result<(), RunError> {
         let ep = std::mem::take(&mut self.state.episode);
+        let last_eval = self
+            .state
+            .last
+            .as_ref()
+            .map_or(f64::NAN, |r| r.result.mean_return);
+        self.bar.set_message(format!(
+            "episode {} return {:.1} ({}), epsilon {eps:.2}, last eval return {last_eval:.2}",
+            ep.index,
+            ep.ret,
+            if crashed { "crash" } else { "no crash" }
+        ));
         let row = json!({
             "step": self.state.step, "episode": ep.index, "return": ep.ret, "length": ep.actions.len(),
             "crashed": crashed, "epsilon": eps,
@@ -500,8 +511,6 @@ impl<'a> Trainer<'a> {
             record.env_steps_per_s,
             record.grad_steps_per_s
         ));
-        self.bar
-            .set_message(format!("last eval return {:.2}", record.result.mean_return));
         self.state.last = Some(record);
         self.checkpoint()
     }
