@@ -6,6 +6,11 @@
 //! Weights: `Model::random_with_gain` with the smallest gain of [`GAINS`] whose trunk-to-head
 //! firing rate reaches [`TARGET_RATE`] (random weights at gain 1 leave deep layers nearly silent).
 //! `cargo bench --bench engine`; `SPIKEDRIVE_BENCH_FRAMES` sets the number of frames (default 40).
+//!
+//! Instruction counts (robust to a loaded machine, unlike times; hardware counters are often
+//! unavailable in VMs, so they are not read here): run the built bench under
+//! `SPIKEDRIVE_BENCH_FRAMES=4 valgrind --tool=callgrind --toggle-collect='*Engine::infer*'`,
+//! which counts only the engine's frames (the same 41 frames, calibration included, every run).
 
 #[path = "../runtime/tests/engine_dense/mod.rs"]
 mod engine_dense;
