@@ -10,7 +10,7 @@
 //! Instruction counts (robust to a loaded machine, unlike times; hardware counters are often
 //! unavailable in VMs, so they are not read here): run the built bench under
 //! `SPIKEDRIVE_BENCH_FRAMES=4 valgrind --tool=callgrind --toggle-collect='*Engine::infer*'`,
-//! which counts only the engine's frames (the same 41 frames, calibration included, every run).
+//! which counts only the engine's frames (calibration included; the same frames every run).
 
 #[path = "../runtime/tests/engine_dense/mod.rs"]
 mod engine_dense;
