@@ -20,6 +20,8 @@ enum Command {
     Sim(cli::sim::Args),
     /// Run a model on recorded or random frames: Q-values, action, op counts and time per frame.
     Infer(cli::infer::Args),
+    /// Write a model folder with seeded random weights (before a trained model exists).
+    InitModel(cli::init_model::Args),
     /// Sensor publisher: simulator (or a replayed recording) -> zero-copy frames at 10 Hz; applies decisions.
     Publish(cli::publish::Args),
     /// On-board inference daemon: waits for frames, validates, infers, publishes decisions; summary at exit.
@@ -28,8 +30,6 @@ enum Command {
     Drive(cli::drive::Args),
     /// Latency percentiles, deadline misses, per-layer op counts and energy of a drive: JSON + SVG.
     Report(cli::report::Args),
-    /// Write a model folder with seeded random weights (before a trained model exists).
-    InitModel(cli::init_model::Args),
     /// Train a Q-network with DQN (feature `train`, needs libtorch); `--resume RUN` continues a run.
     #[cfg(feature = "train")]
     Train(cli::train::Args),
@@ -41,11 +41,11 @@ fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Sim(args) => cli::sim::run(args),
         Command::Infer(args) => cli::infer::run(args),
+        Command::InitModel(args) => cli::init_model::run(args),
         Command::Publish(args) => cli::publish::run(args),
         Command::Daemon(args) => cli::daemon::run(args),
         Command::Drive(args) => cli::drive::run(args),
         Command::Report(args) => cli::report::run(args),
-        Command::InitModel(args) => cli::init_model::run(args),
         #[cfg(feature = "train")]
         Command::Train(args) => cli::train::run(args),
         Command::Eval(args) => cli::eval::run(args),

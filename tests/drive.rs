@@ -12,7 +12,17 @@ fn drive_json_summary_covers_every_frame() {
     let s = Scratch::new("drive");
     let model = s.model();
     let child = bin()
-        .args(["drive", "--json", "--lockstep", "--frames", "40", "--rate", "50", "--vehicles", "8"])
+        .args([
+            "drive",
+            "--json",
+            "--lockstep",
+            "--frames",
+            "40",
+            "--rate",
+            "50",
+            "--vehicles",
+            "8",
+        ])
         .arg("--model")
         .arg(&model)
         .args(["--service-prefix", &s.prefix])
@@ -21,12 +31,24 @@ fn drive_json_summary_covers_every_frame() {
         .spawn()
         .unwrap();
     let v = finish(child, "drive");
-    assert_eq!((u(&v, "frames"), u(&v, "decisions"), u(&v, "rejected"), u(&v, "skipped")), (40, 40, 0, 0), "{v}");
+    assert_eq!(
+        (
+            u(&v, "frames"),
+            u(&v, "decisions"),
+            u(&v, "rejected"),
+            u(&v, "skipped")
+        ),
+        (40, 40, 0, 0),
+        "{v}"
+    );
     for key in ["deadline_misses", "episodes"] {
         assert!(v[key].is_u64(), "{key} missing: {v}");
     }
     let latency = &v["latency_us"];
-    assert!(latency["p50"].as_f64().unwrap() > 0.0 && latency["p99"].as_f64() >= latency["p50"].as_f64());
+    assert!(
+        latency["p50"].as_f64().unwrap() > 0.0
+            && latency["p99"].as_f64() >= latency["p50"].as_f64()
+    );
     assert!(latency["max"].as_f64() >= latency["p99"].as_f64());
     assert!(v["sops_per_frame"].as_f64().unwrap() > 0.0, "{v}");
     assert_eq!(v["untrained"], false);
@@ -39,7 +61,17 @@ fn report_writes_json_and_svg() {
     let model = s.model();
     let out = s.dir.join("report");
     let child = bin()
-        .args(["report", "--json", "--lockstep", "--frames", "12", "--rate", "50", "--vehicles", "8"])
+        .args([
+            "report",
+            "--json",
+            "--lockstep",
+            "--frames",
+            "12",
+            "--rate",
+            "50",
+            "--vehicles",
+            "8",
+        ])
         .arg("--model")
         .arg(&model)
         .arg("--out")
@@ -53,7 +85,10 @@ fn report_writes_json_and_svg() {
     assert_eq!(u(&v, "frames_counted"), 12);
     let layers = v["layers"].as_array().unwrap();
     assert!(layers.iter().any(|l| l["name"] == "bev.conv1"), "{v}");
-    let sops: f64 = layers.iter().map(|l| l["synaptic_ops"].as_f64().unwrap()).sum();
+    let sops: f64 = layers
+        .iter()
+        .map(|l| l["synaptic_ops"].as_f64().unwrap())
+        .sum();
     assert!((sops - v["synaptic_ops_per_frame"].as_f64().unwrap()).abs() < 1e-6 * sops.max(1.0));
     assert!(v["energy_pj"]["ann_fp32_pj"].as_f64().unwrap() > 0.0);
     let on_disk: serde_json::Value =

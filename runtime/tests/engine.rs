@@ -252,8 +252,17 @@ fn all_zero_frame_drives_no_first_layer_synapse() {
         .unwrap();
     // Zero biases (Model::random) and no input: the trunks stay silent (the embeddings' positional
     // currents may still make the later layers fire).
-    for l in inf.layers.iter().filter(|l| l.name.contains("conv") || l.name.starts_with("enc.")) {
-        assert_eq!((l.counts.spikes, l.counts.synaptic_ops), (0, 0), "{}", l.name);
+    for l in inf
+        .layers
+        .iter()
+        .filter(|l| l.name.contains("conv") || l.name.starts_with("enc."))
+    {
+        assert_eq!(
+            (l.counts.spikes, l.counts.synaptic_ops),
+            (0, 0),
+            "{}",
+            l.name
+        );
     }
     let embed = layer(inf, "embed.bev").1.counts;
     assert_eq!((embed.input_events, embed.synaptic_ops), (0, 0));

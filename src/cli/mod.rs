@@ -1,12 +1,12 @@
 //! One module per subcommand.
 
-pub mod infer;
-pub mod init_model;
-pub mod sim;
 pub mod daemon;
 pub mod drive;
+pub mod eval;
+pub mod infer;
+pub mod init_model;
 pub mod publish;
 pub mod report;
-pub mod eval;
+pub mod sim;
 #[cfg(feature = "train")]
 pub mod train;
