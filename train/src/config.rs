@@ -6,8 +6,6 @@ use serde::{Deserialize, Serialize};
 use spikedrive_runtime::model::{Preset, PresetError};
 
 /// The `cpu` preset, shipped with the training crate (the runtime embeds `paper` and `tiny`).
-const CPU_PRESET: &str = include_str!("../../models/presets/cpu.toml");
-
 /// Why a configuration was rejected.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -156,14 +154,12 @@ impl TrainConfig {
     }
 }
 
-/// Resolves a preset by name (`cpu`, or a preset the runtime ships) or as a path to a TOML file, then
+/// Resolves a preset by name (one the runtime ships: `cpu`, `paper`, `tiny`) or as a path to a TOML file, then
 /// applies `overrides` (`section.key=value`, the value a TOML literal, or a bare string) and validates.
 pub fn resolve_preset(name_or_path: &str, overrides: &[String]) -> Result<Preset, ConfigError> {
     let path = std::path::Path::new(name_or_path);
     let base = if name_or_path.ends_with(".toml") || path.is_file() {
         Preset::load(path)?
-    } else if name_or_path == "cpu" {
-        Preset::from_toml("cpu", CPU_PRESET)?
     } else {
         Preset::by_name(name_or_path)?
     };
