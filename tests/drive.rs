@@ -51,7 +51,6 @@ fn drive_json_summary_covers_every_frame() {
     );
     assert!(latency["max"].as_f64() >= latency["p99"].as_f64());
     assert!(v["sops_per_frame"].as_f64().unwrap() > 0.0, "{v}");
-    assert_eq!(v["untrained"], false);
     assert_eq!(u(&v["daemon"], "decisions"), 40);
 }
 

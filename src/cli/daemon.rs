@@ -10,20 +10,32 @@ use spikedrive_runtime::ipc::engine_policy::EnginePolicy;
 use spikedrive_runtime::ipc::services::{DEFAULT_PREFIX, ServiceNames};
 use spikedrive_runtime::model::Model;
 
-/// The shipped default model (a trained `fuzzy` model put there by the release process).
-pub fn shipped_model_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("models")
-        .join("default")
-}
+/// The shipped default model, `models/default/` (its README says how it was trained), embedded in the
+/// binary so that it drives from anywhere.
+const SHIPPED_MANIFEST: &[u8] = include_bytes!("../../models/default/manifest.json");
+const SHIPPED_TENSORS: &[u8] = include_bytes!("../../models/default/model.safetensors");
+/// How the embedded model is named in messages and summaries.
+pub const SHIPPED_LABEL: &str = "models/default (embedded)";
 
-/// Loads `dir`, or the shipped default model when `dir` is `None`.
-pub fn load_model(dir: Option<&Path>) -> anyhow::Result<(Model, PathBuf)> {
-    let dir = dir.map_or_else(shipped_model_dir, Path::to_path_buf);
-    let model = Model::load(&dir).with_context(|| {
-        format!("cannot load the model in {} (pass --model DIR, or create one with `spikedrive init-model`)", dir.display())
-    })?;
-    Ok((model, dir))
+/// Loads the model folder `dir`, or the embedded shipped model when `dir` is `None`; returns the model
+/// and a label for messages (the folder, or [`SHIPPED_LABEL`]).
+pub fn load_model(dir: Option<&Path>) -> anyhow::Result<(Model, String)> {
+    match dir {
+        Some(dir) => {
+            let model = Model::load(dir).with_context(|| {
+                format!(
+                    "cannot load the model in {} (create one with `spikedrive init-model` or `spikedrive train`)",
+                    dir.display()
+                )
+            })?;
+            Ok((model, dir.display().to_string()))
+        }
+        None => {
+            let model = Model::from_bytes(SHIPPED_MANIFEST, SHIPPED_TENSORS)
+                .context("the embedded shipped model is invalid")?;
+            Ok((model, SHIPPED_LABEL.to_string()))
+        }
+    }
 }
 
 /// Silences iceoryx2's per-process "no config file" warning unless IOX2_LOG_LEVEL asks for more.
@@ -77,11 +89,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     quiet_iceoryx();
     let (model, dir) = load_model(args.model.as_deref())?;
     let policy = EnginePolicy::new(&model)
-        .with_context(|| format!("model {} cannot drive the daemon", dir.display()))?;
+        .with_context(|| format!("model {dir} cannot drive the daemon"))?;
     if !args.quiet {
         eprintln!(
             "daemon: serving {} ({:?}) on {}/frames",
-            dir.display(),
+            dir,
             model.variant(),
             args.service_prefix
         );

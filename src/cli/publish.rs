@@ -154,7 +154,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let wait = Duration::try_from_secs_f64(args.wait_daemon)
         .context("--wait-daemon must be >= 0 seconds")?;
     let publisher = build_publisher(&model, &args.drive, wait)
-        .with_context(|| format!("cannot publish frames for the model in {}", dir.display()))?;
+        .with_context(|| format!("cannot publish frames for the model {dir}"))?;
     let quiet = args.quiet || args.drive.json;
     let summary = publisher.run(|s| {
         if !quiet {

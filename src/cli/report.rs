@@ -21,7 +21,7 @@ use crate::publisher::recording::Replay;
 /// Arguments of `spikedrive report`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Model folder (default: the shipped model, or the untrained stand-in `drive` uses).
+    /// Model folder (default: the shipped model, embedded in the binary).
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Folder for report.json, report.svg and the recorded drive (created if missing).
@@ -252,13 +252,7 @@ pub fn svg(report: &Report) -> String {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     super::daemon::quiet_iceoryx();
-    let (model, dir, untrained) = super::drive::resolve_model(args.model.as_deref())?;
-    if untrained {
-        eprintln!(
-            "report: no trained model is shipped yet; reporting on the UNTRAINED stand-in {}",
-            dir.display()
-        );
-    }
+    let (model, dir) = super::daemon::load_model(args.model.as_deref())?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     let mut drive = args.drive.clone();
@@ -277,7 +271,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let energy = Energy::estimate(&per_frame, dense);
     let report = Report {
-        model: dir.display().to_string(),
+        model: dir.clone(),
         variant: format!("{:?}", model.variant()),
         drive: &summary,
         daemon: &daemon,
