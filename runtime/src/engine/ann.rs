@@ -16,7 +16,7 @@
 //! dense ones); their MACs count the products actually formed.
 
 use super::conv::{ConvShape, EventConv};
-use super::events::Events;
+use super::events::{Events, Scatter};
 use super::linear::EventLinear;
 use super::network::Layers;
 use super::{EngineError, Weights};
@@ -256,31 +256,7 @@ fn nonzero(x: &[f32], events: &mut Events) {
     }
 }
 
-trait Kernel {
-    fn reset_current(&self, out: &mut [f32]);
-    fn scatter(&self, events: &Events, out: &mut [f32]) -> u64;
-}
-
-impl Kernel for EventConv {
-    fn reset_current(&self, out: &mut [f32]) {
-        EventConv::reset_current(self, out)
-    }
-    fn scatter(&self, events: &Events, out: &mut [f32]) -> u64 {
-        EventConv::scatter(self, events, out)
-    }
-}
-
-impl Kernel for EventLinear {
-    fn reset_current(&self, out: &mut [f32]) {
-        EventLinear::reset_current(self, out)
-    }
-    fn scatter(&self, events: &Events, out: &mut [f32]) -> u64 {
-        EventLinear::scatter(self, events, out)
-    }
-}
-
-/// `layer.out = layer(x)`, counting the products formed.
-fn apply<L: Kernel>(layer: &mut Dense<L>, x: &[f32], events: &mut Events, layers: &mut Layers) {
+fn apply<L: Scatter>(layer: &mut Dense<L>, x: &[f32], events: &mut Events, layers: &mut Layers) {
     nonzero(x, events);
     layer.kernel.reset_current(&mut layer.out);
     let macs = layer.kernel.scatter(events, &mut layer.out);

@@ -233,6 +233,33 @@ pub(crate) fn add_rows_fixed<'a, const WIDTH: usize, const UNIT: bool>(
     *out = row;
 }
 
+/// What the spiking trunk and the dense `ann` path need of a synaptic kernel (event convolution or event
+/// linear layer): reset the output current to the bias, then add the weight rows of the input events.
+pub(crate) trait Scatter {
+    /// Sets `current` to the layer's bias (the constant input current of every time step).
+    fn reset_current(&self, current: &mut [f32]);
+    /// Adds the weight rows of `events` into `current`; returns the synaptic accumulates done.
+    fn scatter(&self, events: &Events, current: &mut [f32]) -> u64;
+}
+
+impl Scatter for super::conv::EventConv {
+    fn reset_current(&self, current: &mut [f32]) {
+        super::conv::EventConv::reset_current(self, current)
+    }
+    fn scatter(&self, events: &Events, current: &mut [f32]) -> u64 {
+        super::conv::EventConv::scatter(self, events, current)
+    }
+}
+
+impl Scatter for super::linear::EventLinear {
+    fn reset_current(&self, current: &mut [f32]) {
+        super::linear::EventLinear::reset_current(self, current)
+    }
+    fn scatter(&self, events: &Events, current: &mut [f32]) -> u64 {
+        super::linear::EventLinear::scatter(self, events, current)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -6,7 +6,7 @@ use super::attention::{AttentionShape, SpikingAttention};
 use super::conv::{ConvShape, EventConv};
 use super::decoder::PopulationDecoder;
 use super::encoder::{Encoding, InputEncoder, MembershipBank, MembershipKind};
-use super::events::Events;
+use super::events::{Events, Scatter};
 use super::linear::EventLinear;
 use super::network::{Layers, Trace};
 use super::neuron::Lif;
@@ -60,30 +60,6 @@ impl Population {
 struct Synaptic<L> {
     kernel: L,
     pop: Population,
-}
-
-/// The two kernels share this interface.
-trait Scatter {
-    fn reset_current(&self, current: &mut [f32]);
-    fn scatter(&self, events: &Events, current: &mut [f32]) -> u64;
-}
-
-impl Scatter for EventConv {
-    fn reset_current(&self, current: &mut [f32]) {
-        EventConv::reset_current(self, current)
-    }
-    fn scatter(&self, events: &Events, current: &mut [f32]) -> u64 {
-        EventConv::scatter(self, events, current)
-    }
-}
-
-impl Scatter for EventLinear {
-    fn reset_current(&self, current: &mut [f32]) {
-        EventLinear::reset_current(self, current)
-    }
-    fn scatter(&self, events: &Events, current: &mut [f32]) -> u64 {
-        EventLinear::scatter(self, events, current)
-    }
 }
 
 impl<L: Scatter> Synaptic<L> {
