@@ -318,18 +318,7 @@ fn linear(
     layers: &mut Layers,
     positional: bool,
 ) -> Result<Dense<EventLinear>, EngineError> {
-    let pos = if positional {
-        Some(w.get(&format!("{name}.pos"))?)
-    } else {
-        None
-    };
-    let kernel = EventLinear::new(
-        name,
-        tokens,
-        w.get(&format!("{name}.weight"))?,
-        w.get(&format!("{name}.bias"))?,
-        pos,
-    )?;
+    let kernel = EventLinear::from_model(w, name, tokens, positional)?;
     let layer = layers.register(name, 0, kernel.dense_macs());
     Ok(Dense {
         out: vec![0.0; kernel.output_len()],

@@ -8,9 +8,9 @@
 //! where `rest` is the bias, plus the positional term per token for the embeddings (summed once at
 //! load as `bias + pos`). Each event touches `out_features` connections.
 
-use super::EngineError;
 use super::conv::expect_len;
 use super::events::{Events, IndexSplit, add_row};
+use super::{EngineError, Weights};
 
 /// A token-wise linear layer ready for event-driven evaluation.
 #[derive(Clone, Debug)]
@@ -26,6 +26,28 @@ pub struct EventLinear {
 }
 
 impl EventLinear {
+    /// Builds layer `name` from the model's `{name}.weight`, `{name}.bias` and, when `positional`,
+    /// `{name}.pos` tensors (DESIGN.md "Model format" names).
+    pub(crate) fn from_model(
+        w: &Weights,
+        name: &str,
+        tokens: usize,
+        positional: bool,
+    ) -> Result<EventLinear, EngineError> {
+        let pos = if positional {
+            Some(w.get(&format!("{name}.pos"))?)
+        } else {
+            None
+        };
+        EventLinear::new(
+            name,
+            tokens,
+            w.get(&format!("{name}.weight"))?,
+            w.get(&format!("{name}.bias"))?,
+            pos,
+        )
+    }
+
     /// Builds the layer from PyTorch-layout `weight` [out, in] and `bias` [out], for `tokens`
     /// tokens; `pos` ([tokens, out], optional) is a per-token constant current added to the bias.
     pub fn new(

@@ -508,18 +508,7 @@ fn linear(
     layers: &mut Layers,
     positional: bool,
 ) -> Result<Synaptic<EventLinear>, EngineError> {
-    let pos = if positional {
-        Some(w.get(&format!("{name}.pos"))?)
-    } else {
-        None
-    };
-    let kernel = EventLinear::new(
-        name,
-        tokens,
-        w.get(&format!("{name}.weight"))?,
-        w.get(&format!("{name}.bias"))?,
-        pos,
-    )?;
+    let kernel = EventLinear::from_model(w, name, tokens, positional)?;
     let layer = layers.register(name, kernel.output_len(), kernel.dense_macs());
     Ok(Synaptic {
         pop: Population::new(lif, kernel.output_len(), layer),
