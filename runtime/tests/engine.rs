@@ -215,6 +215,18 @@ fn attention_path_is_exercised() {
     check_against_dense(&model, &bev, &pseudo, 1).unwrap();
 }
 
+/// Frames longer than one trunk chunk (8 steps): the encoder's IF membranes and the convs'
+/// membranes carry over from one chunk to the next, for every spiking variant.
+#[test]
+fn frames_of_several_chunks_equal_the_dense_reference() {
+    for (variant, seed) in SPIKING.into_iter().zip(20..) {
+        let model = Model::random_with_gain(variant, &preset(1.0, 19), seed, 3.0).unwrap();
+        let engine = Engine::new(&model).unwrap();
+        let (bev, pseudo) = frame(&engine, seed, 30);
+        check_against_dense(&model, &bev, &pseudo, seed).unwrap();
+    }
+}
+
 /// Valid taps of coordinate `i` for kernel `k`, stride `s` and `out` outputs (closed form).
 fn taps(i: usize, k: usize, s: usize, out: usize) -> u64 {
     (0..k)

@@ -4,14 +4,20 @@
 //! Layouts. Input and output maps are position-major with channels fastest: element (x, y, c) of
 //! a map with second-axis size `w` and `ch` channels is at `(x * w + y) * ch + c` (x is the first
 //! axis, the conv "height"). The file's weights [out, in, kh, kw] are re-laid out at load as
-//! [in][kh][kw][out], so one tap of one event is one contiguous add over the output channels.
-//! No padding; output size `(in - k) / stride + 1` per axis.
+//! [kh][kw][in][out], so one tap of one event is one contiguous add over the output channels, and
+//! one kernel row (ky) of one output's receptive field is a contiguous block of rows in the same
+//! order as the input bytes it covers ([`raster`]). No padding; output size
+//! `(in - k) / stride + 1` per axis.
 //!
 //! Counting. An input event at (x, y) reaches the output positions (ox, oy) with
 //! `x = ox * s + ky`, `y = oy * s + kx` for some in-range tap (ky, kx); its fan-out is
 //! `out_channels` times the number of such taps (exact at borders and with stride). The current of
 //! each output is `bias + sum of value * weight` over its events in ascending input index, which is
 //! the order a dense loop over (ky, kx, c) visits them.
+
+mod raster;
+
+pub(crate) use raster::{CHUNK_STEPS, ChunkScratch, Kernel};
 
 use super::EngineError;
 use super::events::{Events, IndexSplit, add_row, add_rows_fixed};
@@ -57,11 +63,11 @@ impl ConvShape {
 const GROUP: usize = 16;
 
 /// One valid kernel tap of an input position, both sides counted in rows of `out_channels` values
-/// (weight row `c * kernel² + kernel_offset` for input channel c; output row = output position), so
-/// the fixed-width kernels index `[[f32; WIDTH]]` slices with one bounds check per row.
+/// (weight row `kernel_offset + c` for input channel c; output row = output position), so the
+/// fixed-width kernels index `[[f32; WIDTH]]` slices with one bounds check per row.
 #[derive(Clone, Copy, Debug)]
 struct Tap {
-    /// ky * kernel + kx.
+    /// (ky * kernel + kx) * in_channels.
     kernel_offset: u32,
     /// The tap's output position ox * output[1] + oy.
     out_row: u32,
@@ -72,7 +78,7 @@ struct Tap {
 pub struct EventConv {
     shape: ConvShape,
     output: [usize; 2],
-    /// [in][kh][kw][out].
+    /// [kh][kw][in][out].
     weights: Vec<f32>,
     bias: Vec<f32>,
     /// Taps of input position p are `taps[tap_start[p]..tap_start[p + 1]]`.
@@ -104,7 +110,7 @@ impl EventConv {
         for o in 0..co {
             for i in 0..ci {
                 for t in 0..k * k {
-                    weights[(i * k * k + t) * co + o] = weight[(o * ci + i) * k * k + t];
+                    weights[(t * ci + i) * co + o] = weight[(o * ci + i) * k * k + t];
                 }
             }
         }
@@ -186,14 +192,13 @@ impl EventConv {
             // Rows of WIDTH values, split once per call rather than sliced (and checked) per tap.
             let weights = self.weights.as_chunks::<WIDTH>().0;
             let current = current.as_chunks_mut::<WIDTH>().0;
-            let kk = self.shape.kernel.pow(2);
             self.for_each_position(events, |taps, rows, values| {
                 if let (&[row], &[value]) = (rows, values) {
-                    // One event at this position (the common case below ~50% firing): its
-                    // channel's kernel block, one row per tap, no loop over events.
-                    let block = &weights[row..][..kk];
+                    // One event at this position (the common case below ~50% firing): one row
+                    // per tap, no loop over events.
                     for tap in taps {
-                        let w = std::iter::once((&block[tap.kernel_offset as usize], value));
+                        let w =
+                            std::iter::once((&weights[tap.kernel_offset as usize + row], value));
                         add_rows_fixed::<WIDTH, UNIT>(&mut current[tap.out_row as usize], w);
                     }
                     return;
@@ -223,29 +228,28 @@ impl EventConv {
 
     /// Calls `apply(taps, rows, values)` for each run of up to [`GROUP`] consecutive events of
     /// one input position (index = position * in_channels + c, so they are adjacent): the
-    /// position's valid taps, the weight row of (c, tap 0) of each event (`c * kernel²`) and the
-    /// event values. Returns the connections touched.
+    /// position's valid taps, the channel c of each event (its weight row relative to a tap's
+    /// `kernel_offset`) and the event values. Returns the connections touched.
     #[inline(always)]
     fn for_each_position(
         &self,
         events: &Events,
         mut apply: impl FnMut(&[Tap], &[usize], &[f32]),
     ) -> u64 {
-        let kk = self.shape.kernel.pow(2);
         let (index, value) = (events.indices(), events.values());
         let mut rows = [0usize; GROUP];
         let mut touched = 0u64;
         let mut i = 0;
         while i < index.len() {
             let (pos, c) = self.channel_split.split(index[i]);
-            rows[0] = c * kk;
+            rows[0] = c;
             let mut n = 1;
             while n < GROUP && i + n < index.len() {
                 let (p, c) = self.channel_split.split(index[i + n]);
                 if p != pos {
                     break;
                 }
-                rows[n] = c * kk;
+                rows[n] = c;
                 n += 1;
             }
             let taps = &self.taps[self.tap_start[pos] as usize..self.tap_start[pos + 1] as usize];
@@ -280,7 +284,7 @@ fn build_taps(shape: &ConvShape, output: [usize; 2]) -> (Vec<u32>, Vec<Tap>) {
                         continue;
                     };
                     taps.push(Tap {
-                        kernel_offset: (ky * k + kx) as u32,
+                        kernel_offset: ((ky * k + kx) * shape.in_channels) as u32,
                         out_row: (ox * output[1] + oy) as u32,
                     });
                 }

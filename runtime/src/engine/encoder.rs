@@ -134,9 +134,8 @@ pub struct InputEncoder {
     pixels: Vec<f32>,
     /// Membership degrees [pixels][channels * N] (membership only).
     degrees: Vec<f32>,
-    /// IF membranes (membership) or draw flags (rate).
+    /// IF membranes (membership; its length is the neuron count for every spiking encoding).
     membrane: Vec<f32>,
-    flags: Vec<i8>,
 }
 
 impl InputEncoder {
@@ -160,7 +159,6 @@ impl InputEncoder {
                 }
             ],
             membrane: vec![0.0; neurons],
-            flags: vec![0; neurons],
             encoding,
         }
     }
@@ -197,36 +195,47 @@ impl InputEncoder {
         self.degrees.len() as u64
     }
 
-    /// Emits step `t`'s events into `out` (cleared first). Returns the neuron updates done.
-    pub fn step(&mut self, seed: u64, t: usize, out: &mut Events) -> u64 {
+    /// The events of an `analog` encoder: the nonzero pixels with their values, into `out`
+    /// (cleared first). Other encodings emit nothing here ([`InputEncoder::encode_chunk`]).
+    pub fn analog_events(&self, out: &mut Events) {
         out.clear();
-        match &self.encoding {
-            Encoding::Analog => {
-                for (e, &p) in self.pixels.iter().enumerate() {
-                    if p != 0.0 {
-                        out.push(e as u32, p);
-                    }
+        if matches!(self.encoding, Encoding::Analog) {
+            for (e, &p) in self.pixels.iter().enumerate() {
+                if p != 0.0 {
+                    out.push(e as u32, p);
                 }
-                0
-            }
-            Encoding::Rate { stream } => {
-                for ((e, &p), f) in self.pixels.iter().enumerate().zip(self.flags.iter_mut()) {
-                    *f = i8::from(rate_uniform(seed, *stream, t as u64, e as u64) < p);
-                }
-                out.push_flags(&self.flags, 0);
-                self.flags.len() as u64
-            }
-            Encoding::Membership(_, threshold) => {
-                integrate_and_fire(
-                    &mut self.membrane,
-                    &self.degrees,
-                    *threshold,
-                    &mut self.flags,
-                );
-                out.push_flags(&self.flags, 0);
-                self.flags.len() as u64
             }
         }
+    }
+
+    /// Spikes of steps `t0 .. t0 + steps` (`steps` <= 8, `t0 + steps` <= 256) into `raster`, one
+    /// byte per element of [`InputEncoder::output_len`] with bit j = a spike at step `t0 + j`
+    /// (other bits clear). Chunks must follow each other from `t0 = 0` within a frame (the IF
+    /// membranes carry over). Returns the neuron updates done; an `analog` encoder has no
+    /// neurons, leaves `raster` silent and returns 0.
+    pub fn encode_chunk(&mut self, seed: u64, t0: usize, steps: usize, raster: &mut [u8]) -> u64 {
+        assert!(
+            steps <= 8 && raster.len() == self.output_len(),
+            "encoder raster does not fit"
+        );
+        raster.fill(0);
+        match &self.encoding {
+            Encoding::Analog => return 0,
+            Encoding::Rate { stream } => {
+                for t in 0..steps {
+                    let step = (t0 + t) as u64;
+                    for (e, (&p, r)) in self.pixels.iter().zip(raster.iter_mut()).enumerate() {
+                        *r |= u8::from(rate_uniform(seed, *stream, step, e as u64) < p) << t;
+                    }
+                }
+            }
+            Encoding::Membership(_, threshold) => {
+                for t in 0..steps {
+                    integrate_and_fire(&mut self.membrane, &self.degrees, *threshold, raster, t);
+                }
+            }
+        }
+        (raster.len() * steps) as u64
     }
 }
 
@@ -237,13 +246,14 @@ fn expansion(encoding: &Encoding) -> usize {
     }
 }
 
-/// One step of IF neurons with subtractive reset (DESIGN.md "Spiking rules").
-fn integrate_and_fire(v: &mut [f32], x: &[f32], threshold: f32, flags: &mut [i8]) {
-    for ((v, &x), f) in v.iter_mut().zip(x).zip(flags.iter_mut()) {
+/// One step of IF neurons with subtractive reset (DESIGN.md "Spiking rules"), spikes into bit
+/// `step` of `raster`.
+fn integrate_and_fire(v: &mut [f32], x: &[f32], threshold: f32, raster: &mut [u8], step: usize) {
+    for ((v, &x), r) in v.iter_mut().zip(x).zip(raster.iter_mut()) {
         let vn = *v + x;
         let spike = vn >= threshold;
         *v = if spike { vn - threshold } else { vn };
-        *f = i8::from(spike);
+        *r |= u8::from(spike) << step;
     }
 }
 
@@ -329,25 +339,38 @@ mod tests {
         let mut enc = InputEncoder::new(Encoding::Rate { stream: 0 }, 4, 1);
         enc.pixels_mut().copy_from_slice(&[0.0, 1.0, 0.0, 1.0]);
         enc.begin_frame();
-        let mut ev = Events::with_capacity(4);
-        for t in 0..5 {
-            enc.step(99, t, &mut ev);
-            assert_eq!(ev.indices(), &[1, 3]);
+        let mut raster = [0xAAu8; 4];
+        assert_eq!(enc.encode_chunk(99, 0, 5, &mut raster), 20);
+        assert_eq!(raster, [0, 0x1F, 0, 0x1F]);
+    }
+
+    #[test]
+    fn rate_chunks_draw_the_steps_they_cover() {
+        let mut enc = InputEncoder::new(Encoding::Rate { stream: 1 }, 64, 1);
+        enc.pixels_mut().fill(0.5);
+        let mut raster = [0u8; 64];
+        enc.encode_chunk(3, 8, 2, &mut raster);
+        for (e, &r) in raster.iter().enumerate() {
+            let want = |t: u64| u8::from(rate_uniform(3, 1, t, e as u64) < 0.5);
+            assert_eq!(r, want(8) | want(9) << 1, "element {e}");
         }
     }
 
     #[test]
-    fn if_encoder_fires_at_the_rate_of_the_degree() {
+    fn if_encoder_fires_at_the_rate_of_the_degree_across_chunks() {
         let mut enc = InputEncoder::new(Encoding::Membership(paper_triangles(), 1.0), 1, 1);
         enc.pixels_mut()[0] = 0.35; // degrees 0.25, 0.25, 0
         assert_eq!(enc.begin_frame(), 3);
-        let mut ev = Events::with_capacity(3);
+        let mut raster = [0u8; 3];
         let mut spikes = [0; 3];
-        // Nine steps give two spikes whether 0.25 rounds up or down in f32.
-        for t in 0..9 {
-            assert_eq!(enc.step(0, t, &mut ev), 3);
-            for i in ev.indices() {
-                spikes[*i as usize] += 1;
+        // Nine steps (chunks of 8 and 1) give two spikes whether 0.25 rounds up or down in f32.
+        for (t0, steps) in [(0, 8), (8, 1)] {
+            assert_eq!(
+                enc.encode_chunk(0, t0, steps, &mut raster),
+                3 * steps as u64
+            );
+            for (s, r) in spikes.iter_mut().zip(raster) {
+                *s += r.count_ones();
             }
         }
         assert_eq!(spikes, [2, 2, 0]);
@@ -359,10 +382,13 @@ mod tests {
         enc.pixels_mut().copy_from_slice(&[0.0, 0.5, 0.25]);
         assert_eq!(enc.begin_frame(), 0);
         let mut ev = Events::with_capacity(3);
-        assert_eq!(enc.step(0, 0, &mut ev), 0);
+        enc.analog_events(&mut ev);
         assert_eq!(
             (ev.indices(), ev.values()),
             (&[1u32, 2][..], &[0.5f32, 0.25][..])
         );
+        let mut raster = [1u8; 3];
+        assert_eq!(enc.encode_chunk(0, 0, 4, &mut raster), 0);
+        assert_eq!(raster, [0; 3]);
     }
 }

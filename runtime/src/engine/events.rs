@@ -70,38 +70,69 @@ impl Events {
 
     /// Appends one event per nonzero entry of `flags` (values -1, 0 or +1), with index
     /// `base + position` and the flag as value; `base` must lie above every index held.
-    ///
-    /// Eight flags are read as one word: a silent stretch costs one compare, and in a stretch with
-    /// spikes the set bits are visited with `trailing_zeros`, so the work is proportional to the
-    /// spikes and the only branch is the loop over them (a test per neuron mispredicts often at
-    /// 5-30% firing).
     pub(crate) fn push_flags(&mut self, flags: &[i8], base: u32) {
+        self.push_words(flags, base, |chunk| {
+            u64::from_le_bytes(chunk.map(|f| f as u8))
+        });
+    }
+
+    /// Appends one event of value 1 per entry of `raster` (one byte per neuron, bit j = a spike
+    /// at step j of a chunk) whose bit `step` (< 8) is set, with index `base + position`; `base`
+    /// must lie above every index held.
+    pub(crate) fn push_raster_step(&mut self, raster: &[u8], step: u32, base: u32) {
+        debug_assert!(step < 8, "a raster byte holds eight steps");
+        self.push_words(raster, base, |chunk| {
+            (u64::from_le_bytes(*chunk) >> step) & LOW_BITS
+        });
+    }
+
+    /// Appends the events of `bytes`, read eight at a time as flag words by `word` (byte k of
+    /// the word: 0x00 silent, 0x01 a +1 event, 0xFF a -1 event, for entry k of the eight).
+    ///
+    /// A silent stretch of eight costs one compare, and in a stretch with spikes the set bits are
+    /// visited with `trailing_zeros`, so the work is proportional to the spikes and the only
+    /// branch is the loop over them (a test per neuron mispredicts often at 5-30% firing).
+    #[inline(always)]
+    fn push_words<B: Copy + Default>(
+        &mut self,
+        bytes: &[B],
+        base: u32,
+        word: impl Fn(&[B; 8]) -> u64,
+    ) {
         debug_assert!(
-            flags.is_empty() || self.indices().last().is_none_or(|&last| last < base),
+            bytes.is_empty() || self.indices().last().is_none_or(|&last| last < base),
             "events out of order"
         );
-        if self.len + flags.len() > self.index.len() {
-            // Fewer free slots than flags (a list sized below its producer): the growing path.
-            for (k, &f) in flags.iter().enumerate().filter(|(_, f)| **f != 0) {
-                self.push(base + k as u32, f32::from(f));
+        let (words, rest) = bytes.as_chunks::<8>();
+        let mut padded = [B::default(); 8];
+        padded[..rest.len()].copy_from_slice(rest);
+        if self.len + bytes.len() > self.index.len() {
+            // Fewer free slots than entries (a list sized below its producer): the growing path.
+            for (k, chunk) in words.iter().chain([&padded]).enumerate() {
+                let w = word(chunk);
+                for b in 0..8 {
+                    let flag = (w >> (8 * b)) as u8 as i8;
+                    if flag != 0 {
+                        self.push(base + (8 * k + b) as u32, f32::from(flag));
+                    }
+                }
             }
             return;
         }
         // Locals, so the loop keeps the length in a register instead of reloading `self`.
         let (index, value) = (&mut self.index[..], &mut self.value[..]);
         let (mut len, mut negative) = (self.len, 0);
-        let (words, rest) = flags.as_chunks::<8>();
         let mut offset = base;
         for chunk in words {
             // One 8-byte load.
-            let word = u64::from_le_bytes(chunk.map(|f| f as u8));
-            if word != 0 {
-                negative += push_word(word, offset, &mut index[len..], &mut value[len..], &mut len);
+            let w = word(chunk);
+            if w != 0 {
+                negative += push_word(w, offset, &mut index[len..], &mut value[len..], &mut len);
             }
             offset += 8;
         }
-        let word = u64::from_le_bytes(std::array::from_fn(|k| rest.get(k).map_or(0, |&f| f as u8)));
-        negative += push_word(word, offset, &mut index[len..], &mut value[len..], &mut len);
+        let w = word(&padded);
+        negative += push_word(w, offset, &mut index[len..], &mut value[len..], &mut len);
         self.len = len;
         self.non_unit += negative;
     }
@@ -161,7 +192,6 @@ impl Events {
 /// byte says "spike", bit 1 "negative".
 #[inline(always)]
 fn push_word(word: u64, base: u32, index: &mut [u32], value: &mut [f32], len: &mut usize) -> usize {
-    const LOW_BITS: u64 = 0x0101_0101_0101_0101;
     // Ternary layers only; binary ones skip the (software, on baseline x86-64) popcount.
     let negative = (word >> 1) & LOW_BITS;
     let negative = if negative == 0 {
@@ -180,6 +210,19 @@ fn push_word(word: u64, base: u32, index: &mut [u32], value: &mut [f32], len: &m
     }
     *len += n;
     negative
+}
+
+/// Bit 0 of each byte of a word.
+const LOW_BITS: u64 = 0x0101_0101_0101_0101;
+
+/// The spikes held in a raster (one byte per neuron, one bit per step): its set bits.
+pub(crate) fn raster_spikes(raster: &[u8]) -> u64 {
+    let (words, rest) = raster.as_chunks::<8>();
+    let bits: u32 = words
+        .iter()
+        .map(|w| u64::from_le_bytes(*w).count_ones())
+        .sum();
+    u64::from(bits + rest.iter().map(|b| b.count_ones()).sum::<u32>())
 }
 
 /// Division of event indices by a constant layer width without a hardware divide:

@@ -48,24 +48,42 @@ impl Lif {
             v.len() == x.len() && v.len() == flags.len(),
             "LIF buffers of different lengths"
         );
-        let (beta, up, down) = (self.beta, self.threshold, self.threshold_neg);
         for ((v, &x), f) in v.iter_mut().zip(x).zip(flags.iter_mut()) {
-            let vn = *v + (x.into() - *v) * beta;
-            let pos = vn >= up;
-            let neg = vn <= down;
-            // A select of the reset, then one subtraction: branch-free, so the loop vectorises.
-            // `vn - 0.0 == vn` for every vn (-0.0 included), so silent neurons are unchanged.
-            let reset = if pos {
-                up
-            } else if neg {
-                down
-            } else {
-                0.0
-            };
-            *v = vn - reset;
-            // theta > 0 > theta_n, so at most one of the two holds.
-            *f = i8::from(pos) - i8::from(neg);
+            *f = self.advance(v, x.into());
         }
+    }
+
+    /// [`Lif::update`] of binary neurons writing the spikes into bit `step` (< 8) of `raster`
+    /// (one byte per neuron, other bits kept). `v`, `x` and `raster` must have the same length.
+    pub(crate) fn update_raster(&self, v: &mut [f32], x: &[f32], raster: &mut [u8], step: usize) {
+        assert!(
+            v.len() == x.len() && v.len() == raster.len() && step < 8,
+            "LIF raster buffers of different lengths"
+        );
+        for ((v, &x), r) in v.iter_mut().zip(x).zip(raster.iter_mut()) {
+            *r |= u8::from(self.advance(v, x) > 0) << step;
+        }
+    }
+
+    /// One step of one neuron: updates the membrane `v` with input `x` and returns its output
+    /// (-1, 0, +1). Every LIF population of the engine runs exactly this arithmetic.
+    #[inline(always)]
+    pub(crate) fn advance(&self, v: &mut f32, x: f32) -> i8 {
+        let vn = *v + (x - *v) * self.beta;
+        let pos = vn >= self.threshold;
+        let neg = vn <= self.threshold_neg;
+        // A select of the reset, then one subtraction: branch-free, so loops vectorise.
+        // `vn - 0.0 == vn` for every vn (-0.0 included), so silent neurons are unchanged.
+        let reset = if pos {
+            self.threshold
+        } else if neg {
+            self.threshold_neg
+        } else {
+            0.0
+        };
+        *v = vn - reset;
+        // theta > 0 > theta_n, so at most one of the two holds.
+        i8::from(pos) - i8::from(neg)
     }
 
     /// [`Lif::update`] followed by one event per spike, indexed `base + neuron`, appended to `out`.

@@ -3,10 +3,10 @@
 //! [`crate::engine`].
 
 use super::attention::{AttentionShape, SpikingAttention};
-use super::conv::{ConvShape, EventConv};
+use super::conv::{CHUNK_STEPS, ChunkScratch, ConvShape, EventConv, Kernel};
 use super::decoder::PopulationDecoder;
 use super::encoder::{Encoding, InputEncoder, MembershipBank, MembershipKind};
-use super::events::{Events, Scatter};
+use super::events::{Events, Scatter, raster_spikes};
 use super::linear::EventLinear;
 use super::network::{Layers, Trace};
 use super::neuron::Lif;
@@ -73,60 +73,135 @@ impl<L: Scatter> Synaptic<L> {
     }
 }
 
-/// One modality: encoder and conv stack.
+/// One conv layer of a trunk with its binary LIF neurons, run a chunk of steps at a time.
+#[derive(Clone, Debug)]
+struct ConvLayer {
+    kernel: EventConv,
+    lif: Lif,
+    layer: usize,
+    membrane: Vec<f32>,
+    /// This chunk's output spikes, bit j = step t0 + j.
+    raster: Vec<u8>,
+    scratch: ChunkScratch,
+}
+
+/// One modality: encoder and conv stack. The trunk depends on nothing after it, so it runs a
+/// chunk of up to [`CHUNK_STEPS`] steps layer by layer (each neuron still sees its steps in
+/// order, so results equal the step-by-step order of the module doc of [`crate::engine`]).
 #[derive(Clone, Debug)]
 struct TrunkNet {
     encoder: InputEncoder,
     encoder_layer: usize,
     analog: bool,
-    input: Events,
-    convs: Vec<Synaptic<EventConv>>,
+    /// This chunk's encoder spikes, bit j = step t0 + j.
+    input: Vec<u8>,
+    /// `analog-in`: the pixel events and the first conv's constant current.
+    analog_events: Events,
+    analog_current: Vec<f32>,
+    convs: Vec<ConvLayer>,
+    /// The last conv's spikes at one step: the embedding's input.
+    tokens: Events,
 }
 
 impl TrunkNet {
     fn begin_frame(&mut self, layers: &mut Layers) {
         layers[self.encoder_layer].counts.macs += self.encoder.begin_frame();
         for conv in &mut self.convs {
-            conv.pop.membrane.fill(0.0);
+            conv.membrane.fill(0.0);
         }
     }
 
-    fn step(&mut self, seed: u64, t: usize, layers: &mut Layers, mut trace: Option<&mut Trace>) {
-        let updates = self.encoder.step(seed, t, &mut self.input);
+    /// Steps `t0 .. t0 + steps` of the encoder and every conv.
+    fn chunk(
+        &mut self,
+        seed: u64,
+        t0: usize,
+        steps: usize,
+        layers: &mut Layers,
+        mut trace: Option<&mut Trace>,
+    ) {
+        let updates = self.encoder.encode_chunk(seed, t0, steps, &mut self.input);
         let counts = &mut layers[self.encoder_layer].counts;
         counts.neuron_updates += updates;
-        if !self.analog {
-            counts.spikes += self.input.len() as u64;
-            if let Some(trace) = trace.as_deref_mut() {
-                trace.record(self.encoder_layer, t, &self.input);
+        let mut input_spikes = raster_spikes(&self.input);
+        if self.analog {
+            if t0 == 0 {
+                self.analog_current_once(layers);
             }
+        } else {
+            counts.spikes += input_spikes;
+            record_raster(
+                trace.as_deref_mut(),
+                self.encoder_layer,
+                t0,
+                steps,
+                &self.input,
+            );
         }
         for i in 0..self.convs.len() {
             let (done, rest) = self.convs.split_at_mut(i);
             let conv = &mut rest[0];
-            let input = done.last().map_or(&self.input, |prev| &prev.pop.out);
             if i == 0 && self.analog {
-                // Constant analog current: one dense pass per frame, kept for the later steps.
-                if t == 0 {
-                    conv.kernel.reset_current(&mut conv.pop.current);
-                    let counts = &mut layers[conv.pop.layer].counts;
-                    counts.input_events += input.len() as u64;
-                    counts.macs += conv.kernel.scatter(input, &mut conv.pop.current);
+                conv.raster.fill(0);
+                for t in 0..steps {
+                    let current = &self.analog_current;
+                    conv.lif
+                        .update_raster(&mut conv.membrane, current, &mut conv.raster, t);
                 }
             } else {
-                conv.drive(input, layers);
+                let input = done.last().map_or(&self.input, |prev| &prev.raster);
+                let touched = conv.kernel.fire_chunk(
+                    input,
+                    steps,
+                    &conv.lif,
+                    &mut conv.membrane,
+                    &mut conv.raster,
+                    &mut conv.scratch,
+                );
+                let counts = &mut layers[conv.layer].counts;
+                counts.input_events += input_spikes;
+                counts.synaptic_ops += touched;
             }
-            conv.pop.fire(layers, trace.as_deref_mut(), t);
+            input_spikes = raster_spikes(&conv.raster);
+            let counts = &mut layers[conv.layer].counts;
+            counts.neuron_updates += (conv.membrane.len() * steps) as u64;
+            counts.spikes += input_spikes;
+            record_raster(trace.as_deref_mut(), conv.layer, t0, steps, &conv.raster);
         }
     }
 
-    fn tokens(&self) -> &Events {
-        &self
-            .convs
-            .last()
-            .expect("a trunk has at least one conv")
-            .pop
-            .out
+    /// `analog-in`: the first conv's current from the pixel values, one dense pass per frame
+    /// (the input is constant), counted as MACs.
+    fn analog_current_once(&mut self, layers: &mut Layers) {
+        self.encoder.analog_events(&mut self.analog_events);
+        let conv = &self.convs[0];
+        conv.kernel.reset_current(&mut self.analog_current);
+        let counts = &mut layers[conv.layer].counts;
+        counts.input_events += self.analog_events.len() as u64;
+        counts.macs += conv
+            .kernel
+            .scatter(&self.analog_events, &mut self.analog_current);
+    }
+
+    /// Loads the last conv's spikes of step j of the chunk into [`TrunkNet::tokens`].
+    fn load_tokens(&mut self, j: usize) {
+        let last = self.convs.last().expect("a trunk has at least one conv");
+        self.tokens.clear();
+        self.tokens.push_raster_step(&last.raster, j as u32, 0);
+    }
+}
+
+/// Records the spikes of each step of a chunk raster in the trace, if tracing.
+fn record_raster(trace: Option<&mut Trace>, layer: usize, t0: usize, steps: usize, raster: &[u8]) {
+    let Some(trace) = trace else {
+        return;
+    };
+    // Tracing allocates anyway.
+    let mut events = Events::with_capacity(raster.len());
+    for j in 0..steps {
+        events.clear();
+        events.push_raster_step(raster, j as u32, 0);
+        trace.record(layer, t0 + j, &events);
     }
 }
 
@@ -283,8 +358,15 @@ impl SpikingNet {
         mut trace: Option<&mut Trace>,
     ) {
         self.begin_frame(layers, trace.is_some());
-        for t in 0..self.time_steps {
-            self.step(seed, t, layers, trace.as_deref_mut());
+        for t0 in (0..self.time_steps).step_by(CHUNK_STEPS) {
+            let steps = CHUNK_STEPS.min(self.time_steps - t0);
+            self.bev
+                .chunk(seed, t0, steps, layers, trace.as_deref_mut());
+            self.lidar
+                .chunk(seed, t0, steps, layers, trace.as_deref_mut());
+            for j in 0..steps {
+                self.step(t0 + j, j, layers, trace.as_deref_mut());
+            }
         }
         match &mut self.decoder {
             Some((dec, layer)) => {
@@ -320,13 +402,14 @@ impl SpikingNet {
         }
     }
 
-    fn step(&mut self, seed: u64, t: usize, layers: &mut Layers, mut trace: Option<&mut Trace>) {
-        self.bev.step(seed, t, layers, trace.as_deref_mut());
-        self.lidar.step(seed, t, layers, trace.as_deref_mut());
+    /// Step t (step j of the trunk's chunk) of everything after the trunks.
+    fn step(&mut self, t: usize, j: usize, layers: &mut Layers, mut trace: Option<&mut Trace>) {
+        self.bev.load_tokens(j);
+        self.lidar.load_tokens(j);
         let tr = &mut trace;
-        self.embed_bev.drive(self.bev.tokens(), layers);
+        self.embed_bev.drive(&self.bev.tokens, layers);
         self.embed_bev.pop.fire(layers, tr.as_deref_mut(), t);
-        self.embed_lidar.drive(self.lidar.tokens(), layers);
+        self.embed_lidar.drive(&self.lidar.tokens, layers);
         self.embed_lidar.pop.fire(layers, tr.as_deref_mut(), t);
         let (e1, e2) = (&self.embed_bev.pop.out, &self.embed_lidar.pop.out);
         for (layer, input) in [(&mut self.q, e2), (&mut self.k, e1), (&mut self.v, e1)] {
@@ -440,8 +523,8 @@ fn build_trunk(
         encoder.neurons(),
         0,
     );
-    let input = Events::with_capacity(encoder.output_len());
-    let mut convs = Vec::with_capacity(trunk.convs.len());
+    let input = vec![0; encoder.output_len()];
+    let mut convs: Vec<ConvLayer> = Vec::with_capacity(trunk.convs.len());
     for shape in &trunk.convs {
         let cs = ConvShape {
             in_channels: shape.in_channels,
@@ -456,21 +539,34 @@ fn build_trunk(
             w.get(&format!("{}.weight", shape.name))?,
             w.get(&format!("{}.bias", shape.name))?,
         )?;
-        let layer = layers.register(
-            &shape.name,
-            kernel.output_len(),
-            cs.dense_macs(kernel.output()),
-        );
-        convs.push(Synaptic {
-            pop: Population::new(lif, kernel.output_len(), layer),
+        let neurons = kernel.output_len();
+        let layer = layers.register(&shape.name, neurons, cs.dense_macs(kernel.output()));
+        convs.push(ConvLayer {
+            lif,
+            layer,
+            membrane: vec![0.0; neurons],
+            raster: vec![0; neurons],
+            scratch: kernel.chunk_scratch(Kernel::detect()),
             kernel,
         });
     }
+    let (first, last) = (&convs[0].kernel, &convs[convs.len() - 1].kernel);
+    let (analog_events, analog_current) = if analog {
+        (
+            Events::with_capacity(elements),
+            vec![0.0; first.output_len()],
+        )
+    } else {
+        (Events::with_capacity(0), Vec::new())
+    };
     Ok(TrunkNet {
         encoder,
         encoder_layer,
         analog,
         input,
+        analog_events,
+        analog_current,
+        tokens: Events::with_capacity(last.output_len()),
         convs,
     })
 }
