@@ -24,23 +24,35 @@ pub struct LifParams {
 }
 
 /// `H(x) = [x >= 0]` in the forward pass; the gradient is that of `atan(pi/2 alpha x)/pi + 1/2`, i.e.
-/// `alpha/2 / (1 + (pi/2 alpha x)^2)`. The forward value is exactly 0.0 or 1.0: the surrogate enters as
-/// `g - g.detach()`, which is exactly zero.
+/// `alpha/2 / (1 + (pi/2 alpha x)^2)`. The forward value is exactly 0.0 or 1.0.
+///
+/// The surrogate enters as `(x - x.detach()) * g` with the derivative `g` computed off the graph:
+/// the first factor is exactly zero, so the forward value is the Heaviside step's, and its gradient
+/// is `g`. That costs a few multiplies and adds where building `atan` into the graph costs a
+/// transcendental forward and its derivative backward (the profile's largest item). Off the graph
+/// (target network, acting, evaluation: no input requires a gradient) only the step is computed.
 pub fn spike(x: &Tensor) -> Tensor {
     let hard = x.ge(0.0).to_kind(x.kind());
-    let soft = (x * (PI / 2.0 * ATAN_ALPHA)).atan() / PI;
-    hard + (&soft - soft.detach())
+    if !x.requires_grad() {
+        return hard;
+    }
+    let k = PI / 2.0 * ATAN_ALPHA;
+    let g = tch::no_grad(|| {
+        let kx = x.detach() * k;
+        ((&kx * &kx) + 1.0).reciprocal() * (ATAN_ALPHA / 2.0)
+    });
+    hard + (x - x.detach()) * g
 }
 
 /// Binary LIF over the time axis: `x` is `[T, ...]` input current; returns the spikes `[T, ...]` in
 /// {0, 1}. `scale` multiplies the input before integration (the attention score scale s_att; 1.0
 /// elsewhere).
 pub fn lif(x: &Tensor, p: &LifParams, scale: f64) -> Tensor {
-    let steps = x.size()[0];
-    let mut v = x.get(0).zeros_like();
-    let mut out = Vec::with_capacity(steps as usize);
-    for t in 0..steps {
-        let xt = scaled(&x.get(t), scale);
+    let inputs = per_step(x);
+    let mut v = inputs[0].zeros_like();
+    let mut out = Vec::with_capacity(inputs.len());
+    for xt in &inputs {
+        let xt = scaled(xt, scale);
         v = &v + (xt - &v) * (1.0 / p.tau_m);
         let s = spike(&(&v - p.threshold));
         v = &v - &s * p.threshold;
@@ -52,11 +64,11 @@ pub fn lif(x: &Tensor, p: &LifParams, scale: f64) -> Tensor {
 /// Ternary LIF over the time axis (one membrane): +1 at `v >= threshold` (`v -= threshold`), -1 at
 /// `v <= threshold_neg` (`v -= threshold_neg`); returns spikes in {-1, 0, 1}.
 pub fn ternary_lif(x: &Tensor, p: &LifParams) -> Tensor {
-    let steps = x.size()[0];
-    let mut v = x.get(0).zeros_like();
-    let mut out = Vec::with_capacity(steps as usize);
-    for t in 0..steps {
-        v = &v + (x.get(t) - &v) * (1.0 / p.tau_m);
+    let inputs = per_step(x);
+    let mut v = inputs[0].zeros_like();
+    let mut out = Vec::with_capacity(inputs.len());
+    for xt in &inputs {
+        v = &v + (xt - &v) * (1.0 / p.tau_m);
         let pos = spike(&(&v - p.threshold));
         let neg = spike(&(-&v + p.threshold_neg));
         v = &v - &pos * p.threshold + &neg * (-p.threshold_neg);
@@ -116,6 +128,13 @@ pub fn floor_sigma(mf: &mut Tensor, floor: f64) {
         let mut sigma = mf.select(2, 1);
         let _ = sigma.clamp_min_(floor);
     });
+}
+
+/// The steps of `[T, ...]` as T views. One `unbind` rather than T `select`s: the backward of a
+/// `select` writes its gradient into a zero tensor of the whole `[T, ...]` input, so T of them cost T
+/// full-size fills and adds where `unbind`'s backward is a single `stack`.
+fn per_step(x: &Tensor) -> Vec<Tensor> {
+    x.unbind(0)
 }
 
 fn scaled(x: &Tensor, scale: f64) -> Tensor {
