@@ -234,18 +234,42 @@ mod tests {
         members
     }
 
+    /// A road with `lanes` lanes and `vehicles` on it, IDM-driven, each in its closest lane (the
+    /// caller may retarget `controls` before taking the [`Scene`]).
+    struct Fixture<const N: usize> {
+        road: Road,
+        vehicles: [Vehicle; N],
+        controls: Vec<Control>,
+        members: LaneMembers,
+    }
+
+    impl<const N: usize> Fixture<N> {
+        fn new(lanes: usize, vehicles: [Vehicle; N]) -> Self {
+            let road = Road::new(lanes);
+            let controls = controls_for(&road, &vehicles);
+            let members = members_for(&road, &vehicles);
+            Fixture {
+                road,
+                vehicles,
+                controls,
+                members,
+            }
+        }
+
+        fn scene(&self) -> Scene<'_> {
+            Scene {
+                vehicles: &self.vehicles,
+                controls: &self.controls,
+                road: &self.road,
+                members: &self.members,
+            }
+        }
+    }
+
     #[test]
     fn alone_on_the_road() {
-        let road = Road::new(2);
-        let vehicles = [idm_vehicle(0.0, 0.0, 20.0)];
-        let controls = controls_for(&road, &vehicles);
-        let members = members_for(&road, &vehicles);
-        let scene = Scene {
-            vehicles: &vehicles,
-            controls: &controls,
-            road: &road,
-            members: &members,
-        };
+        let fx = Fixture::new(2, [idm_vehicle(0.0, 0.0, 20.0)]);
+        let scene = fx.scene();
         assert_eq!(
             scene.neighbours(0, 0),
             Neighbours {
@@ -260,24 +284,19 @@ mod tests {
 
     #[test]
     fn neighbour_ties_follow_list_order() {
-        let road = Road::new(2);
         // 1 and 2 tie ahead (later wins); 3 and 4 tie behind (earlier wins); 5 is in the other lane.
-        let vehicles = [
-            idm_vehicle(50.0, 0.0, 20.0),
-            idm_vehicle(60.0, 0.5, 20.0),
-            idm_vehicle(60.0, -0.5, 20.0),
-            idm_vehicle(40.0, 0.0, 20.0),
-            idm_vehicle(40.0, 0.9, 20.0),
-            idm_vehicle(55.0, 4.0, 20.0),
-        ];
-        let controls = controls_for(&road, &vehicles);
-        let members = members_for(&road, &vehicles);
-        let scene = Scene {
-            vehicles: &vehicles,
-            controls: &controls,
-            road: &road,
-            members: &members,
-        };
+        let fx = Fixture::new(
+            2,
+            [
+                idm_vehicle(50.0, 0.0, 20.0),
+                idm_vehicle(60.0, 0.5, 20.0),
+                idm_vehicle(60.0, -0.5, 20.0),
+                idm_vehicle(40.0, 0.0, 20.0),
+                idm_vehicle(40.0, 0.9, 20.0),
+                idm_vehicle(55.0, 4.0, 20.0),
+            ],
+        );
+        let scene = fx.scene();
         assert_eq!(
             scene.neighbours(0, 0),
             Neighbours {
@@ -296,16 +315,11 @@ mod tests {
 
     #[test]
     fn neighbour_at_same_s_is_in_front() {
-        let road = Road::new(2);
-        let vehicles = [idm_vehicle(50.0, 0.0, 20.0), idm_vehicle(50.0, 4.0, 20.0)];
-        let controls = controls_for(&road, &vehicles);
-        let members = members_for(&road, &vehicles);
-        let scene = Scene {
-            vehicles: &vehicles,
-            controls: &controls,
-            road: &road,
-            members: &members,
-        };
+        let fx = Fixture::new(
+            2,
+            [idm_vehicle(50.0, 0.0, 20.0), idm_vehicle(50.0, 4.0, 20.0)],
+        );
+        let scene = fx.scene();
         assert_eq!(
             scene.neighbours(0, 1),
             Neighbours {
@@ -317,16 +331,11 @@ mod tests {
 
     #[test]
     fn close_leader_brakes_and_gap_grows_with_closing_speed() {
-        let road = Road::new(1);
-        let vehicles = [idm_vehicle(0.0, 0.0, 20.0), idm_vehicle(15.0, 0.0, 10.0)];
-        let controls = controls_for(&road, &vehicles);
-        let members = members_for(&road, &vehicles);
-        let scene = Scene {
-            vehicles: &vehicles,
-            controls: &controls,
-            road: &road,
-            members: &members,
-        };
+        let fx = Fixture::new(
+            1,
+            [idm_vehicle(0.0, 0.0, 20.0), idm_vehicle(15.0, 0.0, 10.0)],
+        );
+        let scene = fx.scene();
         // d* = 10 + 20·1.5 + 20·10/(2·sqrt(15)).
         let expected_gap = 10.0 + 30.0 + 200.0 / (2.0 * 15f64.sqrt());
         assert!((scene.desired_gap(0, 1) - expected_gap).abs() < 1e-12);
@@ -338,16 +347,11 @@ mod tests {
 
     #[test]
     fn blocked_vehicle_changes_to_free_lane_after_delay() {
-        let road = Road::new(2);
-        let vehicles = [idm_vehicle(0.0, 0.0, 20.0), idm_vehicle(20.0, 0.0, 10.0)];
-        let controls = controls_for(&road, &vehicles);
-        let members = members_for(&road, &vehicles);
-        let scene = Scene {
-            vehicles: &vehicles,
-            controls: &controls,
-            road: &road,
-            members: &members,
-        };
+        let fx = Fixture::new(
+            2,
+            [idm_vehicle(0.0, 0.0, 20.0), idm_vehicle(20.0, 0.0, 10.0)],
+        );
+        let scene = fx.scene();
         let early = scene.idm_decision(0, 0.5, 4.0).expect("not crashed");
         assert_eq!(early.target_lane, 0);
         let late = scene.idm_decision(0, 1.01, 4.0).expect("not crashed");
@@ -363,35 +367,22 @@ mod tests {
 
     #[test]
     fn crashed_vehicle_takes_no_decision() {
-        let road = Road::new(1);
-        let mut vehicles = [idm_vehicle(0.0, 0.0, 20.0)];
-        vehicles[0].crashed = true;
-        let controls = controls_for(&road, &vehicles);
-        let members = members_for(&road, &vehicles);
-        let scene = Scene {
-            vehicles: &vehicles,
-            controls: &controls,
-            road: &road,
-            members: &members,
-        };
+        let mut fx = Fixture::new(1, [idm_vehicle(0.0, 0.0, 20.0)]);
+        fx.vehicles[0].crashed = true;
+        let scene = fx.scene();
         assert_eq!(scene.idm_decision(0, 2.0, 4.0), None);
     }
 
     #[test]
     fn lane_change_aborts_for_vehicle_merging_ahead() {
-        let road = Road::new(3);
         // 0 changes from lane 0 to 1; 1, 10 m ahead, merges from lane 2 into lane 1 too.
-        let vehicles = [idm_vehicle(0.0, 0.0, 20.0), idm_vehicle(10.0, 8.0, 20.0)];
-        let mut controls = controls_for(&road, &vehicles);
-        controls[0].target_lane = 1;
-        controls[1].target_lane = 1;
-        let members = members_for(&road, &vehicles);
-        let scene = Scene {
-            vehicles: &vehicles,
-            controls: &controls,
-            road: &road,
-            members: &members,
-        };
+        let mut fx = Fixture::new(
+            3,
+            [idm_vehicle(0.0, 0.0, 20.0), idm_vehicle(10.0, 8.0, 20.0)],
+        );
+        fx.controls[0].target_lane = 1;
+        fx.controls[1].target_lane = 1;
+        let scene = fx.scene();
         let decided = scene.idm_decision(0, 0.3, 4.0).expect("not crashed");
         assert_eq!(decided.target_lane, 0);
         assert_eq!(
