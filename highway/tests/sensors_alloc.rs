@@ -7,13 +7,9 @@ mod sensors_common;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
-use spikedrive_highway::road::Road;
-use spikedrive_highway::sensors::{
-    GrayscaleConfig, GrayscaleSensor, ImuSensor, KinematicsConfig, KinematicsObservation,
-    LidarConfig, LidarSensor, PseudoImageConfig, PseudoImageSensor,
-};
+use spikedrive_highway::sensors::ImuSensor;
 
-use sensors_common::seed0_scenes;
+use sensors_common::{PaperSensors, reference_road, seed0_scenes};
 
 /// Counts the allocations of each thread, so the test harness's own threads do not interfere.
 struct Counting;
@@ -46,38 +42,22 @@ static GLOBAL: Counting = Counting;
 
 #[test]
 fn observing_allocates_nothing() {
-    let road = Road {
-        lanes_count: 4,
-        speed_limit: 30.0,
-    };
+    let road = reference_road();
     let scenes = seed0_scenes();
-    let gray = GrayscaleSensor::new(GrayscaleConfig {
-        stack_size: 4,
-        ..GrayscaleConfig::paper()
-    })
-    .expect("valid");
-    let lidar = LidarSensor::new(LidarConfig::paper()).expect("valid");
-    let pseudo =
-        PseudoImageSensor::new(PseudoImageConfig::paper(), LidarConfig::paper()).expect("valid");
-    let kin = KinematicsObservation::new(KinematicsConfig::with_heading()).expect("valid");
-    let (mut g, mut l, mut p, mut k, mut imu) = (
-        vec![0u8; gray.len()],
-        vec![0f32; lidar.len()],
-        vec![0f32; pseudo.len()],
-        vec![0f32; kin.len()],
-        [0f32; 2],
-    );
+    let mut ps = PaperSensors::new(4);
     // The counter does see allocations of this thread.
     let probe = allocations();
     drop(std::hint::black_box(vec![0u8; 16]));
     assert_eq!(allocations(), probe + 1);
     let before = allocations();
     for scene in &scenes {
-        gray.render(&road, scene, &mut g).expect("renders");
-        lidar.observe(scene, &mut l).expect("observes");
-        pseudo.render(&l, &scene[0], &mut p).expect("renders");
-        kin.observe(&road, scene, &mut k).expect("observes");
-        ImuSensor.observe(scene, &mut imu).expect("observes");
+        ps.gray.render(&road, scene, &mut ps.g).expect("renders");
+        ps.lidar.observe(scene, &mut ps.l).expect("observes");
+        ps.pseudo
+            .render(&ps.l, &scene[0], &mut ps.p)
+            .expect("renders");
+        ps.kin.observe(&road, scene, &mut ps.k).expect("observes");
+        ImuSensor.observe(scene, &mut ps.imu).expect("observes");
     }
     assert_eq!(allocations() - before, 0);
 }

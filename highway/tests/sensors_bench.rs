@@ -8,14 +8,10 @@ mod sensors_common;
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 
-use spikedrive_highway::road::Road;
-use spikedrive_highway::sensors::{
-    GrayscaleConfig, GrayscaleSensor, ImuSensor, KinematicsConfig, KinematicsObservation,
-    LidarConfig, LidarSensor, PseudoImageConfig, PseudoImageSensor,
-};
+use spikedrive_highway::sensors::ImuSensor;
 use spikedrive_highway::vehicle::Vehicle;
 
-use sensors_common::seed0_scenes;
+use sensors_common::{PaperSensors, reference_road, seed0_scenes};
 
 /// Timed batches per sensor; each batch calls the sensor once per scene (11 scenes).
 const BATCHES: usize = 2000;
@@ -37,47 +33,37 @@ fn time(scenes: &[Vec<Vehicle>], mut f: impl FnMut(&[Vehicle])) -> Duration {
 #[test]
 #[ignore = "benchmark: run with --ignored --nocapture"]
 fn sensor_timings() {
-    let road = Road {
-        lanes_count: 4,
-        speed_limit: 30.0,
-    };
+    let road = reference_road();
     let scenes = seed0_scenes();
-    let gray = GrayscaleSensor::new(GrayscaleConfig::paper()).expect("valid");
-    let lidar = LidarSensor::new(LidarConfig::paper()).expect("valid");
-    let pseudo =
-        PseudoImageSensor::new(PseudoImageConfig::paper(), LidarConfig::paper()).expect("valid");
-    let kin = KinematicsObservation::new(KinematicsConfig::with_heading()).expect("valid");
-    let (mut g, mut l, mut p, mut k, mut imu) = (
-        vec![0u8; gray.len()],
-        vec![0f32; lidar.len()],
-        vec![0f32; pseudo.len()],
-        vec![0f32; kin.len()],
-        [0f32; 2],
-    );
-    let t_gray = time(&scenes, |s| gray.render(&road, s, &mut g).expect("renders"));
-    let t_lidar = time(&scenes, |s| lidar.observe(s, &mut l).expect("observes"));
+    let mut ps = PaperSensors::new(1);
+    let t_gray = time(&scenes, |s| {
+        ps.gray.render(&road, s, &mut ps.g).expect("renders")
+    });
+    let t_lidar = time(&scenes, |s| {
+        ps.lidar.observe(s, &mut ps.l).expect("observes")
+    });
     let t_pseudo = time(&scenes, |s| {
-        lidar.observe(s, &mut l).expect("observes");
-        pseudo.render(&l, &s[0], &mut p).expect("renders")
+        ps.lidar.observe(s, &mut ps.l).expect("observes");
+        ps.pseudo.render(&ps.l, &s[0], &mut ps.p).expect("renders")
     });
     let scans: Vec<Vec<f32>> = scenes
         .iter()
         .map(|s| {
-            lidar.observe(s, &mut l).expect("observes");
-            l.clone()
+            ps.lidar.observe(s, &mut ps.l).expect("observes");
+            ps.l.clone()
         })
         .collect();
     let mut scan = scans.iter().cycle();
     let t_pseudo_only = time(&scenes, |s| {
-        pseudo
-            .render(scan.next().expect("cycle"), &s[0], &mut p)
+        ps.pseudo
+            .render(scan.next().expect("cycle"), &s[0], &mut ps.p)
             .expect("renders")
     });
     let t_kin = time(&scenes, |s| {
-        kin.observe(&road, s, &mut k).expect("observes")
+        ps.kin.observe(&road, s, &mut ps.k).expect("observes")
     });
     let t_imu = time(&scenes, |s| {
-        ImuSensor.observe(s, &mut imu).expect("observes")
+        ImuSensor.observe(s, &mut ps.imu).expect("observes")
     });
     println!("grayscale 128x128        {:>8.2?}", t_gray);
     println!("lidar 800 rays           {:>8.2?}", t_lidar);

@@ -6,7 +6,6 @@ mod common;
 mod sensors_common;
 
 use serde_json::Value;
-use spikedrive_highway::road::Road;
 use spikedrive_highway::sensors::{
     GrayscaleConfig, GrayscaleSensor, KinematicsConfig, KinematicsObservation, LidarConfig,
     LidarSensor,
@@ -14,15 +13,7 @@ use spikedrive_highway::sensors::{
 use spikedrive_highway::vehicle::Vehicle;
 
 use common::load_json;
-use sensors_common::{Npy, seed0_scenes};
-
-/// The reference's 4-lane highway-v0 road (spec §3).
-fn road() -> Road {
-    Road {
-        lanes_count: 4,
-        speed_limit: 30.0,
-    }
-}
+use sensors_common::{Npy, numbers, reference_road, seed0_scenes};
 
 /// The 11 reference frames of a per-step `.npy` pair: reset file first, then the trajectory file.
 fn frames(reset: &Npy, trajectory: &Npy, frame_len: usize) -> Vec<Vec<u8>> {
@@ -41,7 +32,9 @@ fn grayscale_frames_are_pixel_exact() {
     let expected = frames(&reset, &trajectory, sensor.len());
     let mut out = vec![0u8; sensor.len()];
     for (step, (scene, want)) in seed0_scenes().iter().zip(&expected).enumerate() {
-        sensor.render(&road(), scene, &mut out).expect("renders");
+        sensor
+            .render(&reference_road(), scene, &mut out)
+            .expect("renders");
         let bad: Vec<(usize, usize, u8, u8)> = (0..sensor.len())
             .filter(|&i| out[i] != want[i])
             .map(|i| (i / 128, i % 128, out[i], want[i]))
@@ -114,20 +107,6 @@ fn kinematics_variants() -> [(&'static str, KinematicsConfig); 3] {
     ]
 }
 
-fn recorded(table: &Value) -> Vec<f64> {
-    table
-        .as_array()
-        .expect("rows")
-        .iter()
-        .flat_map(|r| {
-            r.as_array()
-                .expect("row")
-                .iter()
-                .map(|v| v.as_f64().expect("number"))
-        })
-        .collect()
-}
-
 #[test]
 fn kinematics_variants_match_the_recorded_observations() {
     let json = load_json("highway_v0_seed0.json");
@@ -139,8 +118,9 @@ fn kinematics_variants_match_the_recorded_observations() {
         let obs = KinematicsObservation::new(config.clone()).expect("valid");
         let mut out = vec![0f32; obs.len()];
         for (step, (scene, record)) in scenes.iter().zip(&records).enumerate() {
-            obs.observe(&road(), scene, &mut out).expect("observes");
-            let want = recorded(&record[key]);
+            obs.observe(&reference_road(), scene, &mut out)
+                .expect("observes");
+            let want = numbers(&record[key]);
             assert_eq!(want.len(), out.len(), "{key} step {step}: table size");
             for (i, (&ours, &theirs)) in out.iter().zip(&want).enumerate() {
                 let (row, feature) = (

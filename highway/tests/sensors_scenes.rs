@@ -9,7 +9,6 @@ mod common;
 mod sensors_common;
 
 use serde_json::Value;
-use spikedrive_highway::road::Road;
 use spikedrive_highway::sensors::{
     GrayscaleConfig, GrayscaleSensor, KinematicsConfig, KinematicsObservation, LidarConfig,
     LidarSensor,
@@ -17,20 +16,13 @@ use spikedrive_highway::sensors::{
 use spikedrive_highway::vehicle::Vehicle;
 
 use common::load_json;
-use sensors_common::{Npy, scene};
+use sensors_common::{Npy, numbers, reference_road, scene};
 
 /// Grey of lane markings in our palette (spec §9.1) and the value this generator's numpy build gave
 /// for the same white: `np.dot(rgb, weights)` rounds to 254.99999999999997 or 255.0 depending on the
 /// BLAS build (spec §12), and the seed-0 reference (254) fixes ours.
 const MARKING_GREY: u8 = 254;
 const GENERATOR_MARKING_GREY: u8 = 255;
-
-fn road() -> Road {
-    Road {
-        lanes_count: 4,
-        speed_limit: 30.0,
-    }
-}
 
 struct Scenes {
     meta: Value,
@@ -70,7 +62,9 @@ fn grayscale_stress_frames_are_pixel_exact() {
         let frames = reference.u8s().chunks_exact(sensor.len());
         let mut out = vec![0u8; sensor.len()];
         for (i, (scene, want)) in data.scenes.iter().zip(frames).enumerate() {
-            sensor.render(&road(), scene, &mut out).expect("renders");
+            sensor
+                .render(&reference_road(), scene, &mut out)
+                .expect("renders");
             let h = sensor.config().observation_shape[1];
             let bad: Vec<(usize, usize, u8, u8)> = (0..out.len())
                 .map(|p| {
@@ -136,18 +130,9 @@ fn kinematics_stress_tables_match() {
             .expect("valid config");
         let mut out = vec![0f32; obs.len()];
         for (i, (scene, record)) in data.scenes.iter().zip(&data.records).enumerate() {
-            obs.observe(&road(), scene, &mut out).expect("observes");
-            let want: Vec<f64> = record["kinematics"][name.as_str()]
-                .as_array()
-                .expect("rows")
-                .iter()
-                .flat_map(|r| {
-                    r.as_array()
-                        .expect("row")
-                        .iter()
-                        .map(|v| v.as_f64().expect("number"))
-                })
-                .collect();
+            obs.observe(&reference_road(), scene, &mut out)
+                .expect("observes");
+            let want = numbers(&record["kinematics"][name.as_str()]);
             assert_eq!(want.len(), out.len(), "{name} scene {i}: table size");
             for (k, (&a, &b)) in out.iter().zip(&want).enumerate() {
                 assert!(

@@ -4,6 +4,11 @@
 #![allow(dead_code, reason = "each test crate uses a subset of these helpers")]
 
 use serde_json::Value;
+use spikedrive_highway::road::Road;
+use spikedrive_highway::sensors::{
+    GrayscaleConfig, GrayscaleSensor, KinematicsConfig, KinematicsObservation, LidarConfig,
+    LidarSensor, PseudoImageConfig, PseudoImageSensor,
+};
 use spikedrive_highway::vehicle::{Vehicle, VehicleKind};
 
 use crate::common::{data_path, load_json};
@@ -116,4 +121,66 @@ pub fn seed0_scenes() -> Vec<Vec<Vehicle>> {
     std::iter::once(scene(&json["initial"]["vehicles"]))
         .chain(steps.iter().map(|s| scene(&s["all_vehicles"])))
         .collect()
+}
+
+/// The road of the reference scenes (highway-v0 defaults: 4 lanes, 30 m/s limit).
+pub fn reference_road() -> Road {
+    Road {
+        lanes_count: 4,
+        speed_limit: 30.0,
+    }
+}
+
+/// A reference table (rows of numbers) flattened row-major.
+pub fn numbers(table: &Value) -> Vec<f64> {
+    table
+        .as_array()
+        .expect("rows")
+        .iter()
+        .flat_map(|r| {
+            r.as_array()
+                .expect("row")
+                .iter()
+                .map(|v| v.as_f64().expect("number"))
+        })
+        .collect()
+}
+
+/// The paper preset's sensors with an output buffer each (the IMU is stateless: `ImuSensor`).
+pub struct PaperSensors {
+    pub gray: GrayscaleSensor,
+    pub lidar: LidarSensor,
+    pub pseudo: PseudoImageSensor,
+    pub kin: KinematicsObservation,
+    pub g: Vec<u8>,
+    pub l: Vec<f32>,
+    pub p: Vec<f32>,
+    pub k: Vec<f32>,
+    pub imu: [f32; 2],
+}
+
+impl PaperSensors {
+    /// The paper preset, with the grayscale view stacking `stack_size` frames.
+    pub fn new(stack_size: usize) -> PaperSensors {
+        let gray = GrayscaleSensor::new(GrayscaleConfig {
+            stack_size,
+            ..GrayscaleConfig::paper()
+        })
+        .expect("valid");
+        let lidar = LidarSensor::new(LidarConfig::paper()).expect("valid");
+        let pseudo = PseudoImageSensor::new(PseudoImageConfig::paper(), LidarConfig::paper())
+            .expect("valid");
+        let kin = KinematicsObservation::new(KinematicsConfig::with_heading()).expect("valid");
+        PaperSensors {
+            g: vec![0; gray.len()],
+            l: vec![0.0; lidar.len()],
+            p: vec![0.0; pseudo.len()],
+            k: vec![0.0; kin.len()],
+            imu: [0.0; 2],
+            gray,
+            lidar,
+            pseudo,
+            kin,
+        }
+    }
 }
