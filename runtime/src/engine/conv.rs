@@ -84,6 +84,8 @@ pub struct EventConv {
     /// Taps of input position p are `taps[tap_start[p]..tap_start[p + 1]]`.
     tap_start: Vec<u32>,
     taps: Vec<Tap>,
+    /// Valid taps of each input position (`tap_start[p + 1] - tap_start[p]`).
+    tap_counts: Vec<u32>,
     channel_split: IndexSplit,
 }
 
@@ -123,6 +125,7 @@ impl EventConv {
         }
         let channel_split = IndexSplit::new(ci, shape.input_len()).ok_or_else(too_large)?;
         let (tap_start, taps) = build_taps(&shape, output);
+        let tap_counts = tap_start.windows(2).map(|w| w[1] - w[0]).collect();
         Ok(EventConv {
             shape,
             output,
@@ -130,6 +133,7 @@ impl EventConv {
             bias: bias.to_vec(),
             tap_start,
             taps,
+            tap_counts,
             channel_split,
         })
     }
@@ -262,8 +266,7 @@ impl EventConv {
 
     /// Fan-out of one input element at position (x, y): out_channels x valid taps.
     pub fn fan_out(&self, x: usize, y: usize) -> u64 {
-        let pos = x * self.shape.input[1] + y;
-        u64::from(self.tap_start[pos + 1] - self.tap_start[pos]) * self.shape.out_channels as u64
+        u64::from(self.tap_counts[x * self.shape.input[1] + y]) * self.shape.out_channels as u64
     }
 }
 

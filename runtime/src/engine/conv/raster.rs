@@ -54,22 +54,77 @@ pub(crate) const CHUNK_STEPS: usize = 8;
 #[derive(Clone, Debug)]
 pub(crate) struct ChunkScratch {
     kernel: Kernel,
-    /// The receptive field's nonzero bytes: weight row and raster byte.
-    rows: Vec<u32>,
-    masks: Vec<u8>,
+    /// The input raster's nonzero bytes of this chunk.
+    nonzero: NonzeroIndex,
     /// Per-step path (widths without a register copy): one step's input events and current.
     events: Events,
     current: Vec<f32>,
+}
+
+/// The nonzero bytes of an input raster in ascending order, with prefix counts, so that the
+/// nonzero bytes of any stretch of the raster (one kernel row of one receptive field) are one
+/// range of the list. Built once per chunk: each input byte is tested once, not once per output
+/// it reaches.
+#[derive(Clone, Debug)]
+struct NonzeroIndex {
+    /// Raster index and byte of each nonzero byte.
+    index: Vec<u32>,
+    masks: Vec<u8>,
+    /// `before[e]` = (nonzero bytes before e, bytes before e that are neither 0 nor `full`).
+    before: Vec<[u32; 2]>,
+}
+
+impl NonzeroIndex {
+    fn new(len: usize) -> NonzeroIndex {
+        NonzeroIndex {
+            index: vec![0; len],
+            masks: vec![0; len],
+            before: vec![[0; 2]; len + 1],
+        }
+    }
+
+    /// Indexes `input` (length as at construction), positions of `ci` bytes with `taps[p]` valid
+    /// taps each; `full` is the byte of a neuron firing at every step. Returns the spikes times
+    /// their taps (the fan-out over the output channels).
+    #[inline(always)]
+    fn build(&mut self, input: &[u8], ci: usize, taps: &[u32], full: u8) -> u64 {
+        let (mut n, mut partial, mut reached) = (0u32, 0u32, 0u64);
+        let positions = input.chunks_exact(ci).zip(self.before.chunks_exact_mut(ci));
+        for (p, ((bytes, before), &taps)) in positions.zip(taps).enumerate() {
+            let mut spikes = 0;
+            for (c, (&m, before)) in bytes.iter().zip(before).enumerate() {
+                *before = [n, partial];
+                // Branch-free: always write, advance only past a nonzero byte.
+                let at = n as usize;
+                self.index[at] = (p * ci + c) as u32;
+                self.masks[at] = m;
+                n += u32::from(m != 0);
+                partial += u32::from((m != 0) & (m != full));
+                spikes += m.count_ones();
+            }
+            reached += u64::from(spikes * taps);
+        }
+        self.before[input.len()] = [n, partial];
+        reached
+    }
+
+    /// The list positions of the nonzero bytes of `input[start..end]`, and how many of them are
+    /// neither 0 nor `full`.
+    #[inline(always)]
+    fn range(&self, start: usize, end: usize) -> (std::ops::Range<usize>, u32) {
+        let ([lo, p0], [hi, p1]) = (self.before[start], self.before[end]);
+        (lo as usize..hi as usize, p1 - p0)
+    }
 }
 
 /// The body of a kernel entry point, compiled once per [`Kernel`] by inlining into each.
 macro_rules! chunk_entry {
     ($conv:expr, $input:expr, $steps:expr, $lif:expr, $membrane:expr, $out:expr, $scratch:expr) => {
         match $conv.shape.out_channels {
-            4 => $conv.fire_rows::<4>($input, $steps, $lif, $membrane, $out, $scratch),
-            8 => $conv.fire_rows::<8>($input, $steps, $lif, $membrane, $out, $scratch),
-            16 => $conv.fire_rows::<16>($input, $steps, $lif, $membrane, $out, $scratch),
-            32 => $conv.fire_rows::<32>($input, $steps, $lif, $membrane, $out, $scratch),
+            4 => $conv.fire_rows::<4, 4>($input, $steps, $lif, $membrane, $out, $scratch),
+            8 => $conv.fire_rows::<8, 8>($input, $steps, $lif, $membrane, $out, $scratch),
+            16 => $conv.fire_rows::<16, 8>($input, $steps, $lif, $membrane, $out, $scratch),
+            32 => $conv.fire_rows::<32, 8>($input, $steps, $lif, $membrane, $out, $scratch),
             _ => $conv.fire_steps($input, $steps, $lif, $membrane, $out, $scratch),
         }
     };
@@ -78,17 +133,15 @@ macro_rules! chunk_entry {
 impl EventConv {
     /// Scratch for [`EventConv::fire_chunk`] on this layer, running `kernel`.
     pub(crate) fn chunk_scratch(&self, kernel: Kernel) -> ChunkScratch {
-        let field = self.shape.kernel.pow(2) * self.shape.in_channels;
         let per_step = !matches!(self.shape.out_channels, 4 | 8 | 16 | 32);
-        let (events, outputs) = if per_step {
-            (self.shape.input_len(), self.output_len())
+        let (events, outputs, indexed) = if per_step {
+            (self.shape.input_len(), self.output_len(), 0)
         } else {
-            (0, 0)
+            (0, 0, self.shape.input_len())
         };
         ChunkScratch {
             kernel,
-            rows: vec![0; field],
-            masks: vec![0; field],
+            nonzero: NonzeroIndex::new(indexed),
             events: Events::with_capacity(events),
             current: vec![0.0; outputs],
         }
@@ -142,26 +195,10 @@ impl EventConv {
         chunk_entry!(self, input, steps, lif, membrane, out, scratch)
     }
 
-    /// The fan-out of every spike of `input`: per input position, its spikes over all steps and
-    /// channels times its valid taps, times the output channels.
+    /// The register-resident kernel for `CO` output channels, in blocks of `CB` (CO / CB
+    /// blocks): every output position once.
     #[inline(always)]
-    fn raster_fan_out(&self, input: &[u8]) -> u64 {
-        let ci = self.shape.in_channels;
-        let taps = self.tap_start.windows(2).map(|w| w[1] - w[0]);
-        let reached: u64 = input
-            .chunks_exact(ci)
-            .zip(taps)
-            .map(|(bytes, taps)| {
-                let spikes: u32 = bytes.iter().map(|b| b.count_ones()).sum();
-                u64::from(spikes * taps)
-            })
-            .sum();
-        reached * self.shape.out_channels as u64
-    }
-
-    /// The register-resident kernel for `CO` output channels: every output position once.
-    #[inline(always)]
-    fn fire_rows<const CO: usize>(
+    fn fire_rows<const CO: usize, const CB: usize>(
         &self,
         input: &[u8],
         steps: usize,
@@ -170,68 +207,89 @@ impl EventConv {
         out: &mut [u8],
         scratch: &mut ChunkScratch,
     ) -> u64 {
-        let weights = self.weights.as_chunks::<CO>().0;
+        let full = ((1u16 << steps) - 1) as u8;
+        let taps = &self.tap_counts;
+        let reached = scratch
+            .nonzero
+            .build(input, self.shape.in_channels, taps, full);
+        let index = &scratch.nonzero;
+        let rows = self.weights.as_chunks::<CO>().0;
+        let blocks = self.weights.as_chunks::<CB>().0;
         let bias: &[f32; CO] = self.bias.as_chunks::<CO>().0.first().expect("CO outputs");
         let membrane = membrane.as_chunks_mut::<CO>().0;
         let out = out.as_chunks_mut::<CO>().0;
-        let full = ((1u16 << steps) - 1) as u8;
         for (o, (v, bits)) in membrane.iter_mut().zip(out.iter_mut()).enumerate() {
-            let (n, varying) = self.collect_field(input, o, full, scratch);
-            let (rows, masks) = (&scratch.rows[..n], &scratch.masks[..n]);
             *bits = [0; CO];
-            if !varying {
-                // Every collected byte fires at every step: one sum serves all steps.
+            if !self.field_varies(index, o) {
+                // Every nonzero byte of the field fires at every step: one sum serves all steps.
                 let mut current = *bias;
-                for &r in rows {
-                    add_masked(&mut current, &weights[r as usize], u32::MAX);
-                }
+                self.for_each_in_field(index, o, |r, _| add_row(&mut current, &rows[r]));
                 for t in 0..steps {
-                    fire_lanes(lif, v, &current, bits, t);
+                    for ((v, &x), b) in v.iter_mut().zip(&current).zip(bits.iter_mut()) {
+                        *b |= u8::from(lif.advance(v, x) > 0) << t;
+                    }
                 }
                 continue;
             }
-            for t in 0..steps {
-                let mut current = *bias;
-                for (&r, &m) in rows.iter().zip(masks) {
-                    // All ones if this byte fires at step t, else zero.
-                    let mask = 0u32.wrapping_sub(u32::from(m >> t) & 1);
-                    add_masked(&mut current, &weights[r as usize], mask);
+            for block in 0..CO / CB {
+                // The currents of this block's channels at every step of the chunk: lane t of
+                // row c is channel c at step t.
+                let mut current: [[f32; CHUNK_STEPS]; CB] =
+                    std::array::from_fn(|c| [bias[block * CB + c]; CHUNK_STEPS]);
+                self.for_each_in_field(index, o, |r, m| {
+                    let fires = step_masks(m);
+                    let w = &blocks[r * (CO / CB) + block];
+                    for (current, &w) in current.iter_mut().zip(w) {
+                        let w = w.to_bits();
+                        for (x, &mask) in current.iter_mut().zip(fires) {
+                            *x += f32::from_bits(w & mask);
+                        }
+                    }
+                });
+                let (v, bits) = (&mut v[block * CB..][..CB], &mut bits[block * CB..][..CB]);
+                for t in 0..steps {
+                    for ((v, current), b) in v.iter_mut().zip(&current).zip(bits.iter_mut()) {
+                        *b |= u8::from(lif.advance(v, current[t]) > 0) << t;
+                    }
                 }
-                fire_lanes(lif, v, &current, bits, t);
             }
         }
-        self.raster_fan_out(input)
+        reached * self.shape.out_channels as u64
     }
 
-    /// Collects the nonzero input bytes of output position `o`'s receptive field into
-    /// `scratch.rows` / `scratch.masks` in (ky, kx, c) order; returns their number and whether one
-    /// of them is neither 0 nor `full` (silent at some step of the chunk).
+    /// True when some nonzero byte of output position `o`'s receptive field is silent at some
+    /// step of the chunk.
     #[inline(always)]
-    fn collect_field(
-        &self,
-        input: &[u8],
-        o: usize,
-        full: u8,
-        scratch: &mut ChunkScratch,
-    ) -> (usize, bool) {
-        let (k, s, ci) = (self.shape.kernel, self.shape.stride, self.shape.in_channels);
-        let (ox, oy) = (o / self.output[1], o % self.output[1]);
-        let span = k * ci;
-        let (rows, masks) = (&mut scratch.rows[..], &mut scratch.masks[..]);
-        let (mut n, mut varying) = (0, false);
-        for ky in 0..k {
+    fn field_varies(&self, index: &NonzeroIndex, o: usize) -> bool {
+        let span = self.shape.kernel * self.shape.in_channels;
+        (0..self.shape.kernel).any(|ky| {
+            let start = self.field_row_start(o, ky);
+            index.range(start, start + span).1 != 0
+        })
+    }
+
+    /// Calls `add(weight row, raster byte)` for each nonzero byte of output position `o`'s
+    /// receptive field in (ky, kx, c) order.
+    #[inline(always)]
+    fn for_each_in_field(&self, index: &NonzeroIndex, o: usize, mut add: impl FnMut(usize, u8)) {
+        let span = self.shape.kernel * self.shape.in_channels;
+        for ky in 0..self.shape.kernel {
             // Kernel row ky covers `span` consecutive input bytes and weight rows.
-            let start = ((ox * s + ky) * self.shape.input[1] + oy * s) * ci;
-            let first_row = (ky * span) as u32;
-            for (j, &m) in input[start..start + span].iter().enumerate() {
-                // Branch-free: always write, advance only past a nonzero byte.
-                rows[n] = first_row + j as u32;
-                masks[n] = m;
-                n += usize::from(m != 0);
-                varying |= (m != 0) & (m != full);
+            let start = self.field_row_start(o, ky);
+            let (range, _) = index.range(start, start + span);
+            let first_row = ky * span;
+            for (&e, &m) in index.index[range.clone()].iter().zip(&index.masks[range]) {
+                add(first_row + e as usize - start, m);
             }
         }
-        (n, varying)
+    }
+
+    /// The raster index of the first byte of kernel row `ky` of output position `o`'s field.
+    #[inline(always)]
+    fn field_row_start(&self, o: usize, ky: usize) -> usize {
+        let (ox, oy) = (o / self.output[1], o % self.output[1]);
+        let s = self.shape.stride;
+        ((ox * s + ky) * self.shape.input[1] + oy * s) * self.shape.in_channels
     }
 
     /// Widths without a register copy: `steps` rounds of scatter and LIF update.
@@ -257,26 +315,35 @@ impl EventConv {
     }
 }
 
-/// `current += w & mask` lane by lane (`mask` all ones: add `w`; zero: add +0.0).
+/// `current += w` lane by lane.
 #[inline(always)]
-fn add_masked<const CO: usize>(current: &mut [f32; CO], w: &[f32; CO], mask: u32) {
+fn add_row<const CO: usize>(current: &mut [f32; CO], w: &[f32; CO]) {
     for (c, &w) in current.iter_mut().zip(w) {
-        *c += f32::from_bits(w.to_bits() & mask);
+        *c += w;
     }
 }
 
-/// One LIF step of the `CO` neurons of one position with input `current`, spikes into bit `t`.
+/// Lane t: all ones if `byte` has bit t set, else zero. A silent step then adds the weight
+/// masked to +0.0 (see the module doc). A table (8 KiB): one load gives the lanes, where
+/// computing them takes a shift and a compare per lane.
 #[inline(always)]
-fn fire_lanes<const CO: usize>(
-    lif: &Lif,
-    v: &mut [f32; CO],
-    current: &[f32; CO],
-    bits: &mut [u8; CO],
-    t: usize,
-) {
-    for ((v, &x), b) in v.iter_mut().zip(current).zip(bits.iter_mut()) {
-        *b |= u8::from(lif.advance(v, x) > 0) << t;
-    }
+fn step_masks(byte: u8) -> &'static [u32; CHUNK_STEPS] {
+    static MASKS: [[u32; CHUNK_STEPS]; 256] = {
+        let mut table = [[0; CHUNK_STEPS]; 256];
+        let mut byte = 0;
+        while byte < 256 {
+            let mut t = 0;
+            while t < CHUNK_STEPS {
+                if byte >> t & 1 == 1 {
+                    table[byte][t] = u32::MAX;
+                }
+                t += 1;
+            }
+            byte += 1;
+        }
+        table
+    };
+    &MASKS[usize::from(byte)]
 }
 
 #[cfg(test)]
