@@ -2,10 +2,11 @@
 //!
 //! [`run::start`] / [`run::resume`] drive a whole run (see [`run`] for the folder layout); the pieces
 //! are the networks ([`nets`]), the replay buffer ([`replay`]), the learner ([`dqn`], [`optim`]),
-//! evaluation ([`eval`]), the sensors as training sees them ([`observe`]) and the export to the
+//! evaluation ([`eval`]) and its picture ([`curve`]), the sensors as training sees them ([`observe`]) and the export to the
 //! runtime's model format ([`export`]). Configuration: [`config`].
 
 pub mod config;
+pub mod curve;
 pub mod dqn;
 pub mod eval;
 pub mod export;

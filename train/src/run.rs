@@ -5,6 +5,7 @@
 //!   and target networks and Adam's moments (safetensors), and the replay buffer; replaced atomically
 //!   (written as `checkpoint.tmp/`, then renamed) after every evaluation;
 //! - `eval.jsonl` and `eval.csv` (one row per evaluation) and `train.jsonl` (one row per episode);
+//! - `curve.svg`: the evaluations against the always-IDLE and random policies (see [`crate::curve`]);
 //! - `last/` and `best/`: the latest and the best-evaluated networks in the runtime's model format.
 //!
 //! Resuming loads the checkpoint, drops metric rows written after it, and restores the simulator
@@ -26,6 +27,7 @@ pub use tch::Device;
 use tch::Tensor;
 
 use crate::config::{ConfigError, TrainConfig, with_overrides};
+use crate::curve::{self, Baseline, Point};
 use crate::dqn::Dqn;
 use crate::eval::{EvalResult, evaluate};
 use crate::export::{ExportError, initial_model, to_model};
@@ -217,6 +219,7 @@ const RUN_FILE: &str = "run.json";
 const CHECKPOINT: &str = "checkpoint";
 const EVAL_JSONL: &str = "eval.jsonl";
 const EVAL_CSV: &str = "eval.csv";
+const CURVE_SVG: &str = "curve.svg";
 const TRAIN_JSONL: &str = "train.jsonl";
 const CSV_HEADER: &str = "step,gradient_steps,epsilon,mean_return,mean_speed,crash_rate,mean_length,env_steps_per_s,grad_steps_per_s";
 
@@ -286,6 +289,8 @@ struct Trainer<'a> {
     batch: Batch,
     clock: (Instant, u64, i64),
     bar: indicatif::ProgressBar,
+    /// The reference policies on the test seeds, drawn in the learning curve.
+    baselines: Vec<Baseline>,
 }
 
 impl<'a> Trainer<'a> {
@@ -335,6 +340,7 @@ impl<'a> Trainer<'a> {
         }
         let bar = progress_bar(opts.progress, hp.steps, state.step);
         let clock = (Instant::now(), state.step, dqn.gradient_steps());
+        let baselines = curve::baselines(&env_cfg, hp.eval_seed, hp.eval_episodes)?;
         Ok(Trainer {
             dir: dir.to_owned(),
             spec,
@@ -353,6 +359,7 @@ impl<'a> Trainer<'a> {
             batch: Batch::default(),
             clock,
             bar,
+            baselines,
         })
     }
 
@@ -381,6 +388,8 @@ impl<'a> Trainer<'a> {
             }
         }
         self.bar.finish_and_clear();
+        // Also for a finished run resumed without new steps: its picture follows this build.
+        self.write_curve()?;
         Ok(Summary {
             steps: self.state.step,
             gradient_steps: self.dqn.gradient_steps(),
@@ -472,6 +481,28 @@ impl<'a> Trainer<'a> {
         Ok(())
     }
 
+    /// Rewrites `curve.svg` from every row of `eval.jsonl`.
+    fn write_curve(&self) -> Result<(), RunError> {
+        let points: Vec<Point> = read_evals(&self.dir)?
+            .iter()
+            .map(|r| Point {
+                step: r.step,
+                mean_return: r.result.mean_return,
+                crash_rate: r.result.crash_rate,
+            })
+            .collect();
+        let title = format!(
+            "{} / {} preset / seed {}: evaluation on test seeds {}..{}",
+            self.spec.variant,
+            self.preset.name,
+            self.spec.seed,
+            self.hp.eval_seed,
+            self.hp.eval_seed + self.hp.eval_episodes - 1
+        );
+        let picture = curve::svg(&title, self.hp.steps, &points, &self.baselines);
+        write_atomic(&self.dir.join(CURVE_SVG), picture.as_bytes())
+    }
+
     fn evaluate_and_checkpoint(&mut self) -> Result<(), RunError> {
         let result = evaluate(
             &self.dqn,
@@ -492,6 +523,7 @@ impl<'a> Trainer<'a> {
         };
         self.clock = (Instant::now(), self.state.step, self.dqn.gradient_steps());
         write_eval(&self.dir, &record)?;
+        self.write_curve()?;
         let improved = self
             .state
             .best
@@ -688,15 +720,21 @@ fn truncate_metrics(dir: &Path, step: u64) -> Result<(), RunError> {
         }
         write_atomic(&path, kept.as_bytes())?;
     }
-    let path = dir.join(EVAL_JSONL);
-    let rows = fs::read_to_string(&path).unwrap_or_default();
     let mut csv = format!("{CSV_HEADER}\n");
-    for line in rows.lines() {
-        let r: EvalRecord =
-            serde_json::from_str(line).map_err(|e| folder(dir, &format!("{EVAL_JSONL}: {e}")))?;
+    for r in read_evals(dir)? {
         csv.push_str(&csv_row(&r));
     }
     write_atomic(&dir.join(EVAL_CSV), csv.as_bytes())
+}
+
+/// Every row of the run's `eval.jsonl` (none if the file does not exist yet).
+fn read_evals(dir: &Path) -> Result<Vec<EvalRecord>, RunError> {
+    let rows = fs::read_to_string(dir.join(EVAL_JSONL)).unwrap_or_default();
+    rows.lines()
+        .map(|line| {
+            serde_json::from_str(line).map_err(|e| folder(dir, &format!("{EVAL_JSONL}: {e}")))
+        })
+        .collect()
 }
 
 fn write_eval(dir: &Path, r: &EvalRecord) -> Result<(), RunError> {
