@@ -186,13 +186,29 @@ impl InputEncoder {
             return 0;
         };
         let n = bank.count();
-        for (e, &p) in self.pixels.iter().enumerate() {
-            let ch = e % self.channels;
-            for i in 0..n {
-                self.degrees[e * n + i] = bank.degree(ch, i, p);
+        for e in 0..self.pixels.len() {
+            let row = e * n..(e + 1) * n;
+            if let Some(prev) = self.repeats(e) {
+                // Same value as the previous pixel of this channel: same degrees.
+                copy_back(&mut self.degrees, prev * n, row.start, n);
+                continue;
+            }
+            let (ch, p) = (e % self.channels, self.pixels[e]);
+            for (i, d) in self.degrees[row].iter_mut().enumerate() {
+                *d = bank.degree(ch, i, p);
             }
         }
         self.degrees.len() as u64
+    }
+
+    /// The previous pixel of element `e`'s channel if it holds the same value, bit for bit:
+    /// its membership neurons then see the same degrees and, from the same start, follow the
+    /// same IF trajectory, so their results are copied instead of recomputed (pictures are
+    /// mostly uniform stretches: road, empty LiDAR cells).
+    #[inline(always)]
+    fn repeats(&self, e: usize) -> Option<usize> {
+        let prev = e.checked_sub(self.channels)?;
+        (self.pixels[prev].to_bits() == self.pixels[e].to_bits()).then_some(prev)
     }
 
     /// The events of an `analog` encoder: the nonzero pixels with their values, into `out`
@@ -218,10 +234,13 @@ impl InputEncoder {
             steps <= 8 && raster.len() == self.output_len(),
             "encoder raster does not fit"
         );
-        raster.fill(0);
         match &self.encoding {
-            Encoding::Analog => return 0,
+            Encoding::Analog => {
+                raster.fill(0);
+                return 0;
+            }
             Encoding::Rate { stream } => {
+                raster.fill(0);
                 for t in 0..steps {
                     let step = (t0 + t) as u64;
                     for (e, (&p, r)) in self.pixels.iter().zip(raster.iter_mut()).enumerate() {
@@ -229,9 +248,22 @@ impl InputEncoder {
                     }
                 }
             }
-            Encoding::Membership(_, threshold) => {
-                for t in 0..steps {
-                    integrate_and_fire(&mut self.membrane, &self.degrees, *threshold, raster, t);
+            Encoding::Membership(bank, threshold) => {
+                let (n, threshold) = (bank.count(), *threshold);
+                for e in 0..self.pixels.len() {
+                    let row = e * n..(e + 1) * n;
+                    if let Some(prev) = self.repeats(e) {
+                        copy_back(raster, prev * n, row.start, n);
+                        copy_back(&mut self.membrane, prev * n, row.start, n);
+                        continue;
+                    }
+                    let neurons = self.membrane[row.clone()].iter_mut();
+                    for ((v, &x), r) in neurons
+                        .zip(&self.degrees[row.clone()])
+                        .zip(&mut raster[row])
+                    {
+                        *r = integrate_and_fire(v, x, threshold, steps);
+                    }
                 }
             }
         }
@@ -246,15 +278,28 @@ fn expansion(encoding: &Encoding) -> usize {
     }
 }
 
-/// One step of IF neurons with subtractive reset (DESIGN.md "Spiking rules"), spikes into bit
-/// `step` of `raster`.
-fn integrate_and_fire(v: &mut [f32], x: &[f32], threshold: f32, raster: &mut [u8], step: usize) {
-    for ((v, &x), r) in v.iter_mut().zip(x).zip(raster.iter_mut()) {
+/// Copies `buf[from..from + n]` to `buf[to..to + n]` (`from + n <= to`); a loop, as `n` is a
+/// handful of values and a `memmove` call costs more than the copy.
+#[inline(always)]
+fn copy_back<T: Copy>(buf: &mut [T], from: usize, to: usize, n: usize) {
+    let (head, tail) = buf.split_at_mut(to);
+    for (d, &s) in tail[..n].iter_mut().zip(&head[from..from + n]) {
+        *d = s;
+    }
+}
+
+/// `steps` steps of one IF neuron with subtractive reset (DESIGN.md "Spiking rules") and input
+/// `x`; returns its spikes, bit t = step t.
+#[inline(always)]
+fn integrate_and_fire(v: &mut f32, x: f32, threshold: f32, steps: usize) -> u8 {
+    let mut spikes = 0;
+    for t in 0..steps {
         let vn = *v + x;
         let spike = vn >= threshold;
         *v = if spike { vn - threshold } else { vn };
-        *r |= u8::from(spike) << step;
+        spikes |= u8::from(spike) << t;
     }
+    spikes
 }
 
 #[cfg(test)]
