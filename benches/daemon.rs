@@ -1,112 +1,88 @@
-//! Deployment benchmark with real processes: `spikedrive daemon` on a paper-preset `fuzzy` model (random
-//! weights at the init gain, so the sizes and sparsity are realistic) and `spikedrive publish` driving the
-//! native highway-v0 at a fixed rate. Reports transport and frame-to-decision latency percentiles (daemon
-//! and publisher views), deadline misses (goal: none at 10 Hz) and the resident memory of both processes
-//! shortly after start and at the end (goal: no growth), with the ratios to their baselines (the frame
-//! period, the start RSS).
+//! Deployment benchmark with real processes: `spikedrive daemon` on the shipped model (or, with
+//! `--paper`, a paper-preset `fuzzy` model with random weights at the init gain, so sizes and sparsity are
+//! realistic) and `spikedrive publish` driving the native highway-v0 at a fixed rate, both in real-time
+//! mode (`--realtime`: SCHED_FIFO and locked memory; `--no-realtime` runs them at normal priority), while
+//! this process watches the decision channel. Reports transport and frame-to-decision latency
+//! percentiles (daemon and publisher views), deadline misses (goal: none at 10 Hz) with the p99's ratio
+//! to the frame period, where the slowest frames spent their time, the page faults and preemptions of
+//! both time-critical threads, and each process's resident memory after its warm-up frames, at its last
+//! sample and at its peak, with the last/warm-up ratio (goal: no growth). The load average and the
+//! hypervisor's steal time are printed because the machine may be shared.
 //!
 //! `cargo bench --bench daemon` runs the short benchmark (1000 frames at 50 Hz);
 //! `cargo bench --bench daemon -- --long` runs the deployment one: 6000 frames at 10 Hz (10 minutes);
 //! `-- --frames N --rate HZ` sets both explicitly. Not part of CI.
 
-use std::io::Read;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+#[path = "../tests/common/process.rs"]
+mod process;
+
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+use process::{Monitor, Watched, finish_within, signal, spawn};
 use serde_json::Value;
+use spikedrive_runtime::ipc::decision::DecisionStatus;
+use spikedrive_runtime::ipc::services::ServiceNames;
 use spikedrive_runtime::model::{Model, Preset, Variant};
 
-/// When the "start" memory sample is taken: after warm-up (model loaded, first frames served).
-const WARMUP: Duration = Duration::from_secs(2);
+/// SCHED_FIFO priority both processes ask for (the CLI's default).
+const PRIORITY: &str = "50";
+/// How many of the slowest frames are broken down.
+const SLOWEST: usize = 5;
+/// Time a process may take beyond the drive itself to start and to report.
+const GRACE: Duration = Duration::from_secs(120);
 
 struct Options {
     frames: u64,
     rate: f64,
+    paper: bool,
+    realtime: bool,
 }
 
 fn options() -> Options {
-    let args: Vec<String> = std::env::args().skip(1).collect();
     let mut opts = Options {
         frames: 1000,
         rate: 50.0,
+        paper: false,
+        realtime: true,
     };
+    let args: Vec<String> = std::env::args().skip(1).collect();
     let mut it = args.iter();
     while let Some(a) = it.next() {
         match a.as_str() {
-            "--long" => {
-                opts = Options {
-                    frames: 6000,
-                    rate: 10.0,
-                }
-            }
+            "--long" => (opts.frames, opts.rate) = (6000, 10.0),
             "--frames" => opts.frames = it.next().and_then(|v| v.parse().ok()).expect("--frames N"),
             "--rate" => opts.rate = it.next().and_then(|v| v.parse().ok()).expect("--rate HZ"),
+            "--paper" => opts.paper = true,
+            "--no-realtime" => opts.realtime = false,
             _ => {} // cargo bench passes --bench
         }
     }
     opts
 }
 
-/// Resident set size of a process [KiB], from /proc.
-fn rss_kib(pid: u32) -> Option<u64> {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
-    line.split_whitespace().nth(1)?.parse().ok()
+/// The 1, 5 and 15 minute load averages.
+fn load_average() -> String {
+    let text = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    text.split_whitespace()
+        .take(3)
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
-/// Samples the RSS of `pid` every 100 ms: (first sample after WARMUP, last sample).
-fn watch_rss(
-    pid: u32,
-    stop: Arc<AtomicBool>,
-) -> std::thread::JoinHandle<(Option<u64>, Option<u64>)> {
-    std::thread::spawn(move || {
-        let start = Instant::now();
-        let (mut first, mut last) = (None, None);
-        while !stop.load(Ordering::Acquire) {
-            if let Some(kib) = rss_kib(pid) {
-                if start.elapsed() >= WARMUP && first.is_none() {
-                    first = Some(kib);
-                }
-                last = Some(kib);
-            }
-            std::thread::sleep(Duration::from_millis(100));
-        }
-        (first, last)
-    })
-}
-
-fn spawn(args: &[&str], model: &Path) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_spikedrive"))
-        .args(args)
-        .arg("--model")
-        .arg(model)
-        .env("IOX2_LOG_LEVEL", "Error")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("cannot start spikedrive")
-}
-
-fn json_of(mut child: Child, what: &str) -> Value {
-    let status = child.wait().unwrap();
-    let (mut out, mut err) = (String::new(), String::new());
-    child
-        .stdout
-        .take()
-        .unwrap()
-        .read_to_string(&mut out)
-        .unwrap();
-    child
-        .stderr
-        .take()
-        .unwrap()
-        .read_to_string(&mut err)
-        .unwrap();
-    assert!(status.success(), "{what} failed: {err}");
-    serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("{what}: no JSON ({e}): {out}"))
+/// Time the hypervisor ran something else on this VM's CPUs so far, summed over CPUs [ms]: the part
+/// of a latency tail nothing inside the guest can prevent.
+fn steal_ms() -> f64 {
+    let text = std::fs::read_to_string("/proc/stat").unwrap_or_default();
+    // First line: "cpu user nice system idle iowait irq softirq steal ...", in clock ticks.
+    let ticks: f64 = text
+        .split_whitespace()
+        .nth(8)
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0.0);
+    // SAFETY: sysconf only reads a constant.
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64;
+    ticks * 1000.0 / hz
 }
 
 fn latency_row(name: &str, v: &Value, period_us: f64) {
@@ -121,15 +97,81 @@ fn latency_row(name: &str, v: &Value, period_us: f64) {
     );
 }
 
-fn mem_row(name: &str, rss: (Option<u64>, Option<u64>)) {
-    match rss {
-        (Some(a), Some(b)) => {
-            println!(
-                "  {name:<28} start {a:>8} KiB  end {b:>8} KiB   end/start {:.3}",
-                b as f64 / a as f64
-            )
-        }
-        _ => println!("  {name:<28} (run too short to sample after the {WARMUP:?} warm-up)"),
+fn realtime_row(name: &str, summary: &Value) {
+    let r = &summary["realtime"];
+    if r.is_null() {
+        println!("  {name:<28} normal scheduling, memory not locked");
+        return;
+    }
+    println!(
+        "  {name:<28} SCHED_FIFO {} {}, memory {}{}",
+        r["priority"],
+        if r["fifo"] == true {
+            "granted"
+        } else {
+            "REFUSED"
+        },
+        if r["memory_locked"] == true {
+            "locked"
+        } else {
+            "NOT locked"
+        },
+        r["refused"]
+            .as_array()
+            .map(|v| v.iter().map(|e| format!("; {e}")).collect::<String>())
+            .unwrap_or_default()
+    );
+}
+
+fn usage_row(name: &str, summary: &Value) {
+    let u = &summary["thread_usage"];
+    println!(
+        "  {name:<28} page faults {} minor + {} major, involuntary context switches {}",
+        u["minor_faults"], u["major_faults"], u["involuntary_switches"]
+    );
+}
+
+fn memory_row(name: &str, summary: &Value) {
+    let m = &summary["memory"];
+    let kib = |k: &str| m[k].as_u64();
+    match (kib("after_warmup_kib"), kib("last_kib"), kib("peak_kib")) {
+        (Some(a), Some(b), Some(peak)) => println!(
+            "  {name:<28} after warm-up {a:>8} KiB  last {b:>8} KiB  peak {peak:>8} KiB   last/warm-up {:.4}",
+            b as f64 / a as f64
+        ),
+        _ => println!("  {name:<28} (too few frames for the after-warm-up sample): {m}"),
+    }
+}
+
+/// The frames with the longest capture-to-decision time, and where that time went, from the stamps
+/// every decision carries (all CLOCK_MONOTONIC, shared by the three processes).
+fn slowest_frames(watched: &Watched) {
+    let mut ok: Vec<_> = watched
+        .decisions
+        .iter()
+        .zip(&watched.arrived_ns)
+        .filter(|(d, _)| d.decoded_status() == Some(DecisionStatus::Ok))
+        .collect();
+    ok.sort_by_key(|(d, _)| std::cmp::Reverse(d.decide_ns.saturating_sub(d.capture_ns)));
+    println!(
+        "  slowest frames [us]: capture->decision = render + transport + wait + inference; then ->monitor"
+    );
+    let us = |ns: u64| ns as f64 / 1000.0;
+    for (d, arrived) in ok.iter().take(SLOWEST) {
+        let waited = d
+            .decide_ns
+            .saturating_sub(d.receive_ns)
+            .saturating_sub(d.inference_ns);
+        println!(
+            "    frame {:>5}: {:>8.1} = {:>6.1} + {:>6.1} + {:>6.1} + {:>8.1}; +{:.1}",
+            d.frame_id,
+            us(d.decide_ns.saturating_sub(d.capture_ns)),
+            us(d.publish_ns.saturating_sub(d.capture_ns)),
+            us(d.receive_ns.saturating_sub(d.publish_ns)),
+            us(waited),
+            us(d.inference_ns),
+            us(arrived.saturating_sub(d.decide_ns)),
+        );
     }
 }
 
@@ -137,59 +179,70 @@ fn main() {
     let opts = options();
     let dir: PathBuf =
         std::env::temp_dir().join(format!("spikedrive-bench-daemon-{}", std::process::id()));
-    let model_dir = dir.join("model");
-    let preset = Preset::by_name("paper").unwrap();
-    Model::random(Variant::Fuzzy, &preset, 0)
-        .unwrap()
-        .save(&model_dir)
-        .unwrap();
-    let prefix = format!("spikedrive-bench/{}", std::process::id());
+    let model_dir = opts.paper.then(|| {
+        let path = dir.join("model");
+        let preset = Preset::by_name("paper").unwrap();
+        let model = Model::random(Variant::Fuzzy, &preset, 0).unwrap();
+        model.save(&path).unwrap();
+        path
+    });
+    let model_label = if opts.paper {
+        "paper preset fuzzy model (random weights)"
+    } else {
+        "shipped model (models/default)"
+    };
+    let realtime_flag = format!("--realtime={PRIORITY}");
+    let mode: &[&str] = if opts.realtime {
+        &[&realtime_flag]
+    } else {
+        &[]
+    };
     println!(
-        "daemon benchmark: {} frames at {} Hz, paper preset fuzzy model (random weights), native highway-v0",
-        opts.frames, opts.rate
+        "daemon benchmark: {} frames at {} Hz, {model_label}, native highway-v0, {}; load average {}",
+        opts.frames,
+        opts.rate,
+        if opts.realtime {
+            "real-time mode (--realtime: SCHED_FIFO + mlockall)"
+        } else {
+            "normal scheduling (--no-realtime)"
+        },
+        load_average()
     );
 
+    let prefix = format!("spikedrive-bench/{}", std::process::id());
+    let monitor = Monitor::new(&ServiceNames::new(&prefix).unwrap(), GRACE);
     let daemon = spawn(
-        &["daemon", "--json", "--quiet", "--service-prefix", &prefix],
-        &model_dir,
+        "daemon",
+        model_dir.as_deref(),
+        &prefix,
+        &[&["--quiet"], mode].concat(),
     );
-    let stop = Arc::new(AtomicBool::new(false));
-    let daemon_rss = watch_rss(daemon.id(), stop.clone());
     let (frames, rate) = (opts.frames.to_string(), opts.rate.to_string());
     let publisher = spawn(
-        &[
-            "publish",
-            "--json",
-            "--service-prefix",
-            &prefix,
-            "--frames",
-            &frames,
-            "--rate",
-            &rate,
-        ],
-        &model_dir,
+        "publish",
+        model_dir.as_deref(),
+        &prefix,
+        &[&["--frames", &frames, "--rate", &rate], mode].concat(),
     );
-    let publisher_rss = watch_rss(publisher.id(), stop.clone());
     let started = Instant::now();
-    let p = json_of(publisher, "publisher");
+    let steal_before = steal_ms();
+    let drive = Duration::from_secs_f64(opts.frames as f64 / opts.rate);
+    let p = finish_within(publisher, "publisher", drive + GRACE);
     let wall = started.elapsed();
-    let kill = Command::new("kill")
-        .args(["-TERM", &daemon.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(kill.success());
-    // Let the samplers see the final state before the daemon is gone.
-    stop.store(true, Ordering::Release);
-    let daemon_mem = daemon_rss.join().unwrap();
-    let publisher_mem = publisher_rss.join().unwrap();
-    let d = json_of(daemon, "daemon");
+    signal(&daemon, "-TERM");
+    let d = finish_within(daemon, "daemon", GRACE);
+    let watched = monitor.stop();
     let _ = std::fs::remove_dir_all(&dir);
 
     let period_us = 1e6 / opts.rate;
     println!(
-        "  wall time {:.1} s, frame period {period_us:.0} us",
-        wall.as_secs_f64()
+        "  wall time {:.1} s, frame period {period_us:.0} us, load average at the end {}, vCPU steal {:.0} ms",
+        wall.as_secs_f64(),
+        load_average(),
+        steal_ms() - steal_before
     );
+    realtime_row("daemon", &d);
+    realtime_row("publisher", &p);
     println!(
         "  frames {} decisions {} rejected {} skipped (daemon) {} deadline misses {} late actions {}",
         p["frames"],
@@ -208,9 +261,13 @@ fn main() {
     latency_row("frame->decision (publisher)", &p["latency_us"], period_us);
     latency_row("inference", &d["inference_us"], period_us);
     println!(
-        "  synaptic ops per frame {:.0}",
-        d["sops_per_frame"].as_f64().unwrap_or(0.0)
+        "  synaptic ops per frame {:.0}, daemon warm-up {:.0} us",
+        d["sops_per_frame"].as_f64().unwrap_or(0.0),
+        d["warm_up_us"].as_f64().unwrap_or(0.0)
     );
-    mem_row("daemon RSS", daemon_mem);
-    mem_row("publisher RSS", publisher_mem);
+    slowest_frames(&watched);
+    usage_row("daemon serving thread", &d);
+    usage_row("publisher thread", &p);
+    memory_row("daemon RSS", &d);
+    memory_row("publisher RSS", &p);
 }

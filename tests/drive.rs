@@ -22,6 +22,7 @@ fn drive_json_summary_covers_every_frame() {
             "50",
             "--vehicles",
             "8",
+            "--realtime",
         ])
         .arg("--model")
         .arg(&model)
@@ -52,6 +53,9 @@ fn drive_json_summary_covers_every_frame() {
     assert!(latency["max"].as_f64() >= latency["p99"].as_f64());
     assert!(v["sops_per_frame"].as_f64().unwrap() > 0.0, "{v}");
     assert_eq!(u(&v["daemon"], "decisions"), 40);
+    // One process, two time-critical threads: each reports what it got.
+    assert_eq!(v["realtime"]["priority"], 50, "{v}");
+    assert_eq!(v["daemon"]["realtime"]["priority"], 50, "{v}");
 }
 
 #[test]

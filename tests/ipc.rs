@@ -7,7 +7,7 @@ mod common;
 
 use std::time::{Duration, Instant};
 
-use common::{Monitor, Scratch, TIMEOUT, finish, signal, streams, u};
+use common::{Scratch, TIMEOUT, finish, signal, streams, u};
 use spikedrive_runtime::ipc::decision::DecisionStatus;
 use spikedrive_runtime::ipc::frame::{SensorFrame, SensorGeometry};
 use spikedrive_runtime::ipc::services;
@@ -17,13 +17,23 @@ use spikedrive_runtime::model::Model;
 fn hundred_frames_are_answered_once_in_order() {
     let s = Scratch::new("hundred");
     let model = s.model();
-    let monitor = Monitor::new(&s.names());
-    let daemon = s.daemon(&model, &["--frames", "100"]);
-    let publisher = s.publisher(&model, &["--frames", "100", "--rate", "50", "--lockstep"]);
+    let monitor = s.monitor();
+    let daemon = s.daemon(&model, &["--frames", "100", "--realtime"]);
+    let publisher = s.publisher(
+        &model,
+        &[
+            "--frames",
+            "100",
+            "--rate",
+            "50",
+            "--lockstep",
+            "--realtime=10",
+        ],
+    );
     let p = finish(publisher, "publisher");
     let d = finish(daemon, "daemon");
     monitor.until("100 decisions", |seen| seen.len() >= 100);
-    let seen = monitor.stop();
+    let seen = monitor.stop().decisions;
     let ids: Vec<u64> = seen.iter().map(|d| d.frame_id).collect();
     assert_eq!(ids, (0..100).collect::<Vec<_>>());
     assert!(
@@ -52,6 +62,35 @@ fn hundred_frames_are_answered_once_in_order() {
     assert_eq!(d["stopped_by"], "frame_limit");
     assert!(p["sops_per_frame"].as_f64().unwrap() > 0.0);
     assert_eq!(p["latency_us"]["count"], 100);
+    for (v, priority) in [(&d, 50), (&p, 10)] {
+        assert_realtime_reported(v, priority);
+        let m = &v["memory"];
+        assert!(m["after_warmup_kib"].as_u64().is_some_and(|k| k > 0), "{m}");
+        assert_eq!(
+            m["last_kib"], m["after_warmup_kib"],
+            "one sample in 100 frames"
+        );
+        assert!(v["thread_usage"]["involuntary_switches"].is_u64(), "{v}");
+    }
+}
+
+/// `--realtime` was either granted in full or its refusals say why.
+fn assert_realtime_reported(summary: &serde_json::Value, priority: u64) {
+    let r = &summary["realtime"];
+    assert_eq!(r["priority"], priority, "{summary}");
+    let granted = r["fifo"] == true && r["memory_locked"] == true;
+    let reasons = r["refused"].as_array().unwrap();
+    assert_eq!(granted, reasons.is_empty(), "{r}");
+}
+
+#[test]
+fn out_of_range_realtime_priorities_are_refused_by_name() {
+    for bad in ["--realtime=0", "--realtime=100", "--realtime=high"] {
+        let out = common::bin().args(["daemon", bad]).output().unwrap();
+        assert!(!out.status.success(), "{bad} was accepted");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("--realtime"), "{bad}: {err}");
+    }
 }
 
 /// The kinds of frames the malformed-frame test sends, in a fixed rotation.
@@ -71,7 +110,7 @@ fn malformed_frames_are_rejected_and_counted_while_good_frames_flow() {
     let model = s.model();
     let geometry =
         SensorGeometry::of_model(&Model::load(&model).unwrap().manifest().sensors).unwrap();
-    let monitor = Monitor::new(&s.names());
+    let monitor = s.monitor();
     let daemon = s.daemon(&model, &[]);
     let node = services::create_node("it-sender").unwrap();
     let frames = services::frame_sender(&node, &s.names()).unwrap();
@@ -114,7 +153,7 @@ fn malformed_frames_are_rejected_and_counted_while_good_frames_flow() {
     }
     signal(&daemon, "-TERM");
     let d = finish(daemon, "daemon");
-    let seen = monitor.stop();
+    let seen = monitor.stop().decisions;
     let ids: Vec<u64> = seen.iter().map(|d| d.frame_id).collect();
     assert_eq!(ids, (0..kinds.len() as u64).collect::<Vec<_>>());
     for (kind, decision) in kinds.iter().zip(&seen) {
@@ -154,7 +193,7 @@ fn malformed_frames_are_rejected_and_counted_while_good_frames_flow() {
 fn daemon_recovers_when_the_publisher_is_killed_and_restarted() {
     let s = Scratch::new("pubkill");
     let model = s.model();
-    let monitor = Monitor::new(&s.names());
+    let monitor = s.monitor();
     let daemon = s.daemon(&model, &[]);
     let mut first = s.publisher(&model, &["--rate", "40"]);
     monitor.until("10 decisions from the first publisher", |seen| {
@@ -170,7 +209,7 @@ fn daemon_recovers_when_the_publisher_is_killed_and_restarted() {
     );
     signal(&daemon, "-INT");
     let d = finish(daemon, "daemon");
-    let seen = monitor.stop();
+    let seen = monitor.stop().decisions;
     let streams = streams(&seen);
     assert_eq!(streams.len(), 2, "one stream per publisher run");
     let restarted: Vec<u64> = seen
@@ -188,7 +227,7 @@ fn daemon_recovers_when_the_publisher_is_killed_and_restarted() {
 fn publisher_keeps_driving_across_a_daemon_restart() {
     let s = Scratch::new("daemonkill");
     let model = s.model();
-    let monitor = Monitor::new(&s.names());
+    let monitor = s.monitor();
     let mut first = s.daemon(&model, &[]);
     let publisher = s.publisher(&model, &["--rate", "40", "--frames", "200"]);
     monitor.until("20 decisions from the first daemon", |seen| {
@@ -197,9 +236,7 @@ fn publisher_keeps_driving_across_a_daemon_restart() {
     first.kill().unwrap();
     first.wait().unwrap();
     let before = monitor
-        .seen
-        .lock()
-        .unwrap()
+        .decisions()
         .iter()
         .map(|d| d.frame_id)
         .max()
@@ -211,7 +248,7 @@ fn publisher_keeps_driving_across_a_daemon_restart() {
     });
     signal(&second, "-TERM");
     let d = finish(second, "restarted daemon");
-    let seen = monitor.stop();
+    let seen = monitor.stop().decisions;
     assert!(
         u(&d, "decisions") > 0,
         "the restarted daemon answered nothing: {d}"
@@ -233,7 +270,7 @@ fn publisher_keeps_driving_across_a_daemon_restart() {
 fn recorded_drive_replays_to_identical_decisions() {
     let s = Scratch::new("replay");
     let model = s.model();
-    let monitor = Monitor::new(&s.names());
+    let monitor = s.monitor();
     let daemon = s.daemon(&model, &[]);
     let rec = s.dir.join("drive.rec");
     let rec_arg = rec.to_str().unwrap();
@@ -253,7 +290,7 @@ fn recorded_drive_replays_to_identical_decisions() {
     monitor.until("50 decisions", |seen| seen.len() >= 50);
     signal(&daemon, "-TERM");
     finish(daemon, "daemon");
-    let seen = monitor.stop();
+    let seen = monitor.stop().decisions;
     let streams = streams(&seen);
     assert_eq!(streams.len(), 2);
     let of = |stream| -> Vec<(u64, u32, [f32; 5])> {

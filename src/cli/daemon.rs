@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use spikedrive_runtime::ipc::daemon::{Daemon, DaemonConfig, DaemonSummary};
 use spikedrive_runtime::ipc::engine_policy::EnginePolicy;
+use spikedrive_runtime::ipc::host::{MEMORY_WARMUP_FRAMES, MemoryUse};
 use spikedrive_runtime::ipc::services::{DEFAULT_PREFIX, ServiceNames};
 use spikedrive_runtime::model::Model;
 
@@ -43,6 +44,30 @@ pub fn quiet_iceoryx() {
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
 }
 
+/// SCHED_FIFO priority `--realtime` without a value asks for: the middle of Linux's 1..=99 (where
+/// threaded interrupt handlers run too), leaving room above for whatever must preempt the daemon.
+const DEFAULT_PRIORITY: &str = "50";
+
+/// The real-time option of `daemon`, `publish`, `drive` and `report`.
+#[derive(clap::Args, Clone, Copy, Debug, Default)]
+pub struct RealtimeArgs {
+    /// Real-time mode, as on-board software runs: after warm-up, lock all memory in RAM
+    /// (mlockall(MCL_CURRENT|MCL_FUTURE): no page faults while serving) and run the time-critical
+    /// thread SCHED_FIFO at PRIO (1-99, default 50), so other work on the same cores cannot delay a
+    /// frame. Needs root, CAP_SYS_NICE + CAP_IPC_LOCK, or `ulimit -r PRIO` and `ulimit -l unlimited`;
+    /// when the OS refuses, a warning says what is missing and the run goes on at normal priority (the
+    /// JSON summary's `realtime` says what was granted).
+    #[arg(
+        long,
+        value_name = "PRIO",
+        num_args = 0..=1,
+        require_equals = true,
+        default_missing_value = DEFAULT_PRIORITY,
+        value_parser = clap::value_parser!(i32).range(1..=99),
+    )]
+    pub realtime: Option<i32>,
+}
+
 /// Arguments of `spikedrive daemon`.
 #[derive(clap::Args)]
 pub struct Args {
@@ -61,6 +86,8 @@ pub struct Args {
     /// Do not log rejected frames and new publisher streams to stderr.
     #[arg(long)]
     pub quiet: bool,
+    #[command(flatten)]
+    pub realtime: RealtimeArgs,
 }
 
 /// Prints a daemon summary for people.
@@ -83,6 +110,19 @@ pub fn print_summary(s: &DaemonSummary) {
         );
     }
     println!("  synaptic ops per frame: {:.0}", s.sops_per_frame);
+    print_memory("daemon", &s.memory);
+}
+
+/// Prints a process's resident memory after warm-up and at the last sample, and their ratio.
+pub fn print_memory(who: &str, m: &MemoryUse) {
+    let (Some(warm), Some(last), Some(peak)) = (m.after_warmup_kib, m.last_kib, m.peak_kib) else {
+        println!("  {who} resident memory: fewer than {MEMORY_WARMUP_FRAMES} frames, not sampled");
+        return;
+    };
+    println!(
+        "  {who} resident memory after {MEMORY_WARMUP_FRAMES} frames {warm} KiB, last {last} KiB (x{:.3}), peak {peak} KiB",
+        last as f64 / warm.max(1) as f64
+    );
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -104,6 +144,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         max_frames: args.frames,
         log: !args.quiet,
         shutdown: None,
+        realtime: args.realtime.realtime,
     };
     let summary = Daemon::new(policy, config).run()?;
     if args.json {

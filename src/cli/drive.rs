@@ -83,6 +83,7 @@ pub fn closed_loop(
         max_frames: None,
         log: true,
         shutdown: Some(shutdown.clone()),
+        realtime: args.realtime.realtime,
     };
     let daemon = std::thread::spawn(move || Daemon::new(policy, config).run());
     let result = publisher.run(status);

@@ -10,6 +10,7 @@ use spikedrive_runtime::ipc::frame::SensorGeometry;
 use spikedrive_runtime::ipc::services::{DEFAULT_PREFIX, ServiceNames};
 use spikedrive_runtime::model::Model;
 
+use super::daemon::{RealtimeArgs, print_memory};
 use crate::publisher::recording::Replay;
 use crate::publisher::sim::{Simulation, highway_config};
 use crate::publisher::{DriveSummary, Publisher, PublisherConfig, Source, Status};
@@ -50,6 +51,8 @@ pub struct DriveArgs {
     /// Print the summary as one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub realtime: RealtimeArgs,
 }
 
 fn positive_rate(s: &str) -> Result<f64, String> {
@@ -100,6 +103,7 @@ pub fn build_publisher(
         lockstep: args.lockstep.then_some(LOCKSTEP_TIMEOUT),
         wait_for_daemon,
         record: args.record.clone(),
+        realtime: args.realtime.realtime,
     };
     Publisher::new(config, source, geometry)
 }
@@ -146,6 +150,7 @@ pub fn print_summary(s: &DriveSummary) {
     if let Some(n) = s.recorded {
         println!("  recorded {n} frames");
     }
+    print_memory("publisher", &s.memory);
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {

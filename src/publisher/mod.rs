@@ -1,8 +1,10 @@
 //! The zero-copy sensor publisher: on a fixed frame clock it advances the simulator (or reads the next
 //! frame of a recording), renders the frame straight into a loaned iceoryx2 sample, sends it, wakes the
 //! daemon, and books the decisions that come back: latency from capture to decision, deadline misses
-//! (no decision before the next frame was due), rejects and skips reported by the daemon. Decisions are
-//! applied to the simulator at the model's policy frequency (see [`sim`]).
+//! (no decision within one frame period of the capture, i.e. before the next frame was due), rejects and
+//! skips reported by the daemon. Decisions are applied to the simulator at the model's policy frequency
+//! (see [`sim`]). Before the first frame the sensors render once into a scratch frame and, on request,
+//! memory is locked and the publishing thread made SCHED_FIFO.
 
 pub mod recording;
 pub mod sim;
@@ -17,6 +19,7 @@ use serde::Serialize;
 use spikedrive_highway::Action;
 use spikedrive_runtime::ipc::decision::{Decision, DecisionStatus};
 use spikedrive_runtime::ipc::frame::{SensorFrame, SensorGeometry};
+use spikedrive_runtime::ipc::host::{self, MemoryUse, RealtimeOutcome, ThreadUsage};
 use spikedrive_runtime::ipc::monotonic_ns;
 use spikedrive_runtime::ipc::services::{self, Receiver, Sender, ServiceNames};
 use spikedrive_runtime::ipc::stats::{Histogram, LatencySummary};
@@ -57,6 +60,9 @@ pub struct PublisherConfig {
     pub wait_for_daemon: Duration,
     /// Record every published frame to this file.
     pub record: Option<PathBuf>,
+    /// SCHED_FIFO priority for the publishing thread, with all memory locked after warm-up
+    /// ([`host::enter_realtime`]); `None` keeps the normal scheduling.
+    pub realtime: Option<i32>,
 }
 
 /// The drive's counters, as `drive --json` prints them.
@@ -70,7 +76,9 @@ pub struct DriveSummary {
     pub rejected: u64,
     /// Frames the daemon skipped because a newer one was waiting, as its decisions report.
     pub skipped: u64,
-    /// Frames whose decision arrived more than one frame period after the frame was sent, or never.
+    /// Frames whose decision arrived more than one frame period after the frame's capture (so it was not
+    /// there when the next frame was due), or never; measured on CLOCK_MONOTONIC, which both processes
+    /// share.
     pub deadline_misses: u64,
     /// Policy boundaries that had to use an older decision (or IDLE) because the current one was late.
     pub late_actions: u64,
@@ -86,6 +94,12 @@ pub struct DriveSummary {
     pub running_return: f64,
     /// Frames recorded (when recording).
     pub recorded: Option<u64>,
+    /// What `realtime` got from the OS (`None`: not requested).
+    pub realtime: Option<RealtimeOutcome>,
+    /// Resident memory after the warm-up frames and at the end.
+    pub memory: MemoryUse,
+    /// Page faults and preemptions of the publishing thread from the first frame to the summary.
+    pub thread_usage: ThreadUsage,
 }
 
 /// One line of live status, handed to the caller after every frame.
@@ -109,7 +123,7 @@ struct Slot {
     episode: u32,
     used: bool,
     answered: bool,
-    /// CLOCK_MONOTONIC [ns] by which the decision must arrive: publish time plus one frame period.
+    /// CLOCK_MONOTONIC [ns] by which the decision must arrive: capture time plus one frame period.
     deadline_ns: u64,
 }
 
@@ -127,6 +141,7 @@ pub struct Counters {
     pub episodes: u64,
     pub returns: f64,
     pub running_return: f64,
+    pub memory: MemoryUse,
 }
 
 impl Counters {
@@ -149,6 +164,9 @@ pub struct Publisher {
     latest: Option<(u64, u32, Action)>,
     counters: Counters,
     recorder: Option<Recorder>,
+    realtime: Option<RealtimeOutcome>,
+    /// The publishing thread's counters when the first frame was due.
+    publishing_from: ThreadUsage,
 }
 
 /// A stream id unique to this publisher run: a restarted publisher must not continue the old stream.
@@ -184,12 +202,33 @@ impl Publisher {
             latest: None,
             counters: Counters::default(),
             recorder,
+            realtime: None,
+            publishing_from: ThreadUsage::default(),
         })
+    }
+
+    /// Renders the current scene once into a scratch frame (sensor code and tables warm before the first
+    /// real frame), then enters real-time mode if configured. The memory lock covers the ports opened
+    /// afterwards too: with MCL_FUTURE every later mapping is faulted in and locked when it is made.
+    fn prepare(&mut self) -> anyhow::Result<()> {
+        if let Source::Sim(sim) = &self.source {
+            sim.render(&mut SensorFrame::boxed_zeroed())?;
+        }
+        let Some(priority) = self.config.realtime else {
+            return Ok(());
+        };
+        let outcome = host::enter_realtime(priority);
+        for reason in &outcome.refused {
+            eprintln!("publisher: warning: real-time mode incomplete: {reason}");
+        }
+        self.realtime = Some(outcome);
+        Ok(())
     }
 
     /// Runs the drive until the frame limit, the end of a replay or SIGINT/SIGTERM, calling `status`
     /// after every frame; returns the summary.
     pub fn run(mut self, mut status: impl FnMut(&Status)) -> anyhow::Result<DriveSummary> {
+        self.prepare()?;
         let node = services::create_node(&self.config.node_name)?;
         let frames = services::frame_sender(&node, &self.config.names)?;
         let decisions = services::decision_receiver(&node, &self.config.names)?;
@@ -197,6 +236,7 @@ impl Publisher {
             return self.finish();
         }
         let period = Duration::from_secs_f64(1.0 / self.config.rate);
+        self.publishing_from = ThreadUsage::now();
         let mut start = Instant::now();
         let mut next_due = start;
         let mut k = 0u64;
@@ -294,27 +334,30 @@ impl Publisher {
         if let Some(rec) = &mut self.recorder {
             rec.write(frame)?;
         }
-        let episode = frame.header.episode;
+        self.expect_decision(k, frame.header.episode, frame.header.capture_ns);
         frame.header.publish_ns = monotonic_ns();
-        let deadline_ns = frame.header.publish_ns + self.period_ns();
-        let old = core::mem::replace(
-            &mut self.window[(k % WINDOW as u64) as usize],
-            Slot {
-                frame_id: k,
-                episode,
-                used: true,
-                answered: false,
-                deadline_ns,
-            },
-        );
-        self.count_if_unanswered(old);
         // SAFETY: zeroed_in_place initialised every byte of the payload before rendering.
         unsafe { sample.assume_init() }
             .send()
             .context("cannot send a frame")?;
         frames.notify()?;
         self.counters.frames += 1;
+        self.counters.memory.on_frame(self.counters.frames);
         Ok(Some((reward, action)))
+    }
+
+    /// Opens the window slot of frame `k`, captured at `capture_ns`: its decision is due one frame
+    /// period later. The frame that held the slot before and was never answered missed its deadline.
+    fn expect_decision(&mut self, k: u64, episode: u32, capture_ns: u64) {
+        let slot = Slot {
+            frame_id: k,
+            episode,
+            used: true,
+            answered: false,
+            deadline_ns: capture_ns + self.period_ns(),
+        };
+        let old = core::mem::replace(&mut self.window[(k % WINDOW as u64) as usize], slot);
+        self.count_if_unanswered(old);
     }
 
     /// Books every decision waiting in the channel.
@@ -418,6 +461,9 @@ impl Publisher {
             mean_return: (c.episodes > 0).then(|| c.returns / c.episodes as f64),
             running_return: c.running_return,
             recorded,
+            realtime: self.realtime.clone(),
+            memory: c.memory,
+            thread_usage: ThreadUsage::now().since(self.publishing_from),
         })
     }
 }
@@ -449,4 +495,87 @@ fn wait_for_subscriber(
         }
     }
     Ok(true)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A publisher at 10 Hz (100 ms period) over a small simulator; nothing is opened until `run`.
+    fn publisher() -> Publisher {
+        let geometry = SensorGeometry {
+            bev_width: 24,
+            bev_height: 21,
+            pseudo_width: 27,
+            pseudo_height: 25,
+            lidar_cells: 16,
+            bev_scaling: 1.0,
+            pseudo_cell: 4.0,
+            lidar_range: 60.0,
+        };
+        let config = sim::highway_config(1.0, Some(2)).unwrap();
+        let sim = Simulation::new(config, geometry, 10.0, 0).unwrap();
+        let config = PublisherConfig {
+            names: ServiceNames::new("spikedrive-unit/publisher").unwrap(),
+            node_name: "unit-publisher".into(),
+            rate: 10.0,
+            frames: None,
+            lockstep: None,
+            wait_for_daemon: Duration::ZERO,
+            record: None,
+            realtime: None,
+        };
+        Publisher::new(config, Source::Sim(Box::new(sim)), geometry).unwrap()
+    }
+
+    /// The daemon's OK answer to frame `id` of `p`'s stream, captured at `capture_ns`.
+    fn answer(p: &Publisher, id: u64, capture_ns: u64) -> Decision {
+        let mut d = Decision::for_frame(&SensorFrame::boxed_zeroed().header, 0);
+        (d.stream_id, d.frame_id, d.capture_ns) = (p.stream_id, id, capture_ns);
+        d
+    }
+
+    const PERIOD: u64 = 100_000_000;
+
+    #[test]
+    fn a_decision_is_late_once_a_frame_period_has_passed_since_capture() {
+        let mut p = publisher();
+        let capture = 5_000_000_000;
+        for (id, arrival) in [(0, capture + PERIOD), (1, capture + PERIOD + 1)] {
+            p.expect_decision(id, 0, capture);
+            p.book(&answer(&p, id, capture), arrival);
+        }
+        let c = &p.counters;
+        assert_eq!((c.decisions, c.deadline_misses), (2, 1));
+        assert_eq!(c.latency.max(), PERIOD + 1);
+    }
+
+    #[test]
+    fn unanswered_frames_miss_when_their_slot_is_reused_or_the_drive_ends() {
+        let mut p = publisher();
+        p.expect_decision(0, 0, 1);
+        p.expect_decision(WINDOW as u64, 0, 2);
+        assert_eq!(p.counters.deadline_misses, 1, "frame 0 left the window");
+        p.expect_decision(WINDOW as u64 + 1, 0, 3);
+        p.book(&answer(&p, WINDOW as u64 + 1, 3), 4);
+        let summary = p.finish().unwrap();
+        assert_eq!((summary.deadline_misses, summary.decisions), (2, 1));
+    }
+
+    #[test]
+    fn answers_to_other_streams_repeats_and_unknown_frames_are_ignored() {
+        let mut p = publisher();
+        p.expect_decision(3, 0, 10);
+        let mut foreign = answer(&p, 3, 10);
+        foreign.stream_id ^= 1;
+        p.book(&foreign, 20);
+        p.book(&answer(&p, 4, 10), 20);
+        p.book(&answer(&p, 3, 10), 20);
+        p.book(&answer(&p, 3, 10), 30);
+        let c = &p.counters;
+        assert_eq!(
+            (c.decisions, c.deadline_misses, c.latency.count()),
+            (1, 0, 1)
+        );
+    }
 }

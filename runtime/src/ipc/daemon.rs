@@ -4,6 +4,9 @@
 //! frames get a Rejected decision, a counted reason and a log line, and the loop keeps going. A publisher
 //! that dies (even kill -9) and comes back is a new stream; the loop never notices more than a pause.
 //! SIGINT/SIGTERM end the loop cleanly (iceoryx2's node signal handling reports them to the WaitSet).
+//! Before the first frame the policy is warmed up on synthetic frames and, on request, the process's
+//! memory is locked and the serving thread made SCHED_FIFO ([`super::host`]), so the first frames cost
+//! what every later one does.
 //!
 //! The policy is a trait so the loop is testable without a model; the daemon binary drives the runtime's
 //! engine through it.
@@ -18,6 +21,7 @@ use serde::Serialize;
 
 use super::decision::{ACTIONS, Decision, DecisionStatus, OpTotals};
 use super::frame::{FrameError, SensorFrame, SensorGeometry, validate_frame};
+use super::host::{self, MemoryUse, RealtimeOutcome, ThreadUsage};
 use super::monotonic_ns;
 use super::services::{self, Receiver, Sender, ServiceError, ServiceNames};
 use super::stats::{Histogram, LatencySummary};
@@ -40,6 +44,36 @@ pub trait Policy {
 
     /// Decides on a frame that passed [`validate_frame`] against [`Policy::geometry`].
     fn decide(&mut self, frame: &SensorFrame) -> Result<PolicyOutput, Self::Error>;
+
+    /// Decides on [`WARM_UP_FRAMES`] synthetic frames ([`warm_up_frame`]) and discards the results, so
+    /// that the first real frame finds code, caches and every buffer the policy touches warm. The daemon
+    /// calls it once before it serves.
+    fn warm_up(&mut self) -> Result<(), Self::Error> {
+        let frame = warm_up_frame(self.geometry());
+        for _ in 0..WARM_UP_FRAMES {
+            self.decide(&frame)?;
+        }
+        Ok(())
+    }
+}
+
+/// Synthetic frames a policy decides on before serving: the first measured frames of a cold daemon
+/// took up to 4x the steady-state time.
+pub const WARM_UP_FRAMES: u32 = 3;
+
+/// A valid frame of `geometry` whose BEV sweeps every grey level and whose pseudo-image every value in
+/// [0, 1), so every membership function and spike path of a model fires during warm-up.
+pub fn warm_up_frame(geometry: SensorGeometry) -> Box<SensorFrame> {
+    let mut frame = SensorFrame::boxed_zeroed();
+    frame.start(geometry);
+    for (i, p) in frame.bev[..geometry.bev_len()].iter_mut().enumerate() {
+        // 37 is prime to 256: neighbouring pixels differ, every level occurs.
+        *p = (i * 37 % 256) as u8;
+    }
+    for (i, p) in frame.pseudo[..geometry.pseudo_len()].iter_mut().enumerate() {
+        *p = (i * 13 % 100) as f32 / 100.0;
+    }
+    frame
 }
 
 /// How the loop runs.
@@ -55,6 +89,9 @@ pub struct DaemonConfig {
     /// In-process stop request: checked at every wake-up (a frame notification or the safety tick);
     /// whoever sets it should notify the frame channel ([`services::frame_waker`]) to stop at once.
     pub shutdown: Option<Arc<AtomicBool>>,
+    /// SCHED_FIFO priority for the serving thread, with all memory locked after warm-up
+    /// ([`host::enter_realtime`]); `None` keeps the normal scheduling.
+    pub realtime: Option<i32>,
 }
 
 /// Why the loop stopped with an error.
@@ -64,6 +101,8 @@ pub enum DaemonError {
     Service(#[from] ServiceError),
     #[error("iceoryx2 {what} failed: {reason}")]
     Iceoryx { what: &'static str, reason: String },
+    #[error("the policy failed on a warm-up frame: {0}")]
+    WarmUp(String),
 }
 
 fn iox<T, E: core::fmt::Debug>(what: &'static str, r: Result<T, E>) -> Result<T, DaemonError> {
@@ -109,6 +148,14 @@ pub struct DaemonSummary {
     pub inference_us: LatencySummary,
     /// Mean synaptic ops per OK decision.
     pub sops_per_frame: f64,
+    /// Time the warm-up on synthetic frames took [µs].
+    pub warm_up_us: f64,
+    /// What `realtime` got from the OS (`None`: not requested).
+    pub realtime: Option<RealtimeOutcome>,
+    /// Resident memory after the warm-up frames and at the end.
+    pub memory: MemoryUse,
+    /// Page faults and preemptions of the serving thread from its first wait to the summary.
+    pub thread_usage: ThreadUsage,
 }
 
 /// Tracks frame ids of the current stream to count frames that never reached the daemon.
@@ -160,6 +207,7 @@ struct Counters {
     frame_to_decision: Histogram,
     inference: Histogram,
     tracker: StreamTracker,
+    memory: MemoryUse,
 }
 
 impl Counters {
@@ -177,9 +225,11 @@ impl Counters {
             frame_to_decision: Histogram::default(),
             inference: Histogram::default(),
             tracker: StreamTracker::default(),
+            memory: MemoryUse::default(),
         }
     }
 
+    /// The summary so far; the caller fills in what the counters do not know (warm-up, real-time).
     fn summary(&self, stopped_by: StopReason) -> DaemonSummary {
         let rejected_by_reason = FrameError::REASON_NAMES
             .iter()
@@ -203,6 +253,10 @@ impl Counters {
             } else {
                 self.sops as f64 / self.decisions as f64
             },
+            warm_up_us: 0.0,
+            realtime: None,
+            memory: self.memory,
+            thread_usage: ThreadUsage::default(),
         }
     }
 
@@ -236,6 +290,10 @@ pub struct Daemon<P: Policy> {
     policy: P,
     config: DaemonConfig,
     counters: Counters,
+    warm_up_ns: u64,
+    realtime: Option<RealtimeOutcome>,
+    /// The serving thread's counters when serving began.
+    serving_from: ThreadUsage,
 }
 
 /// Period of the WaitSet's safety tick: a frame that arrives together with a lost wake-up (a notifier
@@ -250,14 +308,53 @@ impl<P: Policy> Daemon<P> {
             policy,
             config,
             counters: Counters::new(),
+            warm_up_ns: 0,
+            realtime: None,
+            serving_from: ThreadUsage::default(),
+        }
+    }
+
+    /// Warms the policy up, then enters real-time mode if configured; both before any port exists,
+    /// because a publisher starts sending as soon as it sees the daemon subscribed (frames sent during a
+    /// warm-up went stale and were skipped). The memory lock covers the ports' shared memory too: with
+    /// MCL_FUTURE every later mapping is faulted in and locked when it is made.
+    fn prepare(&mut self) -> Result<(), DaemonError> {
+        let start = monotonic_ns();
+        self.policy
+            .warm_up()
+            .map_err(|e| DaemonError::WarmUp(e.to_string()))?;
+        self.warm_up_ns = monotonic_ns() - start;
+        let Some(priority) = self.config.realtime else {
+            return Ok(());
+        };
+        let outcome = host::enter_realtime(priority);
+        for reason in &outcome.refused {
+            eprintln!("daemon: warning: real-time mode incomplete: {reason}");
+        }
+        if self.config.log && outcome.refused.is_empty() {
+            eprintln!("daemon: real-time: SCHED_FIFO priority {priority}, memory locked");
+        }
+        self.realtime = Some(outcome);
+        Ok(())
+    }
+
+    /// The summary of the run so far.
+    fn summary(&self, stopped_by: StopReason) -> DaemonSummary {
+        DaemonSummary {
+            warm_up_us: self.warm_up_ns as f64 / 1000.0,
+            realtime: self.realtime.clone(),
+            thread_usage: ThreadUsage::now().since(self.serving_from),
+            ..self.counters.summary(stopped_by)
         }
     }
 
     /// Opens the services and serves frames until a signal or the frame limit; returns the summary.
     pub fn run(mut self) -> Result<DaemonSummary, DaemonError> {
+        self.prepare()?;
         let node = services::create_node(&self.config.node_name)?;
-        let frames = services::frame_receiver(&node, &self.config.names)?;
+        // The frame subscriber comes last: a publisher starts sending once it sees it.
         let decisions = services::decision_sender(&node, &self.config.names)?;
+        let frames = services::frame_receiver(&node, &self.config.names)?;
         let waitset = iox(
             "WaitSet creation",
             WaitSetBuilder::new().create::<ipc::Service>(),
@@ -267,6 +364,7 @@ impl<P: Policy> Daemon<P> {
             waitset.attach_notification(&frames.listener),
         )?;
         let tick_guard = iox("WaitSet interval", waitset.attach_interval(SAFETY_TICK))?;
+        self.serving_from = ThreadUsage::now();
         let mut failure = None;
         let mut stop = None;
         let shutdown = self.config.shutdown.clone();
@@ -298,10 +396,10 @@ impl<P: Policy> Daemon<P> {
             }
             match result {
                 WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => {
-                    return Ok(self.counters.summary(StopReason::Signal));
+                    return Ok(self.summary(StopReason::Signal));
                 }
                 WaitSetRunResult::StopRequest if let Some(reason) = stop => {
-                    return Ok(self.counters.summary(reason));
+                    return Ok(self.summary(reason));
                 }
                 WaitSetRunResult::StopRequest | WaitSetRunResult::AllEventsHandled => {}
             }
@@ -382,6 +480,7 @@ impl<P: Policy> Daemon<P> {
     /// Books a sent decision into the counters and histograms.
     fn record(&mut self, d: &Decision) {
         self.counters.processed += 1;
+        self.counters.memory.on_frame(self.counters.processed);
         if d.status != DecisionStatus::Ok.code() {
             return;
         }
@@ -473,6 +572,7 @@ mod tests {
             max_frames: Some(5),
             log: false,
             shutdown: None,
+            realtime: None,
         };
         let node = services::create_node("unit-publisher").unwrap();
         let decisions = services::decision_receiver(&node, &names).unwrap();
@@ -521,6 +621,58 @@ mod tests {
         );
         assert_eq!(summary.rejected_by_reason[0], ("bad_magic", 1));
         assert_eq!(summary.transport_us.count, 2);
+        assert!(summary.warm_up_us > 0.0 && summary.realtime.is_none());
+    }
+
+    #[test]
+    fn the_warm_up_frame_is_valid_and_sweeps_every_value() {
+        let g = geometry();
+        let frame = warm_up_frame(g);
+        validate_frame(&frame, &g).unwrap();
+        let large = SensorGeometry {
+            bev_width: 16,
+            bev_height: 16,
+            ..g
+        };
+        let frame = warm_up_frame(large);
+        let mut levels = [false; 256];
+        for &p in frame.bev() {
+            levels[p as usize] = true;
+        }
+        assert!(
+            levels.iter().all(|&l| l),
+            "every grey level occurs in 256 pixels"
+        );
+        assert!(frame.pseudo().iter().all(|v| (0.0..1.0).contains(v)));
+    }
+
+    #[test]
+    fn a_policy_that_fails_on_the_warm_up_frames_stops_the_daemon_before_it_subscribes() {
+        struct Broken;
+        impl Policy for Broken {
+            type Error = &'static str;
+            fn geometry(&self) -> SensorGeometry {
+                geometry()
+            }
+            fn decide(&mut self, _: &SensorFrame) -> Result<PolicyOutput, &'static str> {
+                Err("broken")
+            }
+        }
+        let names =
+            ServiceNames::new(&format!("spikedrive-unit/broken-{}", std::process::id())).unwrap();
+        let config = DaemonConfig {
+            names,
+            node_name: "unit-broken".into(),
+            max_frames: None,
+            log: false,
+            shutdown: None,
+            realtime: None,
+        };
+        let err = Daemon::new(Broken, config).run().unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "the policy failed on a warm-up frame: broken"
+        );
     }
 
     #[test]

@@ -1,12 +1,14 @@
 //! Zero-copy transport between the sensor publisher and the inference daemon over iceoryx2: the
 //! `#[repr(C)]` frame and decision types, the service names and QoS every participant shares, the
-//! daemon loop, and the fixed-size latency statistics. Timestamps are CLOCK_MONOTONIC nanoseconds so
-//! that stamps taken in different processes (Rust or Python) compare directly.
+//! daemon loop, the fixed-size latency statistics, and the real-time and memory requests to the host.
+//! Timestamps are CLOCK_MONOTONIC nanoseconds so that stamps taken in different processes (Rust or
+//! Python) compare directly.
 
 pub mod daemon;
 pub mod decision;
 pub mod engine_policy;
 pub mod frame;
+pub mod host;
 pub mod services;
 pub mod stats;
 

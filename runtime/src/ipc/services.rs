@@ -205,22 +205,25 @@ fn sender<T: core::fmt::Debug + ZeroCopySend + 'static>(
     })
 }
 
+/// The listener comes first: senders start once they see a subscriber ([`Sender::subscribers`]), and a
+/// notification sent before any listener exists is lost, which left a first frame unanswered until the
+/// next one arrived.
 fn receiver<T: core::fmt::Debug + ZeroCopySend + 'static>(
     node: &Node<ipc::Service>,
     name: &str,
     buffer: usize,
 ) -> Result<Receiver<T>, ServiceError> {
+    let listener = iox(
+        "create a listener",
+        name,
+        event(node, name)?.listener_builder().create(),
+    )?;
     let subscriber = iox(
         "create a subscriber",
         name,
         pubsub::<T>(node, name, buffer)?
             .subscriber_builder()
             .create(),
-    )?;
-    let listener = iox(
-        "create a listener",
-        name,
-        event(node, name)?.listener_builder().create(),
     )?;
     Ok(Receiver {
         subscriber,

@@ -1,0 +1,308 @@
+//! What the deployment asks of the host OS, the way on-board software is run: a real-time scheduling
+//! class for the time-critical thread (SCHED_FIFO, so builds, training runs or a desktop on the same
+//! cores cannot delay a frame by a time slice), all memory locked in RAM (`mlockall`, so no page fault or
+//! swap-in ever lands in a frame's critical path), and the process's resident memory, sampled after
+//! warm-up and at the end of a run to show that a long drive does not grow. Linux only, like iceoryx2's
+//! `ipc` services it sits beside.
+
+use serde::Serialize;
+
+/// Why a real-time request was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum HostError {
+    #[error("SCHED_FIFO priority {priority} is outside this OS's range {min}..={max}")]
+    PriorityRange { priority: i32, min: i32, max: i32 },
+    #[error(
+        "the OS refused SCHED_FIFO priority {priority}: {source}{}",
+        privilege_hint(source, FIFO_HINT)
+    )]
+    Fifo {
+        priority: i32,
+        source: std::io::Error,
+    },
+    #[error(
+        "the OS refused to lock the process's memory (mlockall): {source}{}",
+        privilege_hint(source, LOCK_HINT)
+    )]
+    Lock { source: std::io::Error },
+}
+
+/// What an unprivileged user needs for SCHED_FIFO.
+const FIFO_HINT: &str =
+    "run as root, grant CAP_SYS_NICE, or raise the rtprio limit (`ulimit -r`) to the priority";
+/// What an unprivileged user needs for mlockall.
+const LOCK_HINT: &str = "run as root, grant CAP_IPC_LOCK, or raise the memlock limit (`ulimit -l`) above the process size";
+
+/// The remedy for a missing privilege (EPERM, or ENOMEM from a memlock limit), else nothing.
+fn privilege_hint(e: &std::io::Error, hint: &'static str) -> String {
+    match e.raw_os_error() {
+        Some(libc::EPERM | libc::ENOMEM) => format!(" ({hint})"),
+        _ => String::new(),
+    }
+}
+
+/// Switches the calling thread (only it: other threads keep their class) to SCHED_FIFO at `priority`.
+pub fn set_fifo(priority: i32) -> Result<(), HostError> {
+    // SAFETY: plain queries of constants.
+    let (min, max) = unsafe {
+        (
+            libc::sched_get_priority_min(libc::SCHED_FIFO),
+            libc::sched_get_priority_max(libc::SCHED_FIFO),
+        )
+    };
+    if !(min..=max).contains(&priority) {
+        return Err(HostError::PriorityRange { priority, min, max });
+    }
+    let param = libc::sched_param {
+        sched_priority: priority,
+    };
+    // SAFETY: pthread_self() is the calling thread; `param` is a valid sched_param.
+    let rc = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
+    if rc != 0 {
+        // pthread functions return the error number instead of setting errno.
+        return Err(HostError::Fifo {
+            priority,
+            source: std::io::Error::from_raw_os_error(rc),
+        });
+    }
+    Ok(())
+}
+
+/// Locks every page the process has mapped and will map (MCL_CURRENT | MCL_FUTURE) into RAM; locking
+/// also faults the current pages in, so call it after the working set (model, buffers, shared-memory
+/// segments) exists.
+pub fn lock_memory() -> Result<(), HostError> {
+    // SAFETY: mlockall takes flags only.
+    if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {
+        return Err(HostError::Lock {
+            source: std::io::Error::last_os_error(),
+        });
+    }
+    Ok(())
+}
+
+/// What a `--realtime` request got from the OS.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct RealtimeOutcome {
+    /// The SCHED_FIFO priority asked for.
+    pub priority: i32,
+    /// The calling thread runs SCHED_FIFO at `priority`.
+    pub fifo: bool,
+    /// The process's memory is locked in RAM.
+    pub memory_locked: bool,
+    /// Why each refused part was refused (empty when everything was granted).
+    pub refused: Vec<String>,
+}
+
+/// Locks memory, then makes the calling thread SCHED_FIFO at `priority`. A refusal is reported, not
+/// fatal: the caller runs on at normal priority and says so.
+pub fn enter_realtime(priority: i32) -> RealtimeOutcome {
+    let mut refused = Vec::new();
+    let memory_locked = lock_memory()
+        .map_err(|e| refused.push(e.to_string()))
+        .is_ok();
+    let fifo = set_fifo(priority)
+        .map_err(|e| refused.push(e.to_string()))
+        .is_ok();
+    RealtimeOutcome {
+        priority,
+        fifo,
+        memory_locked,
+        refused,
+    }
+}
+
+/// Resident set size of this process [KiB] (VmRSS in /proc/self/status; locked and shared-memory pages
+/// included), or `None` where /proc is not readable.
+pub fn resident_kib() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
+}
+
+/// What the kernel counted for the calling thread: page faults (a minor one maps a page already in RAM,
+/// a major one reads it from disk) and involuntary context switches (the thread was runnable and had to
+/// give up its CPU). While serving, the first two stay at zero with memory locked and the last one with
+/// SCHED_FIFO; what is left of a latency tail then comes from outside the process.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct ThreadUsage {
+    pub minor_faults: u64,
+    pub major_faults: u64,
+    pub involuntary_switches: u64,
+}
+
+impl ThreadUsage {
+    /// The counters of the calling thread since it started (zero where getrusage is unavailable).
+    pub fn now() -> ThreadUsage {
+        // SAFETY: an all-zero rusage is a valid value of the plain C struct.
+        let mut usage: libc::rusage = unsafe { core::mem::zeroed() };
+        // SAFETY: `usage` is a valid, writable rusage; RUSAGE_THREAD is Linux's calling-thread selector.
+        if unsafe { libc::getrusage(libc::RUSAGE_THREAD, &mut usage) } != 0 {
+            return ThreadUsage::default();
+        }
+        let count = |v: libc::c_long| u64::try_from(v).unwrap_or(0);
+        ThreadUsage {
+            minor_faults: count(usage.ru_minflt),
+            major_faults: count(usage.ru_majflt),
+            involuntary_switches: count(usage.ru_nivcsw),
+        }
+    }
+
+    /// The counts between `earlier` and `self`.
+    pub fn since(self, earlier: ThreadUsage) -> ThreadUsage {
+        ThreadUsage {
+            minor_faults: self.minor_faults.saturating_sub(earlier.minor_faults),
+            major_faults: self.major_faults.saturating_sub(earlier.major_faults),
+            involuntary_switches: self
+                .involuntary_switches
+                .saturating_sub(earlier.involuntary_switches),
+        }
+    }
+}
+
+/// Frames after which a run's memory counts as warmed up, and the interval of the later samples: by
+/// then every chunk of the shared-memory pools (frames: 18 chunks, decisions: fewer) has been used at
+/// least once and every lazily built structure exists, so what comes later is growth per frame.
+pub const MEMORY_WARMUP_FRAMES: u64 = 100;
+
+/// Resident memory of one run, sampled while it serves (every [`MEMORY_WARMUP_FRAMES`] frames; not at
+/// shutdown, when a departed peer's shared memory has already been unmapped).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct MemoryUse {
+    /// RSS [KiB] once the warm-up frames were handled (`None` if the run was shorter or /proc is absent).
+    pub after_warmup_kib: Option<u64>,
+    /// The latest sample [KiB].
+    pub last_kib: Option<u64>,
+    /// The largest sample [KiB].
+    pub peak_kib: Option<u64>,
+}
+
+impl MemoryUse {
+    /// Call after each handled frame with the count so far; samples every [`MEMORY_WARMUP_FRAMES`].
+    pub fn on_frame(&mut self, handled: u64) {
+        if handled > 0 && handled.is_multiple_of(MEMORY_WARMUP_FRAMES) {
+            self.record(resident_kib());
+        }
+    }
+
+    fn record(&mut self, kib: Option<u64>) {
+        let Some(kib) = kib else { return };
+        self.after_warmup_kib.get_or_insert(kib);
+        self.last_kib = Some(kib);
+        self.peak_kib = Some(self.peak_kib.map_or(kib, |p| p.max(kib)));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn priorities_outside_the_fifo_range_are_refused_before_asking() {
+        for priority in [0, -1, 100] {
+            assert!(
+                matches!(set_fifo(priority), Err(HostError::PriorityRange { .. })),
+                "{priority}"
+            );
+        }
+    }
+
+    /// The calling thread's (policy, priority).
+    fn own_schedule() -> (i32, i32) {
+        let mut policy = 0;
+        let mut param = libc::sched_param { sched_priority: 0 };
+        // SAFETY: valid out-pointers for the calling thread.
+        let rc =
+            unsafe { libc::pthread_getschedparam(libc::pthread_self(), &mut policy, &mut param) };
+        assert_eq!(rc, 0);
+        (policy, param.sched_priority)
+    }
+
+    #[test]
+    fn fifo_is_granted_to_the_calling_thread_only_or_refused_with_the_remedy() {
+        let before = own_schedule();
+        let thread = std::thread::spawn(|| (set_fifo(1), own_schedule()));
+        let (result, inside) = thread.join().unwrap();
+        match result {
+            Ok(()) => assert_eq!(inside, (libc::SCHED_FIFO, 1)),
+            Err(e) => {
+                assert!(matches!(e, HostError::Fifo { priority: 1, .. }), "{e}");
+                assert_ne!(inside.0, libc::SCHED_FIFO);
+            }
+        }
+        assert_eq!(
+            own_schedule(),
+            before,
+            "the spawning thread keeps its class"
+        );
+    }
+
+    /// VmLck of this process [KiB].
+    fn locked_kib() -> u64 {
+        let status = std::fs::read_to_string("/proc/self/status").unwrap();
+        let line = status.lines().find(|l| l.starts_with("VmLck:")).unwrap();
+        line.split_whitespace().nth(1).unwrap().parse().unwrap()
+    }
+
+    #[test]
+    fn memory_is_locked_or_refused_with_the_remedy() {
+        match lock_memory() {
+            Ok(()) => {
+                assert!(locked_kib() > 0);
+                // SAFETY: undoes the lock for the rest of the test process.
+                assert_eq!(unsafe { libc::munlockall() }, 0);
+            }
+            Err(e) => assert!(matches!(e, HostError::Lock { .. }), "{e}"),
+        }
+    }
+
+    #[test]
+    fn refusals_name_the_missing_privilege() {
+        let e = HostError::Lock {
+            source: std::io::Error::from_raw_os_error(libc::EPERM),
+        };
+        assert!(e.to_string().contains("CAP_IPC_LOCK"), "{e}");
+        let e = HostError::Fifo {
+            priority: 50,
+            source: std::io::Error::from_raw_os_error(libc::EINVAL),
+        };
+        assert!(!e.to_string().contains("CAP_SYS_NICE"), "{e}");
+    }
+
+    #[test]
+    fn the_calling_threads_page_faults_are_counted() {
+        let before = ThreadUsage::now();
+        // Touch fresh pages: each first write to an anonymous page is a minor fault.
+        let mut pages = vec![0u8; 64 * 4096];
+        for page in pages.chunks_mut(4096) {
+            page[0] = 1;
+        }
+        std::hint::black_box(&pages);
+        let delta = ThreadUsage::now().since(before);
+        assert!(delta.minor_faults > 0, "{delta:?}");
+        assert_eq!(before.since(ThreadUsage::now()), ThreadUsage::default());
+    }
+
+    #[test]
+    fn resident_memory_is_read_and_sampled_every_warm_up_interval() {
+        assert!(resident_kib().is_some_and(|kib| kib > 0));
+        let mut m = MemoryUse::default();
+        m.on_frame(0);
+        m.on_frame(MEMORY_WARMUP_FRAMES - 1);
+        assert_eq!(m, MemoryUse::default());
+        m.on_frame(MEMORY_WARMUP_FRAMES);
+        let warm = m.after_warmup_kib.unwrap();
+        assert_eq!((m.last_kib, m.peak_kib), (Some(warm), Some(warm)));
+        m.record(Some(warm + 100));
+        m.record(None);
+        m.record(Some(warm + 40));
+        assert_eq!(
+            m,
+            MemoryUse {
+                after_warmup_kib: Some(warm),
+                last_kib: Some(warm + 40),
+                peak_kib: Some(warm + 100),
+            }
+        );
+    }
+}
