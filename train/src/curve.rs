@@ -73,7 +73,13 @@ const RUN_COLOUR: &str = "#1b9e77";
 /// The picture for `points` (in step order) and `baselines`, titled `title`; `budget` is the run's
 /// step budget (the x axis spans it, so a run in progress shows how far it has come).
 pub fn svg(title: &str, budget: u64, points: &[Point], baselines: &[Baseline]) -> String {
-    let x_max = points.iter().map(|p| p.step).max().unwrap_or(0).max(budget).max(1) as f64;
+    let x_max = points
+        .iter()
+        .map(|p| p.step)
+        .max()
+        .unwrap_or(0)
+        .max(budget)
+        .max(1) as f64;
     let top = points
         .iter()
         .map(|p| p.mean_return)
@@ -301,7 +307,10 @@ mod tests {
         }];
         let s = svg("run", 10, &[point(0, 0.0, 1.0), point(10, 40.0, 0.0)], &b);
         // Return panel: 0 at the bottom (40 + 260), 40 at the top (40); x 0 at LEFT, 10 at LEFT + PLOT_W.
-        assert!(s.contains(&format!(r#"points="{LEFT:.1},300.0 {:.1},40.0""#, LEFT + PLOT_W)));
+        assert!(s.contains(&format!(
+            r#"points="{LEFT:.1},300.0 {:.1},40.0""#,
+            LEFT + PLOT_W
+        )));
         // The IDLE level at 20 is half-way up the return panel.
         assert!(s.contains(r#"y1="170.0""#));
         assert!(s.contains("always IDLE 20.00"));
