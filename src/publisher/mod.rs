@@ -503,16 +503,7 @@ mod tests {
 
     /// A publisher at 10 Hz (100 ms period) over a small simulator; nothing is opened until `run`.
     fn publisher() -> Publisher {
-        let geometry = SensorGeometry {
-            bev_width: 24,
-            bev_height: 21,
-            pseudo_width: 27,
-            pseudo_height: 25,
-            lidar_cells: 16,
-            bev_scaling: 1.0,
-            pseudo_cell: 4.0,
-            lidar_range: 60.0,
-        };
+        let geometry = sim::tests::geometry();
         let config = sim::highway_config(1.0, Some(2)).unwrap();
         let sim = Simulation::new(config, geometry, 10.0, 0).unwrap();
         let config = PublisherConfig {

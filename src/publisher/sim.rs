@@ -233,10 +233,11 @@ impl Simulation {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    fn geometry() -> SensorGeometry {
+    /// A small geometry for unit tests (also the publisher's).
+    pub(crate) fn geometry() -> SensorGeometry {
         SensorGeometry {
             bev_width: 24,
             bev_height: 21,
