@@ -61,25 +61,28 @@ pub(crate) struct ChunkScratch {
     current: Vec<f32>,
 }
 
-/// The nonzero bytes of an input raster in ascending order, with prefix counts, so that the
-/// nonzero bytes of any stretch of the raster (one kernel row of one receptive field) are one
-/// range of the list. Built once per chunk: each input byte is tested once, not once per output
-/// it reaches.
+/// The nonzero bytes of an input raster in ascending order, with prefix counts per input
+/// position, so that the nonzero bytes of any run of whole positions (one kernel row of one
+/// receptive field) are one range of the list. Built once per chunk: each input byte is tested
+/// once, not once per output it reaches.
 #[derive(Clone, Debug)]
 struct NonzeroIndex {
     /// Raster index and byte of each nonzero byte.
     index: Vec<u32>,
     masks: Vec<u8>,
-    /// `before[e]` = (nonzero bytes before e, bytes before e that are neither 0 nor `full`).
+    /// `before[p]` = (nonzero bytes before position p, bytes before position p that are neither
+    /// 0 nor `full`); one entry per position rather than per byte keeps the writes of a build
+    /// `in_channels` times smaller.
     before: Vec<[u32; 2]>,
 }
 
 impl NonzeroIndex {
-    fn new(len: usize) -> NonzeroIndex {
+    /// An index of rasters of `len` bytes, `positions` positions of equal width.
+    fn new(len: usize, positions: usize) -> NonzeroIndex {
         NonzeroIndex {
             index: vec![0; len],
             masks: vec![0; len],
-            before: vec![[0; 2]; len + 1],
+            before: vec![[0; 2]; positions + 1],
         }
     }
 
@@ -89,11 +92,11 @@ impl NonzeroIndex {
     #[inline(always)]
     fn build(&mut self, input: &[u8], ci: usize, taps: &[u32], full: u8) -> u64 {
         let (mut n, mut partial, mut reached) = (0u32, 0u32, 0u64);
-        let positions = input.chunks_exact(ci).zip(self.before.chunks_exact_mut(ci));
+        let positions = input.chunks_exact(ci).zip(&mut self.before);
         for (p, ((bytes, before), &taps)) in positions.zip(taps).enumerate() {
+            *before = [n, partial];
             let mut spikes = 0;
-            for (c, (&m, before)) in bytes.iter().zip(before).enumerate() {
-                *before = [n, partial];
+            for (c, &m) in bytes.iter().enumerate() {
                 // Branch-free: always write, advance only past a nonzero byte.
                 let at = n as usize;
                 self.index[at] = (p * ci + c) as u32;
@@ -104,12 +107,12 @@ impl NonzeroIndex {
             }
             reached += u64::from(spikes * taps);
         }
-        self.before[input.len()] = [n, partial];
+        self.before[input.len() / ci] = [n, partial];
         reached
     }
 
-    /// The list positions of the nonzero bytes of `input[start..end]`, and how many of them are
-    /// neither 0 nor `full`.
+    /// The list positions of the nonzero bytes of input positions `start..end`, and how many of
+    /// them are neither 0 nor `full`.
     #[inline(always)]
     fn range(&self, start: usize, end: usize) -> (std::ops::Range<usize>, u32) {
         let ([lo, p0], [hi, p1]) = (self.before[start], self.before[end]);
@@ -141,7 +144,7 @@ impl EventConv {
         };
         ChunkScratch {
             kernel,
-            nonzero: NonzeroIndex::new(indexed),
+            nonzero: NonzeroIndex::new(indexed, indexed / self.shape.in_channels),
             events: Events::with_capacity(events),
             current: vec![0.0; outputs],
         }
@@ -261,10 +264,10 @@ impl EventConv {
     /// step of the chunk.
     #[inline(always)]
     fn field_varies(&self, index: &NonzeroIndex, o: usize) -> bool {
-        let span = self.shape.kernel * self.shape.in_channels;
-        (0..self.shape.kernel).any(|ky| {
+        let k = self.shape.kernel;
+        (0..k).any(|ky| {
             let start = self.field_row_start(o, ky);
-            index.range(start, start + span).1 != 0
+            index.range(start, start + k).1 != 0
         })
     }
 
@@ -272,24 +275,24 @@ impl EventConv {
     /// receptive field in (ky, kx, c) order.
     #[inline(always)]
     fn for_each_in_field(&self, index: &NonzeroIndex, o: usize, mut add: impl FnMut(usize, u8)) {
-        let span = self.shape.kernel * self.shape.in_channels;
-        for ky in 0..self.shape.kernel {
-            // Kernel row ky covers `span` consecutive input bytes and weight rows.
-            let start = self.field_row_start(o, ky);
-            let (range, _) = index.range(start, start + span);
-            let first_row = ky * span;
+        let (k, ci) = (self.shape.kernel, self.shape.in_channels);
+        for ky in 0..k {
+            // Kernel row ky covers k consecutive input positions: k * ci bytes and weight rows.
+            let position = self.field_row_start(o, ky);
+            let (range, _) = index.range(position, position + k);
+            let (start, first_row) = (position * ci, ky * k * ci);
             for (&e, &m) in index.index[range.clone()].iter().zip(&index.masks[range]) {
                 add(first_row + e as usize - start, m);
             }
         }
     }
 
-    /// The raster index of the first byte of kernel row `ky` of output position `o`'s field.
+    /// The input position of the first tap of kernel row `ky` of output position `o`'s field.
     #[inline(always)]
     fn field_row_start(&self, o: usize, ky: usize) -> usize {
         let (ox, oy) = (o / self.output[1], o % self.output[1]);
         let s = self.shape.stride;
-        ((ox * s + ky) * self.shape.input[1] + oy * s) * self.shape.in_channels
+        (ox * s + ky) * self.shape.input[1] + oy * s
     }
 
     /// Widths without a register copy: `steps` rounds of scatter and LIF update.
