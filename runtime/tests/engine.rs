@@ -215,14 +215,31 @@ fn attention_path_is_exercised() {
     check_against_dense(&model, &bev, &pseudo, 1).unwrap();
 }
 
+/// Each value after the first repeats its predecessor with probability 1/2 (deterministic in
+/// `seed`): runs of equal nonzero pixels, as uniform picture regions have.
+fn with_runs<T: Copy>(values: &mut [T], seed: u64) {
+    let mut state = seed | 1;
+    for i in 1..values.len() {
+        state = state
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1);
+        if state >> 63 == 1 {
+            values[i] = values[i - 1];
+        }
+    }
+}
+
 /// Frames longer than one trunk chunk (8 steps): the encoder's IF membranes and the convs'
-/// membranes carry over from one chunk to the next, for every spiking variant.
+/// membranes carry over from one chunk to the next, for every spiking variant; the pictures
+/// have runs of equal nonzero values (the encoder computes only the first pixel of a run).
 #[test]
 fn frames_of_several_chunks_equal_the_dense_reference() {
     for (variant, seed) in SPIKING.into_iter().zip(20..) {
         let model = Model::random_with_gain(variant, &preset(1.0, 19), seed, 3.0).unwrap();
         let engine = Engine::new(&model).unwrap();
-        let (bev, pseudo) = frame(&engine, seed, 30);
+        let (mut bev, mut pseudo) = frame(&engine, seed, 30);
+        with_runs(&mut bev, seed);
+        with_runs(&mut pseudo, seed + 1);
         check_against_dense(&model, &bev, &pseudo, seed).unwrap();
     }
 }

@@ -187,12 +187,11 @@ impl InputEncoder {
         };
         let n = bank.count();
         for e in 0..self.pixels.len() {
-            let row = e * n..(e + 1) * n;
-            if let Some(prev) = self.repeats(e) {
-                // Same value as the previous pixel of this channel: same degrees.
-                copy_back(&mut self.degrees, prev * n, row.start, n);
+            if self.repeats(e).is_some() {
+                // Its neurons are its predecessor's (see `repeats`): no degrees of its own.
                 continue;
             }
+            let row = e * n..(e + 1) * n;
             let (ch, p) = (e % self.channels, self.pixels[e]);
             for (i, d) in self.degrees[row].iter_mut().enumerate() {
                 *d = bank.degree(ch, i, p);
@@ -203,8 +202,10 @@ impl InputEncoder {
 
     /// The previous pixel of element `e`'s channel if it holds the same value, bit for bit:
     /// its membership neurons then see the same degrees and, from the same start, follow the
-    /// same IF trajectory, so their results are copied instead of recomputed (pictures are
-    /// mostly uniform stretches: road, empty LiDAR cells).
+    /// same IF trajectory, so their spikes are copied instead of computed (pictures are mostly
+    /// uniform stretches: road, empty LiDAR cells). The degrees and membranes of such a repeating
+    /// pixel are not kept at all: the pixels do not change within a frame, so in every chunk the
+    /// same pixels repeat and only the first of each run is ever read.
     #[inline(always)]
     fn repeats(&self, e: usize) -> Option<usize> {
         let prev = e.checked_sub(self.channels)?;
@@ -254,7 +255,6 @@ impl InputEncoder {
                     let row = e * n..(e + 1) * n;
                     if let Some(prev) = self.repeats(e) {
                         copy_back(raster, prev * n, row.start, n);
-                        copy_back(&mut self.membrane, prev * n, row.start, n);
                         continue;
                     }
                     let neurons = self.membrane[row.clone()].iter_mut();

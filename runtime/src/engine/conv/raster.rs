@@ -14,10 +14,13 @@
 //! every collected byte fires at every step of the chunk, the current is the same sum at each step
 //! and is computed once.
 //!
-//! Output widths 4, 8, 16 and 32 have register-resident copies of the kernel; other widths run
-//! step by step through the event scatter of [`EventConv::scatter`]. On x86-64 a second copy is
-//! compiled for AVX2 (an 8-wide row in one register) and chosen at load when the CPU has it
-//! ([`Kernel::detect`]); the baseline copy stays for every other CPU and in the tests.
+//! The currents of a block of up to eight output channels are held as one row per step of the
+//! chunk (one register each), and the kernel is compiled once per chunk length, so a 5-step chunk
+//! adds 5 masked rows per collected byte, not 8. Output widths 4, 8, 16 and 32 have these
+//! register-resident copies; other widths run step by step through the event scatter of
+//! [`EventConv::scatter`]. On x86-64 a second copy is compiled for AVX2 (an 8-channel row in one
+//! register) and chosen at load when the CPU has it ([`Kernel::detect`]); the baseline copy stays
+//! for every other CPU and in the tests.
 
 use super::EventConv;
 use crate::engine::events::Events;
@@ -120,17 +123,39 @@ impl NonzeroIndex {
     }
 }
 
-/// The body of a kernel entry point, compiled once per [`Kernel`] by inlining into each.
+/// The body of a kernel entry point, compiled once per [`Kernel`] by inlining into each: one copy
+/// of [`EventConv::fire_rows`] per register width and chunk length (the step count fixes how many
+/// step rows the currents hold, so silent lanes of a short chunk cost nothing).
 macro_rules! chunk_entry {
-    ($conv:expr, $input:expr, $steps:expr, $lif:expr, $membrane:expr, $out:expr, $scratch:expr) => {
+    ($conv:expr, $steps:expr, $args:tt) => {
         match $conv.shape.out_channels {
-            4 => $conv.fire_rows::<4, 4>($input, $steps, $lif, $membrane, $out, $scratch),
-            8 => $conv.fire_rows::<8, 8>($input, $steps, $lif, $membrane, $out, $scratch),
-            16 => $conv.fire_rows::<16, 8>($input, $steps, $lif, $membrane, $out, $scratch),
-            32 => $conv.fire_rows::<32, 8>($input, $steps, $lif, $membrane, $out, $scratch),
-            _ => $conv.fire_steps($input, $steps, $lif, $membrane, $out, $scratch),
+            4 => by_steps!($conv, 4, 4, $steps, $args),
+            8 => by_steps!($conv, 8, 8, $steps, $args),
+            16 => by_steps!($conv, 16, 8, $steps, $args),
+            32 => by_steps!($conv, 32, 8, $steps, $args),
+            _ => {
+                let (input, lif, membrane, out, scratch) = $args;
+                $conv.fire_steps(input, $steps, lif, membrane, out, scratch)
+            }
         }
     };
+}
+
+/// [`EventConv::fire_rows`] for `CO` channels in blocks of `CB`, chunk length `$steps` (1..=8).
+macro_rules! by_steps {
+    ($conv:expr, $co:literal, $cb:literal, $steps:expr, $args:tt) => {{
+        let (input, lif, membrane, out, scratch) = $args;
+        match $steps {
+            1 => $conv.fire_rows::<$co, $cb, 1>(input, lif, membrane, out, scratch),
+            2 => $conv.fire_rows::<$co, $cb, 2>(input, lif, membrane, out, scratch),
+            3 => $conv.fire_rows::<$co, $cb, 3>(input, lif, membrane, out, scratch),
+            4 => $conv.fire_rows::<$co, $cb, 4>(input, lif, membrane, out, scratch),
+            5 => $conv.fire_rows::<$co, $cb, 5>(input, lif, membrane, out, scratch),
+            6 => $conv.fire_rows::<$co, $cb, 6>(input, lif, membrane, out, scratch),
+            7 => $conv.fire_rows::<$co, $cb, 7>(input, lif, membrane, out, scratch),
+            _ => $conv.fire_rows::<$co, $cb, 8>(input, lif, membrane, out, scratch),
+        }
+    }};
 }
 
 impl EventConv {
@@ -173,7 +198,7 @@ impl EventConv {
             "chunk buffers do not fit the layer"
         );
         match scratch.kernel {
-            Kernel::Portable => chunk_entry!(self, input, steps, lif, membrane, out, scratch),
+            Kernel::Portable => chunk_entry!(self, steps, (input, lif, membrane, out, scratch)),
             #[cfg(target_arch = "x86_64")]
             // SAFETY: `Kernel::Avx2` is only chosen by `Kernel::detect` on a CPU with AVX2, BMI1
             // and POPCNT, the features `fire_chunk_avx2` is compiled for.
@@ -195,22 +220,21 @@ impl EventConv {
         out: &mut [u8],
         scratch: &mut ChunkScratch,
     ) -> u64 {
-        chunk_entry!(self, input, steps, lif, membrane, out, scratch)
+        chunk_entry!(self, steps, (input, lif, membrane, out, scratch))
     }
 
     /// The register-resident kernel for `CO` output channels, in blocks of `CB` (CO / CB
-    /// blocks): every output position once.
+    /// blocks), over a chunk of `S` steps: every output position once.
     #[inline(always)]
-    fn fire_rows<const CO: usize, const CB: usize>(
+    fn fire_rows<const CO: usize, const CB: usize, const S: usize>(
         &self,
         input: &[u8],
-        steps: usize,
         lif: &Lif,
         membrane: &mut [f32],
         out: &mut [u8],
         scratch: &mut ChunkScratch,
     ) -> u64 {
-        let full = ((1u16 << steps) - 1) as u8;
+        let full = ((1u16 << S) - 1) as u8;
         let taps = &self.tap_counts;
         let reached = scratch
             .nonzero
@@ -219,6 +243,7 @@ impl EventConv {
         let rows = self.weights.as_chunks::<CO>().0;
         let blocks = self.weights.as_chunks::<CB>().0;
         let bias: &[f32; CO] = self.bias.as_chunks::<CO>().0.first().expect("CO outputs");
+        let bias_blocks = bias.as_chunks::<CB>().0;
         let membrane = membrane.as_chunks_mut::<CO>().0;
         let out = out.as_chunks_mut::<CO>().0;
         for (o, (v, bits)) in membrane.iter_mut().zip(out.iter_mut()).enumerate() {
@@ -227,32 +252,29 @@ impl EventConv {
                 // Every nonzero byte of the field fires at every step: one sum serves all steps.
                 let mut current = *bias;
                 self.for_each_in_field(index, o, |r, _| add_row(&mut current, &rows[r]));
-                for t in 0..steps {
+                for t in 0..S {
                     for ((v, &x), b) in v.iter_mut().zip(&current).zip(bits.iter_mut()) {
                         *b |= u8::from(lif.advance(v, x) > 0) << t;
                     }
                 }
                 continue;
             }
-            for block in 0..CO / CB {
-                // The currents of this block's channels at every step of the chunk: lane t of
-                // row c is channel c at step t.
-                let mut current: [[f32; CHUNK_STEPS]; CB] =
-                    std::array::from_fn(|c| [bias[block * CB + c]; CHUNK_STEPS]);
+            for (block, bias) in bias_blocks.iter().enumerate() {
+                // The currents of this block's channels at every step of the chunk: row t holds
+                // the CB channels at step t, one register each.
+                let mut current: [[f32; CB]; S] = [*bias; S];
                 self.for_each_in_field(index, o, |r, m| {
-                    let fires = step_masks(m);
                     let w = &blocks[r * (CO / CB) + block];
-                    for (current, &w) in current.iter_mut().zip(w) {
-                        let w = w.to_bits();
-                        for (x, &mask) in current.iter_mut().zip(fires) {
-                            *x += f32::from_bits(w & mask);
+                    for (current, &mask) in current.iter_mut().zip(step_masks(m)) {
+                        for (x, &w) in current.iter_mut().zip(w) {
+                            *x += f32::from_bits(w.to_bits() & mask);
                         }
                     }
                 });
                 let (v, bits) = (&mut v[block * CB..][..CB], &mut bits[block * CB..][..CB]);
-                for t in 0..steps {
-                    for ((v, current), b) in v.iter_mut().zip(&current).zip(bits.iter_mut()) {
-                        *b |= u8::from(lif.advance(v, current[t]) > 0) << t;
+                for (t, current) in current.iter().enumerate() {
+                    for ((v, &x), b) in v.iter_mut().zip(current).zip(bits.iter_mut()) {
+                        *b |= u8::from(lif.advance(v, x) > 0) << t;
                     }
                 }
             }
@@ -429,8 +451,9 @@ mod tests {
                 let mut scratch = conv.chunk_scratch(kernel);
                 let (mut v, mut want_v) =
                     (vec![0.0; conv.output_len()], vec![0.0; conv.output_len()]);
-                // Two chunks, so the membranes carry over; the second one is constant-only.
-                for (steps, seed) in [(5, 11), (8, 0)] {
+                // Chunks of several lengths (each has its own kernel copy), so the membranes carry
+                // over; the seed-0 one is constant-only.
+                for (steps, seed) in [(5, 11), (8, 0), (1, 13), (3, 17), (7, 19), (2, 23)] {
                     let mut input = raster(shape.input_len(), steps, seed);
                     if seed == 0 {
                         input
