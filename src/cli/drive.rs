@@ -14,7 +14,7 @@ use spikedrive_runtime::ipc::engine_policy::EnginePolicy;
 use spikedrive_runtime::ipc::services::{self, ServiceNames};
 use spikedrive_runtime::model::Model;
 
-use super::publish::{DriveArgs, build_publisher, print_summary, status_line};
+use super::publish::{DriveArgs, build_publisher, end_status, print_summary, show_status};
 use crate::publisher::{DriveSummary, Status};
 
 /// How long the publisher waits for the in-process daemon to subscribe.
@@ -45,11 +45,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let json = args.drive.json;
     let (summary, daemon_summary) = closed_loop(&model, &dir, &args.drive, |s| {
         if !json {
-            eprint!("{}", status_line(s));
+            show_status(s);
         }
     })?;
     if !json {
-        eprintln!();
+        end_status();
     }
     if json {
         let out = JsonSummary {

@@ -2,6 +2,7 @@
 //! clock (or replays a recording), renders each frame straight into a loaned iceoryx2 sample and applies
 //! the daemon's decisions at the model's policy frequency.
 
+use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -108,15 +109,35 @@ pub fn build_publisher(
     Publisher::new(config, source, geometry)
 }
 
-/// The live status line (carriage return, no newline) as `publish` and `drive` print it on stderr.
-pub fn status_line(s: &Status) -> String {
+/// Frames between two status lines when stderr is not a terminal (10 s at 10 Hz).
+const LOG_EVERY: u64 = 100;
+
+/// Shows the live status of `publish`, `drive` and `report` on stderr: rewritten in place on a
+/// terminal, one line every [`LOG_EVERY`] frames otherwise, so logs and pipes get whole lines.
+pub fn show_status(s: &Status) {
+    if std::io::stderr().is_terminal() {
+        eprint!("\r{}", status_line(s));
+    } else if s.frame.is_multiple_of(LOG_EVERY) {
+        eprintln!("{}", status_line(s));
+    }
+}
+
+/// Ends the status shown by [`show_status`] (the line a terminal was rewriting).
+pub fn end_status() {
+    if std::io::stderr().is_terminal() {
+        eprintln!();
+    }
+}
+
+/// One status line: frame, episode, action, speed, reward, latency, synaptic ops, misses.
+fn status_line(s: &Status) -> String {
     let c = s.summary;
     let action = s.action.map_or("-", |a| a.name());
     let reward = s
         .reward
         .map_or("     -".to_string(), |r| format!("{r:6.3}"));
     format!(
-        "\rframe {:>6} ep {:>3} action {:<10} speed {:5.1} m/s reward {reward} latency p50 {:>8.1} us p99 {:>8.1} us sops/frame {:>10.0} miss {}",
+        "frame {:>6} ep {:>3} action {:<10} speed {:5.1} m/s reward {reward} latency p50 {:>8.1} us p99 {:>8.1} us sops/frame {:>10.0} miss {}",
         s.frame,
         s.episode,
         action,
@@ -163,11 +184,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let quiet = args.quiet || args.drive.json;
     let summary = publisher.run(|s| {
         if !quiet {
-            eprint!("{}", status_line(s));
+            show_status(s);
         }
     })?;
     if !quiet {
-        eprintln!();
+        end_status();
     }
     if args.drive.json {
         println!("{}", serde_json::to_string(&summary)?);

@@ -258,10 +258,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut drive = args.drive.clone();
     let recording = args.out.join("drive.rec");
     drive.record = Some(recording.clone());
-    let (summary, daemon) = super::drive::closed_loop(&model, &dir, &drive, |s| {
-        eprint!("{}", super::publish::status_line(s));
-    })?;
-    eprintln!();
+    let (summary, daemon) =
+        super::drive::closed_loop(&model, &dir, &drive, super::publish::show_status)?;
+    super::publish::end_status();
     let (n, layers, total, dense) = count_layers(&model, &recording)?;
     let mean = |v: u64| v as f64 / n as f64;
     let per_frame = OpCounts {
