@@ -45,6 +45,14 @@ fn damage() -> impl Strategy<Value = Damage> {
 
 fn apply(mut data: Vec<u8>, damage: &Damage) -> Vec<u8> {
     let len = data.len();
+    if len == 0 {
+        // An earlier truncation left nothing to flip, overwrite or remove; only an insertion
+        // changes an empty file.
+        if let Damage::Insert { bytes, .. } = damage {
+            data.extend_from_slice(bytes);
+        }
+        return data;
+    }
     match damage {
         Damage::Truncate(n) => data.truncate(n % (len + 1)),
         Damage::Flip { at, bit } => data[at % len] ^= 1 << bit,
