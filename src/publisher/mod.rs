@@ -217,11 +217,7 @@ impl Publisher {
         let Some(priority) = self.config.realtime else {
             return Ok(());
         };
-        let outcome = host::enter_realtime(priority);
-        for reason in &outcome.refused {
-            eprintln!("publisher: warning: real-time mode incomplete: {reason}");
-        }
-        self.realtime = Some(outcome);
+        self.realtime = Some(host::enter_realtime("publisher", priority));
         Ok(())
     }
 

@@ -327,10 +327,7 @@ impl<P: Policy> Daemon<P> {
         let Some(priority) = self.config.realtime else {
             return Ok(());
         };
-        let outcome = host::enter_realtime(priority);
-        for reason in &outcome.refused {
-            eprintln!("daemon: warning: real-time mode incomplete: {reason}");
-        }
+        let outcome = host::enter_realtime("daemon", priority);
         if self.config.log && outcome.refused.is_empty() {
             eprintln!("daemon: real-time: SCHED_FIFO priority {priority}, memory locked");
         }

@@ -95,8 +95,9 @@ pub struct RealtimeOutcome {
 }
 
 /// Locks memory, then makes the calling thread SCHED_FIFO at `priority`. A refusal is reported, not
-/// fatal: the caller runs on at normal priority and says so.
-pub fn enter_realtime(priority: i32) -> RealtimeOutcome {
+/// fatal: a warning naming `who` and the missing privilege goes to stderr, and the caller runs on at
+/// normal priority.
+pub fn enter_realtime(who: &str, priority: i32) -> RealtimeOutcome {
     let mut refused = Vec::new();
     let memory_locked = lock_memory()
         .map_err(|e| refused.push(e.to_string()))
@@ -104,6 +105,9 @@ pub fn enter_realtime(priority: i32) -> RealtimeOutcome {
     let fifo = set_fifo(priority)
         .map_err(|e| refused.push(e.to_string()))
         .is_ok();
+    for reason in &refused {
+        eprintln!("{who}: warning: real-time mode incomplete: {reason}");
+    }
     RealtimeOutcome {
         priority,
         fifo,
