@@ -9,13 +9,16 @@
 //!                                                            the membrane is in score units)
 //! O_in[i][h*dh+d] = sum_j A[h][i][j] * V[j][h*dh+d]          integer coincidence count
 //! ```
-//! One score neuron per (h, i, j), rows ordered (i, h) with j fastest. Only rows whose query has a
-//! nonzero spike in head h get input this step; the others leak, and their leak is deferred until
-//! the row next gets input (the same `v + (0 - v) * beta` per skipped step, so results are
-//! bit-identical to updating every row every step). Deferring is exact only when no score neuron
+//! One score neuron per (h, i, j), rows ordered (i, h) with j fastest. A score is nonzero only
+//! where a key has a nonzero K spike in a feature that the row's query spikes in, so each step
+//! visits only the rows whose query spikes in head h, and in each such row only the keys of the
+//! union of those features' K bitmasks. Every other score neuron gets input 0 and only leaks; its
+//! leak is deferred until it next gets input (the same `v + (0 - v) * beta` per skipped step, so
+//! results are bit-identical to updating every neuron every step), and a neuron not reached yet
+//! this frame is at rest (0) without being written. Deferring is exact only when no score neuron
 //! can stay above threshold after its reset: after a step v <= (1 - beta) theta + beta dh, so we
-//! require `beta * (dh - theta) < 0.999 theta` (0.1% margin for f32 rounding); otherwise every row
-//! is updated every step.
+//! require `beta * (dh - theta) < 0.999 theta` (0.1% margin for f32 rounding); otherwise every
+//! neuron is updated every step.
 //!
 //! Note: for tau_m > 1 a membrane that starts at 0 stays a convex combination of 0 and its past
 //! inputs, hence strictly below the largest score dh until it first fires: a score neuron can only
@@ -25,7 +28,8 @@
 //!
 //! Counting (anchors note §2, spike x spike): score synaptic ops are the coincidences, the nonzero
 //! products Q * K; attention x V ops are the coincident A * V pairs. Neuron updates count every
-//! score-neuron step actually computed, deferred leaks included.
+//! score-neuron step actually computed, deferred leaks included (a neuron that never gets input
+//! in a frame costs nothing).
 
 use super::events::Events;
 use super::neuron::Lif;
@@ -81,19 +85,24 @@ pub struct SpikingAttention {
     shape: AttentionShape,
     lif: Lif,
     defer_leak: bool,
-    /// K transposed: [D][keys].
-    k_columns: Vec<i8>,
+    /// u64 words of one bitmask over the keys.
+    key_words: usize,
+    /// K of this step, dense [keys][D]; entries are cleared event by event after the step.
+    k_dense: Vec<i8>,
+    /// Per feature c, the keys with a nonzero K in c: bitmask [D][key_words].
+    k_mask: Vec<u64>,
     /// Nonzeros per K column.
     k_count: Vec<u32>,
-    /// V of this step, dense [keys][D].
+    /// V of this step, dense [keys][D]; cleared like `k_dense`.
     v_dense: Vec<f32>,
-    /// Score membranes [(i, h)][keys].
+    /// Score membranes [(i, h)][keys]; an entry is meaningful only where `live` is set.
     membrane: Vec<f32>,
-    /// Per row: 0 if untouched this frame, else 1 + the step of its last update.
+    /// Per score neuron: 1 + the step of its last update (meaningful where `live` is set).
     last_update: Vec<u8>,
-    scores: Vec<i8>,
-    flags: Vec<i8>,
-    row_spikes: Events,
+    /// Per row, the neurons updated this frame: bitmask [(i, h)][key_words].
+    live: Vec<u64>,
+    /// The keys one row visits this step (bitmask of key_words).
+    candidates: Vec<u64>,
 }
 
 impl SpikingAttention {
@@ -106,18 +115,20 @@ impl SpikingAttention {
         };
         let defer_leak = beta * (shape.head_dim as f32 - lif.threshold) < 0.999 * lif.threshold;
         let (d, nk, rows) = (shape.width(), shape.keys, shape.queries * shape.heads);
+        let key_words = nk.div_ceil(64);
         SpikingAttention {
             shape,
             lif,
             defer_leak,
-            k_columns: vec![0; d * nk],
+            key_words,
+            k_dense: vec![0; nk * d],
+            k_mask: vec![0; d * key_words],
             k_count: vec![0; d],
             v_dense: vec![0.0; nk * d],
             membrane: vec![0.0; rows * nk],
-            last_update: vec![0; rows],
-            scores: vec![0; nk],
-            flags: vec![0; nk],
-            row_spikes: Events::with_capacity(nk),
+            last_update: vec![0; rows * nk],
+            live: vec![0; rows * key_words],
+            candidates: vec![0; key_words],
         }
     }
 
@@ -131,15 +142,9 @@ impl SpikingAttention {
         &self.lif
     }
 
-    /// Zeroes the membranes touched in the last frame.
+    /// Puts every score neuron at rest (membranes are marked stale, not written).
     pub fn begin_frame(&mut self) {
-        let nk = self.shape.keys;
-        for (row, last) in self.last_update.iter_mut().enumerate() {
-            if *last != 0 {
-                self.membrane[row * nk..][..nk].fill(0.0);
-                *last = 0;
-            }
-        }
+        self.live.fill(0);
     }
 
     /// Step `t` (< 255) of the frame: Q/K/V events (index token * D + feature) in, O's input
@@ -157,7 +162,7 @@ impl SpikingAttention {
         self.load_keys_values(k, v);
         o_current.fill(0.0);
         let mut out = AttentionStep::default();
-        let (dh, nk) = (self.shape.head_dim, self.shape.keys);
+        let (d, dh) = (self.shape.width(), self.shape.head_dim);
         let (qi, qv) = (q.indices(), q.values());
         let mut cursor = 0;
         for row in 0..self.shape.queries * self.shape.heads {
@@ -168,86 +173,130 @@ impl SpikingAttention {
             if cursor == start && self.defer_leak {
                 continue;
             }
-            out.query_events += (cursor - start) as u64;
-            out.score_ops += self.score_row(&qi[start..cursor], &qv[start..cursor]);
-            out.score_updates += self.update_row(row, t);
-            let spikes = std::mem::replace(&mut self.row_spikes, Events::with_capacity(0));
-            out.score_spikes += spikes.len() as u64;
-            out.value_ops += self.gather_values(row, &spikes, o_current);
-            if let Some(trace) = trace.as_deref_mut() {
-                for &j in spikes.indices() {
-                    trace.push((row * nk) as u32 + j, 1.0);
-                }
-            }
-            self.row_spikes = spikes;
+            let (index, value) = (&qi[start..cursor], &qv[start..cursor]);
+            out.query_events += index.len() as u64;
+            out.score_ops += index
+                .iter()
+                .map(|&i| u64::from(self.k_count[i as usize % d]))
+                .sum::<u64>();
+            self.select_keys(index);
+            let query = (index, value);
+            self.update_row(row, t, query, o_current, &mut out, trace.as_deref_mut());
         }
+        self.unload_keys_values(k, v);
         out
     }
 
     fn load_keys_values(&mut self, k: &Events, v: &Events) {
-        let (d, nk) = (self.shape.width(), self.shape.keys);
-        self.k_columns.fill(0);
-        self.k_count.fill(0);
+        let d = self.shape.width();
         for (index, value) in k.iter() {
             let (j, c) = (index as usize / d, index as usize % d);
-            self.k_columns[c * nk + j] = value as i8;
+            self.k_dense[index as usize] = value as i8;
+            self.k_mask[c * self.key_words + j / 64] |= 1 << (j % 64);
             self.k_count[c] += 1;
         }
-        self.v_dense.fill(0.0);
         for (index, value) in v.iter() {
             self.v_dense[index as usize] = value;
         }
     }
 
-    /// Fills `scores` with one row's integer scores from that row's Q events; returns coincidences.
-    fn score_row(&mut self, index: &[u32], value: &[f32]) -> u64 {
-        let (d, nk) = (self.shape.width(), self.shape.keys);
-        self.scores.fill(0);
-        let mut coincidences = 0;
-        for (&i, &s) in index.iter().zip(value) {
+    /// Clears what [`SpikingAttention::load_keys_values`] set: work in proportion to the events.
+    fn unload_keys_values(&mut self, k: &Events, v: &Events) {
+        for &index in k.indices() {
+            self.k_dense[index as usize] = 0;
+        }
+        for &index in v.indices() {
+            self.v_dense[index as usize] = 0.0;
+        }
+        self.k_mask.fill(0);
+        self.k_count.fill(0);
+    }
+
+    /// Sets `candidates` to the keys whose score can be nonzero for a row with these Q events
+    /// (every key when leaks are not deferred).
+    fn select_keys(&mut self, index: &[u32]) {
+        let (d, words) = (self.shape.width(), self.key_words);
+        if !self.defer_leak {
+            self.candidates.fill(u64::MAX);
+            let tail = self.shape.keys % 64;
+            if tail != 0 {
+                self.candidates[words - 1] = (1 << tail) - 1;
+            }
+            return;
+        }
+        self.candidates.fill(0);
+        for &i in index {
             let c = i as usize % d;
-            let column = &self.k_columns[c * nk..][..nk];
-            let sign = s as i8;
-            for (score, &kv) in self.scores.iter_mut().zip(column) {
-                *score += sign * kv;
-            }
-            coincidences += u64::from(self.k_count[c]);
-        }
-        coincidences
-    }
-
-    /// Catches up the row's deferred leaks, runs its step on `scores`, and leaves its spikes in
-    /// `row_spikes`. Returns the neuron updates done.
-    fn update_row(&mut self, row: usize, t: usize) -> u64 {
-        let nk = self.shape.keys;
-        let membrane = &mut self.membrane[row * nk..][..nk];
-        let last = self.last_update[row] as usize;
-        // Steps strictly between the last update (step last - 1) and this one.
-        let deferred = if last == 0 { 0 } else { t - last };
-        for _ in 0..deferred {
-            self.lif.leak(membrane);
-        }
-        self.row_spikes.clear();
-        self.lif.update(membrane, &self.scores, &mut self.flags);
-        self.row_spikes.push_flags(&self.flags, 0);
-        self.last_update[row] = (t + 1) as u8;
-        ((deferred + 1) * nk) as u64
-    }
-
-    /// Adds V's head slice of every spiking key into O's input; returns coincidences A * V.
-    fn gather_values(&self, row: usize, spikes: &Events, o_current: &mut [f32]) -> u64 {
-        let (heads, dh, d) = (self.shape.heads, self.shape.head_dim, self.shape.width());
-        let (i, h) = (row / heads, row % heads);
-        let out = &mut o_current[i * d + h * dh..][..dh];
-        let mut coincidences = 0;
-        for &j in spikes.indices() {
-            let values = &self.v_dense[j as usize * d + h * dh..][..dh];
-            for (o, &v) in out.iter_mut().zip(values) {
-                *o += v;
-                coincidences += u64::from(v != 0.0);
+            let mask = &self.k_mask[c * words..][..words];
+            for (m, &k) in self.candidates.iter_mut().zip(mask) {
+                *m |= k;
             }
         }
-        coincidences
+    }
+
+    /// Advances the row's candidate neurons one step on their scores (catching up their deferred
+    /// leaks first), adds V's head slice of every spiking key into O's input, and records the
+    /// updates, spikes and coincidences in `out`.
+    /// `query` holds the row's Q events (indices, values).
+    fn update_row(
+        &mut self,
+        row: usize,
+        t: usize,
+        (index, value): (&[u32], &[f32]),
+        o_current: &mut [f32],
+        out: &mut AttentionStep,
+        mut trace: Option<&mut Events>,
+    ) {
+        let (heads, dh, d, nk) = (
+            self.shape.heads,
+            self.shape.head_dim,
+            self.shape.width(),
+            self.shape.keys,
+        );
+        let o_row = &mut o_current[(row / heads) * d + (row % heads) * dh..][..dh];
+        let live = &mut self.live[row * self.key_words..][..self.key_words];
+        for (w, (&word, live)) in self.candidates.iter().zip(live).enumerate() {
+            let mut bits = word;
+            while bits != 0 {
+                let j = w * 64 + bits.trailing_zeros() as usize;
+                let bit = bits & bits.wrapping_neg();
+                bits ^= bit;
+                let k_row = &self.k_dense[j * d..][..d];
+                let score: i8 = index
+                    .iter()
+                    .zip(value)
+                    .map(|(&i, &s)| s as i8 * k_row[i as usize % d])
+                    .sum();
+                let n = row * nk + j;
+                let membrane = &mut self.membrane[n];
+                // Steps strictly between the last update (step last - 1) and this one.
+                let deferred = if *live & bit == 0 {
+                    *membrane = 0.0;
+                    *live |= bit;
+                    0
+                } else {
+                    t - usize::from(self.last_update[n])
+                };
+                for _ in 0..deferred {
+                    self.lif.leak(std::slice::from_mut(membrane));
+                }
+                let fired = self.lif.advance(membrane, f32::from(score)) > 0;
+                self.last_update[n] = (t + 1) as u8;
+                out.score_updates += deferred as u64 + 1;
+                if !fired {
+                    continue;
+                }
+                out.score_spikes += 1;
+                let values = &self.v_dense[j * d + (row % heads) * dh..][..dh];
+                for (o, &v) in o_row.iter_mut().zip(values) {
+                    *o += v;
+                    out.value_ops += u64::from(v != 0.0);
+                }
+                if let Some(trace) = trace.as_deref_mut() {
+                    trace.push(n as u32, 1.0);
+                }
+            }
+        }
     }
 }
 
@@ -377,35 +426,81 @@ mod tests {
     }
 
     #[test]
+    fn a_neuron_without_input_leaks_before_its_next_input() {
+        // dh 4, s_att 0.5: threshold 2. Score 3 at step 0 gives v = 1.5; step 1 has no query
+        // (v leaks to 0.75); score 3 at step 2 gives 1.875, no spike. Without the leak it
+        // would be 2.25, a spike.
+        let shape = AttentionShape {
+            heads: 1,
+            head_dim: 4,
+            queries: 1,
+            keys: 1,
+        };
+        let mut att = SpikingAttention::new(shape, 0.5, 1.0, 0.5);
+        let (q, k) = (events(&[1.0, 1.0, 1.0, 0.0]), events(&[1.0; 4]));
+        let none = Events::with_capacity(0);
+        let mut o = vec![0.0; 4];
+        let spikes: Vec<u64> = [&q, &none, &q]
+            .iter()
+            .enumerate()
+            .map(|(t, q)| att.step(t, q, &k, &k, &mut o, None).score_spikes)
+            .collect();
+        assert_eq!(spikes, [0, 0, 0]);
+        // Step 3, score 3 again: 1.875 + 0.5625 = 2.4375, a spike.
+        assert_eq!(att.step(3, &q, &k, &k, &mut o, None).score_spikes, 1);
+    }
+
+    #[test]
     fn deferred_leak_matches_dense_bit_for_bit() {
-        for (scale, heads, dh) in [(0.5, 2, 4), (0.25, 1, 4), (1.0, 3, 2), (2.0, 2, 3)] {
+        // (s_att, heads, dh, keys, Q density %, K density %). 130 keys: bitmasks of three words,
+        // the last one partial. Dense inputs make score neurons fire at dh 4; sparse ones leave
+        // most neurons without input at most steps (deferred leaks).
+        let cases = [
+            (0.5, 2, 4, 7, 90, 90),
+            (0.25, 1, 4, 7, 90, 90),
+            (1.0, 3, 2, 7, 30, 60),
+            (2.0, 2, 3, 7, 30, 60),
+            (0.5, 2, 4, 130, 90, 90),
+            (1.0, 3, 2, 130, 20, 40),
+            (2.0, 2, 3, 130, 30, 60),
+        ];
+        let mut deferred = false;
+        for (scale, heads, dh, keys, q_density, k_density) in cases {
             let shape = AttentionShape {
                 heads,
                 head_dim: dh,
                 queries: 5,
-                keys: 7,
+                keys,
             };
             let d = shape.width();
             let mut att = SpikingAttention::new(shape, 0.5, 1.0, scale);
             let lif = *att.score_lif();
             let t_n = 6;
-            let qs: Vec<_> = (0..t_n).map(|t| ternary(5 * d, t, 30)).collect();
-            let ks: Vec<_> = (0..t_n).map(|t| ternary(7 * d, 100 + t, 60)).collect();
+            let qs: Vec<_> = (0..t_n).map(|t| ternary(5 * d, t, q_density)).collect();
+            let ks: Vec<_> = (0..t_n)
+                .map(|t| ternary(keys * d, 100 + t, k_density))
+                .collect();
             let vs: Vec<_> = (0..t_n)
                 .map(|t| {
-                    ternary(7 * d, 200 + t, 60)
+                    ternary(keys * d, 200 + t, 60)
                         .iter()
                         .map(|v| v.abs())
                         .collect()
                 })
                 .collect();
             let expected = dense(shape, lif, &qs, &ks, &vs);
+            let fires = expected.iter().any(|(a, _)| a.iter().any(|&x| x != 0.0));
+            assert!(
+                fires || scale < 0.5,
+                "no score spikes to compare at scale {scale}"
+            );
             for frame in 0..2 {
                 att.begin_frame();
+                let mut updates = 0;
                 for t in 0..t_n as usize {
                     let mut o = vec![0.0; 5 * d];
                     let mut trace = Events::with_capacity(shape.score_neurons());
-                    att.step(
+                    let step = att.step(
                         t,
                         &events(&qs[t]),
                         &events(&ks[t]),
@@ -419,8 +514,11 @@ mod tests {
                         "A, scale {scale} t {t} frame {frame}"
                     );
                     assert_eq!(o, expected[t].1, "O input, scale {scale} t {t}");
+                    updates += step.score_updates;
                 }
+                deferred |= updates < (shape.score_neurons() * t_n as usize) as u64;
             }
         }
+        assert!(deferred, "no case skipped a score-neuron update");
     }
 }

@@ -275,14 +275,30 @@ mod tests {
 
     #[test]
     fn the_calling_threads_page_faults_are_counted() {
+        // A fresh anonymous mapping: each first write to one of its pages is a minor fault. (A
+        // Vec could reuse pages the allocator already holds, faulted in by earlier tests.)
+        let len = 64 * 4096;
+        // SAFETY: a private anonymous mapping of `len` bytes, unmapped below; no other
+        // references to it exist.
+        let pages = unsafe {
+            libc::mmap(
+                std::ptr::null_mut(),
+                len,
+                libc::PROT_READ | libc::PROT_WRITE,
+                libc::MAP_PRIVATE | libc::MAP_ANONYMOUS,
+                -1,
+                0,
+            )
+        };
+        assert_ne!(pages, libc::MAP_FAILED);
         let before = ThreadUsage::now();
-        // Touch fresh pages: each first write to an anonymous page is a minor fault.
-        let mut pages = vec![0u8; 64 * 4096];
-        for page in pages.chunks_mut(4096) {
-            page[0] = 1;
+        for page in (0..len).step_by(4096) {
+            // SAFETY: `page` < `len`, inside the mapping.
+            unsafe { pages.cast::<u8>().add(page).write_volatile(1) };
         }
-        std::hint::black_box(&pages);
         let delta = ThreadUsage::now().since(before);
+        // SAFETY: the mapping made above, no longer used.
+        unsafe { libc::munmap(pages, len) };
         assert!(delta.minor_faults > 0, "{delta:?}");
         assert_eq!(before.since(ThreadUsage::now()), ThreadUsage::default());
     }
