@@ -178,25 +178,10 @@ impl InputEncoder {
         &mut self.pixels
     }
 
-    /// Starts a frame on the picture in [`InputEncoder::pixels_mut`]: computes membership degrees
-    /// and zeroes the IF membranes. Returns the multiply-accumulates spent (one per degree).
+    /// Starts a frame on the picture in [`InputEncoder::pixels_mut`]. Returns the
+    /// multiply-accumulates of the frame's membership degrees (one per degree; they are computed
+    /// by the first [`InputEncoder::encode_chunk`], as are the IF membranes' starts at 0).
     pub fn begin_frame(&mut self) -> u64 {
-        self.membrane.fill(0.0);
-        let Encoding::Membership(bank, _) = &self.encoding else {
-            return 0;
-        };
-        let n = bank.count();
-        for e in 0..self.pixels.len() {
-            if self.repeats(e).is_some() {
-                // Its neurons are its predecessor's (see `repeats`): no degrees of its own.
-                continue;
-            }
-            let row = e * n..(e + 1) * n;
-            let (ch, p) = (e % self.channels, self.pixels[e]);
-            for (i, d) in self.degrees[row].iter_mut().enumerate() {
-                *d = bank.degree(ch, i, p);
-            }
-        }
         self.degrees.len() as u64
     }
 
@@ -228,9 +213,17 @@ impl InputEncoder {
     /// Spikes of steps `t0 .. t0 + steps` (`steps` <= 8, `t0 + steps` <= 256) into `raster`, one
     /// byte per element of [`InputEncoder::output_len`] with bit j = a spike at step `t0 + j`
     /// (other bits clear). Chunks must follow each other from `t0 = 0` within a frame (the IF
-    /// membranes carry over). Returns the neuron updates done; an `analog` encoder has no
-    /// neurons, leaves `raster` silent and returns 0.
-    pub fn encode_chunk(&mut self, seed: u64, t0: usize, steps: usize, raster: &mut [u8]) -> u64 {
+    /// membranes carry over); `last` says that no chunk of this frame follows, so the IF state
+    /// is not stored (a frame of at most 8 steps keeps none). Returns the neuron updates done;
+    /// an `analog` encoder has no neurons, leaves `raster` silent and returns 0.
+    pub fn encode_chunk(
+        &mut self,
+        seed: u64,
+        t0: usize,
+        steps: usize,
+        last: bool,
+        raster: &mut [u8],
+    ) -> u64 {
         assert!(
             steps <= 8 && raster.len() == self.output_len(),
             "encoder raster does not fit"
@@ -249,25 +242,52 @@ impl InputEncoder {
                     }
                 }
             }
-            Encoding::Membership(bank, threshold) => {
-                let (n, threshold) = (bank.count(), *threshold);
-                for e in 0..self.pixels.len() {
-                    let row = e * n..(e + 1) * n;
-                    if let Some(prev) = self.repeats(e) {
-                        copy_back(raster, prev * n, row.start, n);
-                        continue;
-                    }
-                    let neurons = self.membrane[row.clone()].iter_mut();
-                    for ((v, &x), r) in neurons
-                        .zip(&self.degrees[row.clone()])
-                        .zip(&mut raster[row])
-                    {
-                        *r = integrate_and_fire(v, x, threshold, steps);
+            Encoding::Membership(..) => match (t0 == 0, last) {
+                (true, true) => self.membership_chunk::<true, false>(steps, raster),
+                (true, false) => self.membership_chunk::<true, true>(steps, raster),
+                (false, true) => self.membership_chunk::<false, false>(steps, raster),
+                (false, false) => self.membership_chunk::<false, true>(steps, raster),
+            },
+        }
+        (raster.len() * steps) as u64
+    }
+
+    /// The IF neurons of a membership encoder over one chunk, one pixel at a time: a pixel that
+    /// repeats its predecessor copies its spikes, any other computes its degrees (`FIRST`: the
+    /// frame's first chunk, membranes start at 0) or reads them with its membranes, and stores
+    /// both for the next chunk when `KEEP`.
+    fn membership_chunk<const FIRST: bool, const KEEP: bool>(
+        &mut self,
+        steps: usize,
+        raster: &mut [u8],
+    ) {
+        let Encoding::Membership(bank, threshold) = &self.encoding else {
+            unreachable!("called for membership encoders only");
+        };
+        let (n, threshold) = (bank.count(), *threshold);
+        let mut ch = 0;
+        for e in 0..self.pixels.len() {
+            let row = e * n;
+            if let Some(prev) = self.repeats(e) {
+                copy_back(raster, prev * n, row, n);
+            } else {
+                let p = self.pixels[e];
+                for i in 0..n {
+                    let (x, mut v) = if FIRST {
+                        (bank.degree(ch, i, p), 0.0)
+                    } else {
+                        (self.degrees[row + i], self.membrane[row + i])
+                    };
+                    raster[row + i] = integrate_and_fire(&mut v, x, threshold, steps);
+                    if KEEP {
+                        self.degrees[row + i] = x;
+                        self.membrane[row + i] = v;
                     }
                 }
             }
+            // The channel of the next element, without a division.
+            ch = if ch + 1 == self.channels { 0 } else { ch + 1 };
         }
-        (raster.len() * steps) as u64
     }
 }
 
@@ -385,7 +405,7 @@ mod tests {
         enc.pixels_mut().copy_from_slice(&[0.0, 1.0, 0.0, 1.0]);
         enc.begin_frame();
         let mut raster = [0xAAu8; 4];
-        assert_eq!(enc.encode_chunk(99, 0, 5, &mut raster), 20);
+        assert_eq!(enc.encode_chunk(99, 0, 5, true, &mut raster), 20);
         assert_eq!(raster, [0, 0x1F, 0, 0x1F]);
     }
 
@@ -394,7 +414,7 @@ mod tests {
         let mut enc = InputEncoder::new(Encoding::Rate { stream: 1 }, 64, 1);
         enc.pixels_mut().fill(0.5);
         let mut raster = [0u8; 64];
-        enc.encode_chunk(3, 8, 2, &mut raster);
+        enc.encode_chunk(3, 8, 2, true, &mut raster);
         for (e, &r) in raster.iter().enumerate() {
             let want = |t: u64| u8::from(rate_uniform(3, 1, t, e as u64) < 0.5);
             assert_eq!(r, want(8) | want(9) << 1, "element {e}");
@@ -411,7 +431,7 @@ mod tests {
         // Nine steps (chunks of 8 and 1) give two spikes whether 0.25 rounds up or down in f32.
         for (t0, steps) in [(0, 8), (8, 1)] {
             assert_eq!(
-                enc.encode_chunk(0, t0, steps, &mut raster),
+                enc.encode_chunk(0, t0, steps, t0 > 0, &mut raster),
                 3 * steps as u64
             );
             for (s, r) in spikes.iter_mut().zip(raster) {
@@ -433,7 +453,7 @@ mod tests {
             (&[1u32, 2][..], &[0.5f32, 0.25][..])
         );
         let mut raster = [1u8; 3];
-        assert_eq!(enc.encode_chunk(0, 0, 4, &mut raster), 0);
+        assert_eq!(enc.encode_chunk(0, 0, 4, true, &mut raster), 0);
         assert_eq!(raster, [0; 3]);
     }
 }

@@ -111,16 +111,17 @@ impl TrunkNet {
         }
     }
 
-    /// Steps `t0 .. t0 + steps` of the encoder and every conv.
+    /// Steps `t0 .. t0 + steps` of the encoder and every conv; `last`: the frame's last chunk.
     fn chunk(
         &mut self,
         seed: u64,
-        t0: usize,
-        steps: usize,
+        (t0, steps, last): (usize, usize, bool),
         layers: &mut Layers,
         mut trace: Option<&mut Trace>,
     ) {
-        let updates = self.encoder.encode_chunk(seed, t0, steps, &mut self.input);
+        let updates = self
+            .encoder
+            .encode_chunk(seed, t0, steps, last, &mut self.input);
         let counts = &mut layers[self.encoder_layer].counts;
         counts.neuron_updates += updates;
         let mut input_spikes = raster_spikes(&self.input);
@@ -360,10 +361,9 @@ impl SpikingNet {
         self.begin_frame(layers, trace.is_some());
         for t0 in (0..self.time_steps).step_by(CHUNK_STEPS) {
             let steps = CHUNK_STEPS.min(self.time_steps - t0);
-            self.bev
-                .chunk(seed, t0, steps, layers, trace.as_deref_mut());
-            self.lidar
-                .chunk(seed, t0, steps, layers, trace.as_deref_mut());
+            let chunk = (t0, steps, t0 + steps == self.time_steps);
+            self.bev.chunk(seed, chunk, layers, trace.as_deref_mut());
+            self.lidar.chunk(seed, chunk, layers, trace.as_deref_mut());
             for j in 0..steps {
                 self.step(t0 + j, j, layers, trace.as_deref_mut());
             }
