@@ -124,6 +124,11 @@ impl EventLinear {
         (self.tokens * self.in_features * self.out_features) as u64
     }
 
+    /// The resting current of every output, [tokens][out].
+    pub fn rest(&self) -> &[f32] {
+        &self.rest
+    }
+
     /// Sets `current` (length [`EventLinear::output_len`]) to the resting current.
     pub fn reset_current(&self, current: &mut [f32]) {
         current.copy_from_slice(&self.rest);

@@ -102,6 +102,35 @@ impl Lif {
         (out.len() - before) as u64
     }
 
+    /// [`Lif::step`] on the currents `x` that sets each current to `rest` once read, with
+    /// events indexed from 0: the layer's next current before its synaptic input, written in
+    /// the same pass.
+    pub(crate) fn step_resetting(
+        &self,
+        v: &mut [f32],
+        x: &mut [f32],
+        rest: &[f32],
+        flags: &mut [i8],
+        out: &mut Events,
+    ) -> u64 {
+        assert!(
+            v.len() == x.len() && v.len() == rest.len() && v.len() == flags.len(),
+            "LIF buffers of different lengths"
+        );
+        let before = out.len();
+        for (((v, x), &r), f) in v
+            .iter_mut()
+            .zip(x.iter_mut())
+            .zip(rest)
+            .zip(flags.iter_mut())
+        {
+            *f = self.advance(v, *x);
+            *x = r;
+        }
+        out.push_flags(flags, 0);
+        (out.len() - before) as u64
+    }
+
     /// One step with zero input for every neuron of `v`, without spike checks: exactly the
     /// arithmetic of [`Lif::update`] with `x = 0`. Valid only where no neuron can reach a
     /// threshold by leaking, i.e. `theta_n < v < theta` holds for all of `v`.

@@ -6,7 +6,7 @@ use super::attention::{AttentionShape, SpikingAttention};
 use super::conv::{CHUNK_STEPS, ChunkScratch, ConvShape, EventConv, Kernel};
 use super::decoder::PopulationDecoder;
 use super::encoder::{Encoding, InputEncoder, MembershipBank, MembershipKind};
-use super::events::{Events, Scatter, raster_spikes};
+use super::events::{Events, raster_spikes};
 use super::linear::EventLinear;
 use super::network::{Layers, Trace};
 use super::neuron::Lif;
@@ -36,16 +36,33 @@ impl Population {
         }
     }
 
-    /// One LIF step on `current`; records updates, spikes and the trace.
-    fn fire(&mut self, layers: &mut Layers, trace: Option<&mut Trace>, t: usize) {
+    /// One LIF step on `current`; records updates, spikes and the trace. With `rest`, each
+    /// current is set to its rest value once read (the next step's current before its synaptic
+    /// input, in the same pass instead of a separate copy).
+    fn fire(
+        &mut self,
+        rest: Option<&[f32]>,
+        layers: &mut Layers,
+        trace: Option<&mut Trace>,
+        t: usize,
+    ) {
         self.out.clear();
-        let spikes = self.lif.step(
-            &mut self.membrane,
-            &self.current,
-            &mut self.flags,
-            0,
-            &mut self.out,
-        );
+        let spikes = match rest {
+            Some(rest) => self.lif.step_resetting(
+                &mut self.membrane,
+                &mut self.current,
+                rest,
+                &mut self.flags,
+                &mut self.out,
+            ),
+            None => self.lif.step(
+                &mut self.membrane,
+                &self.current,
+                &mut self.flags,
+                0,
+                &mut self.out,
+            ),
+        };
         let counts = &mut layers[self.layer].counts;
         counts.neuron_updates += self.membrane.len() as u64;
         counts.spikes += spikes;
@@ -55,21 +72,26 @@ impl Population {
     }
 }
 
-/// A synaptic layer (conv or token-wise linear) feeding a LIF population.
+/// A token-wise linear layer feeding a LIF population. Between steps the population's current
+/// holds the layer's resting current (bias, plus the positional term of the embeddings).
 #[derive(Clone, Debug)]
-struct Synaptic<L> {
-    kernel: L,
+struct Synaptic {
+    kernel: EventLinear,
     pop: Population,
 }
 
-impl<L: Scatter> Synaptic<L> {
-    /// Sets the current to rest + the events' weights and counts them as synaptic ops.
+impl Synaptic {
+    /// Adds the events' weights to the resting current and counts them as synaptic ops.
     fn drive(&mut self, input: &Events, layers: &mut Layers) {
-        self.kernel.reset_current(&mut self.pop.current);
         let touched = self.kernel.scatter(input, &mut self.pop.current);
         let counts = &mut layers[self.pop.layer].counts;
         counts.input_events += input.len() as u64;
         counts.synaptic_ops += touched;
+    }
+
+    /// One LIF step of the population, leaving the resting current for the next step.
+    fn fire(&mut self, layers: &mut Layers, trace: Option<&mut Trace>, t: usize) {
+        self.pop.fire(Some(self.kernel.rest()), layers, trace, t);
     }
 }
 
@@ -212,20 +234,20 @@ pub(crate) struct SpikingNet {
     time_steps: usize,
     bev: TrunkNet,
     lidar: TrunkNet,
-    embed_bev: Synaptic<EventLinear>,
-    embed_lidar: Synaptic<EventLinear>,
-    q: Synaptic<EventLinear>,
-    k: Synaptic<EventLinear>,
-    v: Synaptic<EventLinear>,
+    embed_bev: Synaptic,
+    embed_lidar: Synaptic,
+    q: Synaptic,
+    k: Synaptic,
+    v: Synaptic,
     attention: SpikingAttention,
     score_layer: usize,
     score_trace: Events,
     o: Population,
-    proj: Synaptic<EventLinear>,
+    proj: Synaptic,
     residual: Events,
-    ffn1: Synaptic<EventLinear>,
-    ffn2: Synaptic<EventLinear>,
-    head: Synaptic<EventLinear>,
+    ffn1: Synaptic,
+    ffn2: Synaptic,
+    head: Synaptic,
     out: EventLinear,
     out_layer: usize,
     y: Vec<f32>,
@@ -408,32 +430,32 @@ impl SpikingNet {
         self.lidar.load_tokens(j);
         let tr = &mut trace;
         self.embed_bev.drive(&self.bev.tokens, layers);
-        self.embed_bev.pop.fire(layers, tr.as_deref_mut(), t);
+        self.embed_bev.fire(layers, tr.as_deref_mut(), t);
         self.embed_lidar.drive(&self.lidar.tokens, layers);
-        self.embed_lidar.pop.fire(layers, tr.as_deref_mut(), t);
+        self.embed_lidar.fire(layers, tr.as_deref_mut(), t);
         let (e1, e2) = (&self.embed_bev.pop.out, &self.embed_lidar.pop.out);
         for (layer, input) in [(&mut self.q, e2), (&mut self.k, e1), (&mut self.v, e1)] {
             layer.drive(input, layers);
-            layer.pop.fire(layers, tr.as_deref_mut(), t);
+            layer.fire(layers, tr.as_deref_mut(), t);
         }
         self.attend(t, layers, tr.as_deref_mut());
         self.proj.drive(&self.o.out, layers);
-        self.proj.pop.fire(layers, tr.as_deref_mut(), t);
+        self.proj.fire(layers, tr.as_deref_mut(), t);
         merge_counts(
             &self.proj.pop.out,
             &self.embed_lidar.pop.out,
             &mut self.residual,
         );
         self.ffn1.drive(&self.residual, layers);
-        self.ffn1.pop.fire(layers, tr.as_deref_mut(), t);
+        self.ffn1.fire(layers, tr.as_deref_mut(), t);
         self.ffn2.drive(&self.ffn1.pop.out, layers);
         for (i, r) in self.residual.iter() {
             self.ffn2.pop.current[i as usize] += r;
         }
         layers[self.ffn2.pop.layer].counts.synaptic_ops += self.residual.len() as u64;
-        self.ffn2.pop.fire(layers, tr.as_deref_mut(), t);
+        self.ffn2.fire(layers, tr.as_deref_mut(), t);
         self.head.drive(&self.ffn2.pop.out, layers);
-        self.head.pop.fire(layers, tr.as_deref_mut(), t);
+        self.head.fire(layers, tr.as_deref_mut(), t);
         self.readout(layers);
     }
 
@@ -462,7 +484,7 @@ impl SpikingNet {
             trace.record(self.score_layer, t, &self.score_trace);
             self.score_trace.clear();
         }
-        self.o.fire(layers, trace, t);
+        self.o.fire(None, layers, trace, t);
     }
 
     /// `y_t = W_out G_t + b_out`, accumulated into lambda.
@@ -603,13 +625,12 @@ fn linear(
     lif: Lif,
     layers: &mut Layers,
     positional: bool,
-) -> Result<Synaptic<EventLinear>, EngineError> {
+) -> Result<Synaptic, EngineError> {
     let kernel = EventLinear::from_model(w, name, tokens, positional)?;
     let layer = layers.register(name, kernel.output_len(), kernel.dense_macs());
-    Ok(Synaptic {
-        pop: Population::new(lif, kernel.output_len(), layer),
-        kernel,
-    })
+    let mut pop = Population::new(lif, kernel.output_len(), layer);
+    kernel.reset_current(&mut pop.current);
+    Ok(Synaptic { pop, kernel })
 }
 
 #[cfg(test)]
