@@ -95,6 +95,9 @@ impl NonzeroIndex {
     #[inline(always)]
     fn build(&mut self, input: &[u8], ci: usize, taps: &[u32], full: u8) -> u64 {
         let (mut n, mut partial, mut reached) = (0u32, 0u32, 0u64);
+        // Local slices: a byte store through `self.masks` could otherwise alias the vectors'
+        // own pointers and lengths, which would then be reloaded for every byte.
+        let (index, masks) = (&mut self.index[..], &mut self.masks[..]);
         let positions = input.chunks_exact(ci).zip(&mut self.before);
         for (p, ((bytes, before), &taps)) in positions.zip(taps).enumerate() {
             *before = [n, partial];
@@ -102,8 +105,8 @@ impl NonzeroIndex {
             for (c, &m) in bytes.iter().enumerate() {
                 // Branch-free: always write, advance only past a nonzero byte.
                 let at = n as usize;
-                self.index[at] = (p * ci + c) as u32;
-                self.masks[at] = m;
+                index[at] = (p * ci + c) as u32;
+                masks[at] = m;
                 n += u32::from(m != 0);
                 partial += u32::from((m != 0) & (m != full));
                 spikes += m.count_ones();
