@@ -136,6 +136,44 @@ pub struct InputEncoder {
     degrees: Vec<f32>,
     /// IF membranes (membership; its length is the neuron count for every spiking encoding).
     membrane: Vec<f32>,
+    /// Membership: the spikes of recently seen pixel values in a frame of one chunk.
+    memo: SpikeMemo,
+}
+
+/// Direct-mapped cache of the spike bytes of a pixel value's N membership neurons over a whole
+/// frame of one chunk, keyed by (channel, value bits, steps). The bytes are a function of the
+/// key alone (the neurons start at rest every frame and the parameters are fixed at load), so
+/// entries stay valid across frames; a pixel whose value was seen before (the BEV has at most
+/// 256 grey levels; a pseudo-image repeats each ray's value along its shadow) copies N bytes
+/// instead of computing N degrees and N IF trajectories.
+#[derive(Clone, Debug)]
+struct SpikeMemo {
+    keys: Vec<u64>,
+    /// [slot][N].
+    bytes: Vec<u8>,
+}
+
+impl SpikeMemo {
+    /// Slots (a power of two).
+    const SLOTS: usize = 1024;
+    /// No key: keys hold `steps` (<= 8) in bits 56..60.
+    const EMPTY: u64 = u64::MAX;
+
+    fn new(n: usize) -> SpikeMemo {
+        SpikeMemo {
+            keys: vec![SpikeMemo::EMPTY; if n == 0 { 0 } else { SpikeMemo::SLOTS }],
+            bytes: vec![0; SpikeMemo::SLOTS * n],
+        }
+    }
+
+    fn key(ch: usize, p: f32, steps: usize) -> u64 {
+        u64::from(p.to_bits()) | (ch as u64) << 32 | (steps as u64) << 56
+    }
+
+    /// The slot of `key` (Fibonacci hashing: the top bits of a multiply).
+    fn slot(key: u64) -> usize {
+        (key.wrapping_mul(GOLDEN_GAMMA) >> (64 - SpikeMemo::SLOTS.trailing_zeros())) as usize
+    }
 }
 
 impl InputEncoder {
@@ -159,6 +197,11 @@ impl InputEncoder {
                 }
             ],
             membrane: vec![0.0; neurons],
+            memo: SpikeMemo::new(if let Encoding::Membership(bank, _) = &encoding {
+                bank.count()
+            } else {
+                0
+            }),
             encoding,
         }
     }
@@ -255,7 +298,8 @@ impl InputEncoder {
     /// The IF neurons of a membership encoder over one chunk, one pixel at a time: a pixel that
     /// repeats its predecessor copies its spikes, any other computes its degrees (`FIRST`: the
     /// frame's first chunk, membranes start at 0) or reads them with its membranes, and stores
-    /// both for the next chunk when `KEEP`.
+    /// both for the next chunk when `KEEP`. A frame of one chunk (`FIRST` and not `KEEP`) looks
+    /// values up in the [`SpikeMemo`] first.
     fn membership_chunk<const FIRST: bool, const KEEP: bool>(
         &mut self,
         steps: usize,
@@ -268,10 +312,24 @@ impl InputEncoder {
         let mut ch = 0;
         for e in 0..self.pixels.len() {
             let row = e * n;
+            let p = self.pixels[e];
             if let Some(prev) = self.repeats(e) {
                 copy_back(raster, prev * n, row, n);
+            } else if FIRST && !KEEP {
+                let key = SpikeMemo::key(ch, p, steps);
+                let slot = SpikeMemo::slot(key);
+                let cached = &mut self.memo.bytes[slot * n..][..n];
+                if self.memo.keys[slot] != key {
+                    for (i, byte) in cached.iter_mut().enumerate() {
+                        let x = bank.degree(ch, i, p);
+                        *byte = integrate_and_fire(&mut 0.0, x, threshold, steps);
+                    }
+                    self.memo.keys[slot] = key;
+                }
+                for (r, &b) in raster[row..][..n].iter_mut().zip(cached.iter()) {
+                    *r = b;
+                }
             } else {
-                let p = self.pixels[e];
                 for i in 0..n {
                     let (x, mut v) = if FIRST {
                         (bank.degree(ch, i, p), 0.0)
@@ -439,6 +497,39 @@ mod tests {
             }
         }
         assert_eq!(spikes, [2, 2, 0]);
+    }
+
+    #[test]
+    fn memoised_spikes_equal_computed_ones_across_frames_and_collisions() {
+        // 3000 pixels of 1500 values (more than the memo's slots, so slots are evicted and
+        // reused), two channels, and runs of equal values; frames of 5 and then 3 steps.
+        let (pixels, channels) = (3000, 2);
+        let bank = MembershipBank::new(
+            "mf",
+            MembershipKind::Triangular,
+            2,
+            3,
+            &[
+                0.0, 0.2, 0.4, 0.3, 0.5, 0.7, 0.6, 0.8, 1.0, 0.0, 0.3, 0.6, 0.2, 0.5, 0.8, 0.4,
+                0.7, 1.0,
+            ],
+        )
+        .unwrap();
+        let mut memo = InputEncoder::new(Encoding::Membership(bank.clone(), 1.0), pixels, channels);
+        let mut direct = InputEncoder::new(Encoding::Membership(bank, 1.0), pixels, channels);
+        let picture: Vec<f32> = (0..pixels)
+            .map(|e| ((e / 2 * 7919) % 1500) as f32 / 1500.0)
+            .collect();
+        for steps in [5, 5, 3] {
+            let (mut a, mut b) = (vec![0u8; pixels * 3], vec![0u8; pixels * 3]);
+            for (enc, raster, last) in [(&mut memo, &mut a, true), (&mut direct, &mut b, false)] {
+                enc.pixels_mut().copy_from_slice(&picture);
+                enc.begin_frame();
+                enc.encode_chunk(0, 0, steps, last, raster);
+            }
+            assert_eq!(a, b, "{steps} steps");
+            assert!(a.iter().any(|&r| r != 0 && r != (1 << steps) - 1));
+        }
     }
 
     #[test]
