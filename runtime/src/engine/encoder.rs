@@ -140,8 +140,8 @@ pub struct InputEncoder {
     memo: SpikeMemo,
 }
 
-/// Direct-mapped cache of the spike bytes of a pixel value's N membership neurons over a whole
-/// frame of one chunk, keyed by (channel, value bits, steps). The bytes are a function of the
+/// Direct-mapped cache of the spike bytes of a pixel value's N (at most 5) membership neurons
+/// over a whole frame of one chunk, keyed by (channel, value bits, steps). The bytes are a function of the
 /// key alone (the neurons start at rest every frame and the parameters are fixed at load), so
 /// entries stay valid across frames; a pixel whose value was seen before (the BEV has at most
 /// 256 grey levels; a pseudo-image repeats each ray's value along its shadow) copies N bytes
@@ -285,8 +285,15 @@ impl InputEncoder {
                     }
                 }
             }
-            Encoding::Membership(..) => match (t0 == 0, last) {
-                (true, true) => self.membership_chunk::<true, false>(steps, raster),
+            Encoding::Membership(bank, _) => match (t0 == 0, last) {
+                (true, true) => match bank.count() {
+                    1 => self.membership_once::<1>(steps, raster),
+                    2 => self.membership_once::<2>(steps, raster),
+                    3 => self.membership_once::<3>(steps, raster),
+                    4 => self.membership_once::<4>(steps, raster),
+                    5 => self.membership_once::<5>(steps, raster),
+                    _ => self.membership_chunk::<true, false>(steps, raster),
+                },
                 (true, false) => self.membership_chunk::<true, true>(steps, raster),
                 (false, true) => self.membership_chunk::<false, false>(steps, raster),
                 (false, false) => self.membership_chunk::<false, true>(steps, raster),
@@ -298,8 +305,7 @@ impl InputEncoder {
     /// The IF neurons of a membership encoder over one chunk, one pixel at a time: a pixel that
     /// repeats its predecessor copies its spikes, any other computes its degrees (`FIRST`: the
     /// frame's first chunk, membranes start at 0) or reads them with its membranes, and stores
-    /// both for the next chunk when `KEEP`. A frame of one chunk (`FIRST` and not `KEEP`) looks
-    /// values up in the [`SpikeMemo`] first.
+    /// both for the next chunk when `KEEP`.
     fn membership_chunk<const FIRST: bool, const KEEP: bool>(
         &mut self,
         steps: usize,
@@ -312,24 +318,10 @@ impl InputEncoder {
         let mut ch = 0;
         for e in 0..self.pixels.len() {
             let row = e * n;
-            let p = self.pixels[e];
             if let Some(prev) = self.repeats(e) {
                 copy_back(raster, prev * n, row, n);
-            } else if FIRST && !KEEP {
-                let key = SpikeMemo::key(ch, p, steps);
-                let slot = SpikeMemo::slot(key);
-                let cached = &mut self.memo.bytes[slot * n..][..n];
-                if self.memo.keys[slot] != key {
-                    for (i, byte) in cached.iter_mut().enumerate() {
-                        let x = bank.degree(ch, i, p);
-                        *byte = integrate_and_fire(&mut 0.0, x, threshold, steps);
-                    }
-                    self.memo.keys[slot] = key;
-                }
-                for (r, &b) in raster[row..][..n].iter_mut().zip(cached.iter()) {
-                    *r = b;
-                }
             } else {
+                let p = self.pixels[e];
                 for i in 0..n {
                     let (x, mut v) = if FIRST {
                         (bank.degree(ch, i, p), 0.0)
@@ -344,6 +336,35 @@ impl InputEncoder {
                 }
             }
             // The channel of the next element, without a division.
+            ch = if ch + 1 == self.channels { 0 } else { ch + 1 };
+        }
+    }
+
+    /// A frame of one chunk: each pixel's spikes are those of the last pixel if it has the same
+    /// key (channel, value), else the [`SpikeMemo`]'s, computed on a miss. `N` functions per
+    /// channel, so a pixel's bytes are one fixed-size copy.
+    fn membership_once<const N: usize>(&mut self, steps: usize, raster: &mut [u8]) {
+        let Encoding::Membership(bank, threshold) = &self.encoding else {
+            unreachable!("called for membership encoders only");
+        };
+        let threshold = *threshold;
+        let (keys, memo) = (&mut self.memo.keys, self.memo.bytes.as_chunks_mut::<N>().0);
+        let (mut last_key, mut last) = (SpikeMemo::EMPTY, [0u8; N]);
+        let mut ch = 0;
+        for (&p, row) in self.pixels.iter().zip(raster.as_chunks_mut::<N>().0) {
+            let key = SpikeMemo::key(ch, p, steps);
+            if key != last_key {
+                let slot = SpikeMemo::slot(key);
+                if keys[slot] != key {
+                    for (i, byte) in memo[slot].iter_mut().enumerate() {
+                        let x = bank.degree(ch, i, p);
+                        *byte = integrate_and_fire(&mut 0.0, x, threshold, steps);
+                    }
+                    keys[slot] = key;
+                }
+                (last_key, last) = (key, memo[slot]);
+            }
+            *row = last;
             ch = if ch + 1 == self.channels { 0 } else { ch + 1 };
         }
     }
