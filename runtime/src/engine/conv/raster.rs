@@ -91,30 +91,41 @@ impl NonzeroIndex {
 
     /// Indexes `input` (length as at construction), positions of `ci` bytes with `taps[p]` valid
     /// taps each; `full` is the byte of a neuron firing at every step. Returns the spikes times
-    /// their taps (the fan-out over the output channels).
+    /// their taps (the fan-out over the output channels). The trunk's widths have a copy each
+    /// (the per-byte loop unrolled).
     #[inline(always)]
     fn build(&mut self, input: &[u8], ci: usize, taps: &[u32], full: u8) -> u64 {
-        let (mut n, mut partial, mut reached) = (0u32, 0u32, 0u64);
+        match ci {
+            3 => self.build_fixed::<3>(input, taps, full),
+            8 => self.build_fixed::<8>(input, taps, full),
+            16 => self.build_fixed::<16>(input, taps, full),
+            _ => self.build_any(input, ci, taps, full),
+        }
+    }
+
+    #[inline(always)]
+    fn build_fixed<const CI: usize>(&mut self, input: &[u8], taps: &[u32], full: u8) -> u64 {
+        let mut counts = BuildCounts::new(full);
         // Local slices: a byte store through `self.masks` could otherwise alias the vectors'
         // own pointers and lengths, which would then be reloaded for every byte.
         let (index, masks) = (&mut self.index[..], &mut self.masks[..]);
+        let positions = input.as_chunks::<CI>().0.iter().zip(&mut self.before);
+        for (p, ((bytes, before), &taps)) in positions.zip(taps).enumerate() {
+            counts.position(p * CI, bytes, taps, before, index, masks);
+        }
+        self.before[input.len() / CI] = [counts.n, counts.partial];
+        counts.reached
+    }
+
+    fn build_any(&mut self, input: &[u8], ci: usize, taps: &[u32], full: u8) -> u64 {
+        let mut counts = BuildCounts::new(full);
+        let (index, masks) = (&mut self.index[..], &mut self.masks[..]);
         let positions = input.chunks_exact(ci).zip(&mut self.before);
         for (p, ((bytes, before), &taps)) in positions.zip(taps).enumerate() {
-            *before = [n, partial];
-            let mut spikes = 0;
-            for (c, &m) in bytes.iter().enumerate() {
-                // Branch-free: always write, advance only past a nonzero byte.
-                let at = n as usize;
-                index[at] = (p * ci + c) as u32;
-                masks[at] = m;
-                n += u32::from(m != 0);
-                partial += u32::from((m != 0) & (m != full));
-                spikes += m.count_ones();
-            }
-            reached += u64::from(spikes * taps);
+            counts.position(p * ci, bytes, taps, before, index, masks);
         }
-        self.before[input.len() / ci] = [n, partial];
-        reached
+        self.before[input.len() / ci] = [counts.n, counts.partial];
+        counts.reached
     }
 
     /// The list positions of the nonzero bytes of input positions `start..end`, and how many of
@@ -126,37 +137,94 @@ impl NonzeroIndex {
     }
 }
 
+/// Running totals of a [`NonzeroIndex`] build.
+struct BuildCounts {
+    /// The byte of a neuron firing at every step.
+    full: u8,
+    /// Nonzero bytes so far.
+    n: u32,
+    /// Nonzero bytes so far that are not `full`.
+    partial: u32,
+    /// Spikes times taps so far.
+    reached: u64,
+}
+
+impl BuildCounts {
+    fn new(full: u8) -> BuildCounts {
+        BuildCounts {
+            full,
+            n: 0,
+            partial: 0,
+            reached: 0,
+        }
+    }
+
+    /// Indexes the bytes of one position (with `taps` valid taps), the first at raster index
+    /// `first`.
+    #[inline(always)]
+    fn position(
+        &mut self,
+        first: usize,
+        bytes: &[u8],
+        taps: u32,
+        before: &mut [u32; 2],
+        index: &mut [u32],
+        masks: &mut [u8],
+    ) {
+        *before = [self.n, self.partial];
+        let mut spikes = 0;
+        for (c, &m) in bytes.iter().enumerate() {
+            // Branch-free: always write, advance only past a nonzero byte.
+            let at = self.n as usize;
+            index[at] = (first + c) as u32;
+            masks[at] = m;
+            self.n += u32::from(m != 0);
+            self.partial += u32::from((m != 0) & (m != self.full));
+            spikes += m.count_ones();
+        }
+        self.reached += u64::from(spikes * taps);
+    }
+}
+
 /// The body of a kernel entry point, compiled once per [`Kernel`] by inlining into each: one copy
 /// of [`EventConv::fire_rows`] per register width and chunk length (the step count fixes how many
 /// step rows the currents hold, so silent lanes of a short chunk cost nothing).
 macro_rules! chunk_entry {
-    ($conv:expr, $steps:expr, $args:tt) => {
-        match $conv.shape.out_channels {
-            4 => by_steps!($conv, 4, 4, $steps, $args),
-            8 => by_steps!($conv, 8, 8, $steps, $args),
-            16 => by_steps!($conv, 16, 8, $steps, $args),
-            32 => by_steps!($conv, 32, 8, $steps, $args),
-            _ => {
-                let (input, lif, membrane, out, scratch) = $args;
-                $conv.fire_steps(input, $steps, lif, membrane, out, scratch)
-            }
+    ($conv:expr, $steps:expr, $args:tt) => {{
+        let (input, lif, membrane, out, scratch) = $args;
+        let co = $conv.shape.out_channels;
+        if !matches!(co, 4 | 8 | 16 | 32) {
+            return $conv.fire_steps(input, $steps, lif, membrane, out, scratch);
         }
-    };
+        let full = ((1u16 << $steps) - 1) as u8;
+        let reached =
+            scratch
+                .nonzero
+                .build(input, $conv.shape.in_channels, &$conv.tap_counts, full);
+        let args = (lif, membrane, out, scratch);
+        match co {
+            4 => by_steps!($conv, 4, 4, $steps, args),
+            8 => by_steps!($conv, 8, 8, $steps, args),
+            16 => by_steps!($conv, 16, 8, $steps, args),
+            _ => by_steps!($conv, 32, 8, $steps, args),
+        }
+        reached * co as u64
+    }};
 }
 
 /// [`EventConv::fire_rows`] for `CO` channels in blocks of `CB`, chunk length `$steps` (1..=8).
 macro_rules! by_steps {
     ($conv:expr, $co:literal, $cb:literal, $steps:expr, $args:tt) => {{
-        let (input, lif, membrane, out, scratch) = $args;
+        let (lif, membrane, out, scratch) = $args;
         match $steps {
-            1 => $conv.fire_rows::<$co, $cb, 1>(input, lif, membrane, out, scratch),
-            2 => $conv.fire_rows::<$co, $cb, 2>(input, lif, membrane, out, scratch),
-            3 => $conv.fire_rows::<$co, $cb, 3>(input, lif, membrane, out, scratch),
-            4 => $conv.fire_rows::<$co, $cb, 4>(input, lif, membrane, out, scratch),
-            5 => $conv.fire_rows::<$co, $cb, 5>(input, lif, membrane, out, scratch),
-            6 => $conv.fire_rows::<$co, $cb, 6>(input, lif, membrane, out, scratch),
-            7 => $conv.fire_rows::<$co, $cb, 7>(input, lif, membrane, out, scratch),
-            _ => $conv.fire_rows::<$co, $cb, 8>(input, lif, membrane, out, scratch),
+            1 => $conv.fire_rows::<$co, $cb, 1>(lif, membrane, out, scratch),
+            2 => $conv.fire_rows::<$co, $cb, 2>(lif, membrane, out, scratch),
+            3 => $conv.fire_rows::<$co, $cb, 3>(lif, membrane, out, scratch),
+            4 => $conv.fire_rows::<$co, $cb, 4>(lif, membrane, out, scratch),
+            5 => $conv.fire_rows::<$co, $cb, 5>(lif, membrane, out, scratch),
+            6 => $conv.fire_rows::<$co, $cb, 6>(lif, membrane, out, scratch),
+            7 => $conv.fire_rows::<$co, $cb, 7>(lif, membrane, out, scratch),
+            _ => $conv.fire_rows::<$co, $cb, 8>(lif, membrane, out, scratch),
         }
     }};
 }
@@ -227,21 +295,16 @@ impl EventConv {
     }
 
     /// The register-resident kernel for `CO` output channels, in blocks of `CB` (CO / CB
-    /// blocks), over a chunk of `S` steps: every output position once.
+    /// blocks), over a chunk of `S` steps: every output position once, from the input raster's
+    /// index in `scratch` (built for this chunk).
     #[inline(always)]
     fn fire_rows<const CO: usize, const CB: usize, const S: usize>(
         &self,
-        input: &[u8],
         lif: &Lif,
         membrane: &mut [f32],
         out: &mut [u8],
-        scratch: &mut ChunkScratch,
-    ) -> u64 {
-        let full = ((1u16 << S) - 1) as u8;
-        let taps = &self.tap_counts;
-        let reached = scratch
-            .nonzero
-            .build(input, self.shape.in_channels, taps, full);
+        scratch: &ChunkScratch,
+    ) {
         let index = &scratch.nonzero;
         let rows = self.weights.as_chunks::<CO>().0;
         let blocks = self.weights.as_chunks::<CB>().0;
@@ -282,7 +345,6 @@ impl EventConv {
                 }
             }
         }
-        reached * self.shape.out_channels as u64
     }
 
     /// True when some nonzero byte of output position `o`'s receptive field is silent at some
@@ -437,6 +499,7 @@ mod tests {
         for (co, ci, k, s, input) in [
             (8, 3, 7, 3, [23, 20]),
             (16, 8, 3, 2, [9, 11]),
+            (16, 16, 3, 1, [6, 7]),
             (4, 1, 3, 1, [5, 6]),
             (32, 2, 2, 2, [6, 4]),
             (6, 3, 3, 2, [7, 7]),
