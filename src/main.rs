@@ -35,6 +35,8 @@ enum Command {
     Train(cli::train::Args),
     /// Evaluate an exported model through the runtime on held-out seeds (mean return, speed, crashes).
     Eval(cli::eval::Args),
+    /// Compare trained models by variant on the same held-out seeds: table, JSON, CSV and SVG.
+    Compare(cli::compare::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -49,5 +51,6 @@ fn main() -> anyhow::Result<()> {
         #[cfg(feature = "train")]
         Command::Train(args) => cli::train::run(args),
         Command::Eval(args) => cli::eval::run(args),
+        Command::Compare(args) => cli::compare::run(args),
     }
 }

@@ -2,7 +2,7 @@
 //! training framework): greedy episodes on test seeds, reporting the paper's metrics (mean return,
 //! mean ego speed, crash frequency) as the training crate's evaluation does.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use serde_json::json;
@@ -12,7 +12,7 @@ use spikedrive_highway::sensors::{
 };
 use spikedrive_highway::{Action, Env, HighwayConfig};
 use spikedrive_runtime::engine::{Engine, FrameInput};
-use spikedrive_runtime::model::{Model, SensorGeometry};
+use spikedrive_runtime::model::{Model, SensorGeometry, Variant};
 
 /// Ego-centred BEV (DESIGN.md "The sensors"), as the model was trained.
 const BEV_CENTRE: [f64; 2] = [0.5, 0.5];
@@ -88,10 +88,39 @@ impl Sensors {
     }
 }
 
-/// Runs `spikedrive eval`.
-pub fn run(args: Args) -> Result<()> {
-    let model =
-        Model::load(&args.model).with_context(|| format!("loading {}", args.model.display()))?;
+/// The outcome of greedy test episodes of one model.
+pub struct Evaluation {
+    /// The model's variant (manifest).
+    pub variant: Variant,
+    /// Per episode: return, mean ego speed [m/s], steps.
+    pub returns: Vec<f64>,
+    pub speeds: Vec<f64>,
+    pub lengths: Vec<u64>,
+    /// Episodes that ended in a collision.
+    pub crashes: u64,
+}
+
+impl Evaluation {
+    /// Mean episode return.
+    pub fn mean_return(&self) -> f64 {
+        mean(&self.returns)
+    }
+
+    /// Fraction of episodes that ended in a collision.
+    pub fn crash_rate(&self) -> f64 {
+        self.crashes as f64 / self.returns.len() as f64
+    }
+}
+
+/// Mean of a non-empty slice.
+pub fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+/// Runs `episodes` (> 0) greedy episodes of the model in `dir` through the runtime, on seeds
+/// `first_seed`, `first_seed + 1`, ...
+pub fn evaluate(dir: &Path, first_seed: u64, episodes: u64) -> Result<Evaluation> {
+    let model = Model::load(dir).with_context(|| format!("loading {}", dir.display()))?;
     let manifest = model.manifest();
     let mut engine = Engine::new(&model).context("building the engine")?;
     let mut sensors = Sensors::new(&manifest.sensors).context("sensors of the model's geometry")?;
@@ -100,9 +129,15 @@ pub fn run(args: Args) -> Result<()> {
         ..HighwayConfig::default()
     };
     let mut env = Env::new(cfg).context("simulator configuration")?;
-    let (mut returns, mut speeds, mut crashes, mut lengths) = (vec![], vec![], 0u64, vec![]);
+    let mut eval = Evaluation {
+        variant: manifest.variant,
+        returns: vec![],
+        speeds: vec![],
+        lengths: vec![],
+        crashes: 0,
+    };
     let mut frame = 0u64;
-    for seed in args.seed..args.seed + args.episodes {
+    for seed in first_seed..first_seed + episodes {
         env.reset(Some(seed));
         let (mut ret, mut speed, mut len) = (0.0, 0.0, 0u64);
         loop {
@@ -119,20 +154,25 @@ pub fn run(args: Args) -> Result<()> {
             speed += out.info.speed;
             len += 1;
             if out.terminated || out.truncated {
-                crashes += u64::from(out.info.crashed);
+                eval.crashes += u64::from(out.info.crashed);
                 break;
             }
         }
-        returns.push(ret);
-        speeds.push(speed / len as f64);
-        lengths.push(len);
+        eval.returns.push(ret);
+        eval.speeds.push(speed / len as f64);
+        eval.lengths.push(len);
     }
+    Ok(eval)
+}
+
+/// Runs `spikedrive eval`.
+pub fn run(args: Args) -> Result<()> {
+    let eval = evaluate(&args.model, args.seed, args.episodes)?;
     let n = args.episodes as f64;
-    let mean = |v: &[f64]| v.iter().sum::<f64>() / n;
     let summary = json!({
-        "model": args.model, "variant": manifest.variant, "episodes": args.episodes, "first_seed": args.seed,
-        "mean_return": mean(&returns), "mean_speed": mean(&speeds), "crash_rate": crashes as f64 / n,
-        "mean_length": lengths.iter().sum::<u64>() as f64 / n, "returns": returns,
+        "model": args.model, "variant": eval.variant, "episodes": args.episodes, "first_seed": args.seed,
+        "mean_return": eval.mean_return(), "mean_speed": mean(&eval.speeds), "crash_rate": eval.crash_rate(),
+        "mean_length": eval.lengths.iter().sum::<u64>() as f64 / n, "returns": eval.returns,
     });
     if args.json {
         println!("{summary}");
@@ -140,12 +180,12 @@ pub fn run(args: Args) -> Result<()> {
         println!(
             "{} ({}) over {} episodes from seed {}: mean return {:.3}, mean speed {:.2} m/s, crashes {}/{}",
             args.model.display(),
-            manifest.variant.name(),
+            eval.variant.name(),
             args.episodes,
             args.seed,
-            summary["mean_return"].as_f64().unwrap_or(f64::NAN),
-            summary["mean_speed"].as_f64().unwrap_or(f64::NAN),
-            crashes,
+            eval.mean_return(),
+            mean(&eval.speeds),
+            eval.crashes,
             args.episodes
         );
     }

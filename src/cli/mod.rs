@@ -1,5 +1,7 @@
-//! One module per subcommand.
+//! One module per subcommand, and the file output they share.
 
+pub mod atomic;
+pub mod compare;
 pub mod daemon;
 pub mod drive;
 pub mod eval;

@@ -14,6 +14,7 @@ use spikedrive_runtime::ipc::daemon::DaemonSummary;
 use spikedrive_runtime::ipc::frame::SensorFrame;
 use spikedrive_runtime::model::Model;
 
+use super::atomic::write_atomic;
 use super::publish::DriveArgs;
 use crate::publisher::DriveSummary;
 use crate::publisher::recording::Replay;
@@ -127,17 +128,8 @@ fn count_layers(
     Ok((n, rows, total, dense))
 }
 
-/// Writes `bytes` to `path` atomically (temp file + rename).
-fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
-    std::fs::rename(&tmp, path)
-        .with_context(|| format!("cannot rename onto {}", path.display()))?;
-    Ok(())
-}
-
 /// Escapes text for SVG.
-fn esc(s: &str) -> String {
+pub(crate) fn esc(s: &str) -> String {
     s.replace('&', "&amp;")
         .replace('<', "&lt;")
         .replace('>', "&gt;")

@@ -2,7 +2,6 @@
 //! list printed step by step, fixed-policy statistics over many seeds, sensor recordings (`.npy`), a
 //! scene picture (PNG) and the multimodal throughput benchmark.
 
-mod atomic;
 mod bench;
 mod npy;
 mod record;

@@ -6,7 +6,8 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use spikedrive_highway::SensorSuite;
 
-use super::{atomic, npy};
+use super::npy;
+use crate::cli::atomic;
 
 /// Grey of the gap between the two pictures of the scene PNG.
 const PNG_GAP_GREY: u8 = 0;
