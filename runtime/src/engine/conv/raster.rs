@@ -331,8 +331,8 @@ impl EventConv {
                 let mut current: [[f32; CB]; S] = [*bias; S];
                 self.for_each_in_field(index, o, |r, m| {
                     let w = &blocks[r * (CO / CB) + block];
-                    for (current, &mask) in current.iter_mut().zip(step_masks(m)) {
-                        for (x, &w) in current.iter_mut().zip(w) {
+                    for (current, mask) in current.iter_mut().zip(step_masks(m)) {
+                        for ((x, &w), &mask) in current.iter_mut().zip(w).zip(mask) {
                             *x += f32::from_bits(w.to_bits() & mask);
                         }
                     }
@@ -413,19 +413,20 @@ fn add_row<const CO: usize>(current: &mut [f32; CO], w: &[f32; CO]) {
     }
 }
 
-/// Lane t: all ones if `byte` has bit t set, else zero. A silent step then adds the weight
-/// masked to +0.0 (see the module doc). A table (8 KiB): one load gives the lanes, where
-/// computing them takes a shift and a compare per lane.
+/// Row t: eight lanes of all ones if `byte` has bit t set, else of zeros. A silent step then
+/// adds the weight masked to +0.0 (see the module doc). A table (64 KiB, of which a frame touches
+/// the few rows of the byte values it holds): each step's mask is one register-wide operand that
+/// the `and` reads from memory, where a table of one lane per step needs a broadcast per step.
 #[inline(always)]
-fn step_masks(byte: u8) -> &'static [u32; CHUNK_STEPS] {
-    static MASKS: [[u32; CHUNK_STEPS]; 256] = {
-        let mut table = [[0; CHUNK_STEPS]; 256];
+fn step_masks(byte: u8) -> &'static [[u32; 8]; CHUNK_STEPS] {
+    static MASKS: [[[u32; 8]; CHUNK_STEPS]; 256] = {
+        let mut table = [[[0; 8]; CHUNK_STEPS]; 256];
         let mut byte = 0;
         while byte < 256 {
             let mut t = 0;
             while t < CHUNK_STEPS {
                 if byte >> t & 1 == 1 {
-                    table[byte][t] = u32::MAX;
+                    table[byte][t] = [u32::MAX; 8];
                 }
                 t += 1;
             }
