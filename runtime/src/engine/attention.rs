@@ -304,6 +304,15 @@ impl SpikingAttention {
 mod tests {
     use super::*;
 
+    fn shape(heads: usize, head_dim: usize, queries: usize, keys: usize) -> AttentionShape {
+        AttentionShape {
+            heads,
+            head_dim,
+            queries,
+            keys,
+        }
+    }
+
     fn events(dense: &[f32]) -> Events {
         let mut ev = Events::with_capacity(dense.len());
         for (i, &v) in dense.iter().enumerate().filter(|(_, v)| **v != 0.0) {
@@ -371,12 +380,7 @@ mod tests {
 
     #[test]
     fn no_queries_means_no_work() {
-        let shape = AttentionShape {
-            heads: 2,
-            head_dim: 2,
-            queries: 3,
-            keys: 4,
-        };
+        let shape = shape(2, 2, 3, 4);
         let mut att = SpikingAttention::new(shape, 0.5, 1.0, 0.5);
         let mut o = vec![1.0; 12];
         let k = events(&[1.0; 16]);
@@ -388,12 +392,7 @@ mod tests {
     #[test]
     fn default_scale_does_not_fire_at_head_dim_4() {
         // tau_m 2, theta 1, s_att 0.25: threshold 4 = the largest possible score.
-        let shape = AttentionShape {
-            heads: 1,
-            head_dim: 4,
-            queries: 1,
-            keys: 1,
-        };
+        let shape = shape(1, 4, 1, 1);
         let mut att = SpikingAttention::new(shape, 0.5, 1.0, 0.25);
         let ones = events(&[1.0; 4]);
         let mut o = vec![0.0; 4];
@@ -409,12 +408,7 @@ mod tests {
     #[test]
     fn all_ones_count_every_product() {
         // beta 1: v = score = dh = 2, which meets threshold 1 / 0.5 = 2 at once.
-        let shape = AttentionShape {
-            heads: 2,
-            head_dim: 2,
-            queries: 3,
-            keys: 4,
-        };
+        let shape = shape(2, 2, 3, 4);
         let mut att = SpikingAttention::new(shape, 1.0, 1.0, 0.5);
         let ones = events(&[1.0; 16]);
         let mut o = vec![0.0; 12];
@@ -430,12 +424,7 @@ mod tests {
         // dh 4, s_att 0.5: threshold 2. Score 3 at step 0 gives v = 1.5; step 1 has no query
         // (v leaks to 0.75); score 3 at step 2 gives 1.875, no spike. Without the leak it
         // would be 2.25, a spike.
-        let shape = AttentionShape {
-            heads: 1,
-            head_dim: 4,
-            queries: 1,
-            keys: 1,
-        };
+        let shape = shape(1, 4, 1, 1);
         let mut att = SpikingAttention::new(shape, 0.5, 1.0, 0.5);
         let (q, k) = (events(&[1.0, 1.0, 1.0, 0.0]), events(&[1.0; 4]));
         let none = Events::with_capacity(0);
