@@ -48,9 +48,27 @@ impl Lif {
             v.len() == x.len() && v.len() == flags.len(),
             "LIF buffers of different lengths"
         );
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: this CPU has AVX2, the only feature the copy is compiled for.
+            return unsafe { self.update_avx2(v, x, flags) };
+        }
+        self.update_pass(v, x, flags);
+    }
+
+    /// The loop of [`Lif::update`]; inlined into a baseline and an AVX2 copy (8 neurons per
+    /// instruction instead of 4; the same IEEE operations, so the same results).
+    #[inline(always)]
+    fn update_pass<X: Copy + Into<f32>>(&self, v: &mut [f32], x: &[X], flags: &mut [i8]) {
         for ((v, &x), f) in v.iter_mut().zip(x).zip(flags.iter_mut()) {
             *f = self.advance(v, x.into());
         }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn update_avx2<X: Copy + Into<f32>>(&self, v: &mut [f32], x: &[X], flags: &mut [i8]) {
+        self.update_pass(v, x, flags);
     }
 
     /// [`Lif::update`] of binary neurons writing the spikes into bit `step` (< 8) of `raster`
@@ -118,6 +136,24 @@ impl Lif {
             "LIF buffers of different lengths"
         );
         let before = out.len();
+        self.resetting(v, x, rest, flags);
+        out.push_flags(flags, 0);
+        (out.len() - before) as u64
+    }
+
+    /// The LIF step and reset of [`Lif::step_resetting`], in the fastest copy this CPU runs.
+    fn resetting(&self, v: &mut [f32], x: &mut [f32], rest: &[f32], flags: &mut [i8]) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: this CPU has AVX2, the only feature the copy is compiled for.
+            return unsafe { self.resetting_avx2(v, x, rest, flags) };
+        }
+        self.resetting_pass(v, x, rest, flags);
+    }
+
+    /// The loop of [`Lif::step_resetting`], compiled like [`Lif::update_pass`].
+    #[inline(always)]
+    fn resetting_pass(&self, v: &mut [f32], x: &mut [f32], rest: &[f32], flags: &mut [i8]) {
         for (((v, x), &r), f) in v
             .iter_mut()
             .zip(x.iter_mut())
@@ -127,8 +163,12 @@ impl Lif {
             *f = self.advance(v, *x);
             *x = r;
         }
-        out.push_flags(flags, 0);
-        (out.len() - before) as u64
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn resetting_avx2(&self, v: &mut [f32], x: &mut [f32], rest: &[f32], flags: &mut [i8]) {
+        self.resetting_pass(v, x, rest, flags);
     }
 
     /// One step with zero input for every neuron of `v`, without spike checks: exactly the
@@ -144,6 +184,41 @@ impl Lif {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn avx2_copies_equal_the_baseline_bit_for_bit() {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            return;
+        }
+        let lif = Lif::ternary(2.0, 1.0, -4.0);
+        // Currents across both thresholds, -0.0 included; 37 neurons: a vector tail too.
+        let x: Vec<f32> = (0..37)
+            .map(|i| (i as f32 - 18.0) * 0.6)
+            .chain([-0.0])
+            .collect();
+        let rest: Vec<f32> = (0..x.len()).map(|i| i as f32 * 0.01).collect();
+        let v0: Vec<f32> = (0..x.len()).map(|i| (i % 5) as f32 * 0.3 - 0.6).collect();
+        let (mut va, mut vb) = (v0.clone(), v0);
+        let (mut fa, mut fb) = (vec![0i8; x.len()], vec![0i8; x.len()]);
+        lif.update_pass(&mut va, &x, &mut fa);
+        // SAFETY: AVX2 checked above.
+        unsafe { lif.update_avx2(&mut vb, &x, &mut fb) };
+        assert_eq!(
+            (va.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), &fa),
+            (vb.iter().map(|v| v.to_bits()).collect(), &fb)
+        );
+        assert!(fa.contains(&1) && fa.contains(&-1));
+        let (mut xa, mut xb) = (x.clone(), x);
+        lif.resetting_pass(&mut va, &mut xa, &rest, &mut fa);
+        // SAFETY: AVX2 checked above.
+        unsafe { lif.resetting_avx2(&mut vb, &mut xb, &rest, &mut fb) };
+        assert_eq!(
+            (va.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), &fa),
+            (vb.iter().map(|v| v.to_bits()).collect(), &fb)
+        );
+        assert_eq!((xa.clone(), xb), (rest.clone(), rest));
+    }
 
     fn paper_binary() -> Lif {
         // paper §V-B: tau_m = 2, thresholds (1.0, -4).
