@@ -305,6 +305,8 @@ impl EventConv {
         out: &mut [u8],
         scratch: &ChunkScratch,
     ) {
+        // A block's step masks are one row of 8 lanes ([`step_masks`]).
+        const { assert!(CB <= 8, "a channel block is at most 8 lanes") };
         let index = &scratch.nonzero;
         let rows = self.weights.as_chunks::<CO>().0;
         let blocks = self.weights.as_chunks::<CB>().0;
