@@ -36,6 +36,11 @@ enum Command {
     /// Evaluate an exported model through the runtime on held-out seeds (mean return, speed, crashes).
     Eval(cli::eval::Args),
     /// Compare trained models by variant on the same held-out seeds: table, JSON, CSV and SVG.
+    ///
+    /// Evaluates every model folder through the runtime on the same held-out highway-v0 seeds,
+    /// groups the models by the variant in their manifests and reports, per variant, the mean and
+    /// standard error across models (one per training seed) of the mean return and the crash
+    /// rate. Example: spikedrive compare runs/*-s*/best --seed 100 --episodes 50 --svg compare.svg
     Compare(cli::compare::Args),
 }
 

@@ -16,14 +16,6 @@ use super::report::esc;
 
 /// Arguments of `spikedrive compare`.
 #[derive(clap::Args, Debug)]
-#[command(
-    about = "Compare trained models by variant on the same held-out seeds (mean +- standard error over training seeds)",
-    long_about = "Evaluates every model folder through the runtime on the same held-out highway-v0 \
-                  seeds, groups the models by the variant in their manifests and reports, per \
-                  variant, the mean and standard error across models (one model per training \
-                  seed) of the mean return and the crash rate. Example: \
-                  spikedrive compare runs/*-s*/best --seed 100 --episodes 50 --svg compare.svg"
-)]
 pub struct Args {
     /// Model folders (manifest.json + model.safetensors), e.g. runs/fuzzy-s0/best; give one per
     /// training seed of each variant.

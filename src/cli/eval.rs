@@ -19,7 +19,6 @@ const BEV_CENTRE: [f64; 2] = [0.5, 0.5];
 
 /// Arguments of `spikedrive eval`.
 #[derive(clap::Args, Debug)]
-#[command(about = "Evaluate an exported model through the runtime on held-out highway-v0 seeds")]
 pub struct Args {
     /// Model folder (manifest.json + model.safetensors), e.g. RUN/best.
     #[arg(long, value_name = "DIR")]

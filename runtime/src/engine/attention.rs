@@ -234,10 +234,9 @@ impl SpikingAttention {
         }
     }
 
-    /// Advances the row's candidate neurons one step on their scores (catching up their deferred
-    /// leaks first), adds V's head slice of every spiking key into O's input, and records the
-    /// updates, spikes and coincidences in `out`.
-    /// `query` holds the row's Q events (indices, values).
+    /// Advances the row's candidate neurons one step on their scores from the row's Q events
+    /// (indices, values), catching up their deferred leaks first; adds V's head slice of every
+    /// spiking key into O's input, and records the updates, spikes and coincidences in `out`.
     fn update_row(
         &mut self,
         row: usize,

@@ -141,8 +141,9 @@ pub struct InputEncoder {
 }
 
 /// Direct-mapped cache of the spike bytes of a pixel value's N (at most 5) membership neurons
-/// over a whole frame of one chunk, keyed by (channel, value bits, steps). The bytes are a function of the
-/// key alone (the neurons start at rest every frame and the parameters are fixed at load), so
+/// over a whole frame of one chunk, keyed by (channel, value bits, steps). The bytes are a
+/// function of the key alone (the neurons start at rest every frame and the parameters are
+/// fixed at load), so
 /// entries stay valid across frames; a pixel whose value was seen before (the BEV has at most
 /// 256 grey levels; a pseudo-image repeats each ray's value along its shadow) copies N bytes
 /// instead of computing N degrees and N IF trajectories.
