@@ -244,6 +244,33 @@ fn frames_of_several_chunks_equal_the_dense_reference() {
     }
 }
 
+/// Frames of one background value with scattered objects, as sensor frames are (empty cells,
+/// plain road): the convs share the computation of fields holding only background, which must
+/// not change a spike, in one chunk and over several, for every spiking variant.
+#[test]
+fn background_frames_equal_the_dense_reference() {
+    for (variant, seed) in SPIKING.into_iter().zip(40..) {
+        for steps in [2, 11] {
+            let model = Model::random_with_gain(variant, &preset(1.0, steps), seed, 3.0).unwrap();
+            let engine = Engine::new(&model).unwrap();
+            let (mut bev, mut pseudo) = frame(&engine, seed, 0);
+            // One value in eight keeps its object value.
+            let background = |i: usize| (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 60 > 1;
+            for (_, b) in bev.iter_mut().enumerate().filter(|&(i, _)| background(i)) {
+                *b = 90;
+            }
+            for (_, v) in pseudo
+                .iter_mut()
+                .enumerate()
+                .filter(|&(i, _)| background(i))
+            {
+                *v = 0.0;
+            }
+            check_against_dense(&model, &bev, &pseudo, seed).unwrap();
+        }
+    }
+}
+
 /// Valid taps of coordinate `i` for kernel `k`, stride `s` and `out` outputs (closed form).
 fn taps(i: usize, k: usize, s: usize, out: usize) -> u64 {
     (0..k)

@@ -14,6 +14,11 @@
 //! every collected byte fires at every step of the chunk, the current is the same sum at each step
 //! and is computed once.
 //!
+//! Sensor frames are mostly background, and so are the feature maps computed from them: a
+//! position whose receptive field holds only copies of position 0's bytes takes the outcome of
+//! the last such position when it starts the chunk from the same membranes ([`SharedField`]), and
+//! the index writes such copies from a summary of position 0 instead of testing their bytes.
+//!
 //! The currents of a block of up to eight output channels are held as one row per step of the
 //! chunk (one register each), and the kernel is compiled once per chunk length, so a 5-step chunk
 //! adds 5 masked rows per collected byte, not 8. Output widths 4, 8, 16 and 32 have these
@@ -67,16 +72,20 @@ pub(crate) struct ChunkScratch {
 /// The nonzero bytes of an input raster in ascending order, with prefix counts per input
 /// position, so that the nonzero bytes of any run of whole positions (one kernel row of one
 /// receptive field) are one range of the list. Built once per chunk: each input byte is tested
-/// once, not once per output it reaches.
+/// once, not once per output it reaches. The counts also say which positions differ from a
+/// reference position (the first), so a receptive field made only of copies of it is recognised
+/// in `kernel` range lookups ([`EventConv::field_uniform`]).
 #[derive(Clone, Debug)]
 struct NonzeroIndex {
     /// Raster index and byte of each nonzero byte.
     index: Vec<u32>,
     masks: Vec<u8>,
     /// `before[p]` = (nonzero bytes before position p, bytes before position p that are neither
-    /// 0 nor `full`); one entry per position rather than per byte keeps the writes of a build
-    /// `in_channels` times smaller.
-    before: Vec<[u32; 2]>,
+    /// 0 nor `full`, positions before p whose bytes differ from position 0's); one entry per
+    /// position rather than per byte keeps the writes of a build `in_channels` times smaller.
+    before: Vec<[u32; 3]>,
+    /// Position 0's nonzero bytes: (offset in the position, byte), rebuilt per build.
+    reference: Vec<(u32, u8)>,
 }
 
 impl NonzeroIndex {
@@ -85,7 +94,8 @@ impl NonzeroIndex {
         NonzeroIndex {
             index: vec![0; len],
             masks: vec![0; len],
-            before: vec![[0; 2]; positions + 1],
+            before: vec![[0; 3]; positions + 1],
+            reference: Vec::with_capacity(len.checked_div(positions).unwrap_or(0)),
         }
     }
 
@@ -108,26 +118,40 @@ impl NonzeroIndex {
     /// length checks), so the scaffold of [`NonzeroIndex::build_any`] is written twice.
     #[inline(always)]
     fn build_fixed<const CI: usize>(&mut self, input: &[u8], taps: &[u32], full: u8) -> u64 {
-        let mut counts = BuildCounts::new(full);
+        let positions = input.as_chunks::<CI>().0;
+        let reference = positions.first().copied().unwrap_or([0; CI]);
+        let mut counts = BuildCounts::new(full, &reference, &mut self.reference);
         // Local slices: a byte store through `self.masks` could otherwise alias the vectors'
         // own pointers and lengths, which would then be reloaded for every byte.
         let (index, masks) = (&mut self.index[..], &mut self.masks[..]);
-        let positions = input.as_chunks::<CI>().0.iter().zip(&mut self.before);
-        for (p, ((bytes, before), &taps)) in positions.zip(taps).enumerate() {
-            counts.position(p * CI, bytes, taps, before, index, masks);
+        for (p, ((bytes, before), &taps)) in
+            positions.iter().zip(&mut self.before).zip(taps).enumerate()
+        {
+            *before = counts.totals();
+            if *bytes == reference {
+                counts.reference_copy(p * CI, taps, &self.reference, index, masks);
+            } else {
+                counts.position(p * CI, bytes, taps, index, masks);
+            }
         }
-        self.before[input.len() / CI] = [counts.n, counts.partial];
+        self.before[input.len() / CI] = counts.totals();
         counts.reached
     }
 
     fn build_any(&mut self, input: &[u8], ci: usize, taps: &[u32], full: u8) -> u64 {
-        let mut counts = BuildCounts::new(full);
+        let reference = &input[..ci.min(input.len())];
+        let mut counts = BuildCounts::new(full, reference, &mut self.reference);
         let (index, masks) = (&mut self.index[..], &mut self.masks[..]);
         let positions = input.chunks_exact(ci).zip(&mut self.before);
         for (p, ((bytes, before), &taps)) in positions.zip(taps).enumerate() {
-            counts.position(p * ci, bytes, taps, before, index, masks);
+            *before = counts.totals();
+            if bytes == reference {
+                counts.reference_copy(p * ci, taps, &self.reference, index, masks);
+            } else {
+                counts.position(p * ci, bytes, taps, index, masks);
+            }
         }
-        self.before[input.len() / ci] = [counts.n, counts.partial];
+        self.before[input.len() / ci] = counts.totals();
         counts.reached
     }
 
@@ -135,8 +159,14 @@ impl NonzeroIndex {
     /// them are neither 0 nor `full`.
     #[inline(always)]
     fn range(&self, start: usize, end: usize) -> (std::ops::Range<usize>, u32) {
-        let ([lo, p0], [hi, p1]) = (self.before[start], self.before[end]);
+        let ([lo, p0, _], [hi, p1, _]) = (self.before[start], self.before[end]);
         (lo as usize..hi as usize, p1 - p0)
+    }
+
+    /// True when input positions `start..end` all hold position 0's bytes.
+    #[inline(always)]
+    fn all_reference(&self, start: usize, end: usize) -> bool {
+        self.before[start][2] == self.before[end][2]
     }
 }
 
@@ -148,33 +178,75 @@ struct BuildCounts {
     n: u32,
     /// Nonzero bytes so far that are not `full`.
     partial: u32,
+    /// Positions so far whose bytes differ from position 0's.
+    differing: u32,
     /// Spikes times taps so far.
     reached: u64,
+    /// Position 0's bytes that are neither 0 nor `full`, and its spikes.
+    reference_partial: u32,
+    reference_spikes: u32,
 }
 
 impl BuildCounts {
-    fn new(full: u8) -> BuildCounts {
+    /// Counts for a build whose reference position holds `reference`; its nonzero bytes go to
+    /// `entries` (within capacity: no allocation).
+    fn new(full: u8, reference: &[u8], entries: &mut Vec<(u32, u8)>) -> BuildCounts {
+        entries.clear();
+        let nonzero = reference.iter().enumerate().filter(|&(_, &m)| m != 0);
+        entries.extend(nonzero.map(|(c, &m)| (c as u32, m)));
         BuildCounts {
             full,
             n: 0,
             partial: 0,
+            differing: 0,
             reached: 0,
+            reference_partial: entries.iter().filter(|&&(_, m)| m != full).count() as u32,
+            reference_spikes: reference.iter().map(|m| m.count_ones()).sum(),
         }
     }
 
-    /// Indexes the bytes of one position (with `taps` valid taps), the first at raster index
-    /// `first`.
+    /// The prefix counts of the positions indexed so far (`NonzeroIndex::before`).
+    fn totals(&self) -> [u32; 3] {
+        [self.n, self.partial, self.differing]
+    }
+
+    /// Indexes a position (with `taps` valid taps) that holds position 0's bytes, summarised in
+    /// `entries`, the first at raster index `first`: its nonzero bytes are known, so they are
+    /// written without testing its bytes (most positions of a sensor frame are background).
+    #[inline(always)]
+    fn reference_copy(
+        &mut self,
+        first: usize,
+        taps: u32,
+        entries: &[(u32, u8)],
+        index: &mut [u32],
+        masks: &mut [u8],
+    ) {
+        let at = self.n as usize;
+        let (index, masks) = (
+            &mut index[at..][..entries.len()],
+            &mut masks[at..][..entries.len()],
+        );
+        for ((i, m), &(c, byte)) in index.iter_mut().zip(masks).zip(entries) {
+            (*i, *m) = (first as u32 + c, byte);
+        }
+        self.n += entries.len() as u32;
+        self.partial += self.reference_partial;
+        self.reached += u64::from(self.reference_spikes * taps);
+    }
+
+    /// Indexes the bytes of one position (with `taps` valid taps) that differ from position 0's,
+    /// the first at raster index `first`.
     #[inline(always)]
     fn position(
         &mut self,
         first: usize,
         bytes: &[u8],
         taps: u32,
-        before: &mut [u32; 2],
         index: &mut [u32],
         masks: &mut [u8],
     ) {
-        *before = [self.n, self.partial];
+        self.differing += 1;
         let mut spikes = 0;
         for (c, &m) in bytes.iter().enumerate() {
             // Branch-free: always write, advance only past a nonzero byte.
@@ -299,7 +371,8 @@ impl EventConv {
 
     /// The register-resident kernel for `CO` output channels, in blocks of `CB` (CO / CB
     /// blocks), over a chunk of `S` steps: every output position once, from the input raster's
-    /// index in `scratch` (built for this chunk).
+    /// index in `scratch` (built for this chunk). Positions whose field holds only copies of
+    /// position 0's bytes share one computation ([`SharedField`]).
     #[inline(always)]
     fn fire_rows<const CO: usize, const CB: usize, const S: usize>(
         &self,
@@ -308,52 +381,94 @@ impl EventConv {
         out: &mut [u8],
         scratch: &ChunkScratch,
     ) {
+        let index = &scratch.nonzero;
+        let membrane = membrane.as_chunks_mut::<CO>().0;
+        let out = out.as_chunks_mut::<CO>().0;
+        let mut shared: Option<SharedField<CO>> = None;
+        let fields = membrane
+            .iter_mut()
+            .zip(out.iter_mut())
+            .zip(self.field_origins());
+        for ((v, bits), o) in fields {
+            let uniform = self.field_uniform(index, o);
+            if let Some(done) = shared.as_ref().filter(|s| uniform && s.starts_from(v)) {
+                (*v, *bits) = (done.end, done.bits);
+                continue;
+            }
+            let start = *v;
+            self.fire_position::<CO, CB, S>(lif, index, o, v, bits);
+            if uniform {
+                shared = Some(SharedField {
+                    start,
+                    end: *v,
+                    bits: *bits,
+                });
+            }
+        }
+    }
+
+    /// One chunk of the output position whose field starts at input position `o`: its membranes `v` advance `S` steps and `bits` receive
+    /// its spikes.
+    #[inline(always)]
+    fn fire_position<const CO: usize, const CB: usize, const S: usize>(
+        &self,
+        lif: &Lif,
+        index: &NonzeroIndex,
+        o: usize,
+        v: &mut [f32; CO],
+        bits: &mut [u8; CO],
+    ) {
         // A block's step masks are one row of 8 lanes ([`step_masks`]).
         const { assert!(CB <= 8, "a channel block is at most 8 lanes") };
-        let index = &scratch.nonzero;
         let rows = self.weights.as_chunks::<CO>().0;
         let blocks = self.weights.as_chunks::<CB>().0;
         let bias: &[f32; CO] = self.bias.as_chunks::<CO>().0.first().expect("CO outputs");
-        let bias_blocks = bias.as_chunks::<CB>().0;
-        let membrane = membrane.as_chunks_mut::<CO>().0;
-        let out = out.as_chunks_mut::<CO>().0;
-        for (o, (v, bits)) in membrane.iter_mut().zip(out.iter_mut()).enumerate() {
-            *bits = [0; CO];
-            if !self.field_varies(index, o) {
-                // Every nonzero byte of the field fires at every step: one sum serves all steps.
-                let mut current = *bias;
-                self.for_each_in_field(index, o, |r, _| add_row(&mut current, &rows[r]));
-                for t in 0..S {
-                    for ((v, &x), b) in v.iter_mut().zip(&current).zip(bits.iter_mut()) {
-                        *b |= u8::from(lif.advance(v, x) > 0) << t;
+        *bits = [0; CO];
+        if !self.field_varies(index, o) {
+            // Every nonzero byte of the field fires at every step: one sum serves all steps.
+            let mut current = *bias;
+            self.for_each_in_field(index, o, |r, _| add_row(&mut current, &rows[r]));
+            for t in 0..S {
+                for ((v, &x), b) in v.iter_mut().zip(&current).zip(bits.iter_mut()) {
+                    *b |= u8::from(lif.advance(v, x) > 0) << t;
+                }
+            }
+            return;
+        }
+        for (block, bias) in bias.as_chunks::<CB>().0.iter().enumerate() {
+            // The currents of this block's channels at every step of the chunk: row t holds
+            // the CB channels at step t, one register each.
+            let mut current: [[f32; CB]; S] = [*bias; S];
+            self.for_each_in_field(index, o, |r, m| {
+                let w = &blocks[r * (CO / CB) + block];
+                for (current, mask) in current.iter_mut().zip(step_masks(m)) {
+                    for ((x, &w), &mask) in current.iter_mut().zip(w).zip(mask) {
+                        *x += f32::from_bits(w.to_bits() & mask);
                     }
                 }
-                continue;
-            }
-            for (block, bias) in bias_blocks.iter().enumerate() {
-                // The currents of this block's channels at every step of the chunk: row t holds
-                // the CB channels at step t, one register each.
-                let mut current: [[f32; CB]; S] = [*bias; S];
-                self.for_each_in_field(index, o, |r, m| {
-                    let w = &blocks[r * (CO / CB) + block];
-                    for (current, mask) in current.iter_mut().zip(step_masks(m)) {
-                        for ((x, &w), &mask) in current.iter_mut().zip(w).zip(mask) {
-                            *x += f32::from_bits(w.to_bits() & mask);
-                        }
-                    }
-                });
-                let (v, bits) = (&mut v[block * CB..][..CB], &mut bits[block * CB..][..CB]);
-                for (t, current) in current.iter().enumerate() {
-                    for ((v, &x), b) in v.iter_mut().zip(current).zip(bits.iter_mut()) {
-                        *b |= u8::from(lif.advance(v, x) > 0) << t;
-                    }
+            });
+            let (v, bits) = (&mut v[block * CB..][..CB], &mut bits[block * CB..][..CB]);
+            for (t, current) in current.iter().enumerate() {
+                for ((v, &x), b) in v.iter_mut().zip(current).zip(bits.iter_mut()) {
+                    *b |= u8::from(lif.advance(v, x) > 0) << t;
                 }
             }
         }
     }
 
-    /// True when some nonzero byte of output position `o`'s receptive field is silent at some
-    /// step of the chunk.
+    /// True when every position of the receptive field starting at input position `o` holds
+    /// position 0's bytes.
+    #[inline(always)]
+    fn field_uniform(&self, index: &NonzeroIndex, o: usize) -> bool {
+        let k = self.shape.kernel;
+        (0..k).all(|ky| {
+            let start = self.field_row_start(o, ky);
+            index.all_reference(start, start + k)
+        })
+    }
+
+    /// True when some nonzero byte of the receptive field starting at input position `o` is
+    /// silent at some step of the chunk.
     #[inline(always)]
     fn field_varies(&self, index: &NonzeroIndex, o: usize) -> bool {
         let k = self.shape.kernel;
@@ -363,8 +478,8 @@ impl EventConv {
         })
     }
 
-    /// Calls `add(weight row, raster byte)` for each nonzero byte of output position `o`'s
-    /// receptive field in (ky, kx, c) order.
+    /// Calls `add(weight row, raster byte)` for each nonzero byte of the receptive field
+    /// starting at input position `o`, in (ky, kx, c) order.
     #[inline(always)]
     fn for_each_in_field(&self, index: &NonzeroIndex, o: usize, mut add: impl FnMut(usize, u8)) {
         let (k, ci) = (self.shape.kernel, self.shape.in_channels);
@@ -379,12 +494,18 @@ impl EventConv {
         }
     }
 
-    /// The input position of the first tap of kernel row `ky` of output position `o`'s field.
+    /// The input position of the first tap of kernel row `ky` of the field starting at `o`.
     #[inline(always)]
     fn field_row_start(&self, o: usize, ky: usize) -> usize {
-        let (ox, oy) = (o / self.output[1], o % self.output[1]);
-        let s = self.shape.stride;
-        (ox * s + ky) * self.shape.input[1] + oy * s
+        o + ky * self.shape.input[1]
+    }
+
+    /// The input position of each output position's first tap (its receptive field's origin),
+    /// in output order.
+    fn field_origins(&self) -> impl Iterator<Item = usize> {
+        let (s, w) = (self.shape.stride, self.shape.input[1]);
+        let columns = self.output[1];
+        (0..self.output[0]).flat_map(move |ox| (0..columns).map(move |oy| ox * s * w + oy * s))
     }
 
     /// Widths without a register copy: `steps` rounds of scatter and LIF update.
@@ -407,6 +528,33 @@ impl EventConv {
             lif.update_raster(membrane, &scratch.current, out, t);
         }
         touched
+    }
+}
+
+/// The chunk of one output position whose receptive field holds only copies of position 0's
+/// bytes. Another such position (every field is a whole k x k window: no padding) sees the same
+/// weight rows under the same bytes in the same order, so its currents are the same at every
+/// step; if it also starts the chunk from the same membranes, bit for bit, it ends with the same
+/// membranes and spikes, which are copied instead of computed. Sensor frames are mostly
+/// background (empty pseudo-image cells, plain road), and a layer's outputs over uniform fields
+/// are themselves uniform, so on simulator frames 50-96 % of the positions of each conv share
+/// (`cargo bench --bench engine`). The op counts are those of the event-driven definition all
+/// the same (every input spike's fan-out, [`NonzeroIndex::build`]): sharing is this CPU's
+/// shortcut, not a change to what the network computes.
+struct SharedField<const CO: usize> {
+    start: [f32; CO],
+    end: [f32; CO],
+    bits: [u8; CO],
+}
+
+impl<const CO: usize> SharedField<CO> {
+    /// True when membranes `v` equal this chunk's starting membranes bit for bit.
+    #[inline(always)]
+    fn starts_from(&self, v: &[f32; CO]) -> bool {
+        self.start
+            .iter()
+            .zip(v)
+            .all(|(a, b)| a.to_bits() == b.to_bits())
     }
 }
 
@@ -543,6 +691,81 @@ mod tests {
                         out.iter().any(|&b| b != 0),
                         "width {co}: silent layer tests nothing"
                     );
+                }
+            }
+        }
+    }
+
+    /// A background raster: position 0's bytes (`reference`) repeated, except islands of
+    /// [`raster`] bytes at about one position in `island`.
+    fn background(
+        shape: &ConvShape,
+        reference: &[u8],
+        steps: usize,
+        seed: u32,
+        island: u32,
+    ) -> Vec<u8> {
+        let ci = shape.in_channels;
+        let noise = raster(shape.input_len(), steps, seed);
+        let mut input = reference.repeat(shape.input_len() / ci);
+        for (p, bytes) in input.chunks_exact_mut(ci).enumerate().skip(1) {
+            if ((p as u32 ^ seed).wrapping_mul(2_654_435_761) >> 13).is_multiple_of(island) {
+                bytes.copy_from_slice(&noise[p * ci..][..ci]);
+            }
+        }
+        input
+    }
+
+    /// Fields made only of position 0's bytes share one computation; the results must equal the
+    /// step-by-step oracle whether or not their membranes agree at the start of a chunk (later
+    /// chunks start from membranes that islands made different), for backgrounds that fire at
+    /// every step, at some steps, and never.
+    #[test]
+    fn uniform_fields_equal_step_by_step() {
+        let lif = Lif::binary(2.0, 1.0);
+        // Islands at about one position in `island`, so that some fields but not all hold one.
+        for (co, ci, k, s, input, island) in [
+            (8, 3, 5, 3, [26, 29], 80),
+            (16, 8, 3, 2, [13, 11], 25),
+            (16, 16, 3, 1, [10, 9], 40),
+        ] {
+            let shape = ConvShape {
+                in_channels: ci,
+                out_channels: co,
+                kernel: k,
+                stride: s,
+                input,
+            };
+            let conv =
+                EventConv::new("c", shape, &pseudo(co * ci * k * k, 7), &pseudo(co, 9)).unwrap();
+            for kernel in kernels() {
+                let mut scratch = conv.chunk_scratch(kernel);
+                let (mut v, mut want_v) =
+                    (vec![0.0; conv.output_len()], vec![0.0; conv.output_len()]);
+                for (steps, seed, background_byte) in
+                    [(5, 3, 0x1F), (8, 5, 0x5A), (3, 7, 0), (6, 9, 0x21)]
+                {
+                    let full = ((1u16 << steps) - 1) as u8;
+                    let mut reference = vec![0u8; ci];
+                    reference[0] = full;
+                    reference[ci - 1] = background_byte & full;
+                    let input = background(&shape, &reference, steps, seed, island);
+                    let mut out = vec![0u8; conv.output_len()];
+                    let touched =
+                        conv.fire_chunk(&input, steps, &lif, &mut v, &mut out, &mut scratch);
+                    let uniform = conv
+                        .field_origins()
+                        .filter(|&o| conv.field_uniform(&scratch.nonzero, o))
+                        .count();
+                    assert!(
+                        uniform * 4 >= conv.output_len() / co && uniform < conv.output_len() / co,
+                        "width {co} ci {ci} steps {steps}: {uniform} of {} uniform fields do not test sharing",
+                        conv.output_len() / co
+                    );
+                    let (want, want_touched) = per_step(&conv, &lif, &input, steps, &mut want_v);
+                    assert_eq!(out, want, "width {co}, {kernel:?}, {steps} steps");
+                    assert_eq!(v, want_v, "width {co}, {kernel:?}, {steps} steps");
+                    assert_eq!(touched, want_touched, "width {co}, {kernel:?}");
                 }
             }
         }
