@@ -84,8 +84,6 @@ struct NonzeroIndex {
     /// 0 nor `full`, positions before p whose bytes differ from position 0's); one entry per
     /// position rather than per byte keeps the writes of a build `in_channels` times smaller.
     before: Vec<[u32; 3]>,
-    /// Position 0's nonzero bytes: (offset in the position, byte), rebuilt per build.
-    reference: Vec<(u32, u8)>,
 }
 
 impl NonzeroIndex {
@@ -95,7 +93,6 @@ impl NonzeroIndex {
             index: vec![0; len],
             masks: vec![0; len],
             before: vec![[0; 3]; positions + 1],
-            reference: Vec::with_capacity(len.checked_div(positions).unwrap_or(0)),
         }
     }
 
@@ -120,7 +117,8 @@ impl NonzeroIndex {
     fn build_fixed<const CI: usize>(&mut self, input: &[u8], taps: &[u32], full: u8) -> u64 {
         let positions = input.as_chunks::<CI>().0;
         let reference = positions.first().copied().unwrap_or([0; CI]);
-        let mut counts = BuildCounts::new(full, &reference, &mut self.reference);
+        let summary = Reference::of(&reference, full);
+        let mut counts = BuildCounts::new(full);
         // Local slices: a byte store through `self.masks` could otherwise alias the vectors'
         // own pointers and lengths, which would then be reloaded for every byte.
         let (index, masks) = (&mut self.index[..], &mut self.masks[..]);
@@ -129,8 +127,9 @@ impl NonzeroIndex {
         {
             *before = counts.totals();
             if *bytes == reference {
-                counts.reference_copy(p * CI, taps, &self.reference, index, masks);
+                counts.reference_copy(p * CI, taps, &summary, index, masks);
             } else {
+                counts.differing += 1;
                 counts.position(p * CI, bytes, taps, index, masks);
             }
         }
@@ -140,16 +139,13 @@ impl NonzeroIndex {
 
     fn build_any(&mut self, input: &[u8], ci: usize, taps: &[u32], full: u8) -> u64 {
         let reference = &input[..ci.min(input.len())];
-        let mut counts = BuildCounts::new(full, reference, &mut self.reference);
+        let mut counts = BuildCounts::new(full);
         let (index, masks) = (&mut self.index[..], &mut self.masks[..]);
         let positions = input.chunks_exact(ci).zip(&mut self.before);
         for (p, ((bytes, before), &taps)) in positions.zip(taps).enumerate() {
             *before = counts.totals();
-            if bytes == reference {
-                counts.reference_copy(p * ci, taps, &self.reference, index, masks);
-            } else {
-                counts.position(p * ci, bytes, taps, index, masks);
-            }
+            counts.differing += u32::from(bytes != reference);
+            counts.position(p * ci, bytes, taps, index, masks);
         }
         self.before[input.len() / ci] = counts.totals();
         counts.reached
@@ -182,26 +178,47 @@ struct BuildCounts {
     differing: u32,
     /// Spikes times taps so far.
     reached: u64,
-    /// Position 0's bytes that are neither 0 nor `full`, and its spikes.
-    reference_partial: u32,
-    reference_spikes: u32,
+}
+
+/// Position 0's bytes as a fixed-width build writes them, so that each copy of them is indexed
+/// without testing its bytes again (most positions of a sensor frame are background): its
+/// nonzero bytes' offsets and values first (the rest zero), and its counts.
+struct Reference<const CI: usize> {
+    offsets: [u32; CI],
+    masks: [u8; CI],
+    nonzero: u32,
+    partial: u32,
+    spikes: u32,
+}
+
+impl<const CI: usize> Reference<CI> {
+    fn of(bytes: &[u8; CI], full: u8) -> Reference<CI> {
+        let mut r = Reference {
+            offsets: [0; CI],
+            masks: [0; CI],
+            nonzero: 0,
+            partial: 0,
+            spikes: 0,
+        };
+        for (c, &m) in bytes.iter().enumerate().filter(|&(_, &m)| m != 0) {
+            let at = r.nonzero as usize;
+            (r.offsets[at], r.masks[at]) = (c as u32, m);
+            r.nonzero += 1;
+            r.partial += u32::from(m != full);
+            r.spikes += m.count_ones();
+        }
+        r
+    }
 }
 
 impl BuildCounts {
-    /// Counts for a build whose reference position holds `reference`; its nonzero bytes go to
-    /// `entries` (within capacity: no allocation).
-    fn new(full: u8, reference: &[u8], entries: &mut Vec<(u32, u8)>) -> BuildCounts {
-        entries.clear();
-        let nonzero = reference.iter().enumerate().filter(|&(_, &m)| m != 0);
-        entries.extend(nonzero.map(|(c, &m)| (c as u32, m)));
+    fn new(full: u8) -> BuildCounts {
         BuildCounts {
             full,
             n: 0,
             partial: 0,
             differing: 0,
             reached: 0,
-            reference_partial: entries.iter().filter(|&&(_, m)| m != full).count() as u32,
-            reference_spikes: reference.iter().map(|m| m.count_ones()).sum(),
         }
     }
 
@@ -210,33 +227,32 @@ impl BuildCounts {
         [self.n, self.partial, self.differing]
     }
 
-    /// Indexes a position (with `taps` valid taps) that holds position 0's bytes, summarised in
-    /// `entries`, the first at raster index `first`: its nonzero bytes are known, so they are
-    /// written without testing its bytes (most positions of a sensor frame are background).
+    /// Indexes a position (with `taps` valid taps) that holds position 0's bytes, the first at
+    /// raster index `first`: all `CI` slots are written (a fixed-width copy; the slots past its
+    /// nonzero bytes are overwritten by the next position), and the counts advance by its own.
     #[inline(always)]
-    fn reference_copy(
+    fn reference_copy<const CI: usize>(
         &mut self,
         first: usize,
         taps: u32,
-        entries: &[(u32, u8)],
+        reference: &Reference<CI>,
         index: &mut [u32],
         masks: &mut [u8],
     ) {
+        // `n` counts the nonzero bytes before this position, so `n + CI` <= its end <= the length.
         let at = self.n as usize;
-        let (index, masks) = (
-            &mut index[at..][..entries.len()],
-            &mut masks[at..][..entries.len()],
-        );
-        for ((i, m), &(c, byte)) in index.iter_mut().zip(masks).zip(entries) {
-            (*i, *m) = (first as u32 + c, byte);
+        let slots = index[at..][..CI].iter_mut().zip(&reference.offsets);
+        for (i, &c) in slots {
+            *i = first as u32 + c;
         }
-        self.n += entries.len() as u32;
-        self.partial += self.reference_partial;
-        self.reached += u64::from(self.reference_spikes * taps);
+        masks[at..][..CI].copy_from_slice(&reference.masks);
+        self.n += reference.nonzero;
+        self.partial += reference.partial;
+        self.reached += u64::from(reference.spikes * taps);
     }
 
-    /// Indexes the bytes of one position (with `taps` valid taps) that differ from position 0's,
-    /// the first at raster index `first`.
+    /// Indexes the bytes of one position (with `taps` valid taps), the first at raster index
+    /// `first`.
     #[inline(always)]
     fn position(
         &mut self,
@@ -246,7 +262,6 @@ impl BuildCounts {
         index: &mut [u32],
         masks: &mut [u8],
     ) {
-        self.differing += 1;
         let mut spikes = 0;
         for (c, &m) in bytes.iter().enumerate() {
             // Branch-free: always write, advance only past a nonzero byte.
