@@ -10,6 +10,7 @@
 
 use super::conv::expect_len;
 use super::events::{Events, IndexSplit, add_row};
+use super::neuron::Lif;
 use super::{EngineError, Weights};
 
 /// A token-wise linear layer ready for event-driven evaluation.
@@ -80,15 +81,15 @@ impl EventLinear {
                 *r += p;
             }
         }
-        let feature_split =
-            IndexSplit::new(in_features, tokens * in_features).ok_or_else(|| {
-                EngineError::Shape {
-                    layer: name.to_owned(),
-                    reason: format!(
-                        "{tokens} tokens of {in_features} features: too large for u32 indices"
-                    ),
-                }
-            })?;
+        let split = |width: usize, what: &str| {
+            IndexSplit::new(width, tokens * width).ok_or_else(|| EngineError::Shape {
+                layer: name.to_owned(),
+                reason: format!("{tokens} tokens of {width} {what}: too large for u32 indices"),
+            })
+        };
+        let feature_split = split(in_features, "features")?;
+        // Output indices (the LIF layer's events) must fit u32 too.
+        split(out_features, "outputs")?;
         Ok(EventLinear {
             in_features,
             out_features,
@@ -154,6 +155,146 @@ impl EventLinear {
     }
 }
 
+/// The buffers of [`EventLinear::fire_tokens`]: the currents and spike flags of one block of
+/// whole tokens, small enough to stay in the first-level cache.
+#[derive(Clone, Debug)]
+pub(crate) struct TokenBlock {
+    /// Tokens per block.
+    tokens: usize,
+    current: Vec<f32>,
+    flags: Vec<i8>,
+}
+
+impl TokenBlock {
+    /// Currents per block: 8 KiB, a quarter of a typical first-level data cache.
+    const OUTPUTS: usize = 2048;
+
+    /// Buffers for `layer`'s tokens: as many whole tokens as fit [`TokenBlock::OUTPUTS`], at
+    /// least one.
+    pub(crate) fn new(layer: &EventLinear) -> TokenBlock {
+        let tokens = (TokenBlock::OUTPUTS / layer.out_features).clamp(1, layer.tokens);
+        let len = tokens * layer.out_features;
+        TokenBlock {
+            tokens,
+            current: vec![0.0; len],
+            flags: vec![0; len],
+        }
+    }
+}
+
+/// What one [`EventLinear::fire_tokens`] step did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub(crate) struct TokenStep {
+    /// Connections touched by the input events.
+    pub(crate) synaptic_ops: u64,
+    /// Output events.
+    pub(crate) spikes: u64,
+}
+
+impl EventLinear {
+    /// One time step of this layer driving the LIF neurons `lif` with membranes `membrane` (one
+    /// per output), a block of whole tokens at a time: a token's current is its resting current
+    /// plus the weight rows of its input events in ascending input order (exactly
+    /// [`EventLinear::scatter`]'s sum), then plus the values of its `extra` events (a residual
+    /// added after the synaptic sum, indexed like the outputs); its neurons then advance one
+    /// step ([`Lif::advance`]) and their spikes are appended to `out` (indices ascending). The
+    /// currents and flags of a block stay in the first-level cache between the sum, the LIF
+    /// update and the spike scan, and no layer-wide current is kept between steps.
+    pub(crate) fn fire_tokens(
+        &self,
+        input: &Events,
+        extra: Option<&Events>,
+        lif: &Lif,
+        membrane: &mut [f32],
+        block: &mut TokenBlock,
+        out: &mut Events,
+    ) -> TokenStep {
+        assert!(
+            membrane.len() == self.output_len()
+                && block.current.len() == block.tokens * self.out_features,
+            "token buffers do not fit the layer"
+        );
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: this CPU has AVX2, the only feature the copy is compiled for.
+            return unsafe { self.fire_tokens_avx2(input, extra, lif, membrane, block, out) };
+        }
+        self.fire_tokens_pass(input, extra, lif, membrane, block, out)
+    }
+
+    /// [`EventLinear::fire_tokens`] compiled for AVX2 (the same IEEE operations, eight lanes).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn fire_tokens_avx2(
+        &self,
+        input: &Events,
+        extra: Option<&Events>,
+        lif: &Lif,
+        membrane: &mut [f32],
+        block: &mut TokenBlock,
+        out: &mut Events,
+    ) -> TokenStep {
+        self.fire_tokens_pass(input, extra, lif, membrane, block, out)
+    }
+
+    #[inline(always)]
+    fn fire_tokens_pass(
+        &self,
+        input: &Events,
+        extra: Option<&Events>,
+        lif: &Lif,
+        membrane: &mut [f32],
+        block: &mut TokenBlock,
+        out: &mut Events,
+    ) -> TokenStep {
+        if input.all_unit() {
+            self.fire_each_token::<true>(input, extra, lif, membrane, block, out)
+        } else {
+            self.fire_each_token::<false>(input, extra, lif, membrane, block, out)
+        }
+    }
+
+    #[inline(always)]
+    fn fire_each_token<const UNIT: bool>(
+        &self,
+        input: &Events,
+        extra: Option<&Events>,
+        lif: &Lif,
+        membrane: &mut [f32],
+        block: &mut TokenBlock,
+        out: &mut Events,
+    ) -> TokenStep {
+        let (fi, fo) = (self.in_features, self.out_features);
+        let before = out.len();
+        let (mut events, mut residual) =
+            (input.iter().peekable(), extra.map(|e| e.iter().peekable()));
+        let rows = block.tokens * fo;
+        let blocks = membrane.chunks_mut(rows).zip(self.rest.chunks(rows));
+        for (b, (v, rest)) in blocks.enumerate() {
+            let (first, end) = (b * block.tokens, b * block.tokens + v.len() / fo);
+            let (current, flags) = (&mut block.current[..v.len()], &mut block.flags[..v.len()]);
+            current.copy_from_slice(rest);
+            let below = |limit: usize| move |&(index, _): &(u32, f32)| (index as usize) < limit;
+            while let Some((index, value)) = events.next_if(below(end * fi)) {
+                let (t, i) = self.feature_split.split(index);
+                let current = &mut current[(t - first) * fo..][..fo];
+                add_row::<UNIT>(current, &self.weights[i * fo..][..fo], value);
+            }
+            if let Some(residual) = &mut residual {
+                while let Some((index, value)) = residual.next_if(below(end * fo)) {
+                    current[index as usize - first * fo] += value;
+                }
+            }
+            lif.update_pass(v, current, flags);
+            out.push_flags(flags, (first * fo) as u32);
+        }
+        TokenStep {
+            synaptic_ops: (input.len() * fo) as u64,
+            spikes: (out.len() - before) as u64,
+        }
+    }
+}
+
 /// `m` [rows][cols] -> [cols][rows], in square tiles so that both sides stay in cache (the head
 /// matrix is 512 x 5408).
 fn transpose(m: &[f32], rows: usize, cols: usize) -> Vec<f32> {
@@ -174,6 +315,101 @@ fn transpose(m: &[f32], rows: usize, cols: usize) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Events of `n` candidates: about one in `every`, values from `values` in turn.
+    fn sparse(n: usize, every: usize, values: &[f32]) -> Events {
+        let mut ev = Events::with_capacity(n);
+        let picked = (0..n).filter(|i| (i * 7 + 3) % every == 0);
+        for (k, i) in picked.enumerate() {
+            ev.push(i as u32, values[k % values.len()]);
+        }
+        ev
+    }
+
+    /// The oracle: a layer-wide scatter, the residual, then one LIF pass and a flag scan.
+    fn scatter_then_fire(
+        layer: &EventLinear,
+        input: &Events,
+        extra: Option<&Events>,
+        lif: &Lif,
+        v: &mut [f32],
+    ) -> Events {
+        let mut current = vec![0.0; layer.output_len()];
+        layer.reset_current(&mut current);
+        layer.scatter(input, &mut current);
+        for (i, x) in extra.iter().flat_map(|e| e.iter()) {
+            current[i as usize] += x;
+        }
+        let mut out = Events::with_capacity(current.len());
+        lif.step(v, &current, &mut vec![0; current.len()], 0, &mut out);
+        out
+    }
+
+    #[test]
+    fn token_blocks_equal_scatter_then_fire() {
+        // 70 tokens of 40 outputs: blocks of 51 tokens, the second one partial.
+        let (tokens, fi, fo) = (70, 5, 40);
+        let w: Vec<f32> = (0..fi * fo)
+            .map(|i| ((i * 37) % 23) as f32 * 0.11 - 1.1)
+            .collect();
+        let b: Vec<f32> = (0..fo).map(|i| (i % 5) as f32 * 0.2 - 0.3).collect();
+        let pos: Vec<f32> = (0..tokens * fo).map(|i| (i % 9) as f32 * 0.05).collect();
+        let layer = EventLinear::new("l", tokens, &w, &b, Some(&pos)).unwrap();
+        let mut block = TokenBlock::new(&layer);
+        assert!(block.tokens < tokens, "one block tests no block boundary");
+        for lif in [Lif::binary(2.0, 1.0), Lif::ternary(2.0, 1.0, -4.0)] {
+            let residual = sparse(tokens * fo, 11, &[1.0, 2.0]);
+            for (values, extra) in [(&[1.0][..], None), (&[1.0, -1.0, 2.0][..], Some(&residual))] {
+                let (mut v, mut want_v) =
+                    (vec![0.0; layer.output_len()], vec![0.0; layer.output_len()]);
+                let mut out = Events::with_capacity(layer.output_len());
+                // Several steps, so the membranes carry over.
+                for step in 0..4 {
+                    let input = sparse(tokens * fi, [1, 3, 4, 6][step], values);
+                    let want = scatter_then_fire(&layer, &input, extra, &lif, &mut want_v);
+                    for portable in [true, false] {
+                        let mut v_copy = v.clone();
+                        out.clear();
+                        let done = if portable {
+                            layer.fire_tokens_pass(
+                                &input,
+                                extra,
+                                &lif,
+                                &mut v_copy,
+                                &mut block,
+                                &mut out,
+                            )
+                        } else {
+                            layer.fire_tokens(
+                                &input,
+                                extra,
+                                &lif,
+                                &mut v_copy,
+                                &mut block,
+                                &mut out,
+                            )
+                        };
+                        assert_eq!(
+                            (out.indices(), out.values()),
+                            (want.indices(), want.values())
+                        );
+                        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                        assert_eq!(
+                            bits(&v_copy),
+                            bits(&want_v),
+                            "portable {portable}, step {step}"
+                        );
+                        assert_eq!(done.spikes, want.len() as u64);
+                        assert_eq!(done.synaptic_ops, (input.len() * fo) as u64);
+                        if !portable {
+                            v = v_copy;
+                        }
+                    }
+                    assert!(!want.is_empty(), "a silent step tests nothing");
+                }
+            }
+        }
+    }
 
     #[test]
     fn transpose_handles_partial_tiles() {

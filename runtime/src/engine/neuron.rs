@@ -59,7 +59,12 @@ impl Lif {
     /// The loop of [`Lif::update`]; inlined into a baseline and an AVX2 copy (8 neurons per
     /// instruction instead of 4; the same IEEE operations, so the same results).
     #[inline(always)]
-    fn update_pass<X: Copy + Into<f32>>(&self, v: &mut [f32], x: &[X], flags: &mut [i8]) {
+    pub(crate) fn update_pass<X: Copy + Into<f32>>(
+        &self,
+        v: &mut [f32],
+        x: &[X],
+        flags: &mut [i8],
+    ) {
         for ((v, &x), f) in v.iter_mut().zip(x).zip(flags.iter_mut()) {
             *f = self.advance(v, x.into());
         }
@@ -120,57 +125,6 @@ impl Lif {
         (out.len() - before) as u64
     }
 
-    /// [`Lif::step`] on the currents `x` that sets each current to `rest` once read, with
-    /// events indexed from 0: the layer's next current before its synaptic input, written in
-    /// the same pass.
-    pub(crate) fn step_resetting(
-        &self,
-        v: &mut [f32],
-        x: &mut [f32],
-        rest: &[f32],
-        flags: &mut [i8],
-        out: &mut Events,
-    ) -> u64 {
-        assert!(
-            v.len() == x.len() && v.len() == rest.len() && v.len() == flags.len(),
-            "LIF buffers of different lengths"
-        );
-        let before = out.len();
-        self.resetting(v, x, rest, flags);
-        out.push_flags(flags, 0);
-        (out.len() - before) as u64
-    }
-
-    /// The LIF step and reset of [`Lif::step_resetting`], in the fastest copy this CPU runs.
-    fn resetting(&self, v: &mut [f32], x: &mut [f32], rest: &[f32], flags: &mut [i8]) {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: this CPU has AVX2, the only feature the copy is compiled for.
-            return unsafe { self.resetting_avx2(v, x, rest, flags) };
-        }
-        self.resetting_pass(v, x, rest, flags);
-    }
-
-    /// The loop of [`Lif::step_resetting`], compiled like [`Lif::update_pass`].
-    #[inline(always)]
-    fn resetting_pass(&self, v: &mut [f32], x: &mut [f32], rest: &[f32], flags: &mut [i8]) {
-        for (((v, x), &r), f) in v
-            .iter_mut()
-            .zip(x.iter_mut())
-            .zip(rest)
-            .zip(flags.iter_mut())
-        {
-            *f = self.advance(v, *x);
-            *x = r;
-        }
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn resetting_avx2(&self, v: &mut [f32], x: &mut [f32], rest: &[f32], flags: &mut [i8]) {
-        self.resetting_pass(v, x, rest, flags);
-    }
-
     /// One step with zero input for every neuron of `v`, without spike checks: exactly the
     /// arithmetic of [`Lif::update`] with `x = 0`. Valid only where no neuron can reach a
     /// threshold by leaking, i.e. `theta_n < v < theta` holds for all of `v`.
@@ -197,7 +151,6 @@ mod tests {
             .map(|i| (i as f32 - 18.0) * 0.6)
             .chain([-0.0])
             .collect();
-        let rest: Vec<f32> = (0..x.len()).map(|i| i as f32 * 0.01).collect();
         let v0: Vec<f32> = (0..x.len()).map(|i| (i % 5) as f32 * 0.3 - 0.6).collect();
         let (mut va, mut vb) = (v0.clone(), v0);
         let (mut fa, mut fb) = (vec![0i8; x.len()], vec![0i8; x.len()]);
@@ -209,15 +162,6 @@ mod tests {
             (vb.iter().map(|v| v.to_bits()).collect(), &fb)
         );
         assert!(fa.contains(&1) && fa.contains(&-1));
-        let (mut xa, mut xb) = (x.clone(), x);
-        lif.resetting_pass(&mut va, &mut xa, &rest, &mut fa);
-        // SAFETY: AVX2 checked above.
-        unsafe { lif.resetting_avx2(&mut vb, &mut xb, &rest, &mut fb) };
-        assert_eq!(
-            (va.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), &fa),
-            (vb.iter().map(|v| v.to_bits()).collect(), &fb)
-        );
-        assert_eq!((xa.clone(), xb), (rest.clone(), rest));
     }
 
     fn paper_binary() -> Lif {

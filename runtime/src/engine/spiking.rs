@@ -7,13 +7,14 @@ use super::conv::{CHUNK_STEPS, ChunkScratch, ConvShape, EventConv, Kernel};
 use super::decoder::PopulationDecoder;
 use super::encoder::{Encoding, InputEncoder, MembershipBank, MembershipKind};
 use super::events::{Events, raster_spikes};
-use super::linear::EventLinear;
+use super::linear::{EventLinear, TokenBlock};
 use super::network::{Layers, Trace};
 use super::neuron::Lif;
 use super::{EngineError, Weights};
 use crate::model::{EncoderKind, Model, Trunk};
 
-/// One LIF population with its input current, membranes and output events.
+/// The attention's output population (O): its input current, written by the attention, its
+/// membranes and its output events.
 #[derive(Clone, Debug)]
 struct Population {
     lif: Lif,
@@ -36,62 +37,93 @@ impl Population {
         }
     }
 
-    /// One LIF step on `current`; records updates, spikes and the trace. With `rest`, each
-    /// current is set to its rest value once read (the next step's current before its synaptic
-    /// input, in the same pass instead of a separate copy).
-    fn fire(
+    /// One LIF step on `current`; records updates, spikes and the trace.
+    fn fire(&mut self, layers: &mut Layers, trace: Option<&mut Trace>, t: usize) {
+        self.out.clear();
+        let spikes = self.lif.step(
+            &mut self.membrane,
+            &self.current,
+            &mut self.flags,
+            0,
+            &mut self.out,
+        );
+        fired(
+            layers,
+            self.layer,
+            self.membrane.len(),
+            spikes,
+            trace,
+            t,
+            &self.out,
+        );
+    }
+}
+
+/// Counts one step of a LIF layer (`neurons` updates, `spikes` output events `out`) and records
+/// the events in the trace, if tracing.
+fn fired(
+    layers: &mut Layers,
+    layer: usize,
+    neurons: usize,
+    spikes: u64,
+    trace: Option<&mut Trace>,
+    t: usize,
+    out: &Events,
+) {
+    let counts = &mut layers[layer].counts;
+    counts.neuron_updates += neurons as u64;
+    counts.spikes += spikes;
+    if let Some(trace) = trace {
+        trace.record(layer, t, out);
+    }
+}
+
+/// A token-wise linear layer and its LIF population, run token by token
+/// ([`EventLinear::fire_tokens`]).
+#[derive(Clone, Debug)]
+struct Synaptic {
+    kernel: EventLinear,
+    lif: Lif,
+    layer: usize,
+    membrane: Vec<f32>,
+    block: TokenBlock,
+    out: Events,
+}
+
+impl Synaptic {
+    /// One step on the events `input`, plus `extra` (a residual added after the synaptic sum):
+    /// counts the input events, the synaptic ops, the neuron updates and the spikes, and records
+    /// the trace.
+    fn step(
         &mut self,
-        rest: Option<&[f32]>,
+        input: &Events,
+        extra: Option<&Events>,
         layers: &mut Layers,
         trace: Option<&mut Trace>,
         t: usize,
     ) {
         self.out.clear();
-        let spikes = match rest {
-            Some(rest) => self.lif.step_resetting(
-                &mut self.membrane,
-                &mut self.current,
-                rest,
-                &mut self.flags,
-                &mut self.out,
-            ),
-            None => self.lif.step(
-                &mut self.membrane,
-                &self.current,
-                &mut self.flags,
-                0,
-                &mut self.out,
-            ),
-        };
+        let step = self.kernel.fire_tokens(
+            input,
+            extra,
+            &self.lif,
+            &mut self.membrane,
+            &mut self.block,
+            &mut self.out,
+        );
         let counts = &mut layers[self.layer].counts;
-        counts.neuron_updates += self.membrane.len() as u64;
-        counts.spikes += spikes;
-        if let Some(trace) = trace {
-            trace.record(self.layer, t, &self.out);
-        }
-    }
-}
-
-/// A token-wise linear layer feeding a LIF population. Between steps the population's current
-/// holds the layer's resting current (bias, plus the positional term of the embeddings).
-#[derive(Clone, Debug)]
-struct Synaptic {
-    kernel: EventLinear,
-    pop: Population,
-}
-
-impl Synaptic {
-    /// Adds the events' weights to the resting current and counts them as synaptic ops.
-    fn drive(&mut self, input: &Events, layers: &mut Layers) {
-        let touched = self.kernel.scatter(input, &mut self.pop.current);
-        let counts = &mut layers[self.pop.layer].counts;
         counts.input_events += input.len() as u64;
-        counts.synaptic_ops += touched;
-    }
-
-    /// One LIF step of the population, leaving the resting current for the next step.
-    fn fire(&mut self, layers: &mut Layers, trace: Option<&mut Trace>, t: usize) {
-        self.pop.fire(Some(self.kernel.rest()), layers, trace, t);
+        counts.synaptic_ops += step.synaptic_ops;
+        let neurons = self.membrane.len();
+        fired(
+            layers,
+            self.layer,
+            neurons,
+            step.spikes,
+            trace,
+            t,
+            &self.out,
+        );
     }
 }
 
@@ -402,20 +434,20 @@ impl SpikingNet {
     fn begin_frame(&mut self, layers: &mut Layers, tracing: bool) {
         self.bev.begin_frame(layers);
         self.lidar.begin_frame(layers);
-        for pop in [
-            &mut self.embed_bev.pop,
-            &mut self.embed_lidar.pop,
-            &mut self.q.pop,
-            &mut self.k.pop,
-            &mut self.v.pop,
-            &mut self.o,
-            &mut self.proj.pop,
-            &mut self.ffn1.pop,
-            &mut self.ffn2.pop,
-            &mut self.head.pop,
+        for layer in [
+            &mut self.embed_bev,
+            &mut self.embed_lidar,
+            &mut self.q,
+            &mut self.k,
+            &mut self.v,
+            &mut self.proj,
+            &mut self.ffn1,
+            &mut self.ffn2,
+            &mut self.head,
         ] {
-            pop.membrane.fill(0.0);
+            layer.membrane.fill(0.0);
         }
+        self.o.membrane.fill(0.0);
         self.attention.begin_frame();
         self.lambda.fill(0.0);
         let score_neurons = self.attention.shape().score_neurons();
@@ -429,33 +461,27 @@ impl SpikingNet {
         self.bev.load_tokens(j);
         self.lidar.load_tokens(j);
         let tr = &mut trace;
-        self.embed_bev.drive(&self.bev.tokens, layers);
-        self.embed_bev.fire(layers, tr.as_deref_mut(), t);
-        self.embed_lidar.drive(&self.lidar.tokens, layers);
-        self.embed_lidar.fire(layers, tr.as_deref_mut(), t);
-        let (e1, e2) = (&self.embed_bev.pop.out, &self.embed_lidar.pop.out);
+        self.embed_bev
+            .step(&self.bev.tokens, None, layers, tr.as_deref_mut(), t);
+        self.embed_lidar
+            .step(&self.lidar.tokens, None, layers, tr.as_deref_mut(), t);
+        let (e1, e2) = (&self.embed_bev.out, &self.embed_lidar.out);
         for (layer, input) in [(&mut self.q, e2), (&mut self.k, e1), (&mut self.v, e1)] {
-            layer.drive(input, layers);
-            layer.fire(layers, tr.as_deref_mut(), t);
+            layer.step(input, None, layers, tr.as_deref_mut(), t);
         }
         self.attend(t, layers, tr.as_deref_mut());
-        self.proj.drive(&self.o.out, layers);
-        self.proj.fire(layers, tr.as_deref_mut(), t);
-        merge_counts(
-            &self.proj.pop.out,
-            &self.embed_lidar.pop.out,
-            &mut self.residual,
-        );
-        self.ffn1.drive(&self.residual, layers);
-        self.ffn1.fire(layers, tr.as_deref_mut(), t);
-        self.ffn2.drive(&self.ffn1.pop.out, layers);
-        for (i, r) in self.residual.iter() {
-            self.ffn2.pop.current[i as usize] += r;
-        }
-        layers[self.ffn2.pop.layer].counts.synaptic_ops += self.residual.len() as u64;
-        self.ffn2.fire(layers, tr.as_deref_mut(), t);
-        self.head.drive(&self.ffn2.pop.out, layers);
-        self.head.fire(layers, tr.as_deref_mut(), t);
+        self.proj
+            .step(&self.o.out, None, layers, tr.as_deref_mut(), t);
+        merge_counts(&self.proj.out, &self.embed_lidar.out, &mut self.residual);
+        self.ffn1
+            .step(&self.residual, None, layers, tr.as_deref_mut(), t);
+        let residual = Some(&self.residual);
+        self.ffn2
+            .step(&self.ffn1.out, residual, layers, tr.as_deref_mut(), t);
+        // The residual's additions count as synaptic ops of F.
+        layers[self.ffn2.layer].counts.synaptic_ops += self.residual.len() as u64;
+        self.head
+            .step(&self.ffn2.out, None, layers, tr.as_deref_mut(), t);
         self.readout(layers);
     }
 
@@ -466,9 +492,9 @@ impl SpikingNet {
         }
         let step = self.attention.step(
             t,
-            &self.q.pop.out,
-            &self.k.pop.out,
-            &self.v.pop.out,
+            &self.q.out,
+            &self.k.out,
+            &self.v.out,
             &mut self.o.current,
             score_trace,
         );
@@ -484,12 +510,12 @@ impl SpikingNet {
             trace.record(self.score_layer, t, &self.score_trace);
             self.score_trace.clear();
         }
-        self.o.fire(None, layers, trace, t);
+        self.o.fire(layers, trace, t);
     }
 
     /// `y_t = W_out G_t + b_out`, accumulated into lambda.
     fn readout(&mut self, layers: &mut Layers) {
-        let input = &self.head.pop.out;
+        let input = &self.head.out;
         self.out.reset_current(&mut self.y);
         let touched = self.out.scatter(input, &mut self.y);
         let counts = &mut layers[self.out_layer].counts;
@@ -627,10 +653,15 @@ fn linear(
     positional: bool,
 ) -> Result<Synaptic, EngineError> {
     let kernel = EventLinear::from_model(w, name, tokens, positional)?;
-    let layer = layers.register(name, kernel.output_len(), kernel.dense_macs());
-    let mut pop = Population::new(lif, kernel.output_len(), layer);
-    kernel.reset_current(&mut pop.current);
-    Ok(Synaptic { pop, kernel })
+    let neurons = kernel.output_len();
+    Ok(Synaptic {
+        lif,
+        layer: layers.register(name, neurons, kernel.dense_macs()),
+        membrane: vec![0.0; neurons],
+        block: TokenBlock::new(&kernel),
+        out: Events::with_capacity(neurons),
+        kernel,
+    })
 }
 
 #[cfg(test)]
