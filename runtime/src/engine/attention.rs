@@ -9,16 +9,24 @@
 //!                                                            the membrane is in score units)
 //! O_in[i][h*dh+d] = sum_j A[h][i][j] * V[j][h*dh+d]          integer coincidence count
 //! ```
-//! One score neuron per (h, i, j), rows ordered (i, h) with j fastest. A score is nonzero only
-//! where a key has a nonzero K spike in a feature that the row's query spikes in, so each step
-//! visits only the rows whose query spikes in head h, and in each such row only the keys of the
-//! union of those features' K bitmasks. Every other score neuron gets input 0 and only leaks; its
-//! leak is deferred until it next gets input (the same `v + (0 - v) * beta` per skipped step, so
-//! results are bit-identical to updating every neuron every step), and a neuron not reached yet
-//! this frame is at rest (0) without being written. Deferring is exact only when no score neuron
-//! can stay above threshold after its reset: after a step v <= (1 - beta) theta + beta dh, so we
-//! require `beta * (dh - theta) < 0.999 theta` (0.1% margin for f32 rounding); otherwise every
-//! neuron is updated every step.
+//! One score neuron per (h, i, j), rows ordered (i, h) with j fastest. A row's scores are all 0
+//! unless its query spikes in head h, so each step visits only those rows. A neuron that gets
+//! input 0 only leaks; its leak is deferred until it next gets input (the same
+//! `v + (0 - v) * beta` per skipped step, so results are bit-identical to updating every neuron
+//! every step), and a neuron not reached yet this frame is at rest (0) without being written.
+//! Deferring is exact only when no score neuron can stay above threshold after its reset: after a
+//! step v <= (1 - beta) theta + beta dh, so we require `beta * (dh - theta) < 0.999 theta` (0.1%
+//! margin for f32 rounding); otherwise every row is updated every step.
+//!
+//! Two kernels compute a visited row, with the same results. The sparse one visits only the keys
+//! whose score can be nonzero (the union of the K bitmasks of the features the query spikes in)
+//! and defers leaks per neuron; the dense one computes the whole row as vectors over its keys
+//! (one column of K per query event, then one LIF step of every neuron) and defers leaks per
+//! row. A key costs the sparse kernel a scattered membrane access and the dense one a few vector
+//! lanes, so the dense kernel wins once a row holds more than about a dozen coincidences: each
+//! frame runs the kernel that suits the coincidences per visited row of the frame before
+//! ([`DENSE_ROW_COINCIDENCES`]); at 7.7 % firing (the engine benchmark) rows hold about 7, at 18.5 %
+//! about 70.
 //!
 //! Note: for tau_m > 1 a membrane that starts at 0 stays a convex combination of 0 and its past
 //! inputs, hence strictly below the largest score dh until it first fires: a score neuron can only
@@ -27,11 +35,11 @@
 //! for any practical T (the paper's T is 5), so the attention branch is silent.
 //!
 //! Counting (anchors note §2, spike x spike): score synaptic ops are the coincidences, the nonzero
-//! products Q * K; attention x V ops are the coincident A * V pairs. Neuron updates count every
-//! score-neuron step actually computed, deferred leaks included (a neuron that never gets input
-//! in a frame costs nothing).
+//! products Q * K; attention x V ops are the coincident A * V pairs. Neuron updates count the
+//! row-granular event-driven work, whichever kernel ran: every neuron of a visited row, deferred
+//! leaks included (a row that never gets input in a frame costs nothing).
 
-use super::events::Events;
+use super::events::{Events, add_row};
 use super::neuron::Lif;
 
 /// Sizes of one cross-attention.
@@ -79,30 +87,62 @@ pub struct AttentionStep {
     pub value_ops: u64,
 }
 
+/// Coincidences per visited row above which a frame runs the dense row kernel (module doc):
+/// measured on the engine benchmark's frames, the dense kernel costs about as much as the sparse
+/// one at 9-12 per row.
+pub const DENSE_ROW_COINCIDENCES: u64 = 12;
+
 /// The attention kernel with its per-frame state, allocated at load.
 #[derive(Clone, Debug)]
 pub struct SpikingAttention {
     shape: AttentionShape,
     lif: Lif,
     defer_leak: bool,
+    /// The kernel of this frame, and the visited rows and coincidences so far (which choose the
+    /// next frame's).
+    dense_rows: bool,
+    visited: u64,
+    coincidences: u64,
+    /// Nonzeros per K column.
+    k_count: Vec<u32>,
+    /// V of this step, dense [keys][D]; entries are cleared event by event after the step.
+    v_dense: Vec<f32>,
+    /// Score membranes [(i, h)][keys]; an entry is meaningful only where its kernel's state says
+    /// it was updated this frame.
+    membrane: Vec<f32>,
+    /// Per row: 1 + the step of its last visit this frame, 0 for a row at rest (the dense
+    /// kernel's deferral and both kernels' counts).
+    row_step: Vec<u8>,
+    sparse: SparseRows,
+    dense: DenseRows,
+}
+
+/// The sparse kernel's state.
+#[derive(Clone, Debug)]
+struct SparseRows {
     /// u64 words of one bitmask over the keys.
     key_words: usize,
-    /// K of this step, dense [keys][D]; entries are cleared event by event after the step.
+    /// K of this step, dense [keys][D]; cleared like `v_dense`.
     k_dense: Vec<i8>,
     /// Per feature c, the keys with a nonzero K in c: bitmask [D][key_words].
     k_mask: Vec<u64>,
-    /// Nonzeros per K column.
-    k_count: Vec<u32>,
-    /// V of this step, dense [keys][D]; cleared like `k_dense`.
-    v_dense: Vec<f32>,
-    /// Score membranes [(i, h)][keys]; an entry is meaningful only where `live` is set.
-    membrane: Vec<f32>,
     /// Per score neuron: 1 + the step of its last update (meaningful where `live` is set).
     last_update: Vec<u8>,
     /// Per row, the neurons updated this frame: bitmask [(i, h)][key_words].
     live: Vec<u64>,
     /// The keys one row visits this step (bitmask of key_words).
     candidates: Vec<u64>,
+}
+
+/// The dense kernel's state.
+#[derive(Clone, Debug)]
+struct DenseRows {
+    /// K of this step by column, [D][keys]; cleared like `v_dense`.
+    k_columns: Vec<f32>,
+    /// One row's scores, spike flags and spikes.
+    scores: Vec<f32>,
+    flags: Vec<i8>,
+    spikes: Events,
 }
 
 impl SpikingAttention {
@@ -120,15 +160,27 @@ impl SpikingAttention {
             shape,
             lif,
             defer_leak,
-            key_words,
-            k_dense: vec![0; nk * d],
-            k_mask: vec![0; d * key_words],
+            dense_rows: false,
+            visited: 0,
+            coincidences: 0,
             k_count: vec![0; d],
             v_dense: vec![0.0; nk * d],
             membrane: vec![0.0; rows * nk],
-            last_update: vec![0; rows * nk],
-            live: vec![0; rows * key_words],
-            candidates: vec![0; key_words],
+            row_step: vec![0; rows],
+            sparse: SparseRows {
+                key_words,
+                k_dense: vec![0; nk * d],
+                k_mask: vec![0; d * key_words],
+                last_update: vec![0; rows * nk],
+                live: vec![0; rows * key_words],
+                candidates: vec![0; key_words],
+            },
+            dense: DenseRows {
+                k_columns: vec![0.0; d * nk],
+                scores: vec![0.0; nk],
+                flags: vec![0; nk],
+                spikes: Events::with_capacity(nk),
+            },
         }
     }
 
@@ -142,9 +194,13 @@ impl SpikingAttention {
         &self.lif
     }
 
-    /// Puts every score neuron at rest (membranes are marked stale, not written).
+    /// Puts every score neuron at rest (membranes are marked stale, not written) and picks this
+    /// frame's kernel from the last frame's coincidences per visited row.
     pub fn begin_frame(&mut self) {
-        self.live.fill(0);
+        self.dense_rows = self.coincidences > DENSE_ROW_COINCIDENCES * self.visited;
+        (self.visited, self.coincidences) = (0, 0);
+        self.row_step.fill(0);
+        self.sparse.live.fill(0);
     }
 
     /// Step `t` (< 255) of the frame: Q/K/V events (index token * D + feature) in, O's input
@@ -157,12 +213,45 @@ impl SpikingAttention {
         k: &Events,
         v: &Events,
         o_current: &mut [f32],
+        trace: Option<&mut Events>,
+    ) -> AttentionStep {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: this CPU has AVX2, the only feature the copy is compiled for.
+            return unsafe { self.step_avx2(t, q, k, v, o_current, trace) };
+        }
+        self.step_pass(t, q, k, v, o_current, trace)
+    }
+
+    /// [`SpikingAttention::step`] compiled for AVX2 (the same IEEE operations, eight lanes).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn step_avx2(
+        &mut self,
+        t: usize,
+        q: &Events,
+        k: &Events,
+        v: &Events,
+        o_current: &mut [f32],
+        trace: Option<&mut Events>,
+    ) -> AttentionStep {
+        self.step_pass(t, q, k, v, o_current, trace)
+    }
+
+    #[inline(always)]
+    fn step_pass(
+        &mut self,
+        t: usize,
+        q: &Events,
+        k: &Events,
+        v: &Events,
+        o_current: &mut [f32],
         mut trace: Option<&mut Events>,
     ) -> AttentionStep {
         self.load_keys_values(k, v);
         o_current.fill(0.0);
         let mut out = AttentionStep::default();
-        let (d, dh) = (self.shape.width(), self.shape.head_dim);
+        let (d, dh, nk) = (self.shape.width(), self.shape.head_dim, self.shape.keys);
         let (qi, qv) = (q.indices(), q.values());
         let mut cursor = 0;
         for row in 0..self.shape.queries * self.shape.heads {
@@ -175,24 +264,43 @@ impl SpikingAttention {
             }
             let (index, value) = (&qi[start..cursor], &qv[start..cursor]);
             out.query_events += index.len() as u64;
-            out.score_ops += index
+            let coincidences = index
                 .iter()
                 .map(|&i| u64::from(self.k_count[i as usize % d]))
                 .sum::<u64>();
-            self.select_keys(index);
+            out.score_ops += coincidences;
+            (self.visited, self.coincidences) =
+                (self.visited + 1, self.coincidences + coincidences);
+            // Steps strictly between the row's last visit (step last - 1) and this one.
+            let deferred = match self.row_step[row] {
+                0 => None,
+                last => Some(t - usize::from(last)),
+            };
+            self.row_step[row] = (t + 1) as u8;
+            out.score_updates += ((deferred.unwrap_or(0) + 1) * nk) as u64;
             let query = (index, value);
-            self.update_row(row, t, query, o_current, &mut out, trace.as_deref_mut());
+            let trace = trace.as_deref_mut();
+            if self.dense_rows {
+                self.dense_row(row, deferred, query, o_current, &mut out, trace);
+            } else {
+                self.sparse_row(row, t, query, o_current, &mut out, trace);
+            }
         }
         self.unload_keys_values(k, v);
         out
     }
 
+    /// Loads K in the layout of this frame's kernel, its column counts, and V.
     fn load_keys_values(&mut self, k: &Events, v: &Events) {
-        let d = self.shape.width();
+        let (d, nk, words) = (self.shape.width(), self.shape.keys, self.sparse.key_words);
         for (index, value) in k.iter() {
             let (j, c) = (index as usize / d, index as usize % d);
-            self.k_dense[index as usize] = value as i8;
-            self.k_mask[c * self.key_words + j / 64] |= 1 << (j % 64);
+            if self.dense_rows {
+                self.dense.k_columns[c * nk + j] = value;
+            } else {
+                self.sparse.k_dense[index as usize] = value as i8;
+                self.sparse.k_mask[c * words + j / 64] |= 1 << (j % 64);
+            }
             self.k_count[c] += 1;
         }
         for (index, value) in v.iter() {
@@ -202,42 +310,94 @@ impl SpikingAttention {
 
     /// Clears what [`SpikingAttention::load_keys_values`] set: work in proportion to the events.
     fn unload_keys_values(&mut self, k: &Events, v: &Events) {
+        let (d, nk) = (self.shape.width(), self.shape.keys);
         for &index in k.indices() {
-            self.k_dense[index as usize] = 0;
+            let (j, c) = (index as usize / d, index as usize % d);
+            if self.dense_rows {
+                self.dense.k_columns[c * nk + j] = 0.0;
+            } else {
+                self.sparse.k_dense[index as usize] = 0;
+            }
         }
         for &index in v.indices() {
             self.v_dense[index as usize] = 0.0;
         }
-        self.k_mask.fill(0);
+        self.sparse.k_mask.fill(0);
         self.k_count.fill(0);
     }
 
-    /// Sets `candidates` to the keys whose score can be nonzero for a row with these Q events
-    /// (every key when leaks are not deferred).
-    fn select_keys(&mut self, index: &[u32]) {
-        let (d, words) = (self.shape.width(), self.key_words);
-        if !self.defer_leak {
-            self.candidates.fill(u64::MAX);
-            let tail = self.shape.keys % 64;
-            if tail != 0 {
-                self.candidates[words - 1] = (1 << tail) - 1;
-            }
-            return;
+    /// Adds V's head slice of spiking key `j` of `row` into O's input `o_row`, counting the
+    /// spike and its coincidences in `out` and recording it in `trace`.
+    #[inline(always)]
+    fn attend_key(
+        &self,
+        row: usize,
+        j: usize,
+        o_row: &mut [f32],
+        out: &mut AttentionStep,
+        trace: Option<&mut Events>,
+    ) {
+        let (heads, dh, d) = (self.shape.heads, self.shape.head_dim, self.shape.width());
+        out.score_spikes += 1;
+        let values = &self.v_dense[j * d + (row % heads) * dh..][..dh];
+        for (o, &v) in o_row.iter_mut().zip(values) {
+            *o += v;
+            out.value_ops += u64::from(v != 0.0);
         }
-        self.candidates.fill(0);
-        for &i in index {
-            let c = i as usize % d;
-            let mask = &self.k_mask[c * words..][..words];
-            for (m, &k) in self.candidates.iter_mut().zip(mask) {
-                *m |= k;
-            }
+        if let Some(trace) = trace {
+            trace.push((row * self.shape.keys + j) as u32, 1.0);
         }
     }
 
-    /// Advances the row's candidate neurons one step on their scores from the row's Q events
-    /// (indices, values), catching up their deferred leaks first; adds V's head slice of every
-    /// spiking key into O's input, and records the updates, spikes and coincidences in `out`.
-    fn update_row(
+    /// O's input slice of `row`: query token `row / heads`, head `row % heads`.
+    fn o_range(&self, row: usize) -> std::ops::Range<usize> {
+        let (heads, dh) = (self.shape.heads, self.shape.head_dim);
+        let start = (row / heads) * self.shape.width() + (row % heads) * dh;
+        start..start + dh
+    }
+
+    /// The dense kernel on one row: catches up the row's `deferred` leaks (`None`: the row is at
+    /// rest), scores every key from the row's Q events (indices, values) and advances every
+    /// neuron one step.
+    #[allow(clippy::too_many_arguments)] // one row's inputs and outputs; inlined into the step
+    #[inline(always)]
+    fn dense_row(
+        &mut self,
+        row: usize,
+        deferred: Option<usize>,
+        (index, value): (&[u32], &[f32]),
+        o_current: &mut [f32],
+        out: &mut AttentionStep,
+        mut trace: Option<&mut Events>,
+    ) {
+        let (d, nk) = (self.shape.width(), self.shape.keys);
+        let membrane = &mut self.membrane[row * nk..][..nk];
+        match deferred {
+            None => membrane.fill(0.0),
+            Some(steps) => (0..steps).for_each(|_| self.lif.leak(membrane)),
+        }
+        // Integer scores, exact in f32 in any order.
+        let dense = &mut self.dense;
+        dense.scores.fill(0.0);
+        for (&i, &s) in index.iter().zip(value) {
+            let column = &dense.k_columns[(i as usize % d) * nk..][..nk];
+            add_row::<false>(&mut dense.scores, column, s);
+        }
+        self.lif
+            .update_pass(membrane, &dense.scores, &mut dense.flags);
+        dense.spikes.clear();
+        dense.spikes.push_flags(&dense.flags, 0);
+        let o_row = &mut o_current[self.o_range(row)];
+        for &j in self.dense.spikes.indices() {
+            self.attend_key(row, j as usize, o_row, out, trace.as_deref_mut());
+        }
+    }
+
+    /// The sparse kernel on one row: advances the neurons whose score can be nonzero one step on
+    /// their scores from the row's Q events (indices, values), catching up each one's deferred
+    /// leaks first.
+    #[inline(always)]
+    fn sparse_row(
         &mut self,
         row: usize,
         t: usize,
@@ -246,54 +406,66 @@ impl SpikingAttention {
         out: &mut AttentionStep,
         mut trace: Option<&mut Events>,
     ) {
-        let (heads, dh, d, nk) = (
-            self.shape.heads,
-            self.shape.head_dim,
-            self.shape.width(),
-            self.shape.keys,
-        );
-        let o_row = &mut o_current[(row / heads) * d + (row % heads) * dh..][..dh];
-        let live = &mut self.live[row * self.key_words..][..self.key_words];
-        for (w, (&word, live)) in self.candidates.iter().zip(live).enumerate() {
-            let mut bits = word;
+        self.select_keys(index);
+        let (d, nk, words) = (self.shape.width(), self.shape.keys, self.sparse.key_words);
+        let o_range = self.o_range(row);
+        for w in 0..words {
+            let mut bits = self.sparse.candidates[w];
             while bits != 0 {
                 let j = w * 64 + bits.trailing_zeros() as usize;
                 let bit = bits & bits.wrapping_neg();
                 bits ^= bit;
-                let k_row = &self.k_dense[j * d..][..d];
+                let k_row = &self.sparse.k_dense[j * d..][..d];
                 let score: i8 = index
                     .iter()
                     .zip(value)
                     .map(|(&i, &s)| s as i8 * k_row[i as usize % d])
                     .sum();
                 let n = row * nk + j;
-                let membrane = &mut self.membrane[n];
+                let (live, membrane) = (
+                    &mut self.sparse.live[row * words + w],
+                    &mut self.membrane[n],
+                );
                 // Steps strictly between the last update (step last - 1) and this one.
                 let deferred = if *live & bit == 0 {
                     *membrane = 0.0;
                     *live |= bit;
                     0
                 } else {
-                    t - usize::from(self.last_update[n])
+                    t - usize::from(self.sparse.last_update[n])
                 };
                 for _ in 0..deferred {
                     self.lif.leak(std::slice::from_mut(membrane));
                 }
                 let fired = self.lif.advance(membrane, f32::from(score)) > 0;
-                self.last_update[n] = (t + 1) as u8;
-                out.score_updates += deferred as u64 + 1;
-                if !fired {
-                    continue;
+                self.sparse.last_update[n] = (t + 1) as u8;
+                if fired {
+                    let o_row = &mut o_current[o_range.clone()];
+                    self.attend_key(row, j, o_row, out, trace.as_deref_mut());
                 }
-                out.score_spikes += 1;
-                let values = &self.v_dense[j * d + (row % heads) * dh..][..dh];
-                for (o, &v) in o_row.iter_mut().zip(values) {
-                    *o += v;
-                    out.value_ops += u64::from(v != 0.0);
-                }
-                if let Some(trace) = trace.as_deref_mut() {
-                    trace.push(n as u32, 1.0);
-                }
+            }
+        }
+    }
+
+    /// Sets the sparse kernel's candidates to the keys whose score can be nonzero for a row with
+    /// these Q events (every key when leaks are not deferred).
+    fn select_keys(&mut self, index: &[u32]) {
+        let (d, words) = (self.shape.width(), self.sparse.key_words);
+        let candidates = &mut self.sparse.candidates;
+        if !self.defer_leak {
+            candidates.fill(u64::MAX);
+            let tail = self.shape.keys % 64;
+            if tail != 0 {
+                candidates[words - 1] = (1 << tail) - 1;
+            }
+            return;
+        }
+        candidates.fill(0);
+        for &i in index {
+            let c = i as usize % d;
+            let mask = &self.sparse.k_mask[c * words..][..words];
+            for (m, &k) in candidates.iter_mut().zip(mask) {
+                *m |= k;
             }
         }
     }
@@ -422,20 +594,43 @@ mod tests {
     fn a_neuron_without_input_leaks_before_its_next_input() {
         // dh 4, s_att 0.5: threshold 2. Score 3 at step 0 gives v = 1.5; step 1 has no query
         // (v leaks to 0.75); score 3 at step 2 gives 1.875, no spike. Without the leak it
-        // would be 2.25, a spike.
+        // would be 2.25, a spike. Both kernels.
         let shape = shape(1, 4, 1, 1);
+        for dense_rows in [false, true] {
+            let mut att = SpikingAttention::new(shape, 0.5, 1.0, 0.5);
+            att.begin_frame();
+            att.dense_rows = dense_rows;
+            let (q, k) = (events(&[1.0, 1.0, 1.0, 0.0]), events(&[1.0; 4]));
+            let none = Events::with_capacity(0);
+            let mut o = vec![0.0; 4];
+            let spikes: Vec<u64> = [&q, &none, &q]
+                .iter()
+                .enumerate()
+                .map(|(t, q)| att.step(t, q, &k, &k, &mut o, None).score_spikes)
+                .collect();
+            assert_eq!(spikes, [0, 0, 0], "dense rows {dense_rows}");
+            // Step 3, score 3 again: 1.875 + 0.5625 = 2.4375, a spike.
+            let step = att.step(3, &q, &k, &k, &mut o, None);
+            assert_eq!(step.score_spikes, 1, "dense rows {dense_rows}");
+        }
+    }
+
+    #[test]
+    fn each_frame_runs_the_kernel_its_predecessor_suits() {
+        // 1 query, 64 keys, every K feature spiking: a row holds 64 * 4 coincidences.
+        let shape = shape(1, 4, 1, 64);
         let mut att = SpikingAttention::new(shape, 0.5, 1.0, 0.5);
-        let (q, k) = (events(&[1.0, 1.0, 1.0, 0.0]), events(&[1.0; 4]));
-        let none = Events::with_capacity(0);
+        let (q, k) = (events(&[1.0; 4]), events(&[1.0; 256]));
+        let sparse_k = events(&[&[1.0; 4][..], &[0.0; 252][..]].concat());
         let mut o = vec![0.0; 4];
-        let spikes: Vec<u64> = [&q, &none, &q]
-            .iter()
-            .enumerate()
-            .map(|(t, q)| att.step(t, q, &k, &k, &mut o, None).score_spikes)
-            .collect();
-        assert_eq!(spikes, [0, 0, 0]);
-        // Step 3, score 3 again: 1.875 + 0.5625 = 2.4375, a spike.
-        assert_eq!(att.step(3, &q, &k, &k, &mut o, None).score_spikes, 1);
+        att.begin_frame();
+        assert!(!att.dense_rows, "a fresh engine starts sparse");
+        att.step(0, &q, &k, &k, &mut o, None);
+        att.begin_frame();
+        assert!(att.dense_rows, "{} coincidences per row", 64 * 4);
+        att.step(0, &q, &sparse_k, &sparse_k, &mut o, None);
+        att.begin_frame();
+        assert!(!att.dense_rows, "4 coincidences per row");
     }
 
     #[test]
@@ -482,8 +677,10 @@ mod tests {
                 fires || scale < 0.5,
                 "no score spikes to compare at scale {scale}"
             );
-            for frame in 0..2 {
+            // Both kernels, each for a frame after one of the other (their state must not leak).
+            for (frame, dense_rows) in [false, true, false, true].into_iter().enumerate() {
                 att.begin_frame();
+                att.dense_rows = dense_rows;
                 let mut updates = 0;
                 for t in 0..t_n as usize {
                     let mut o = vec![0.0; 5 * d];
@@ -499,7 +696,7 @@ mod tests {
                     assert_eq!(
                         trace.to_dense(shape.score_neurons()),
                         expected[t].0,
-                        "A, scale {scale} t {t} frame {frame}"
+                        "A, scale {scale} t {t} frame {frame}, dense rows {dense_rows}"
                     );
                     assert_eq!(o, expected[t].1, "O input, scale {scale} t {t}");
                     updates += step.score_updates;
