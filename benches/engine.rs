@@ -5,7 +5,9 @@
 //!
 //! Weights: `Model::random_with_gain` with the smallest gain of [`GAINS`] whose trunk-to-head
 //! firing rate reaches [`TARGET_RATE`] (random weights at gain 1 leave deep layers nearly silent).
-//! `cargo bench --bench engine`; `SPIKEDRIVE_BENCH_FRAMES` sets the number of frames (default 40).
+//! `cargo bench --bench engine`; `SPIKEDRIVE_BENCH_FRAMES` sets the number of frames (default 40),
+//! `SPIKEDRIVE_BENCH_GAIN` a gain instead of the calibration (e.g. 4: about 18 % firing, the busy
+//! end of the realistic range).
 //!
 //! Instruction counts (robust to a loaded machine, unlike times; hardware counters are often
 //! unavailable in VMs, so they are not read here): run the built bench under
@@ -63,7 +65,18 @@ fn main() -> anyhow::Result<()> {
         .unwrap_or(40);
     let preset = Preset::by_name("paper")?;
     let frames = simulator_frames(n)?;
-    let (gain, model) = calibrated_model(&preset, &frames)?;
+    let (gain, model) = match std::env::var("SPIKEDRIVE_BENCH_GAIN") {
+        Ok(gain) => {
+            let gain: f32 = gain
+                .parse()
+                .map_err(|e| anyhow::anyhow!("SPIKEDRIVE_BENCH_GAIN {gain:?}: {e}"))?;
+            (
+                gain,
+                Model::random_with_gain(Variant::Fuzzy, &preset, 1, gain)?,
+            )
+        }
+        Err(_) => calibrated_model(&preset, &frames)?,
+    };
     let mut engine = Engine::new(&model)?;
     let (mut wall, mut cpu) = (
         Vec::with_capacity(n * ENGINE_PASSES),
