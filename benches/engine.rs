@@ -216,6 +216,7 @@ fn report(
         inf.energy.fp32_pj / 1e3,
         inf.energy.ann_fp32_pj / 1e3
     );
+    let mut best = best_per_frame(cpu, cpu.len() / ENGINE_PASSES);
     for (clock, times, dense) in [("thread CPU", cpu, dense.1), ("wall", wall, dense.0)] {
         times.sort();
         let mean = times.iter().sum::<Duration>() / times.len() as u32;
@@ -231,4 +232,22 @@ fn report(
             dense.as_secs_f64() / mean.as_secs_f64()
         );
     }
+    best.sort();
+    println!(
+        "each frame's best of {ENGINE_PASSES} passes (thread CPU; the frames' own costs, without \
+         other tenants' bursts): p50 {:?} p99 {:?} max {:?}",
+        percentile(&best, 0.5),
+        percentile(&best, 0.99),
+        best[best.len() - 1]
+    );
+}
+
+/// The shortest of each frame's times, `times` holding the passes one after the other.
+fn best_per_frame(times: &[Duration], frames: usize) -> Vec<Duration> {
+    (0..frames)
+        .map(|f| {
+            let passes = times.iter().skip(f).step_by(frames);
+            *passes.min().expect("at least one pass")
+        })
+        .collect()
 }

@@ -219,7 +219,7 @@ impl EventLinear {
             // SAFETY: this CPU has AVX2, the only feature the copy is compiled for.
             return unsafe { self.fire_tokens_avx2(input, extra, lif, membrane, block, out) };
         }
-        self.fire_tokens_pass(input, extra, lif, membrane, block, out)
+        self.fire_blocks(input, extra, lif, membrane, block, out)
     }
 
     /// [`EventLinear::fire_tokens`] compiled for AVX2 (the same IEEE operations, eight lanes).
@@ -234,11 +234,12 @@ impl EventLinear {
         block: &mut TokenBlock,
         out: &mut Events,
     ) -> TokenStep {
-        self.fire_tokens_pass(input, extra, lif, membrane, block, out)
+        self.fire_blocks(input, extra, lif, membrane, block, out)
     }
 
+    /// The loop of [`EventLinear::fire_tokens`], inlined into a baseline and an AVX2 copy.
     #[inline(always)]
-    fn fire_tokens_pass(
+    fn fire_blocks(
         &self,
         input: &Events,
         extra: Option<&Events>,
@@ -247,24 +248,7 @@ impl EventLinear {
         block: &mut TokenBlock,
         out: &mut Events,
     ) -> TokenStep {
-        if input.all_unit() {
-            self.fire_each_token::<true>(input, extra, lif, membrane, block, out)
-        } else {
-            self.fire_each_token::<false>(input, extra, lif, membrane, block, out)
-        }
-    }
-
-    #[inline(always)]
-    fn fire_each_token<const UNIT: bool>(
-        &self,
-        input: &Events,
-        extra: Option<&Events>,
-        lif: &Lif,
-        membrane: &mut [f32],
-        block: &mut TokenBlock,
-        out: &mut Events,
-    ) -> TokenStep {
-        let (fi, fo) = (self.in_features, self.out_features);
+        let (fi, fo, unit) = (self.in_features, self.out_features, input.all_unit());
         let before = out.len();
         let (mut events, mut residual) =
             (input.iter().peekable(), extra.map(|e| e.iter().peekable()));
@@ -278,7 +262,12 @@ impl EventLinear {
             while let Some((index, value)) = events.next_if(below(end * fi)) {
                 let (t, i) = self.feature_split.split(index);
                 let current = &mut current[(t - first) * fo..][..fo];
-                add_row::<UNIT>(current, &self.weights[i * fo..][..fo], value);
+                // Loop-invariant, so the compiler keeps one loop per case.
+                if unit {
+                    add_row::<true>(current, &self.weights[i * fo..][..fo], value);
+                } else {
+                    add_row::<false>(current, &self.weights[i * fo..][..fo], value);
+                }
             }
             if let Some(residual) = &mut residual {
                 while let Some((index, value)) = residual.next_if(below(end * fo)) {
@@ -371,7 +360,7 @@ mod tests {
                         let mut v_copy = v.clone();
                         out.clear();
                         let done = if portable {
-                            layer.fire_tokens_pass(
+                            layer.fire_blocks(
                                 &input,
                                 extra,
                                 &lif,

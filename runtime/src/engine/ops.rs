@@ -7,7 +7,10 @@
 //! with stride), or for spike x spike products the coincidences. A residual count of 2 is one event
 //! carrying the doubled weight (a shift, not a multiply) and costs one accumulate per connection.
 //! `macs`: real multiply-accumulates (membership degrees, the analog first layer, the decoder MLP,
-//! every layer of `ann`). `neuron_updates`: membrane updates computed. `spikes`: events emitted
+//! every layer of `ann`). `neuron_updates`: membrane updates of the event-driven evaluation (every
+//! neuron of a layer each step; score neurons per visited row, see [`super::attention`]). All of
+//! these follow the definitions, not this CPU's shortcuts: a conv position that copies the outcome
+//! of an identical receptive field still counts its spikes' fan-out. `spikes`: events emitted
 //! (ternary -1 and +1 alike). `neurons`: the layer's neurons; firing rate = spikes / (neurons x T).
 //! `dense_macs`: the MACs of this layer in the same network run once as a dense ANN.
 

@@ -78,7 +78,7 @@ fn fired(
     }
 }
 
-/// A token-wise linear layer and its LIF population, run token by token
+/// A token-wise linear layer and its LIF population, run a block of whole tokens at a time
 /// ([`EventLinear::fire_tokens`]).
 #[derive(Clone, Debug)]
 struct Synaptic {

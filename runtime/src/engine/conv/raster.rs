@@ -552,10 +552,11 @@ impl EventConv {
 /// step; if it also starts the chunk from the same membranes, bit for bit, it ends with the same
 /// membranes and spikes, which are copied instead of computed. Sensor frames are mostly
 /// background (empty pseudo-image cells, plain road), and a layer's outputs over uniform fields
-/// are themselves uniform, so on simulator frames 50-96 % of the positions of each conv share
-/// (`cargo bench --bench engine`). The op counts are those of the event-driven definition all
-/// the same (every input spike's fan-out, [`NonzeroIndex::build`]): sharing is this CPU's
-/// shortcut, not a change to what the network computes.
+/// are themselves uniform: on the engine benchmark's simulator frames 96 % and 80 % of the
+/// positions of the pseudo-image and BEV first convs share, 50-90 % of the later convs' (counted
+/// once, with a temporary counter, on 2026-12-16). The op counts are those of the event-driven
+/// definition all the same (every input spike's fan-out, [`NonzeroIndex::build`]): sharing is
+/// this CPU's shortcut, not a change to what the network computes.
 struct SharedField<const CO: usize> {
     start: [f32; CO],
     end: [f32; CO],
@@ -638,6 +639,19 @@ mod tests {
             .collect()
     }
 
+    /// A conv of these sizes with weights and biases from `seed`.
+    fn conv(co: usize, ci: usize, k: usize, s: usize, input: [usize; 2], seed: u32) -> EventConv {
+        let shape = ConvShape {
+            in_channels: ci,
+            out_channels: co,
+            kernel: k,
+            stride: s,
+            input,
+        };
+        let (w, b) = (pseudo(co * ci * k * k, seed), pseudo(co, seed + 2));
+        EventConv::new("c", shape, &w, &b).unwrap()
+    }
+
     /// The oracle: per step, scatter of that step's events and a LIF update.
     fn per_step(
         conv: &EventConv,
@@ -673,15 +687,8 @@ mod tests {
             (32, 2, 2, 2, [6, 4]),
             (6, 3, 3, 2, [7, 7]),
         ] {
-            let shape = ConvShape {
-                in_channels: ci,
-                out_channels: co,
-                kernel: k,
-                stride: s,
-                input,
-            };
-            let conv =
-                EventConv::new("c", shape, &pseudo(co * ci * k * k, 3), &pseudo(co, 5)).unwrap();
+            let conv = conv(co, ci, k, s, input, 3);
+            let shape = conv.shape;
             for kernel in kernels() {
                 let mut scratch = conv.chunk_scratch(kernel);
                 let (mut v, mut want_v) =
@@ -744,15 +751,8 @@ mod tests {
             (16, 8, 3, 2, [13, 11], 25),
             (16, 16, 3, 1, [10, 9], 40),
         ] {
-            let shape = ConvShape {
-                in_channels: ci,
-                out_channels: co,
-                kernel: k,
-                stride: s,
-                input,
-            };
-            let conv =
-                EventConv::new("c", shape, &pseudo(co * ci * k * k, 7), &pseudo(co, 9)).unwrap();
+            let conv = conv(co, ci, k, s, input, 7);
+            let shape = conv.shape;
             for kernel in kernels() {
                 let mut scratch = conv.chunk_scratch(kernel);
                 let (mut v, mut want_v) =
