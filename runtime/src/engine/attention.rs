@@ -25,8 +25,8 @@
 //! row. A key costs the sparse kernel a scattered membrane access and the dense one a few vector
 //! lanes, so the dense kernel wins once a row holds more than about a dozen coincidences: each
 //! frame runs the kernel that suits the coincidences per visited row of the frame before
-//! ([`DENSE_ROW_COINCIDENCES`]); at 7.7 % firing (the engine benchmark) rows hold about 7, at 18.5 %
-//! about 70.
+//! ([`DENSE_ROW_COINCIDENCES`]); at 7.7 % firing (the engine benchmark) rows hold about 7, at
+//! 18.5 % about 70.
 //!
 //! Note: for tau_m > 1 a membrane that starts at 0 stays a convex combination of 0 and its past
 //! inputs, hence strictly below the largest score dh until it first fires: a score neuron can only
@@ -203,41 +203,22 @@ impl SpikingAttention {
         self.sparse.live.fill(0);
     }
 
-    /// Step `t` (< 255) of the frame: Q/K/V events (index token * D + feature) in, O's input
-    /// current (length queries x D, overwritten) out. Score spikes are appended to `trace`, if
-    /// given, with index `((i * heads + h) * keys + j)`.
-    pub fn step(
-        &mut self,
-        t: usize,
-        q: &Events,
-        k: &Events,
-        v: &Events,
-        o_current: &mut [f32],
-        trace: Option<&mut Events>,
-    ) -> AttentionStep {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: this CPU has AVX2, the only feature the copy is compiled for.
-            return unsafe { self.step_avx2(t, q, k, v, o_current, trace) };
-        }
-        self.step_pass(t, q, k, v, o_current, trace)
+    avx2_copy! {
+        /// Step `t` (< 255) of the frame: Q/K/V events (index token * D + feature) in, O's input
+        /// current (length queries x D, overwritten) out. Score spikes are appended to `trace`,
+        /// if given, with index `((i * heads + h) * keys + j)`.
+        pub fn step(
+            &mut self,
+            t: usize,
+            q: &Events,
+            k: &Events,
+            v: &Events,
+            o_current: &mut [f32],
+            trace: Option<&mut Events>,
+        ) -> AttentionStep = step_avx2 => step_pass
     }
 
-    /// [`SpikingAttention::step`] compiled for AVX2 (the same IEEE operations, eight lanes).
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn step_avx2(
-        &mut self,
-        t: usize,
-        q: &Events,
-        k: &Events,
-        v: &Events,
-        o_current: &mut [f32],
-        trace: Option<&mut Events>,
-    ) -> AttentionStep {
-        self.step_pass(t, q, k, v, o_current, trace)
-    }
-
+    /// The loop of [`SpikingAttention::step`], inlined into a baseline and an AVX2 copy.
     #[inline(always)]
     fn step_pass(
         &mut self,

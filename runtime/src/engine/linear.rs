@@ -192,49 +192,24 @@ pub(crate) struct TokenStep {
 }
 
 impl EventLinear {
-    /// One time step of this layer driving the LIF neurons `lif` with membranes `membrane` (one
-    /// per output), a block of whole tokens at a time: a token's current is its resting current
-    /// plus the weight rows of its input events in ascending input order (exactly
-    /// [`EventLinear::scatter`]'s sum), then plus the values of its `extra` events (a residual
-    /// added after the synaptic sum, indexed like the outputs); its neurons then advance one
-    /// step ([`Lif::advance`]) and their spikes are appended to `out` (indices ascending). The
-    /// currents and flags of a block stay in the first-level cache between the sum, the LIF
-    /// update and the spike scan, and no layer-wide current is kept between steps.
-    pub(crate) fn fire_tokens(
-        &self,
-        input: &Events,
-        extra: Option<&Events>,
-        lif: &Lif,
-        membrane: &mut [f32],
-        block: &mut TokenBlock,
-        out: &mut Events,
-    ) -> TokenStep {
-        assert!(
-            membrane.len() == self.output_len()
-                && block.current.len() == block.tokens * self.out_features,
-            "token buffers do not fit the layer"
-        );
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: this CPU has AVX2, the only feature the copy is compiled for.
-            return unsafe { self.fire_tokens_avx2(input, extra, lif, membrane, block, out) };
-        }
-        self.fire_blocks(input, extra, lif, membrane, block, out)
-    }
-
-    /// [`EventLinear::fire_tokens`] compiled for AVX2 (the same IEEE operations, eight lanes).
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn fire_tokens_avx2(
-        &self,
-        input: &Events,
-        extra: Option<&Events>,
-        lif: &Lif,
-        membrane: &mut [f32],
-        block: &mut TokenBlock,
-        out: &mut Events,
-    ) -> TokenStep {
-        self.fire_blocks(input, extra, lif, membrane, block, out)
+    avx2_copy! {
+        /// One time step of this layer driving the LIF neurons `lif` with membranes `membrane` (one
+        /// per output), a block of whole tokens at a time: a token's current is its resting current
+        /// plus the weight rows of its input events in ascending input order (exactly
+        /// [`EventLinear::scatter`]'s sum), then plus the values of its `extra` events (a residual
+        /// added after the synaptic sum, indexed like the outputs); its neurons then advance one
+        /// step ([`Lif::advance`]) and their spikes are appended to `out` (indices ascending). The
+        /// currents and flags of a block stay in the first-level cache between the sum, the LIF
+        /// update and the spike scan, and no layer-wide current is kept between steps.
+        pub(crate) fn fire_tokens(
+            &self,
+            input: &Events,
+            extra: Option<&Events>,
+            lif: &Lif,
+            membrane: &mut [f32],
+            block: &mut TokenBlock,
+            out: &mut Events,
+        ) -> TokenStep = fire_tokens_avx2 => fire_blocks
     }
 
     /// The loop of [`EventLinear::fire_tokens`], inlined into a baseline and an AVX2 copy.
@@ -248,6 +223,11 @@ impl EventLinear {
         block: &mut TokenBlock,
         out: &mut Events,
     ) -> TokenStep {
+        assert!(
+            membrane.len() == self.output_len()
+                && block.current.len() == block.tokens * self.out_features,
+            "token buffers do not fit the layer"
+        );
         let (fi, fo, unit) = (self.in_features, self.out_features, input.all_unit());
         let before = out.len();
         let (mut events, mut residual) =

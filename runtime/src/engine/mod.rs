@@ -35,6 +35,8 @@
 //! reproduce bit for bit. After T steps: weighted-sum variants `Q = lambda`; population variants
 //! `Q_a = decoder(lambda_a)` ([`decoder`]). The `ann` variant is documented in its module.
 
+#[macro_use]
+mod avx2;
 mod ann;
 pub mod attention;
 pub mod conv;

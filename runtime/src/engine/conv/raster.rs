@@ -422,8 +422,8 @@ impl EventConv {
         }
     }
 
-    /// One chunk of the output position whose field starts at input position `o`: its membranes `v` advance `S` steps and `bits` receive
-    /// its spikes.
+    /// One chunk of the output position whose field starts at input position `o`: its membranes
+    /// `v` advance `S` steps and `bits` receive its spikes.
     #[inline(always)]
     fn fire_position<const CO: usize, const CB: usize, const S: usize>(
         &self,
