@@ -256,15 +256,15 @@ fn background_frames_equal_the_dense_reference() {
             let (mut bev, mut pseudo) = frame(&engine, seed, 0);
             // One value in eight keeps its object value.
             let background = |i: usize| (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 60 > 1;
-            for (_, b) in bev.iter_mut().enumerate().filter(|&(i, _)| background(i)) {
-                *b = 90;
+            for (i, b) in bev.iter_mut().enumerate() {
+                if background(i) {
+                    *b = 90;
+                }
             }
-            for (_, v) in pseudo
-                .iter_mut()
-                .enumerate()
-                .filter(|&(i, _)| background(i))
-            {
-                *v = 0.0;
+            for (i, v) in pseudo.iter_mut().enumerate() {
+                if background(i) {
+                    *v = 0.0;
+                }
             }
             check_against_dense(&model, &bev, &pseudo, seed).unwrap();
         }

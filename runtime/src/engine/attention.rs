@@ -23,10 +23,9 @@
 //! and defers leaks per neuron; the dense one computes the whole row as vectors over its keys
 //! (one column of K per query event, then one LIF step of every neuron) and defers leaks per
 //! row. A key costs the sparse kernel a scattered membrane access and the dense one a few vector
-//! lanes, so the dense kernel wins once a row holds more than about a dozen coincidences: each
-//! frame runs the kernel that suits the coincidences per visited row of the frame before
-//! ([`DENSE_ROW_COINCIDENCES`]); at 7.7 % firing (the engine benchmark) rows hold about 7, at
-//! 18.5 % about 70.
+//! lanes, so the dense kernel wins on busy rows: each frame runs the kernel that suits the
+//! coincidences per visited row of the frame before ([`DENSE_ROW_COINCIDENCES`]); on the engine
+//! benchmark's frames rows hold 7.5 at 7.7 % firing and 88 at 18.5 %.
 //!
 //! Note: for tau_m > 1 a membrane that starts at 0 stays a convex combination of 0 and its past
 //! inputs, hence strictly below the largest score dh until it first fires: a score neuron can only
@@ -87,9 +86,10 @@ pub struct AttentionStep {
     pub value_ops: u64,
 }
 
-/// Coincidences per visited row above which a frame runs the dense row kernel (module doc):
-/// measured on the engine benchmark's frames, the dense kernel costs about as much as the sparse
-/// one at 9-12 per row.
+/// Coincidences per visited row above which a frame runs the dense row kernel (module doc). On the
+/// engine benchmark's frames the dense kernel made frames 5-13 % slower at 7.5 per row (7.7 %
+/// firing) and about 1.8x faster at 88 (18.5 %); 12 lies between, near the low end, where the
+/// estimated costs per key (a scattered membrane access against a few vector lanes) cross.
 pub const DENSE_ROW_COINCIDENCES: u64 = 12;
 
 /// The attention kernel with its per-frame state, allocated at load.
@@ -303,7 +303,9 @@ impl SpikingAttention {
         for &index in v.indices() {
             self.v_dense[index as usize] = 0.0;
         }
-        self.sparse.k_mask.fill(0);
+        if !self.dense_rows {
+            self.sparse.k_mask.fill(0);
+        }
         self.k_count.fill(0);
     }
 
@@ -340,7 +342,6 @@ impl SpikingAttention {
     /// The dense kernel on one row: catches up the row's `deferred` leaks (`None`: the row is at
     /// rest), scores every key from the row's Q events (indices, values) and advances every
     /// neuron one step.
-    #[allow(clippy::too_many_arguments)] // one row's inputs and outputs; inlined into the step
     #[inline(always)]
     fn dense_row(
         &mut self,

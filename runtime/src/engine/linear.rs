@@ -125,11 +125,6 @@ impl EventLinear {
         (self.tokens * self.in_features * self.out_features) as u64
     }
 
-    /// The resting current of every output, [tokens][out].
-    pub fn rest(&self) -> &[f32] {
-        &self.rest
-    }
-
     /// Sets `current` (length [`EventLinear::output_len`]) to the resting current.
     pub fn reset_current(&self, current: &mut [f32]) {
         current.copy_from_slice(&self.rest);
@@ -138,20 +133,28 @@ impl EventLinear {
     /// Adds `value * weight row` of every event into `current`; returns connections touched.
     pub fn scatter(&self, events: &Events, current: &mut [f32]) -> u64 {
         if events.all_unit() {
-            self.scatter_rows::<true>(events, current)
+            self.add_events::<true>(events.iter(), current, 0);
         } else {
-            self.scatter_rows::<false>(events, current)
+            self.add_events::<false>(events.iter(), current, 0);
         }
+        (events.len() * self.out_features) as u64
     }
 
-    fn scatter_rows<const UNIT: bool>(&self, events: &Events, current: &mut [f32]) -> u64 {
+    /// Adds `value * weight row` of each event into `current`, which holds the outputs of the
+    /// tokens from `first` on (ascending events keep the dense order). `UNIT` as in [`add_row`].
+    #[inline(always)]
+    fn add_events<const UNIT: bool>(
+        &self,
+        events: impl Iterator<Item = (u32, f32)>,
+        current: &mut [f32],
+        first: usize,
+    ) {
         let fo = self.out_features;
-        for (index, value) in events.iter() {
+        for (index, value) in events {
             let (t, i) = self.feature_split.split(index);
             let w = &self.weights[i * fo..][..fo];
-            add_row::<UNIT>(&mut current[t * fo..][..fo], w, value);
+            add_row::<UNIT>(&mut current[(t - first) * fo..][..fo], w, value);
         }
-        (events.len() * fo) as u64
     }
 }
 
@@ -239,15 +242,11 @@ impl EventLinear {
             let (current, flags) = (&mut block.current[..v.len()], &mut block.flags[..v.len()]);
             current.copy_from_slice(rest);
             let below = |limit: usize| move |&(index, _): &(u32, f32)| (index as usize) < limit;
-            while let Some((index, value)) = events.next_if(below(end * fi)) {
-                let (t, i) = self.feature_split.split(index);
-                let current = &mut current[(t - first) * fo..][..fo];
-                // Loop-invariant, so the compiler keeps one loop per case.
-                if unit {
-                    add_row::<true>(current, &self.weights[i * fo..][..fo], value);
-                } else {
-                    add_row::<false>(current, &self.weights[i * fo..][..fo], value);
-                }
+            let block_events = std::iter::from_fn(|| events.next_if(below(end * fi)));
+            if unit {
+                self.add_events::<true>(block_events, current, first);
+            } else {
+                self.add_events::<false>(block_events, current, first);
             }
             if let Some(residual) = &mut residual {
                 while let Some((index, value)) = residual.next_if(below(end * fo)) {
@@ -284,6 +283,17 @@ fn transpose(m: &[f32], rows: usize, cols: usize) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// [`EventLinear::fire_tokens`]'s signature.
+    type FireTokens = fn(
+        &EventLinear,
+        &Events,
+        Option<&Events>,
+        &Lif,
+        &mut [f32],
+        &mut TokenBlock,
+        &mut Events,
+    ) -> TokenStep;
 
     /// Events of `n` candidates: about one in `every`, values from `values` in turn.
     fn sparse(n: usize, every: usize, values: &[f32]) -> Events {
@@ -336,28 +346,23 @@ mod tests {
                 for step in 0..4 {
                     let input = sparse(tokens * fi, [1, 3, 4, 6][step], values);
                     let want = scatter_then_fire(&layer, &input, extra, &lif, &mut want_v);
-                    for portable in [true, false] {
+                    // The loop itself (the baseline copy), then the fastest copy this CPU runs.
+                    let runs: [(bool, FireTokens); 2] = [
+                        (true, EventLinear::fire_blocks),
+                        (false, EventLinear::fire_tokens),
+                    ];
+                    for (portable, fire) in runs {
                         let mut v_copy = v.clone();
                         out.clear();
-                        let done = if portable {
-                            layer.fire_blocks(
-                                &input,
-                                extra,
-                                &lif,
-                                &mut v_copy,
-                                &mut block,
-                                &mut out,
-                            )
-                        } else {
-                            layer.fire_tokens(
-                                &input,
-                                extra,
-                                &lif,
-                                &mut v_copy,
-                                &mut block,
-                                &mut out,
-                            )
-                        };
+                        let done = fire(
+                            &layer,
+                            &input,
+                            extra,
+                            &lif,
+                            &mut v_copy,
+                            &mut block,
+                            &mut out,
+                        );
                         assert_eq!(
                             (out.indices(), out.values()),
                             (want.indices(), want.values())

@@ -690,9 +690,7 @@ mod tests {
             let conv = conv(co, ci, k, s, input, 3);
             let shape = conv.shape;
             for kernel in kernels() {
-                let mut scratch = conv.chunk_scratch(kernel);
-                let (mut v, mut want_v) =
-                    (vec![0.0; conv.output_len()], vec![0.0; conv.output_len()]);
+                let mut run = AgainstOracle::new(&conv, kernel);
                 // Chunks of several lengths (each has its own kernel copy), so the membranes carry
                 // over; the seed-0 one is constant-only.
                 for (steps, seed) in [(5, 11), (8, 0), (1, 13), (3, 17), (7, 19), (2, 23)] {
@@ -702,19 +700,51 @@ mod tests {
                             .iter_mut()
                             .for_each(|b| *b = if *b == 0 { 0 } else { 0xFF });
                     }
-                    let mut out = vec![0u8; conv.output_len()];
-                    let touched =
-                        conv.fire_chunk(&input, steps, &lif, &mut v, &mut out, &mut scratch);
-                    let (want, want_touched) = per_step(&conv, &lif, &input, steps, &mut want_v);
-                    assert_eq!(out, want, "width {co}, {kernel:?}, {steps} steps");
-                    assert_eq!(v, want_v, "width {co}, {kernel:?}");
-                    assert_eq!(touched, want_touched, "width {co}, {kernel:?}");
+                    let what = format!("width {co}, {kernel:?}, {steps} steps");
+                    let out = run.chunk(&conv, &lif, &input, steps, &what);
                     assert!(
                         out.iter().any(|&b| b != 0),
                         "width {co}: silent layer tests nothing"
                     );
                 }
             }
+        }
+    }
+
+    /// One kernel copy run chunk after chunk beside the oracle, each with its own membranes.
+    struct AgainstOracle {
+        scratch: ChunkScratch,
+        v: Vec<f32>,
+        want_v: Vec<f32>,
+    }
+
+    impl AgainstOracle {
+        fn new(conv: &EventConv, kernel: Kernel) -> AgainstOracle {
+            AgainstOracle {
+                scratch: conv.chunk_scratch(kernel),
+                v: vec![0.0; conv.output_len()],
+                want_v: vec![0.0; conv.output_len()],
+            }
+        }
+
+        /// Runs one chunk through [`EventConv::fire_chunk`] and [`per_step`] and asserts the same
+        /// spikes, membranes and synaptic ops; returns the spikes.
+        fn chunk(
+            &mut self,
+            conv: &EventConv,
+            lif: &Lif,
+            input: &[u8],
+            steps: usize,
+            what: &str,
+        ) -> Vec<u8> {
+            let mut out = vec![0u8; conv.output_len()];
+            let touched =
+                conv.fire_chunk(input, steps, lif, &mut self.v, &mut out, &mut self.scratch);
+            let (want, want_touched) = per_step(conv, lif, input, steps, &mut self.want_v);
+            assert_eq!(out, want, "{what}");
+            assert_eq!(self.v, self.want_v, "{what}");
+            assert_eq!(touched, want_touched, "{what}");
+            out
         }
     }
 
@@ -754,9 +784,7 @@ mod tests {
             let conv = conv(co, ci, k, s, input, 7);
             let shape = conv.shape;
             for kernel in kernels() {
-                let mut scratch = conv.chunk_scratch(kernel);
-                let (mut v, mut want_v) =
-                    (vec![0.0; conv.output_len()], vec![0.0; conv.output_len()]);
+                let mut run = AgainstOracle::new(&conv, kernel);
                 for (steps, seed, background_byte) in
                     [(5, 3, 0x1F), (8, 5, 0x5A), (3, 7, 0), (6, 9, 0x21)]
                 {
@@ -765,22 +793,17 @@ mod tests {
                     reference[0] = full;
                     reference[ci - 1] = background_byte & full;
                     let input = background(&shape, &reference, steps, seed, island);
-                    let mut out = vec![0u8; conv.output_len()];
-                    let touched =
-                        conv.fire_chunk(&input, steps, &lif, &mut v, &mut out, &mut scratch);
+                    let what = format!("width {co}, {kernel:?}, {steps} steps");
+                    run.chunk(&conv, &lif, &input, steps, &what);
                     let uniform = conv
                         .field_origins()
-                        .filter(|&o| conv.field_uniform(&scratch.nonzero, o))
+                        .filter(|&o| conv.field_uniform(&run.scratch.nonzero, o))
                         .count();
                     assert!(
                         uniform * 4 >= conv.output_len() / co && uniform < conv.output_len() / co,
                         "width {co} ci {ci} steps {steps}: {uniform} of {} uniform fields do not test sharing",
                         conv.output_len() / co
                     );
-                    let (want, want_touched) = per_step(&conv, &lif, &input, steps, &mut want_v);
-                    assert_eq!(out, want, "width {co}, {kernel:?}, {steps} steps");
-                    assert_eq!(v, want_v, "width {co}, {kernel:?}, {steps} steps");
-                    assert_eq!(touched, want_touched, "width {co}, {kernel:?}");
                 }
             }
         }
