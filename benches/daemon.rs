@@ -21,9 +21,9 @@ use std::time::{Duration, Instant};
 
 use process::{Monitor, Watched, finish_within, signal, spawn};
 use serde_json::Value;
-use spikedrive_runtime::ipc::decision::DecisionStatus;
-use spikedrive_runtime::ipc::services::ServiceNames;
-use spikedrive_runtime::model::{Model, Preset, Variant};
+use spikedrive_ipc::decision::DecisionStatus;
+use spikedrive_ipc::services::ServiceNames;
+use spikedrive_model::{Model, Preset, Variant};
 
 /// SCHED_FIFO priority both processes ask for (the CLI's default).
 const PRIORITY: &str = "50";

@@ -14,19 +14,16 @@
 //! `SPIKEDRIVE_BENCH_FRAMES=4 valgrind --tool=callgrind --toggle-collect='*Engine::infer*'`,
 //! which counts only the engine's frames (calibration included; the same frames every run).
 
-#[path = "../runtime/tests/engine_dense/mod.rs"]
+#[path = "../runtime/engine/tests/engine_dense/mod.rs"]
 mod engine_dense;
 
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 
-use spikedrive_highway::sensors::{
-    GrayscaleConfig, GrayscaleSensor, LidarConfig, LidarSensor, PseudoImageConfig,
-    PseudoImageSensor,
-};
-use spikedrive_highway::{Action, Env, HighwayConfig};
-use spikedrive_runtime::engine::{Engine, FrameInput, Inference};
-use spikedrive_runtime::model::{Model, Preset, Variant};
+use spikedrive_engine::{Engine, FrameInput, Inference};
+use spikedrive_highway::{Action, Env};
+use spikedrive_model::{Model, Preset, Variant};
+use spikedrive_scene::{SensorRig, highway_config};
 
 /// Initialisation gains tried, smallest first.
 const GAINS: [f32; 7] = [1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0];
@@ -64,7 +61,7 @@ fn main() -> anyhow::Result<()> {
         .and_then(|v| v.parse().ok())
         .unwrap_or(40);
     let preset = Preset::by_name("paper")?;
-    let frames = simulator_frames(n)?;
+    let frames = simulator_frames(&preset, n)?;
     let (gain, model) = match std::env::var("SPIKEDRIVE_BENCH_GAIN") {
         Ok(gain) => {
             let gain: f32 = gain
@@ -122,12 +119,10 @@ fn main() -> anyhow::Result<()> {
 }
 
 /// `n` frames from seeded highway-v0 episodes under the IDLE action.
-fn simulator_frames(n: usize) -> anyhow::Result<Vec<Frame>> {
-    let mut env = Env::new(HighwayConfig::default())?;
-    let bev_sensor = GrayscaleSensor::new(GrayscaleConfig::paper())?;
-    let lidar_sensor = LidarSensor::new(LidarConfig::paper())?;
-    let pseudo_sensor = PseudoImageSensor::new(PseudoImageConfig::paper(), LidarConfig::paper())?;
-    let mut lidar = vec![0.0; lidar_sensor.len()];
+fn simulator_frames(preset: &Preset, n: usize) -> anyhow::Result<Vec<Frame>> {
+    let mut env = Env::new(highway_config(preset.policy_frequency)?)?;
+    let rig = SensorRig::new(&preset.sensors)?;
+    let mut obs = rig.observation();
     let mut frames = Vec::with_capacity(n);
     for k in 0..n {
         if k % STEPS_PER_EPISODE == 0 {
@@ -135,11 +130,8 @@ fn simulator_frames(n: usize) -> anyhow::Result<Vec<Frame>> {
         } else {
             env.step(Action::Idle);
         }
-        let (mut bev, mut pseudo) = (vec![0; bev_sensor.len()], vec![0.0; pseudo_sensor.len()]);
-        bev_sensor.render(env.road(), env.vehicles(), &mut bev)?;
-        lidar_sensor.observe(env.vehicles(), &mut lidar)?;
-        pseudo_sensor.render(&lidar, env.ego(), &mut pseudo)?;
-        frames.push((bev, pseudo, k as u64));
+        rig.observe(&env, &mut obs)?;
+        frames.push((obs.bev.clone(), obs.pseudo.clone(), k as u64));
     }
     Ok(frames)
 }

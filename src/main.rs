@@ -2,7 +2,6 @@
 //! wires arguments to the library crates.
 
 mod cli;
-mod publisher;
 
 use clap::{Parser, Subcommand};
 

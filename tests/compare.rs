@@ -8,7 +8,7 @@ use std::path::PathBuf;
 
 use common::{Scratch, bin};
 use serde_json::Value;
-use spikedrive_runtime::model::{Model, Preset, Variant};
+use spikedrive_model::{Model, Preset, Variant};
 
 /// A random tiny-preset model of `variant` (BEV at 1 px/m, as `Scratch::model`), deciding at
 /// highway-v0's 1 Hz as trained models do.

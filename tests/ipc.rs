@@ -8,10 +8,10 @@ mod common;
 use std::time::{Duration, Instant};
 
 use common::{Scratch, TIMEOUT, finish, signal, streams, u};
-use spikedrive_runtime::ipc::decision::DecisionStatus;
-use spikedrive_runtime::ipc::frame::{SensorFrame, SensorGeometry};
-use spikedrive_runtime::ipc::services;
-use spikedrive_runtime::model::Model;
+use spikedrive_ipc::decision::DecisionStatus;
+use spikedrive_ipc::frame::{SensorFrame, SensorGeometry};
+use spikedrive_ipc::services;
+use spikedrive_model::Model;
 
 #[test]
 fn hundred_frames_are_answered_once_in_order() {

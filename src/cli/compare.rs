@@ -10,9 +10,9 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use serde::Serialize;
 
-use super::atomic::write_atomic;
 use super::eval::{evaluate, mean};
 use super::report::esc;
+use spikedrive_files::write_file;
 
 /// Arguments of `spikedrive compare`.
 #[derive(clap::Args, Debug)]
@@ -250,10 +250,10 @@ pub fn run(args: Args) -> Result<()> {
     }
     let variants = summarise(&rows);
     if let Some(path) = &args.csv {
-        write_atomic(path, csv(&rows).as_bytes())?;
+        write_file(path, csv(&rows).as_bytes())?;
     }
     if let Some(path) = &args.svg {
-        write_atomic(path, svg(&variants, args.episodes, args.seed).as_bytes())?;
+        write_file(path, svg(&variants, args.episodes, args.seed).as_bytes())?;
     }
     if args.json {
         let out = serde_json::json!({

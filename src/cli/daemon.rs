@@ -5,11 +5,11 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use spikedrive_runtime::ipc::daemon::{Daemon, DaemonConfig, DaemonSummary};
-use spikedrive_runtime::ipc::engine_policy::EnginePolicy;
-use spikedrive_runtime::ipc::host::{MEMORY_WARMUP_FRAMES, MemoryUse};
-use spikedrive_runtime::ipc::services::{DEFAULT_PREFIX, ServiceNames};
-use spikedrive_runtime::model::Model;
+use spikedrive_daemon::EnginePolicy;
+use spikedrive_daemon::{Daemon, DaemonConfig, DaemonSummary};
+use spikedrive_ipc::host::{MEMORY_WARMUP_FRAMES, MemoryUse};
+use spikedrive_ipc::services::{DEFAULT_PREFIX, ServiceNames};
+use spikedrive_model::Model;
 
 /// The shipped default model, `models/default/` (its README says how it was trained), embedded in the
 /// binary so that it drives from anywhere.

@@ -9,13 +9,13 @@ use std::time::Duration;
 
 use anyhow::Context;
 use serde::Serialize;
-use spikedrive_runtime::ipc::daemon::{Daemon, DaemonConfig, DaemonSummary};
-use spikedrive_runtime::ipc::engine_policy::EnginePolicy;
-use spikedrive_runtime::ipc::services::{self, ServiceNames};
-use spikedrive_runtime::model::Model;
+use spikedrive_daemon::EnginePolicy;
+use spikedrive_daemon::{Daemon, DaemonConfig, DaemonSummary};
+use spikedrive_ipc::services::{self, ServiceNames};
+use spikedrive_model::Model;
 
 use super::publish::{DriveArgs, build_publisher, end_status, print_summary, show_status};
-use crate::publisher::{DriveSummary, Status};
+use spikedrive_drive::{DriveSummary, Status};
 
 /// How long the publisher waits for the in-process daemon to subscribe.
 const DAEMON_START: Duration = Duration::from_secs(10);

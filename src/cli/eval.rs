@@ -6,16 +6,10 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use serde_json::json;
-use spikedrive_highway::sensors::{
-    GrayscaleConfig, GrayscaleSensor, LidarConfig, LidarSensor, PseudoImageConfig,
-    PseudoImageSensor,
-};
-use spikedrive_highway::{Action, Env, HighwayConfig};
-use spikedrive_runtime::engine::{Engine, FrameInput};
-use spikedrive_runtime::model::{Model, SensorGeometry, Variant};
-
-/// Ego-centred BEV (DESIGN.md "The sensors"), as the model was trained.
-const BEV_CENTRE: [f64; 2] = [0.5, 0.5];
+use spikedrive_engine::{Engine, FrameInput};
+use spikedrive_highway::{Action, Env};
+use spikedrive_model::{Model, Variant};
+use spikedrive_scene::{SensorRig, highway_config};
 
 /// Arguments of `spikedrive eval`.
 #[derive(clap::Args, Debug)]
@@ -35,56 +29,6 @@ pub struct Args {
     /// Print one JSON object instead of text.
     #[arg(long)]
     json: bool,
-}
-
-/// The sensors of a model's geometry and their buffers.
-struct Sensors {
-    bev: GrayscaleSensor,
-    lidar: LidarSensor,
-    pseudo: PseudoImageSensor,
-    bev_buf: Vec<u8>,
-    scan: Vec<f32>,
-    image: Vec<f32>,
-}
-
-impl Sensors {
-    fn new(g: &SensorGeometry) -> Result<Sensors> {
-        let bev = GrayscaleSensor::new(GrayscaleConfig {
-            observation_shape: g.bev.size,
-            scaling: g.bev.scaling,
-            centering_position: BEV_CENTRE,
-            stack_size: g.bev.channels,
-        })?;
-        let lidar_cfg = LidarConfig {
-            cells: g.lidar.cells,
-            maximum_range: g.lidar.range,
-            normalize: true,
-        };
-        let lidar = LidarSensor::new(lidar_cfg.clone())?;
-        let pseudo = PseudoImageSensor::new(
-            PseudoImageConfig {
-                size: g.pseudo.size,
-                cell_size: g.pseudo.cell,
-            },
-            lidar_cfg,
-        )?;
-        Ok(Sensors {
-            bev_buf: vec![0; bev.len()],
-            scan: vec![0.0; lidar.len()],
-            image: vec![0.0; pseudo.len()],
-            bev,
-            lidar,
-            pseudo,
-        })
-    }
-
-    fn observe(&mut self, env: &Env) -> Result<()> {
-        self.bev
-            .render(env.road(), env.vehicles(), &mut self.bev_buf)?;
-        self.lidar.observe(env.vehicles(), &mut self.scan)?;
-        self.pseudo.render(&self.scan, env.ego(), &mut self.image)?;
-        Ok(())
-    }
 }
 
 /// The outcome of greedy test episodes of one model.
@@ -122,12 +66,9 @@ pub fn evaluate(dir: &Path, first_seed: u64, episodes: u64) -> Result<Evaluation
     let model = Model::load(dir).with_context(|| format!("loading {}", dir.display()))?;
     let manifest = model.manifest();
     let mut engine = Engine::new(&model).context("building the engine")?;
-    let mut sensors = Sensors::new(&manifest.sensors).context("sensors of the model's geometry")?;
-    let cfg = HighwayConfig {
-        policy_frequency: manifest.policy_frequency.round() as u32,
-        ..HighwayConfig::default()
-    };
-    let mut env = Env::new(cfg).context("simulator configuration")?;
+    let sensors = SensorRig::new(&manifest.sensors)?;
+    let mut obs = sensors.observation();
+    let mut env = Env::new(highway_config(manifest.policy_frequency)?)?;
     let mut eval = Evaluation {
         variant: manifest.variant,
         returns: vec![],
@@ -140,10 +81,10 @@ pub fn evaluate(dir: &Path, first_seed: u64, episodes: u64) -> Result<Evaluation
         env.reset(Some(seed));
         let (mut ret, mut speed, mut len) = (0.0, 0.0, 0u64);
         loop {
-            sensors.observe(&env)?;
+            sensors.observe(&env, &mut obs)?;
             let input = FrameInput {
-                bev: &sensors.bev_buf,
-                pseudo: &sensors.image,
+                bev: &obs.bev,
+                pseudo: &obs.pseudo,
                 seed: frame,
             };
             let action = engine.infer(&input)?.action;

@@ -5,8 +5,8 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
-use spikedrive_runtime::engine::{Engine, FrameInput, Inference};
-use spikedrive_runtime::model::Model;
+use spikedrive_engine::{Engine, FrameInput, Inference};
+use spikedrive_model::Model;
 
 /// Arguments of `spikedrive infer`.
 #[derive(clap::Args)]

@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
-use spikedrive_runtime::model::{MANIFEST_FILE, Model, Preset, Variant, default_gain};
+use spikedrive_model::{MANIFEST_FILE, Model, Preset, Variant, default_gain};
 
 /// Arguments of `spikedrive init-model`.
 #[derive(clap::Args)]

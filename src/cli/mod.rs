@@ -1,6 +1,5 @@
 //! One module per subcommand, and the file output they share.
 
-pub mod atomic;
 pub mod compare;
 pub mod daemon;
 pub mod drive;

@@ -7,14 +7,14 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::Context;
-use spikedrive_runtime::ipc::frame::SensorGeometry;
-use spikedrive_runtime::ipc::services::{DEFAULT_PREFIX, ServiceNames};
-use spikedrive_runtime::model::Model;
+use spikedrive_ipc::frame::SensorGeometry;
+use spikedrive_ipc::services::{DEFAULT_PREFIX, ServiceNames};
+use spikedrive_model::Model;
 
 use super::daemon::{RealtimeArgs, print_memory};
-use crate::publisher::recording::Replay;
-use crate::publisher::sim::{Simulation, highway_config};
-use crate::publisher::{DriveSummary, Publisher, PublisherConfig, Source, Status};
+use spikedrive_drive::recording::Replay;
+use spikedrive_drive::sim::Simulation;
+use spikedrive_drive::{DriveSummary, Publisher, PublisherConfig, Source, Status};
 
 /// Frame rate of the on-board sensors [Hz] (DESIGN.md "Deployment"; paper §III: "around 10 Hz").
 pub const DEFAULT_RATE: f64 = 10.0;
@@ -90,9 +90,15 @@ pub fn build_publisher(
     let source = match &args.replay {
         Some(path) => Source::Replay(Replay::open(path)?),
         None => {
-            let config = highway_config(model.manifest().policy_frequency, args.vehicles)?;
+            let mut config = spikedrive_scene::highway_config(model.manifest().policy_frequency)?;
+            if let Some(n) = args.vehicles {
+                config.vehicles_count = n;
+            }
             Source::Sim(Box::new(Simulation::new(
-                config, geometry, args.rate, args.seed,
+                config,
+                &model.manifest().sensors,
+                args.rate,
+                args.seed,
             )?))
         }
     };

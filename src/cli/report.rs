@@ -9,15 +9,15 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use serde::Serialize;
-use spikedrive_runtime::engine::{Energy, Engine, FrameInput, OpCounts};
-use spikedrive_runtime::ipc::daemon::DaemonSummary;
-use spikedrive_runtime::ipc::frame::SensorFrame;
-use spikedrive_runtime::model::Model;
+use spikedrive_daemon::DaemonSummary;
+use spikedrive_engine::{Energy, Engine, FrameInput, OpCounts};
+use spikedrive_ipc::frame::SensorFrame;
+use spikedrive_model::Model;
 
-use super::atomic::write_atomic;
 use super::publish::DriveArgs;
-use crate::publisher::DriveSummary;
-use crate::publisher::recording::Replay;
+use spikedrive_drive::DriveSummary;
+use spikedrive_drive::recording::Replay;
+use spikedrive_files::write_file;
 
 /// Arguments of `spikedrive report`.
 #[derive(clap::Args)]
@@ -279,8 +279,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         energy_pj: energy,
     };
     let json = serde_json::to_string_pretty(&report)?;
-    write_atomic(&args.out.join("report.json"), json.as_bytes())?;
-    write_atomic(&args.out.join("report.svg"), svg(&report).as_bytes())?;
+    write_file(&args.out.join("report.json"), json.as_bytes())?;
+    write_file(&args.out.join("report.svg"), svg(&report).as_bytes())?;
     if args.drive.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {

@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use spikedrive_runtime::model::Variant;
+use spikedrive_model::Variant;
 use spikedrive_train::config::resolve_preset;
 use spikedrive_train::run::{self, RunOptions, RunSpec, parse_device};
 

@@ -12,9 +12,9 @@ use std::time::Duration;
 #[allow(unused_imports)] // each test binary uses a different subset
 pub use process::{Monitor, bin, signal};
 use serde_json::Value;
-use spikedrive_runtime::ipc::decision::Decision;
-use spikedrive_runtime::ipc::services::ServiceNames;
-use spikedrive_runtime::model::{Model, Preset, Variant};
+use spikedrive_ipc::decision::Decision;
+use spikedrive_ipc::services::ServiceNames;
+use spikedrive_model::{Model, Preset, Variant};
 
 /// Upper bound for any single wait in these tests (they finish in seconds when healthy).
 pub const TIMEOUT: Duration = Duration::from_secs(90);
@@ -31,7 +31,7 @@ impl Scratch {
         let tag = format!(
             "{test}-{}-{:x}",
             std::process::id(),
-            spikedrive_runtime::ipc::monotonic_ns()
+            spikedrive_ipc::monotonic_ns()
         );
         let dir = std::env::temp_dir().join(format!("spikedrive-it-{tag}"));
         std::fs::create_dir_all(&dir).unwrap();

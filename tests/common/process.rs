@@ -12,8 +12,8 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
-use spikedrive_runtime::ipc::decision::Decision;
-use spikedrive_runtime::ipc::services::{self, Receiver, ServiceNames};
+use spikedrive_ipc::decision::Decision;
+use spikedrive_ipc::services::{self, Receiver, ServiceNames};
 
 /// Keeps this process's iceoryx2 "no config file" warning quiet (it is a participant too).
 pub fn quiet_iceoryx() {
@@ -112,7 +112,7 @@ impl Monitor {
             while !stop2.load(Ordering::Acquire) {
                 decisions.wait(Duration::from_millis(20)).unwrap();
                 while let Some(d) = decisions.subscriber.receive().unwrap() {
-                    let now = spikedrive_runtime::ipc::monotonic_ns();
+                    let now = spikedrive_ipc::monotonic_ns();
                     let mut seen = seen2.lock().unwrap();
                     seen.decisions.push(*d.payload());
                     seen.arrived_ns.push(now);

@@ -6,7 +6,7 @@
 use std::time::Instant;
 
 use spikedrive_highway::{Action, Env};
-use spikedrive_runtime::model::Variant;
+use spikedrive_model::Variant;
 use spikedrive_train::config::{TrainConfig, resolve_preset};
 use spikedrive_train::dqn::Dqn;
 use spikedrive_train::export::initial_model;
@@ -61,7 +61,7 @@ fn main() {
         )
         .expect("dqn");
         let mut observer = Observer::new(&preset.sensors).expect("sensors");
-        let mut env = Env::new(env_config(&preset)).expect("env");
+        let mut env = Env::new(env_config(&preset).expect("env config")).expect("env");
         let mut replay = Replay::new(
             hp.replay.min(4096),
             observer.bev_len(),

@@ -3,7 +3,7 @@
 //! of a preset, network sizes included.
 
 use serde::{Deserialize, Serialize};
-use spikedrive_runtime::model::{Preset, PresetError};
+use spikedrive_model::{Preset, PresetError};
 
 /// The `cpu` preset, shipped with the training crate (the runtime embeds `paper` and `tiny`).
 /// Why a configuration was rejected.

@@ -6,7 +6,7 @@
 
 use tch::{Device, Kind, Tensor, nn};
 
-use spikedrive_runtime::model::Model;
+use spikedrive_model::Model;
 
 use crate::config::TrainConfig;
 use crate::export::{ExportError, load_into};

@@ -5,7 +5,7 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 
-use spikedrive_runtime::model::{self, Model, ModelError, Preset, Provenance, Variant};
+use spikedrive_model::{Model, ModelError, Preset, Provenance, Variant};
 use tch::{Device, Kind, Tensor, nn};
 
 /// Why a network and a model could not be matched.
@@ -60,7 +60,7 @@ pub fn to_model(
     preset: &Preset,
     provenance: Provenance,
 ) -> Result<Model, ExportError> {
-    let tensors: BTreeMap<String, model::Tensor> = vs
+    let tensors: BTreeMap<String, spikedrive_model::Tensor> = vs
         .variables()
         .into_iter()
         .map(|(name, t)| {
@@ -72,7 +72,7 @@ pub fn to_model(
             let shape = t.size().iter().map(|&d| d as usize).collect();
             let data =
                 Vec::<f32>::try_from(t.flatten(0, -1)).expect("f32 tensor converts to Vec<f32>");
-            (name, model::Tensor { shape, data })
+            (name, spikedrive_model::Tensor { shape, data })
         })
         .collect();
     Ok(Model::from_tensors(variant, preset, provenance, tensors)?)

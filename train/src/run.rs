@@ -22,7 +22,7 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 use serde_json::json;
 use spikedrive_highway::{Action, Env, HighwayConfig};
-use spikedrive_runtime::model::{Preset, Provenance, Variant};
+use spikedrive_model::{Preset, Provenance, Variant};
 pub use tch::Device;
 use tch::Tensor;
 
@@ -60,6 +60,12 @@ pub enum RunError {
     /// A sensor refused its geometry or input.
     #[error("sensor: {0}")]
     Sensor(#[from] spikedrive_highway::sensors::SensorError),
+    /// A file or folder could not be written atomically.
+    #[error(transparent)]
+    Output(#[from] spikedrive_files::AtomicError),
+    /// The preset's scene (policy frequency, sensor geometry) cannot be built.
+    #[error("scene: {0}")]
+    Scene(#[from] spikedrive_scene::SceneError),
     /// The replay buffer failed.
     #[error(transparent)]
     Replay(#[from] ReplayError),
@@ -68,7 +74,7 @@ pub enum RunError {
     Export(#[from] ExportError),
     /// The runtime's model code failed.
     #[error(transparent)]
-    Model(#[from] spikedrive_runtime::model::ModelError),
+    Model(#[from] spikedrive_model::ModelError),
     /// libtorch failed.
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),
@@ -262,12 +268,10 @@ pub fn run_preset(spec: &RunSpec) -> Result<Preset, RunError> {
     Ok(Preset::from_toml(&spec.preset_name, &spec.preset_toml).map_err(ConfigError::from)?)
 }
 
-/// The simulator configuration of a preset: highway-v0 defaults at the preset's policy frequency.
-pub fn env_config(preset: &Preset) -> HighwayConfig {
-    HighwayConfig {
-        policy_frequency: preset.policy_frequency.round() as u32,
-        ..HighwayConfig::default()
-    }
+/// The simulator configuration of a preset: highway-v0 at the preset's own policy frequency
+/// ([`spikedrive_scene::highway_config`], the rule every component drives models by).
+pub fn env_config(preset: &Preset) -> Result<HighwayConfig, RunError> {
+    Ok(spikedrive_scene::highway_config(preset.policy_frequency)?)
 }
 
 struct Trainer<'a> {
@@ -313,7 +317,7 @@ impl<'a> Trainer<'a> {
         let net = NetSpec::new(&preset, spec.variant);
         let init = initial_model(spec.variant, &preset, spec.seed, hp.init_gain)?;
         let mut dqn = Dqn::new(net, &init, opts.device, &hp)?;
-        let env_cfg = env_config(&preset);
+        let env_cfg = env_config(&preset)?;
         let mut observer = Observer::new(&preset.sensors)?;
         let (bl, pl) = (observer.bev_len(), observer.pseudo_len());
         let mut replay = Replay::new(hp.replay, bl, pl);
@@ -611,7 +615,10 @@ impl<'a> Trainer<'a> {
             .map_err(|e| io(&replay_path, e))?;
         let state = serde_json::to_vec(&self.state).expect("State serialises");
         write_atomic(&tmp.join("state.json"), &state)?;
-        replace_dir(&tmp, &self.dir.join(CHECKPOINT))
+        Ok(spikedrive_files::replace_dir(
+            &tmp,
+            &self.dir.join(CHECKPOINT),
+        )?)
     }
 }
 
@@ -640,12 +647,13 @@ fn progress_bar(show: bool, total: u64, at: u64) -> indicatif::ProgressBar {
     bar
 }
 
-/// The checkpoint to resume from: `checkpoint/`, or a leftover `checkpoint.old/` where a crash hit
-/// between the two renames of [`replace_dir`].
+/// The checkpoint to resume from: `checkpoint/`, or its displaced copy where a crash hit between the
+/// two renames of [`spikedrive_files::replace_dir`].
 fn find_checkpoint(dir: &Path) -> Option<PathBuf> {
-    [CHECKPOINT, "checkpoint.old"]
-        .iter()
-        .map(|n| dir.join(n))
+    let current = dir.join(CHECKPOINT);
+    let displaced = spikedrive_files::displaced(&current).ok();
+    std::iter::once(current)
+        .chain(displaced)
         .find(|p| p.join("state.json").is_file())
 }
 
@@ -774,30 +782,9 @@ fn append_line(path: &Path, line: &str) -> Result<(), RunError> {
     writeln!(f, "{line}").map_err(|e| io(path, e))
 }
 
-/// Writes `bytes` to `path` through a synced temporary sibling and a rename.
+/// Writes `bytes` to `path` atomically ([`spikedrive_files::write_file`]).
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), RunError> {
-    let tmp = path.with_extension("tmp");
-    let mut f = fs::File::create(&tmp).map_err(|e| io(&tmp, e))?;
-    f.write_all(bytes)
-        .and_then(|()| f.sync_all())
-        .map_err(|e| io(&tmp, e))?;
-    fs::rename(&tmp, path).map_err(|e| io(path, e))
-}
-
-/// Moves folder `new` to `dst`, replacing it: `dst` -> `dst.old`, `new` -> `dst`, remove `dst.old`.
-fn replace_dir(new: &Path, dst: &Path) -> Result<(), RunError> {
-    let old = dst.with_extension("old");
-    if old.exists() {
-        fs::remove_dir_all(&old).map_err(|e| io(&old, e))?;
-    }
-    if dst.exists() {
-        fs::rename(dst, &old).map_err(|e| io(dst, e))?;
-    }
-    fs::rename(new, dst).map_err(|e| io(dst, e))?;
-    if old.exists() {
-        fs::remove_dir_all(&old).map_err(|e| io(&old, e))?;
-    }
-    Ok(())
+    Ok(spikedrive_files::write_file(path, bytes)?)
 }
 
 fn mkdir(dir: &Path) -> Result<(), RunError> {

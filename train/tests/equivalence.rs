@@ -3,9 +3,9 @@
 //! engine gives the same greedy actions, on the sensors' exact frames,, Q-values within 1e-4 and the same spikes in at least 99.9%
 //! of (layer, neuron, step) slots as the training network on the same frames.
 
+use spikedrive_engine::{Engine, FrameInput};
 use spikedrive_highway::{Action, Env};
-use spikedrive_runtime::engine::{Engine, FrameInput};
-use spikedrive_runtime::model::{Provenance, Variant};
+use spikedrive_model::{Provenance, Variant};
 use spikedrive_train::config::{TrainConfig, resolve_preset};
 use spikedrive_train::dqn::{Dqn, frames, images};
 use spikedrive_train::export::{initial_model, to_model};
@@ -96,7 +96,7 @@ fn check_variant(variant: Variant) -> f64 {
     let spec = NetSpec::new(&preset, variant);
     let mut dqn = Dqn::new(spec.clone(), &init, Device::Cpu, &hp).unwrap();
     let mut observer = Observer::new(&preset.sensors).unwrap();
-    let mut env = Env::new(env_config(&preset)).unwrap();
+    let mut env = Env::new(env_config(&preset).unwrap()).unwrap();
     let mut rng = Rng::new(5);
 
     let history = drive(&mut observer, &mut env, &mut rng, 30);

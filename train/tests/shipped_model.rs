@@ -8,9 +8,9 @@
 
 use std::path::Path;
 
+use spikedrive_engine::{Engine, FrameInput};
 use spikedrive_highway::{Action, Env};
-use spikedrive_runtime::engine::{Engine, FrameInput};
-use spikedrive_runtime::model::{Model, Preset};
+use spikedrive_model::{Model, Preset};
 use spikedrive_train::config::TrainConfig;
 use spikedrive_train::dqn::Dqn;
 use spikedrive_train::eval::evaluate;
@@ -52,7 +52,7 @@ fn shipped_model_agrees_with_the_training_network_along_greedy_episodes() {
     let mut worst = 0f32;
     let mut returns = vec![];
     for seed in SEEDS {
-        let mut env = Env::new(env_config(&preset)).unwrap();
+        let mut env = Env::new(env_config(&preset).unwrap()).unwrap();
         env.reset(Some(seed));
         let mut ret = 0.0;
         for step in 0.. {
@@ -86,7 +86,7 @@ fn shipped_model_agrees_with_the_training_network_along_greedy_episodes() {
     eprintln!("largest |Q_train - Q_runtime| along the episodes: {worst:.2e}; returns {returns:?}");
     let trained = evaluate(
         &dqn,
-        &env_config(&preset),
+        &env_config(&preset).unwrap(),
         &mut observer,
         SEEDS.start,
         SEEDS.end - SEEDS.start,

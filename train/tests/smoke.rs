@@ -6,9 +6,9 @@ use std::fs;
 use std::path::Path;
 
 use serde_json::Value;
+use spikedrive_engine::{Engine, FrameInput};
 use spikedrive_highway::{Action, Env};
-use spikedrive_runtime::engine::{Engine, FrameInput};
-use spikedrive_runtime::model::{Model, Variant};
+use spikedrive_model::{Model, Variant};
 use spikedrive_train::config::resolve_preset;
 use spikedrive_train::observe::Observer;
 use spikedrive_train::run::{self, Device, RunOptions, RunSpec, env_config};
@@ -106,7 +106,7 @@ fn train_checkpoint_resume_export_and_drive() {
     let preset = run::run_preset(&spec()).unwrap();
     let mut observer = Observer::new(&preset.sensors).unwrap();
     let mut engine = Engine::new(&model).unwrap();
-    let mut env = Env::new(env_config(&preset)).unwrap();
+    let mut env = Env::new(env_config(&preset).unwrap()).unwrap();
     env.reset(Some(0));
     let (mut bev, mut pseudo) = (
         vec![0; observer.bev_len()],

@@ -7,7 +7,6 @@ use anyhow::{Context, Result};
 use spikedrive_highway::SensorSuite;
 
 use super::npy;
-use crate::cli::atomic;
 
 /// Grey of the gap between the two pictures of the scene PNG.
 const PNG_GAP_GREY: u8 = 0;
@@ -19,9 +18,10 @@ pub fn record(suite: &SensorSuite, dir: &Path, k: usize) -> Result<()> {
     let gray = suite.grayscale().config();
     let [w, h] = gray.observation_shape;
     let gray_bytes = npy::encode(&[gray.stack_size, w, h], suite.grayscale_obs())?;
-    atomic::write_atomic(&dir.join(format!("grayscale_{k}.npy")), &gray_bytes)?;
+    spikedrive_files::write_file(&dir.join(format!("grayscale_{k}.npy")), &gray_bytes)?;
     let lidar_bytes = npy::encode(&[suite.lidar().config().cells, 2], suite.lidar_obs())?;
-    atomic::write_atomic(&dir.join(format!("lidar_{k}.npy")), &lidar_bytes)
+    spikedrive_files::write_file(&dir.join(format!("lidar_{k}.npy")), &lidar_bytes)?;
+    Ok(())
 }
 
 /// Writes the scene picture: the newest BEV frame and the pseudo-image side by side, both with the
@@ -45,7 +45,8 @@ pub fn write_png(suite: &SensorSuite, path: &Path) -> Result<()> {
             pixels[j * width + gw + PNG_GAP + i] = (v * 255.0).round() as u8;
         }
     }
-    atomic::write_atomic(path, &encode_png(&pixels, width, height)?)
+    spikedrive_files::write_file(path, &encode_png(&pixels, width, height)?)?;
+    Ok(())
 }
 
 /// 8-bit grayscale PNG of row-major `pixels`.

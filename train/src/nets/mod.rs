@@ -8,7 +8,7 @@ pub mod ann;
 pub mod spiking;
 pub mod surrogate;
 
-use spikedrive_runtime::model::{ConvSize, EncoderKind, Preset, Variant};
+use spikedrive_model::{ConvSize, EncoderKind, Preset, Variant};
 use tch::Tensor;
 use tch::nn::{self, Module};
 

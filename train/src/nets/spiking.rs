@@ -8,8 +8,8 @@
 use tch::nn::Module;
 use tch::{Kind, Tensor};
 
-use spikedrive_runtime::engine::encoder::rate_uniform;
-use spikedrive_runtime::model::EncoderKind;
+use spikedrive_engine::rate_uniform;
+use spikedrive_model::EncoderKind;
 
 use super::surrogate::{self, LifParams};
 use super::{QNet, Trace, Trunk, conv_time, to_tokens};

@@ -1,0 +1,715 @@
+//! The inference daemon's loop as a library: sleep in a WaitSet until a frame notification arrives (no
+//! busy polling), take the newest frame and drop older ones (never queue stale work; the dropped and the
+//! transport-lost frames are counted as skipped), validate it, infer, publish one decision, repeat. Bad
+//! frames get a Rejected decision, a counted reason and a log line, and the loop keeps going. A publisher
+//! that dies (even kill -9) and comes back is a new stream; the loop never notices more than a pause.
+//! SIGINT/SIGTERM end the loop cleanly (iceoryx2's node signal handling reports them to the WaitSet).
+//! Before the first frame the policy is warmed up on synthetic frames and, on request, the process's
+//! memory is locked and the serving thread made SCHED_FIFO ([`spikedrive_ipc::host`]), so the first frames cost
+//! what every later one does.
+//!
+//! The policy is a trait so the loop is testable without a model; the daemon binary drives the runtime's
+//! engine through it.
+
+use core::time::Duration;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+use serde::Serialize;
+
+use spikedrive_ipc::decision::{ACTIONS, Decision, DecisionStatus, OpTotals};
+use spikedrive_ipc::frame::{FrameError, SensorFrame, SensorGeometry, validate_frame};
+use spikedrive_ipc::host::{self, MemoryUse, RealtimeOutcome, ThreadUsage};
+use spikedrive_ipc::monotonic_ns;
+use spikedrive_ipc::services::{self, Receiver, Sender, ServiceError, ServiceNames};
+use spikedrive_ipc::stats::{Histogram, LatencySummary};
+
+/// What a policy computes for one valid frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PolicyOutput {
+    pub q: [f32; ACTIONS],
+    pub action: u32,
+    pub ops: OpTotals,
+}
+
+/// A decision maker the daemon can drive.
+pub trait Policy {
+    /// The error an inference can return; the daemon logs it and answers with an EngineError decision.
+    type Error: core::fmt::Display;
+
+    /// The sensor geometry frames must have (the model's).
+    fn geometry(&self) -> SensorGeometry;
+
+    /// Decides on a frame that passed [`validate_frame`] against [`Policy::geometry`].
+    fn decide(&mut self, frame: &SensorFrame) -> Result<PolicyOutput, Self::Error>;
+
+    /// Decides on [`WARM_UP_FRAMES`] synthetic frames ([`warm_up_frame`]) and discards the results, so
+    /// that the first real frame finds code, caches and every buffer the policy touches warm. The daemon
+    /// calls it once before it serves.
+    fn warm_up(&mut self) -> Result<(), Self::Error> {
+        let frame = warm_up_frame(self.geometry());
+        for _ in 0..WARM_UP_FRAMES {
+            self.decide(&frame)?;
+        }
+        Ok(())
+    }
+}
+
+/// Synthetic frames a policy decides on before serving: the first measured frames of a cold daemon
+/// took up to 4x the steady-state time.
+pub const WARM_UP_FRAMES: u32 = 3;
+
+/// A valid frame of `geometry` whose BEV sweeps every grey level and whose pseudo-image every value in
+/// [0, 1), so every membership function and spike path of a model fires during warm-up.
+pub fn warm_up_frame(geometry: SensorGeometry) -> Box<SensorFrame> {
+    let mut frame = SensorFrame::boxed_zeroed();
+    frame.start(geometry);
+    for (i, p) in frame.bev[..geometry.bev_len()].iter_mut().enumerate() {
+        // 37 is prime to 256: neighbouring pixels differ, every level occurs.
+        *p = (i * 37 % 256) as u8;
+    }
+    for (i, p) in frame.pseudo[..geometry.pseudo_len()].iter_mut().enumerate() {
+        *p = (i * 13 % 100) as f32 / 100.0;
+    }
+    frame
+}
+
+/// How the loop runs.
+#[derive(Debug, Clone)]
+pub struct DaemonConfig {
+    pub names: ServiceNames,
+    /// iceoryx2 node name (shows up in introspection).
+    pub node_name: String,
+    /// Stop after this many processed frames (decisions of any status); `None` runs until a signal.
+    pub max_frames: Option<u64>,
+    /// Log rejections, engine errors and new streams to stderr.
+    pub log: bool,
+    /// In-process stop request: checked at every wake-up (a frame notification or the safety tick);
+    /// whoever sets it should notify the frame channel ([`services::frame_waker`]) to stop at once.
+    pub shutdown: Option<Arc<AtomicBool>>,
+    /// SCHED_FIFO priority for the serving thread, with all memory locked after warm-up
+    /// ([`host::enter_realtime`]); `None` keeps the normal scheduling.
+    pub realtime: Option<i32>,
+}
+
+/// Why the loop stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum DaemonError {
+    #[error(transparent)]
+    Service(#[from] ServiceError),
+    #[error("iceoryx2 {what} failed: {reason}")]
+    Iceoryx { what: &'static str, reason: String },
+    #[error("the policy failed on a warm-up frame: {0}")]
+    WarmUp(String),
+}
+
+fn iox<T, E: core::fmt::Debug>(what: &'static str, r: Result<T, E>) -> Result<T, DaemonError> {
+    r.map_err(|e| DaemonError::Iceoryx {
+        what,
+        reason: format!("{e:?}"),
+    })
+}
+
+/// Why the loop ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopReason {
+    /// SIGINT or SIGTERM.
+    Signal,
+    /// `max_frames` frames were processed.
+    FrameLimit,
+    /// The in-process shutdown flag was set.
+    Shutdown,
+}
+
+/// Counters and latency percentiles of one daemon run.
+#[derive(Debug, Clone, Serialize)]
+pub struct DaemonSummary {
+    pub stopped_by: StopReason,
+    /// Samples taken from the channel (processed + dropped as stale).
+    pub frames: u64,
+    /// Decisions with status OK.
+    pub decisions: u64,
+    /// Frames that failed validation, in total and per reason name.
+    pub rejected: u64,
+    pub rejected_by_reason: Vec<(&'static str, u64)>,
+    /// Stale frames dropped unprocessed plus frames lost in the queue before the daemon saw them.
+    pub skipped: u64,
+    pub engine_errors: u64,
+    /// Distinct publisher runs seen (a restarted publisher starts a new stream).
+    pub streams: u64,
+    /// Publisher `send` to daemon receive [µs].
+    pub transport_us: LatencySummary,
+    /// Frame capture to decision sent [µs].
+    pub frame_to_decision_us: LatencySummary,
+    /// Time inside the policy [µs].
+    pub inference_us: LatencySummary,
+    /// Mean synaptic ops per OK decision.
+    pub sops_per_frame: f64,
+    /// Time the warm-up on synthetic frames took [µs].
+    pub warm_up_us: f64,
+    /// What `realtime` got from the OS (`None`: not requested).
+    pub realtime: Option<RealtimeOutcome>,
+    /// Resident memory after the warm-up frames and at the end.
+    pub memory: MemoryUse,
+    /// Page faults and preemptions of the serving thread from its first wait to the summary.
+    pub thread_usage: ThreadUsage,
+}
+
+/// Tracks frame ids of the current stream to count frames that never reached the daemon.
+#[derive(Default)]
+struct StreamTracker {
+    current: Option<(u64, u64)>,
+    streams: u64,
+    /// Frames seen since the last identified one whose ids cannot be trusted (bad magic): they fill the
+    /// next id gap before anything counts as lost.
+    unidentified: u64,
+}
+
+impl StreamTracker {
+    /// Notes a frame whose header is not ours.
+    fn observe_unidentified(&mut self) {
+        self.unidentified += 1;
+    }
+
+    /// Notes a frame seen (processed or dropped); returns (frames lost before it, is a new stream).
+    fn observe(&mut self, stream_id: u64, frame_id: u64) -> (u64, bool) {
+        let unidentified = core::mem::take(&mut self.unidentified);
+        match self.current {
+            Some((s, last)) if s == stream_id => {
+                let gap = frame_id.saturating_sub(last).saturating_sub(1);
+                let lost = gap.saturating_sub(unidentified);
+                self.current = Some((s, last.max(frame_id)));
+                (lost, false)
+            }
+            _ => {
+                self.current = Some((stream_id, frame_id));
+                self.streams += 1;
+                (0, true)
+            }
+        }
+    }
+}
+
+/// The running state of the loop (also what the summary is built from).
+struct Counters {
+    frames: u64,
+    processed: u64,
+    decisions: u64,
+    rejected: [u64; FrameError::REASONS],
+    skipped: u64,
+    skipped_since_decision: u64,
+    engine_errors: u64,
+    sops: u128,
+    transport: Histogram,
+    frame_to_decision: Histogram,
+    inference: Histogram,
+    tracker: StreamTracker,
+    memory: MemoryUse,
+}
+
+impl Counters {
+    fn new() -> Counters {
+        Counters {
+            frames: 0,
+            processed: 0,
+            decisions: 0,
+            rejected: [0; FrameError::REASONS],
+            skipped: 0,
+            skipped_since_decision: 0,
+            engine_errors: 0,
+            sops: 0,
+            transport: Histogram::default(),
+            frame_to_decision: Histogram::default(),
+            inference: Histogram::default(),
+            tracker: StreamTracker::default(),
+            memory: MemoryUse::default(),
+        }
+    }
+
+    /// The summary so far; the caller fills in what the counters do not know (warm-up, real-time).
+    fn summary(&self, stopped_by: StopReason) -> DaemonSummary {
+        let rejected_by_reason = FrameError::REASON_NAMES
+            .iter()
+            .copied()
+            .zip(self.rejected)
+            .collect();
+        DaemonSummary {
+            stopped_by,
+            frames: self.frames,
+            decisions: self.decisions,
+            rejected: self.rejected.iter().sum(),
+            rejected_by_reason,
+            skipped: self.skipped,
+            engine_errors: self.engine_errors,
+            streams: self.tracker.streams,
+            transport_us: self.transport.summary_us(),
+            frame_to_decision_us: self.frame_to_decision.summary_us(),
+            inference_us: self.inference.summary_us(),
+            sops_per_frame: if self.decisions == 0 {
+                0.0
+            } else {
+                self.sops as f64 / self.decisions as f64
+            },
+            warm_up_us: 0.0,
+            realtime: None,
+            memory: self.memory,
+            thread_usage: ThreadUsage::default(),
+        }
+    }
+
+    /// Counts a sample taken from the channel; frames that are not ours (bad magic) carry no usable ids.
+    fn observe(&mut self, frame: &SensorFrame, log: bool) {
+        self.frames += 1;
+        if frame.header.magic != spikedrive_ipc::frame::FRAME_MAGIC {
+            self.tracker.observe_unidentified();
+            return;
+        }
+        let (lost, new_stream) = self
+            .tracker
+            .observe(frame.header.stream_id, frame.header.frame_id);
+        self.add_skipped(lost);
+        if new_stream && log {
+            eprintln!(
+                "daemon: new frame stream {:#x} starting at frame {}",
+                frame.header.stream_id, frame.header.frame_id
+            );
+        }
+    }
+
+    fn add_skipped(&mut self, n: u64) {
+        self.skipped += n;
+        self.skipped_since_decision += n;
+    }
+}
+
+/// The daemon: its ports, WaitSet wiring and counters.
+pub struct Daemon<P: Policy> {
+    policy: P,
+    config: DaemonConfig,
+    counters: Counters,
+    warm_up_ns: u64,
+    realtime: Option<RealtimeOutcome>,
+    /// The serving thread's counters when serving began.
+    serving_from: ThreadUsage,
+}
+
+/// Period of the WaitSet's safety tick: a frame that arrives together with a lost wake-up (a notifier
+/// that died between `send` and `notify`) is picked up within this time. It is not a poll loop: at 10 Hz
+/// the daemon sleeps in the WaitSet between frames.
+const SAFETY_TICK: Duration = Duration::from_secs(1);
+
+impl<P: Policy> Daemon<P> {
+    /// A daemon for `policy`; nothing is opened until [`Daemon::run`].
+    pub fn new(policy: P, config: DaemonConfig) -> Daemon<P> {
+        Daemon {
+            policy,
+            config,
+            counters: Counters::new(),
+            warm_up_ns: 0,
+            realtime: None,
+            serving_from: ThreadUsage::default(),
+        }
+    }
+
+    /// Warms the policy up, then enters real-time mode if configured; both before any port exists,
+    /// because a publisher starts sending as soon as it sees the daemon subscribed (frames sent during a
+    /// warm-up went stale and were skipped). The memory lock covers the ports' shared memory too: with
+    /// MCL_FUTURE every later mapping is faulted in and locked when it is made.
+    fn prepare(&mut self) -> Result<(), DaemonError> {
+        let start = monotonic_ns();
+        self.policy
+            .warm_up()
+            .map_err(|e| DaemonError::WarmUp(e.to_string()))?;
+        self.warm_up_ns = monotonic_ns() - start;
+        let Some(priority) = self.config.realtime else {
+            return Ok(());
+        };
+        let outcome = host::enter_realtime("daemon", priority);
+        if self.config.log && outcome.refused.is_empty() {
+            eprintln!("daemon: real-time: SCHED_FIFO priority {priority}, memory locked");
+        }
+        self.realtime = Some(outcome);
+        Ok(())
+    }
+
+    /// The summary of the run so far.
+    fn summary(&self, stopped_by: StopReason) -> DaemonSummary {
+        DaemonSummary {
+            warm_up_us: self.warm_up_ns as f64 / 1000.0,
+            realtime: self.realtime.clone(),
+            thread_usage: ThreadUsage::now().since(self.serving_from),
+            ..self.counters.summary(stopped_by)
+        }
+    }
+
+    /// Opens the services and serves frames until a signal or the frame limit; returns the summary.
+    pub fn run(mut self) -> Result<DaemonSummary, DaemonError> {
+        self.prepare()?;
+        let node = services::create_node(&self.config.node_name)?;
+        // The frame subscriber comes last: a publisher starts sending once it sees it.
+        let decisions = services::decision_sender(&node, &self.config.names)?;
+        let frames = services::frame_receiver(&node, &self.config.names)?;
+        let waitset = iox(
+            "WaitSet creation",
+            WaitSetBuilder::new().create::<ipc::Service>(),
+        )?;
+        let frame_guard = iox(
+            "WaitSet attach",
+            waitset.attach_notification(&frames.listener),
+        )?;
+        let tick_guard = iox("WaitSet interval", waitset.attach_interval(SAFETY_TICK))?;
+        self.serving_from = ThreadUsage::now();
+        let mut failure = None;
+        let mut stop = None;
+        let shutdown = self.config.shutdown.clone();
+        let shutdown_requested = || shutdown.as_ref().is_some_and(|f| f.load(Ordering::Acquire));
+        loop {
+            let on_event = |id: WaitSetAttachmentId<ipc::Service>| {
+                if shutdown_requested() {
+                    stop = Some(StopReason::Shutdown);
+                    return CallbackProgression::Stop;
+                }
+                if id.has_event_from(&frame_guard) || id.has_event_from(&tick_guard) {
+                    match self.serve_pending(&frames, &decisions) {
+                        Ok(true) => {}
+                        Ok(false) => {
+                            stop = Some(StopReason::FrameLimit);
+                            return CallbackProgression::Stop;
+                        }
+                        Err(e) => {
+                            failure = Some(e);
+                            return CallbackProgression::Stop;
+                        }
+                    }
+                }
+                CallbackProgression::Continue
+            };
+            let result = iox("WaitSet wait", waitset.wait_and_process_once(on_event))?;
+            if let Some(e) = failure {
+                return Err(e);
+            }
+            match result {
+                WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => {
+                    return Ok(self.summary(StopReason::Signal));
+                }
+                WaitSetRunResult::StopRequest if let Some(reason) = stop => {
+                    return Ok(self.summary(reason));
+                }
+                WaitSetRunResult::StopRequest | WaitSetRunResult::AllEventsHandled => {}
+            }
+        }
+    }
+
+    /// Drains wake-ups, then serves the newest pending frame if any. Returns false once the frame limit
+    /// is reached.
+    fn serve_pending(
+        &mut self,
+        frames: &Receiver<SensorFrame>,
+        decisions: &Sender<Decision>,
+    ) -> Result<bool, DaemonError> {
+        frames.drain_wakeups()?;
+        let mut newest = None;
+        while let Some(sample) = iox("receive", frames.subscriber.receive())? {
+            let receive_ns = monotonic_ns();
+            self.counters.observe(sample.payload(), self.config.log);
+            if newest.replace((sample, receive_ns)).is_some() {
+                self.counters.add_skipped(1);
+            }
+        }
+        let Some((sample, receive_ns)) = newest else {
+            return Ok(true);
+        };
+        let decision = self.decide(sample.payload(), receive_ns);
+        drop(sample);
+        let sent = iox("loan", decisions.publisher.loan_uninit())?;
+        let mut decision = decision;
+        decision.decide_ns = monotonic_ns();
+        iox("send", sent.write_payload(decision).send())?;
+        decisions.notify()?;
+        self.record(&decision);
+        Ok(self
+            .config
+            .max_frames
+            .is_none_or(|max| self.counters.processed < max))
+    }
+
+    /// Validates and decides on one frame; never fails (a bad frame or engine error is a decision).
+    fn decide(&mut self, frame: &SensorFrame, receive_ns: u64) -> Decision {
+        let mut decision = Decision::for_frame(&frame.header, receive_ns);
+        decision.skipped_before = core::mem::take(&mut self.counters.skipped_since_decision);
+        if let Err(e) = validate_frame(frame, &self.policy.geometry()) {
+            decision.status = DecisionStatus::Rejected.code();
+            decision.reject_reason = e.reason_index() as u32;
+            self.counters.rejected[e.reason_index()] += 1;
+            if self.config.log {
+                eprintln!(
+                    "daemon: rejected frame {} of stream {:#x}: {e}",
+                    frame.header.frame_id, frame.header.stream_id
+                );
+            }
+            return decision;
+        }
+        let start = monotonic_ns();
+        match self.policy.decide(frame) {
+            Ok(out) => {
+                decision.inference_ns = monotonic_ns().saturating_sub(start);
+                decision.q = out.q;
+                decision.action = out.action;
+                decision.ops = out.ops;
+            }
+            Err(e) => {
+                decision.status = DecisionStatus::EngineError.code();
+                self.counters.engine_errors += 1;
+                if self.config.log {
+                    eprintln!(
+                        "daemon: engine error on frame {}: {e}",
+                        frame.header.frame_id
+                    );
+                }
+            }
+        }
+        decision
+    }
+
+    /// Books a sent decision into the counters and histograms.
+    fn record(&mut self, d: &Decision) {
+        self.counters.processed += 1;
+        self.counters.memory.on_frame(self.counters.processed);
+        if d.status != DecisionStatus::Ok.code() {
+            return;
+        }
+        let c = &mut self.counters;
+        c.decisions += 1;
+        c.sops += d.ops.synaptic_ops as u128;
+        c.transport
+            .record(d.receive_ns.saturating_sub(d.publish_ns));
+        c.frame_to_decision
+            .record(d.decide_ns.saturating_sub(d.capture_ns));
+        c.inference.record(d.inference_ns);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use spikedrive_ipc::decision::DECISION_MAGIC;
+    use spikedrive_ipc::frame::FRAME_MAGIC;
+
+    /// A deterministic stand-in for the engine, for exercising the transport only.
+    struct EchoPolicy;
+
+    fn geometry() -> SensorGeometry {
+        SensorGeometry {
+            bev_width: 6,
+            bev_height: 6,
+            pseudo_width: 7,
+            pseudo_height: 7,
+            lidar_cells: 16,
+            bev_scaling: 2.0,
+            pseudo_cell: 0.5,
+            lidar_range: 60.0,
+        }
+    }
+
+    impl Policy for EchoPolicy {
+        type Error = String;
+        fn geometry(&self) -> SensorGeometry {
+            geometry()
+        }
+        fn decide(&mut self, frame: &SensorFrame) -> Result<PolicyOutput, String> {
+            if frame.bev()[0] == 255 {
+                return Err("policy refuses white frames".into());
+            }
+            let action = (frame.header.frame_id % ACTIONS as u64) as u32;
+            let mut q = [0.0; ACTIONS];
+            q[action as usize] = 1.0;
+            let ops = OpTotals {
+                synaptic_ops: 10,
+                ..OpTotals::default()
+            };
+            Ok(PolicyOutput { q, action, ops })
+        }
+    }
+
+    /// Sends frame `id` (spoiled by `spoil`) and returns the daemon's answer.
+    fn exchange(
+        frames: &Sender<SensorFrame>,
+        decisions: &Receiver<Decision>,
+        id: u64,
+        spoil: impl FnOnce(&mut SensorFrame),
+    ) -> Decision {
+        let mut sample = frames.publisher.loan_uninit().unwrap();
+        let frame = SensorFrame::zeroed_in_place(sample.payload_mut());
+        frame.start(geometry());
+        frame.header.stream_id = 0xabc;
+        frame.header.frame_id = id;
+        frame.header.capture_ns = monotonic_ns();
+        spoil(frame);
+        frame.header.publish_ns = monotonic_ns();
+        // SAFETY: zeroed_in_place initialised the whole payload.
+        unsafe { sample.assume_init() }.send().unwrap();
+        frames.notify().unwrap();
+        loop {
+            decisions.wait(Duration::from_secs(10)).unwrap();
+            if let Some(d) = decisions.subscriber.receive().unwrap() {
+                return *d.payload();
+            }
+        }
+    }
+
+    #[test]
+    fn daemon_answers_rejects_and_stops_at_the_frame_limit() {
+        let names = ServiceNames::new(&format!("spikedrive-unit/{}", std::process::id())).unwrap();
+        let config = DaemonConfig {
+            names: names.clone(),
+            node_name: "unit-daemon".into(),
+            max_frames: Some(5),
+            log: false,
+            shutdown: None,
+            realtime: None,
+        };
+        let node = services::create_node("unit-publisher").unwrap();
+        let decisions = services::decision_receiver(&node, &names).unwrap();
+        let frames = services::frame_sender(&node, &names).unwrap();
+        let daemon = std::thread::spawn(move || Daemon::new(EchoPolicy, config).run());
+        while frames.subscribers() == 0 {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let d = exchange(&frames, &decisions, 0, |_| {});
+        assert_eq!(
+            (d.magic, d.decoded_status(), d.frame_id, d.action),
+            (DECISION_MAGIC, Some(DecisionStatus::Ok), 0, 0)
+        );
+        let d = exchange(&frames, &decisions, 1, |f| f.header.magic = !FRAME_MAGIC);
+        assert_eq!(
+            (d.decoded_status(), d.reject_reason),
+            (Some(DecisionStatus::Rejected), 0)
+        );
+        let d = exchange(&frames, &decisions, 2, |f| f.pseudo[3] = f32::NAN);
+        assert_eq!(
+            (d.decoded_status(), d.reject_reason),
+            (Some(DecisionStatus::Rejected), 4)
+        );
+        let d = exchange(&frames, &decisions, 3, |f| f.bev[0] = 255);
+        assert_eq!(d.decoded_status(), Some(DecisionStatus::EngineError));
+        let d = exchange(&frames, &decisions, 7, |_| {});
+        assert_eq!(
+            (d.decoded_status(), d.action, d.skipped_before),
+            (Some(DecisionStatus::Ok), 2, 3)
+        );
+        assert!(d.receive_ns >= d.publish_ns && d.decide_ns >= d.receive_ns);
+        let summary = daemon.join().unwrap().unwrap();
+        assert_eq!(summary.stopped_by, StopReason::FrameLimit);
+        assert_eq!(
+            (
+                summary.frames,
+                summary.decisions,
+                summary.rejected,
+                summary.engine_errors
+            ),
+            (5, 2, 2, 1)
+        );
+        assert_eq!(
+            (summary.skipped, summary.streams, summary.sops_per_frame),
+            (3, 1, 10.0)
+        );
+        assert_eq!(summary.rejected_by_reason[0], ("bad_magic", 1));
+        assert_eq!(summary.transport_us.count, 2);
+        assert!(summary.warm_up_us > 0.0 && summary.realtime.is_none());
+    }
+
+    #[test]
+    fn the_warm_up_frame_is_valid_and_sweeps_every_value() {
+        let g = geometry();
+        let frame = warm_up_frame(g);
+        validate_frame(&frame, &g).unwrap();
+        let large = SensorGeometry {
+            bev_width: 16,
+            bev_height: 16,
+            ..g
+        };
+        let frame = warm_up_frame(large);
+        let mut levels = [false; 256];
+        for &p in frame.bev() {
+            levels[p as usize] = true;
+        }
+        assert!(
+            levels.iter().all(|&l| l),
+            "every grey level occurs in 256 pixels"
+        );
+        assert!(frame.pseudo().iter().all(|v| (0.0..1.0).contains(v)));
+    }
+
+    #[test]
+    fn a_policy_that_fails_on_the_warm_up_frames_stops_the_daemon_before_it_subscribes() {
+        struct Broken;
+        impl Policy for Broken {
+            type Error = &'static str;
+            fn geometry(&self) -> SensorGeometry {
+                geometry()
+            }
+            fn decide(&mut self, _: &SensorFrame) -> Result<PolicyOutput, &'static str> {
+                Err("broken")
+            }
+        }
+        let names =
+            ServiceNames::new(&format!("spikedrive-unit/broken-{}", std::process::id())).unwrap();
+        let config = DaemonConfig {
+            names,
+            node_name: "unit-broken".into(),
+            max_frames: None,
+            log: false,
+            shutdown: None,
+            realtime: None,
+        };
+        let err = Daemon::new(Broken, config).run().unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "the policy failed on a warm-up frame: broken"
+        );
+    }
+
+    #[test]
+    fn first_frame_starts_a_stream_without_loss() {
+        let mut t = StreamTracker::default();
+        assert_eq!(t.observe(7, 40), (0, true));
+        assert_eq!(t.streams, 1);
+    }
+
+    #[test]
+    fn gaps_count_as_lost_and_repeats_do_not() {
+        let mut t = StreamTracker::default();
+        t.observe(1, 0);
+        assert_eq!(t.observe(1, 1), (0, false));
+        assert_eq!(t.observe(1, 5), (3, false));
+        assert_eq!(t.observe(1, 5), (0, false));
+        assert_eq!(
+            t.observe(1, 2),
+            (0, false),
+            "an old id neither loses nor rewinds"
+        );
+        assert_eq!(t.observe(1, 6), (0, false));
+    }
+
+    #[test]
+    fn unidentified_frames_fill_the_next_gap() {
+        let mut t = StreamTracker::default();
+        t.observe(1, 0);
+        t.observe_unidentified();
+        assert_eq!(t.observe(1, 2), (0, false));
+        t.observe_unidentified();
+        assert_eq!(t.observe(1, 6), (2, false));
+    }
+
+    #[test]
+    fn a_new_stream_id_restarts_counting() {
+        let mut t = StreamTracker::default();
+        t.observe(1, 100);
+        assert_eq!(t.observe(2, 0), (0, true));
+        assert_eq!(t.observe(2, 1), (0, false));
+        assert_eq!(t.streams, 2);
+    }
+}

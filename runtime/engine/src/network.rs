@@ -1,0 +1,315 @@
+//! The engine: one model loaded for repeated per-frame inference, with input validation, the
+//! per-layer op ledger, the energy estimate and an optional spike trace for tests.
+
+use super::EngineError;
+use super::ann::AnnNet;
+use super::events::Events;
+use super::ops::{Energy, LayerOps, OpCounts};
+use super::spiking::SpikingNet;
+use spikedrive_model::{Model, Variant};
+
+/// Most actions a model may have (the Q-values live in a fixed-capacity vector).
+pub const MAX_ACTIONS: usize = 16;
+
+/// One frame's sensor input.
+#[derive(Clone, Copy, Debug)]
+pub struct FrameInput<'a> {
+    /// BEV picture, [first][second][channels], bytes 0..=255 (scaled by the manifest's
+    /// `bev_input_scale`, 1/255).
+    pub bev: &'a [u8],
+    /// LiDAR pseudo-image, [first][second][channels], values in [0, 1] after the manifest's
+    /// `lidar_input_scale`.
+    pub pseudo: &'a [f32],
+    /// Seed of the rate encoder's draws for this frame (ignored by the other encoders).
+    pub seed: u64,
+}
+
+/// The result of one frame. Held by the engine and overwritten by the next frame.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct Inference {
+    /// One Q-value per action.
+    #[serde(serialize_with = "as_sequence")]
+    pub q: heapless::Vec<f32, MAX_ACTIONS>,
+    /// The greedy action: index of the largest Q-value (the first on ties).
+    pub action: usize,
+    /// Per-layer counts, in dataflow order.
+    pub layers: Vec<LayerOps>,
+    /// Sum over layers.
+    pub total: OpCounts,
+    /// Dense-ANN MACs of the same network, one pass.
+    pub dense_macs: u64,
+    /// Energy estimate.
+    pub energy: Energy,
+    /// Time steps of the frame (1 for `ann`).
+    pub time_steps: usize,
+    /// All spikes / (all neurons x T).
+    pub firing_rate: f64,
+}
+
+fn as_sequence<S: serde::Serializer>(
+    q: &heapless::Vec<f32, MAX_ACTIONS>,
+    s: S,
+) -> Result<S::Ok, S::Error> {
+    s.collect_seq(q.iter())
+}
+
+/// The per-layer ledger of one frame.
+pub(crate) struct Layers(pub(crate) Vec<LayerOps>);
+
+impl Layers {
+    /// Adds a layer with `neurons` neurons and `dense_macs` dense cost; returns its index.
+    pub(crate) fn register(&mut self, name: &str, neurons: usize, dense_macs: u64) -> usize {
+        self.0.push(LayerOps {
+            name: name.to_owned(),
+            counts: OpCounts::default(),
+            neurons: neurons as u64,
+            dense_macs,
+            firing_rate: 0.0,
+        });
+        self.0.len() - 1
+    }
+}
+
+impl std::ops::Index<usize> for Layers {
+    type Output = LayerOps;
+    fn index(&self, i: usize) -> &LayerOps {
+        &self.0[i]
+    }
+}
+
+impl std::ops::IndexMut<usize> for Layers {
+    fn index_mut(&mut self, i: usize) -> &mut LayerOps {
+        &mut self.0[i]
+    }
+}
+
+/// Every layer's output events at every step of the last frame (test and debugging aid; it
+/// allocates, so it is off unless [`Engine::set_trace`] turned it on).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Trace {
+    /// `steps[layer][t]`: (index, value) events of layer `layer` (same order as
+    /// [`Inference::layers`]) at step t; empty for layers without neurons.
+    pub steps: Vec<Vec<Vec<(u32, f32)>>>,
+}
+
+impl Trace {
+    pub(crate) fn record(&mut self, layer: usize, t: usize, events: &Events) {
+        if self.steps.len() <= layer {
+            self.steps.resize(layer + 1, Vec::new());
+        }
+        let per_step = &mut self.steps[layer];
+        if per_step.len() <= t {
+            per_step.resize(t + 1, Vec::new());
+        }
+        per_step[t] = events.iter().collect();
+    }
+}
+
+#[derive(Clone, Debug)]
+enum Net {
+    Spiking(Box<SpikingNet>),
+    Ann(Box<AnnNet>),
+}
+
+/// A model ready for inference: weights re-laid out and all per-frame state allocated at load, so
+/// [`Engine::infer`] does not allocate (unless tracing). Results depend only on the model, the
+/// frame and its seed.
+#[derive(Clone, Debug)]
+pub struct Engine {
+    variant: Variant,
+    net: Net,
+    bev_len: usize,
+    pseudo_len: usize,
+    bev_scale: f32,
+    pseudo_scale: f32,
+    inference: Inference,
+    trace: Option<Trace>,
+}
+
+impl Engine {
+    /// Builds the engine of `model` (any variant). Fails on shapes the engine cannot run.
+    pub fn new(model: &Model) -> Result<Engine, EngineError> {
+        let g = model.geometry();
+        if g.actions > MAX_ACTIONS {
+            return Err(EngineError::Unsupported {
+                reason: format!("{} actions (at most {MAX_ACTIONS})", g.actions),
+            });
+        }
+        let sensors = &model.manifest().sensors;
+        let mut layers = Layers(Vec::new());
+        let (net, time_steps) = if model.variant().is_spiking() {
+            let net = SpikingNet::new(model, &mut layers)?;
+            let t = net.time_steps();
+            (Net::Spiking(Box::new(net)), t)
+        } else {
+            (Net::Ann(Box::new(AnnNet::new(model, &mut layers)?)), 1)
+        };
+        let dense_macs = layers.0.iter().map(|l| l.dense_macs).sum();
+        let mut q = heapless::Vec::new();
+        q.resize(g.actions, 0.0)
+            .expect("actions checked against MAX_ACTIONS");
+        let enc = &model.manifest().encoder;
+        Ok(Engine {
+            variant: model.variant(),
+            net,
+            bev_len: sensors.bev.size[0] * sensors.bev.size[1] * sensors.bev.channels,
+            pseudo_len: sensors.pseudo.size[0] * sensors.pseudo.size[1] * sensors.pseudo.channels,
+            bev_scale: enc.bev_input_scale as f32,
+            pseudo_scale: enc.lidar_input_scale as f32,
+            inference: Inference {
+                q,
+                action: 0,
+                layers: layers.0,
+                total: OpCounts::default(),
+                dense_macs,
+                energy: Energy::default(),
+                time_steps,
+                firing_rate: 0.0,
+            },
+            trace: None,
+        })
+    }
+
+    /// The model's variant.
+    pub fn variant(&self) -> Variant {
+        self.variant
+    }
+
+    /// Values expected in [`FrameInput::bev`] and [`FrameInput::pseudo`].
+    pub fn input_lens(&self) -> (usize, usize) {
+        (self.bev_len, self.pseudo_len)
+    }
+
+    /// Turns recording of every layer's spikes on or off (recording allocates).
+    pub fn set_trace(&mut self, on: bool) {
+        self.trace = on.then(Trace::default);
+    }
+
+    /// The spikes of the last frame, if tracing is on.
+    pub fn trace(&self) -> Option<&Trace> {
+        self.trace.as_ref()
+    }
+
+    /// Runs one frame. Fails, leaving no partial result visible, if an input has the wrong
+    /// length or a pseudo-image value is not finite or falls outside [0, 1] after scaling.
+    pub fn infer(&mut self, frame: &FrameInput) -> Result<&Inference, EngineError> {
+        if frame.bev.len() != self.bev_len {
+            return Err(EngineError::InputLength {
+                input: "bev",
+                expected: self.bev_len,
+                got: frame.bev.len(),
+            });
+        }
+        if frame.pseudo.len() != self.pseudo_len {
+            return Err(EngineError::InputLength {
+                input: "pseudo",
+                expected: self.pseudo_len,
+                got: frame.pseudo.len(),
+            });
+        }
+        if let Some((index, &value)) = frame
+            .pseudo
+            .iter()
+            .enumerate()
+            .find(|(_, v)| !(0.0..=1.0).contains(&(**v * self.pseudo_scale)))
+        {
+            return Err(EngineError::InputValue {
+                input: "pseudo",
+                index,
+                value,
+            });
+        }
+        for layer in &mut self.inference.layers {
+            layer.counts = OpCounts::default();
+        }
+        let mut layers = Layers(std::mem::take(&mut self.inference.layers));
+        let (bev_scale, pseudo_scale) = (self.bev_scale, self.pseudo_scale);
+        let scale = |bev: &mut [f32], pseudo: &mut [f32]| {
+            for (p, &b) in bev.iter_mut().zip(frame.bev) {
+                *p = f32::from(b) * bev_scale;
+            }
+            for (p, &v) in pseudo.iter_mut().zip(frame.pseudo) {
+                *p = v * pseudo_scale;
+            }
+        };
+        if let Some(trace) = &mut self.trace {
+            trace.steps.clear();
+        }
+        match &mut self.net {
+            Net::Spiking(net) => {
+                let (bev, pseudo) = net.pixels_mut();
+                scale(bev, pseudo);
+                net.run(
+                    frame.seed,
+                    &mut self.inference.q,
+                    &mut layers,
+                    self.trace.as_mut(),
+                );
+            }
+            Net::Ann(net) => {
+                let (bev, pseudo) = net.pixels_mut();
+                scale(bev, pseudo);
+                net.run(&mut self.inference.q, &mut layers);
+            }
+        }
+        self.inference.layers = layers.0;
+        self.finish_frame();
+        Ok(&self.inference)
+    }
+
+    fn finish_frame(&mut self) {
+        let inf = &mut self.inference;
+        let t = inf.time_steps as f64;
+        let (mut total, mut neurons) = (OpCounts::default(), 0u64);
+        for layer in &mut inf.layers {
+            layer.firing_rate = if layer.neurons == 0 {
+                0.0
+            } else {
+                layer.counts.spikes as f64 / (layer.neurons as f64 * t)
+            };
+            total.add(&layer.counts);
+            neurons += layer.neurons;
+        }
+        inf.firing_rate = if neurons == 0 {
+            0.0
+        } else {
+            total.spikes as f64 / (neurons as f64 * t)
+        };
+        inf.total = total;
+        inf.energy = Energy::estimate(&total, inf.dense_macs);
+        inf.action = argmax(&inf.q);
+    }
+}
+
+/// Index of the largest value, the first on ties; NaN never wins.
+fn argmax(q: &[f32]) -> usize {
+    let mut best = 0;
+    for (i, &v) in q.iter().enumerate() {
+        if v > q[best] || q[best].is_nan() {
+            best = i;
+        }
+    }
+    best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn argmax_takes_the_first_maximum_and_skips_nan() {
+        assert_eq!(argmax(&[]), 0);
+        assert_eq!(argmax(&[1.0, 3.0, 3.0]), 1);
+        assert_eq!(argmax(&[f32::NAN, -1.0]), 1);
+    }
+
+    #[test]
+    fn trace_records_by_layer_and_step() {
+        let mut trace = Trace::default();
+        let mut ev = Events::with_capacity(2);
+        ev.push(3, 1.0);
+        trace.record(2, 1, &ev);
+        assert_eq!(trace.steps.len(), 3);
+        assert_eq!(trace.steps[2], vec![vec![], vec![(3, 1.0)]]);
+    }
+}

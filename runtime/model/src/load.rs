@@ -1,0 +1,219 @@
+//! Reading a model folder (or its two files' bytes) and checking every tensor against the manifest.
+//!
+//! Order of checks, each failing with its own [`ModelError`]: manifest version, syntax and
+//! self-consistency; safetensors structure (truncation, header, offsets); SHA-256 against the
+//! manifest; tensor names (missing and unexpected); dtype; shape; finite values; membership-function
+//! order. Nothing here panics on any input bytes (see the fuzz target in `runtime/fuzz/`).
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::Path;
+
+use safetensors::{Dtype as StDtype, SafeTensorError, SafeTensors};
+use sha2::{Digest, Sha256};
+
+use super::error::ModelError;
+use super::manifest::Manifest;
+use super::variant::EncoderKind;
+use super::{MANIFEST_FILE, Model, TENSORS_FILE, Tensor};
+
+impl Model {
+    /// Loads and validates the model folder `dir` (`manifest.json` + `model.safetensors`).
+    pub fn load(dir: &Path) -> Result<Model, ModelError> {
+        let manifest_path = dir.join(MANIFEST_FILE);
+        let tensors_path = dir.join(TENSORS_FILE);
+        let read = |path: &Path| {
+            std::fs::read(path).map_err(|source| ModelError::Read {
+                path: path.to_owned(),
+                source,
+            })
+        };
+        let manifest = read(&manifest_path)?;
+        let tensors = read(&tensors_path)?;
+        Self::parse(&manifest, &manifest_path, &tensors, &tensors_path)
+    }
+
+    /// Validates a model given the bytes of its two files (e.g. a model embedded with
+    /// `include_bytes!`). Errors name the files by their bare names.
+    pub fn from_bytes(manifest: &[u8], tensors: &[u8]) -> Result<Model, ModelError> {
+        Self::parse(
+            manifest,
+            Path::new(MANIFEST_FILE),
+            tensors,
+            Path::new(TENSORS_FILE),
+        )
+    }
+
+    fn parse(
+        manifest: &[u8],
+        manifest_path: &Path,
+        tensors: &[u8],
+        tensors_path: &Path,
+    ) -> Result<Model, ModelError> {
+        let manifest = Manifest::from_json(manifest, manifest_path)?;
+        let tensors = decode(&manifest, tensors, tensors_path)?;
+        check_tensors(&manifest, &tensors, tensors_path)?;
+        Ok(Model { manifest, tensors })
+    }
+}
+
+/// SHA-256 of `bytes` as 64 lowercase hex digits.
+pub(crate) fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+/// Parses the safetensors bytes, checks checksum, names and dtypes, and copies every tensor out.
+fn decode(
+    manifest: &Manifest,
+    bytes: &[u8],
+    path: &Path,
+) -> Result<BTreeMap<String, Tensor>, ModelError> {
+    let file = SafeTensors::deserialize(bytes).map_err(|e| ModelError::Safetensors {
+        path: path.to_owned(),
+        reason: describe(&e),
+    })?;
+    let actual = sha256_hex(bytes);
+    if actual != manifest.safetensors_sha256 {
+        let expected = manifest.safetensors_sha256.clone();
+        return Err(ModelError::Checksum {
+            path: path.to_owned(),
+            expected,
+            actual,
+        });
+    }
+    check_names(manifest, file.names().into_iter(), path)?;
+    let mut tensors = BTreeMap::new();
+    for (name, view) in file.iter() {
+        if view.dtype() != StDtype::F32 {
+            return Err(ModelError::Dtype {
+                path: path.to_owned(),
+                tensor: name.to_owned(),
+                found: view.dtype().to_string(),
+            });
+        }
+        // safetensors checked that the data length is the shape's product times 4 bytes.
+        let data = view
+            .data()
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        tensors.insert(
+            name.to_owned(),
+            Tensor {
+                shape: view.shape().to_vec(),
+                data,
+            },
+        );
+    }
+    Ok(tensors)
+}
+
+/// Checks that `tensors` are exactly the manifest's, with its shapes, finite values and usable
+/// membership functions. `path` names the tensor file in errors.
+pub(crate) fn check_tensors(
+    manifest: &Manifest,
+    tensors: &BTreeMap<String, Tensor>,
+    path: &Path,
+) -> Result<(), ModelError> {
+    check_names(manifest, tensors.keys().map(String::as_str), path)?;
+    for spec in &manifest.tensors {
+        let tensor = &tensors[&spec.name];
+        if tensor.shape != spec.shape || tensor.data.len() != spec.shape.iter().product::<usize>() {
+            let (expected, found) = (spec.shape.clone(), tensor.shape.clone());
+            return Err(ModelError::Shape {
+                path: path.to_owned(),
+                tensor: spec.name.clone(),
+                expected,
+                found,
+            });
+        }
+        if let Some((index, &value)) = tensor.data.iter().enumerate().find(|(_, v)| !v.is_finite())
+        {
+            return Err(ModelError::NonFinite {
+                path: path.to_owned(),
+                tensor: spec.name.clone(),
+                index,
+                value,
+            });
+        }
+    }
+    for modality in ["bev", "lidar"] {
+        let name = format!("enc.{modality}.mf");
+        if let Some(mf) = tensors.get(&name) {
+            let per_channel = manifest.encoder.mf_count.unwrap_or(1);
+            check_membership(manifest.encoder.kind, per_channel, &mf.data).map_err(|reason| {
+                ModelError::Membership {
+                    path: path.to_owned(),
+                    tensor: name,
+                    reason,
+                }
+            })?;
+        }
+    }
+    Ok(())
+}
+
+/// Reports every name the manifest lists that `names` lacks, and every one it adds.
+fn check_names<'a>(
+    manifest: &Manifest,
+    names: impl Iterator<Item = &'a str>,
+    path: &Path,
+) -> Result<(), ModelError> {
+    let found: BTreeSet<&str> = names.collect();
+    let wanted: BTreeSet<&str> = manifest.tensors.iter().map(|s| s.name.as_str()).collect();
+    let missing: Vec<String> = wanted.difference(&found).map(|s| (*s).to_owned()).collect();
+    let unexpected: Vec<String> = found.difference(&wanted).map(|s| (*s).to_owned()).collect();
+    if missing.is_empty() && unexpected.is_empty() {
+        Ok(())
+    } else {
+        Err(ModelError::TensorNames {
+            path: path.to_owned(),
+            missing,
+            unexpected,
+        })
+    }
+}
+
+/// The one validity rule for membership functions (the loader and the engine both apply it):
+/// every parameter finite; triangles (a, b, c) need a < b < c; Gaussians (mean, sigma, unused) need
+/// sigma > 0. `data` is [channels, n, 3] row-major; the error names the first bad function.
+pub fn check_membership(kind: EncoderKind, n: usize, data: &[f32]) -> Result<(), String> {
+    for (i, p) in data.chunks_exact(3).enumerate() {
+        let ok = p.iter().all(|v| v.is_finite())
+            && match kind {
+                EncoderKind::Triangular => p[0] < p[1] && p[1] < p[2],
+                EncoderKind::Gaussian => p[1] > 0.0,
+                EncoderKind::Analog | EncoderKind::Rate => true,
+            };
+        if !ok {
+            let rule = if kind == EncoderKind::Triangular {
+                "a < b < c"
+            } else {
+                "sigma > 0"
+            };
+            let (channel, function) = (i / n, i % n);
+            return Err(format!(
+                "channel {channel} function {function} is {p:?}; needs {rule}"
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// A reader-facing reason for a safetensors parse failure.
+fn describe(error: &SafeTensorError) -> String {
+    match error {
+        SafeTensorError::HeaderTooSmall => {
+            "shorter than the 8-byte header length (empty or truncated)".into()
+        }
+        SafeTensorError::InvalidHeaderLength => {
+            "header length runs past the end of the file (truncated)".into()
+        }
+        SafeTensorError::MetadataIncompleteBuffer => {
+            "data section length differs from what the header declares (truncated or padded)".into()
+        }
+        other => other.to_string(),
+    }
+}
