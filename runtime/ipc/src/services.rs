@@ -30,16 +30,53 @@ pub const MAX_PUBLISHERS: usize = 2;
 /// Each one costs `FRAME_BUFFER + 2` frame chunks of shared memory (~110 KB each).
 pub const MAX_SUBSCRIBERS: usize = 4;
 
-/// Everything that can fail while opening the channels, with the iceoryx2 error text.
+/// The iceoryx2 error behind a [`ServiceError`].
+pub type IceoryxError = Box<dyn std::error::Error + Send + Sync + 'static>;
+
+/// Everything that can fail while opening the channels; the iceoryx2 error is kept as the source.
 #[derive(Debug, thiserror::Error)]
 pub enum ServiceError {
+    /// The prefix cannot name services.
     #[error("invalid service prefix {prefix:?}: {reason}")]
-    InvalidName { prefix: String, reason: String },
-    #[error("cannot {what} for service {service:?}: {reason}")]
-    Iceoryx {
-        what: &'static str,
-        service: String,
+    InvalidName {
+        /// The prefix given.
+        prefix: String,
+        /// Why it is refused.
         reason: String,
+    },
+    /// iceoryx2 refused an operation.
+    #[error("cannot {what} for {service:?}")]
+    Iceoryx {
+        /// The operation.
+        what: &'static str,
+        /// The node or service name.
+        service: String,
+        /// iceoryx2's error.
+        #[source]
+        source: IceoryxError,
+    },
+    /// iceoryx2 refused an operation and its shared files belong to another OS user: every process
+    /// of one drive (publisher, daemon, bridge) must run as the same user.
+    #[error(
+        "cannot {what} for {service:?}: {} belongs to user {owner} but this process runs as user \
+         {user}; run the publisher, the daemon and the bridge as the same user (or, if that user's \
+         drive has ended, remove its files)",
+        path.display()
+    )]
+    OtherUser {
+        /// The operation.
+        what: &'static str,
+        /// The node or service name.
+        service: String,
+        /// The first file or folder of iceoryx2's that this process may not use.
+        path: std::path::PathBuf,
+        /// Its owner's user id.
+        owner: u32,
+        /// This process's effective user id.
+        user: u32,
+        /// iceoryx2's error.
+        #[source]
+        source: IceoryxError,
     },
 }
 
@@ -69,16 +106,73 @@ impl ServiceNames {
     }
 }
 
-fn iox<T, E: core::fmt::Debug>(
+fn iox<T, E: std::error::Error + Send + Sync + 'static>(
     what: &'static str,
     service: &str,
     r: Result<T, E>,
 ) -> Result<T, ServiceError> {
-    r.map_err(|e| ServiceError::Iceoryx {
-        what,
-        service: service.to_string(),
-        reason: format!("{e:?}"),
+    r.map_err(|e| {
+        let source = Box::new(e);
+        let service = service.to_string();
+        match foreign_entry(&iceoryx_root()) {
+            Some((path, owner)) => ServiceError::OtherUser {
+                what,
+                service,
+                path,
+                owner,
+                user: effective_uid(),
+                source,
+            },
+            None => ServiceError::Iceoryx {
+                what,
+                service,
+                source,
+            },
+        }
     })
+}
+
+/// The folder iceoryx2 keeps its nodes' and services' files in (its global configuration).
+fn iceoryx_root() -> std::path::PathBuf {
+    iceoryx2::config::Config::global_config()
+        .global
+        .root_path()
+        .as_str()
+        .into()
+}
+
+fn effective_uid() -> u32 {
+    // SAFETY: geteuid has no preconditions and cannot fail.
+    unsafe { libc::geteuid() }
+}
+
+/// The first entry under `root` (itself and two levels below) that belongs to another user and that
+/// this process may not both read and write, with its owner; `None` when there is none.
+fn foreign_entry(root: &std::path::Path) -> Option<(std::path::PathBuf, u32)> {
+    use std::os::unix::ffi::OsStrExt;
+    use std::os::unix::fs::MetadataExt;
+    let user = effective_uid();
+    let foreign = |path: &std::path::Path| -> Option<u32> {
+        let owner = std::fs::symlink_metadata(path).ok()?.uid();
+        let c_path = std::ffi::CString::new(path.as_os_str().as_bytes()).ok()?;
+        // SAFETY: `c_path` is a valid NUL-terminated path; access only reads it.
+        let usable = unsafe { libc::access(c_path.as_ptr(), libc::R_OK | libc::W_OK) } == 0;
+        (owner != user && !usable).then_some(owner)
+    };
+    let mut level = vec![root.to_path_buf()];
+    for _ in 0..3 {
+        let mut next = vec![];
+        for path in level {
+            if let Some(owner) = foreign(&path) {
+                return Some((path, owner));
+            }
+            if let Ok(entries) = std::fs::read_dir(&path) {
+                next.extend(entries.flatten().map(|e| e.path()));
+            }
+        }
+        level = next;
+    }
+    None
 }
 
 fn service_name(name: &str) -> Result<ServiceName, ServiceError> {
