@@ -1,4 +1,5 @@
-//! The ego's discrete meta-actions (`DiscreteMetaAction.ACTIONS_ALL`, highway-v0 spec §4.4).
+//! The ego's discrete meta-actions (`highway_env/envs/common/action.py`,
+//! `DiscreteMetaAction.ACTIONS_ALL`; docs/highway-v0.md §4).
 
 use std::fmt;
 

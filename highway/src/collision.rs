@@ -1,5 +1,7 @@
-//! Vehicle-vehicle collisions (highway-v0 spec §7.1): HighwayEnv's spherical pre-check, then the
-//! separating-axis test with its velocity-projected `will_intersect` and the minimum translation.
+//! Vehicle-vehicle collisions (`highway_env/vehicle/objects.py`, `RoadObject.handle_collisions` and
+//! `_is_colliding`; `utils.are_polygons_intersecting`; docs/highway-v0.md §8): HighwayEnv's spherical
+//! pre-check, then the separating-axis test with its velocity-projected `will_intersect` and the
+//! minimum translation.
 
 use crate::vehicle::{LENGTH, Vehicle, WIDTH};
 

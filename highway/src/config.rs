@@ -1,5 +1,6 @@
 //! `HighwayConfig`: the highway-v0 configuration with HighwayEnv's key names and defaults
-//! (highway-v0 spec §1), and its validation into a typed [`ConfigError`] naming the key and the reason.
+//! (`HighwayEnv.default_config`; docs/highway-v0.md §1), and its validation into a typed
+//! [`ConfigError`] naming the key and the reason.
 
 use serde::{Deserialize, Serialize};
 
@@ -28,7 +29,7 @@ impl ConfigError {
 }
 
 /// The highway-v0 scenario parameters. Every field has HighwayEnv's name and default
-/// (`HighwayEnv.default_config`, `AbstractEnv.default_config`; spec §1). Unknown keys are rejected when
+/// (`HighwayEnv.default_config`, `AbstractEnv.default_config`). Unknown keys are rejected when
 /// deserialising. Only scenario keys live here; observation settings belong to the sensors.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -57,7 +58,7 @@ pub struct HighwayConfig {
     pub right_lane_reward: f64,
     /// Reward weight of driving fast (forward speed mapped from `reward_speed_range`).
     pub high_speed_reward: f64,
-    /// Accepted for compatibility; HighwayEnv has no matching reward term, so it is never used (spec §1).
+    /// Accepted for compatibility; `HighwayEnv._rewards` has no matching term, so it is never used.
     pub lane_change_reward: f64,
     /// Forward speeds [m/s] mapped linearly to a speed reward of 0 and 1.
     pub reward_speed_range: [f64; 2],
@@ -71,7 +72,7 @@ pub struct HighwayConfig {
 
 impl Default for HighwayConfig {
     fn default() -> Self {
-        // highway-v0 spec §1 (HighwayEnv.default_config) and §4.4 (DEFAULT_TARGET_SPEEDS).
+        // `HighwayEnv.default_config` and `MDPVehicle.DEFAULT_TARGET_SPEEDS` (docs/highway-v0.md §1).
         Self {
             lanes_count: 4,
             vehicles_count: 50,

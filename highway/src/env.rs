@@ -1,4 +1,5 @@
-//! The highway-v0 environment (spec §6–§8): `reset(seed)` spawns the scene with numpy's RNG stream in
+//! The highway-v0 environment (`AbstractEnv.reset`, `AbstractEnv.step`, `HighwayEnv._rewards`;
+//! docs/highway-v0.md §6, §7, §9): `reset(seed)` spawns the scene with numpy's RNG stream in
 //! HighwayEnv's exact draw order; `step` runs one policy period of sub-steps (meta-action on the first,
 //! then IDM/MOBIL decisions, kinematics and pairwise collisions) and returns reward, flags and info.
 
@@ -14,25 +15,25 @@ use crate::road::Road;
 use crate::traffic::{LaneMembers, Scene};
 use crate::vehicle::{self, Control, Driver, LaneShift, Vehicle, VehicleKind};
 
-/// The ego's initial speed [m/s] (spec §2, `HighwayEnv._create_vehicles`).
+/// The ego's initial speed [m/s] (`highway_env/envs/highway_env.py`, `HighwayEnv._create_vehicles`).
 const EGO_INITIAL_SPEED: f64 = 25.0;
-/// Spawn spacing = 12 m + 1 s · speed (spec §2, `Vehicle.create_random`).
+/// Spawn spacing = 12 m + 1 s · speed (`highway_env/vehicle/kinematics.py`, `Vehicle.create_random`).
 const SPAWN_BASE_SPACING: f64 = 12.0;
 const SPAWN_TIME_SPACING: f64 = 1.0;
-/// Spawn density factor exp(SPAWN_DENSITY_RATE · lanes) (spec §2, `Vehicle.create_random`).
+/// Spawn density factor exp(SPAWN_DENSITY_RATE · lanes) (`Vehicle.create_random`).
 const SPAWN_DENSITY_RATE: f64 = -5.0 / 40.0;
-/// First vehicle's distance from the road start, in offsets (spec §4.5).
+/// First vehicle's distance from the road start, in offsets (`Vehicle.create_random`).
 const SPAWN_FIRST_OFFSETS: f64 = 3.0;
-/// Spacing jitter U(0.9, 1.1) (spec §2).
+/// Spacing jitter U(0.9, 1.1) (`Vehicle.create_random`).
 const SPAWN_JITTER: [f64; 2] = [0.9, 1.1];
-/// Random initial speed U(0.7·limit, 0.8·limit) (spec §2).
+/// Random initial speed U(0.7·limit, 0.8·limit) (`Vehicle.create_random`).
 const SPAWN_SPEED_FRACTIONS: [f64; 2] = [0.7, 0.8];
-/// IDM exponent range (spec §2, `IDMVehicle.DELTA_RANGE`).
+/// IDM exponent range (`highway_env/vehicle/behavior.py`, `IDMVehicle.DELTA_RANGE`).
 const DELTA_RANGE: [f64; 2] = [3.5, 4.5];
-/// Lane-change timer period used to seed the IDM timers (spec §5, `LANE_CHANGE_DELAY`).
+/// Lane-change timer period used to seed the IDM timers (`IDMVehicle.LANE_CHANGE_DELAY`).
 const TIMER_PERIOD: f64 = 1.0;
 
-/// The four reward terms of `HighwayEnv._rewards` (spec §8).
+/// The four reward terms of `HighwayEnv._rewards` (docs/highway-v0.md §9).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Rewards {
     /// 1 when the ego has crashed.
@@ -45,7 +46,7 @@ pub struct Rewards {
     pub on_road_reward: f64,
 }
 
-/// `info` of a step (spec §8).
+/// `info` of a step (`AbstractEnv._info`, docs/highway-v0.md §9).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Info {
     /// Ego speed [m/s] (not the forward speed).
@@ -105,7 +106,7 @@ impl Env {
     }
 
     /// Starts a new episode. `Some(seed)` reseeds like `reset(seed=seed)`; `None` continues the RNG
-    /// stream, so episode k of a once-seeded run depends on every earlier reset (spec §10).
+    /// stream, so episode k of a once-seeded run depends on every earlier reset (docs/highway-v0.md §6).
     pub fn reset(&mut self, seed: Option<u64>) {
         if let Some(seed) = seed {
             self.rng = Generator::from_seed(seed);
@@ -211,14 +212,14 @@ impl Env {
         self.vehicles.iter().map(|v| v.position[0]).reduce(f64::max)
     }
 
-    /// Places a new vehicle ahead of the front-most one (`Vehicle.create_random`, spec §4.5).
+    /// Places a new vehicle ahead of the front-most one (`Vehicle.create_random`, docs/highway-v0.md §6).
     fn spawn_x(&mut self, offset: f64) -> f64 {
         let x0 = self.front_x().unwrap_or(SPAWN_FIRST_OFFSETS * offset);
         x0 + offset * self.rng.uniform(SPAWN_JITTER[0], SPAWN_JITTER[1])
     }
 
     fn spawn_ego(&mut self) {
-        // choice() over the single "0" and "1" graph keys draws nothing (spec §6).
+        // choice() over the single "0" and "1" graph keys draws nothing (docs/highway-v0.md §6).
         let lane = match self.config.initial_lane_id {
             Some(id) => id,
             None => self.rng.choice(self.lanes()) as usize,

@@ -1,7 +1,8 @@
 //! Native re-implementation of HighwayEnv's `highway-v0` scenario (highway-env 1.12.1) and the sensors
 //! spikedrive's networks see: the grayscale bird's-eye view, the 2-D LiDAR, ego kinematics and the LiDAR
-//! pseudo-image. No ML and no IPC live here; the behaviour follows the highway-v0 specification section
-//! by section (spec §N references in the code).
+//! pseudo-image. No ML and no IPC live here. docs/highway-v0.md says, part by part, which HighwayEnv
+//! module and function each module reproduces and how it is checked against the real package; the
+//! code cites HighwayEnv's names (`highway_env/...`, `Class.method`) and that document's sections.
 //!
 //! Entry point: [`Env`] (`reset(seed)`, `step(action)`, sub-step access for renderers).
 

@@ -3,7 +3,7 @@
 
 use std::f64::consts::PI;
 
-/// Magnitude below which `not_zero` substitutes ±eps (highway-v0 spec §2, `utils.not_zero` eps).
+/// Magnitude below which `not_zero` substitutes ±eps (`utils.not_zero`, its `eps` default).
 const NOT_ZERO_EPS: f64 = 1e-2;
 
 /// `utils.not_zero`: `x` if |x| > 0.01, else 0.01 with the sign of `x` (0 counts as positive).

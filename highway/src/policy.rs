@@ -1,6 +1,7 @@
-//! Fixed reference policies and whole-episode rollouts, exactly as the Python baseline script
-//! (`python_highway_baseline.py`, spec §13) runs them: one episode per seed, `reset(seed=s)`, then
-//! steps until terminated or truncated; the random policy draws `default_rng(1000 + s).integers(5)`.
+//! Fixed reference policies and whole-episode rollouts, exactly as the Python baseline figures of
+//! `tests/data/python_highway_baseline.txt` were recorded (docs/highway-v0.md §11): one episode per
+//! seed, `reset(seed=s)`, then steps until terminated or truncated; the random policy draws
+//! `default_rng(1000 + s).integers(5)`.
 
 use std::convert::Infallible;
 
@@ -8,7 +9,7 @@ use crate::action::Action;
 use crate::env::Env;
 use crate::rng::Generator;
 
-/// Offset of the random policy's own RNG seed from the episode seed (spec §13).
+/// Offset of the random policy's own RNG seed from the episode seed (docs/highway-v0.md §11).
 pub const RANDOM_POLICY_SEED_OFFSET: u64 = 1000;
 /// `Discrete(5)`: the number of meta-actions the random policy draws from.
 const ACTION_COUNT: std::num::NonZeroU32 =

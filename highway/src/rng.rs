@@ -1,10 +1,10 @@
 //! numpy-compatible random numbers: `SeedSequence` → `PCG64` → `Generator`, bit-exact with numpy 2.x
-//! for the calls highway-v0 makes (highway-v0 spec §6 and §10). `choice(n)` is numpy's buffered 32-bit
+//! for the calls highway-v0 makes (docs/highway-v0.md §6). `choice(n)` is numpy's buffered 32-bit
 //! Lemire draw (no draw at all for n == 1) and `uniform(a, b)` is `a + (b - a) · next_double`.
 
 use std::num::NonZeroU32;
 
-/// SeedSequence hash constants (numpy `bit_generator.pyx`, highway-v0 spec §6).
+/// SeedSequence hash constants (numpy `numpy/random/bit_generator.pyx`).
 const INIT_A: u32 = 0x43b0_d7e5;
 const MULT_A: u32 = 0x931e_8875;
 const INIT_B: u32 = 0x8b51_f9dd;
@@ -14,7 +14,7 @@ const MIX_MULT_R: u32 = 0x4973_f715;
 const XSHIFT: u32 = 16;
 /// numpy's default SeedSequence pool size (4 words of 32 bits).
 const POOL_SIZE: usize = 4;
-/// PCG64 LCG multiplier (numpy `pcg64.h`, highway-v0 spec §6).
+/// PCG64 LCG multiplier (numpy `numpy/random/src/pcg64/pcg64.h`).
 const PCG_MULT: u128 = 0x2360_ed05_1fc6_5da4_4385_df64_9fcc_f645;
 /// 2⁻⁵³: numpy's `next_double` scale for the top 53 bits of a u64.
 const DOUBLE_SCALE: f64 = 1.0 / 9_007_199_254_740_992.0;
@@ -50,7 +50,7 @@ impl SeedSequence {
         Self { pool }
     }
 
-    /// The mixed entropy pool (a test vector in the spec).
+    /// The mixed entropy pool (seed 0's is a test vector of docs/highway-v0.md §6).
     pub fn pool(&self) -> [u32; POOL_SIZE] {
         self.pool
     }
@@ -219,7 +219,7 @@ mod tests {
 
     #[test]
     fn seed_zero_seed_sequence_pool() {
-        // highway-v0 spec §6 test vector.
+        // Seed 0's pool as numpy computes it (docs/highway-v0.md §6).
         assert_eq!(
             SeedSequence::new(0).pool(),
             [0xfe40eb07, 0x4f363a36, 0x4eb2009d, 0xc89a7aa7]
@@ -241,7 +241,7 @@ mod tests {
 
     #[test]
     fn seed_zero_first_raw_outputs() {
-        // highway-v0 spec §6 test vectors.
+        // Seed 0's first raw outputs as numpy computes them (docs/highway-v0.md §6).
         let mut g = Generator::from_seed(0);
         let raw: Vec<u64> = (0..4).map(|_| g.bit_generator().next_u64()).collect();
         assert_eq!(

@@ -1,15 +1,16 @@
-//! The straight multi-lane road of highway-v0 (spec §3): lane geometry and the closest-lane rule.
+//! The straight multi-lane road of highway-v0 (`highway_env/road/road.py`,
+//! `RoadNetwork.straight_road_network`; docs/highway-v0.md §2): lane geometry and the closest-lane rule.
 //! Lane `i` runs from (0, 4·i) to (10000, 4·i), so its local coordinates are (s, r) = (x, y − 4·i).
 
 use crate::numeric::wrap_to_pi;
 
-/// Lane width (highway-v0 spec §2, `AbstractLane.DEFAULT_WIDTH`).
+/// Lane width (`highway_env/road/lane.py`, `AbstractLane.DEFAULT_WIDTH`).
 pub const LANE_WIDTH: f64 = 4.0;
-/// Length of every straight lane, starting at x = 0 (spec §2, `straight_road_network`).
+/// Length of every straight lane, starting at x = 0 (`RoadNetwork.straight_road_network`).
 pub const LANE_LENGTH: f64 = 10_000.0;
-/// Lane-end margin (spec §2, `AbstractLane.VEHICLE_LENGTH`).
+/// Lane-end margin (`AbstractLane.VEHICLE_LENGTH`).
 const LANE_END_MARGIN: f64 = 5.0;
-/// Speed limit HighwayEnv gives every lane (spec §2, `HighwayEnv._create_road`).
+/// Speed limit HighwayEnv gives every lane (`highway_env/envs/highway_env.py`, `HighwayEnv._create_road`).
 pub const SPEED_LIMIT: f64 = 30.0;
 
 /// A straight road of `lanes_count` parallel lanes; lane `i` has its centre line at y = 4·i.

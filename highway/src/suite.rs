@@ -1,6 +1,7 @@
-//! The paper's multimodal sensor suite on an [`Env`] (DESIGN.md "The sensors"): the 128×128 grayscale
-//! BEV at 2 px/m, the 800-ray 60 m LiDAR, kinematics with heading plus the ego IMU, and the 150×150
-//! LiDAR pseudo-image at 0.5 m, with every observation buffer allocated once.
+//! The paper's multimodal sensor suite (paper §VI-A) on an [`Env`], at the paper preset's sizes
+//! (docs/highway-v0.md §10): the 128×128 grayscale BEV at 2 px/m, the 800-ray 60 m LiDAR, kinematics
+//! with heading plus the ego IMU, and the 150×150 LiDAR pseudo-image at 0.5 m, with every observation
+//! buffer allocated once.
 
 use crate::env::Env;
 use crate::sensors::{

@@ -1,4 +1,5 @@
-//! The traffic's behaviour (highway-v0 spec §5): the front/rear neighbour search with HighwayEnv's
+//! The traffic's behaviour (`highway_env/vehicle/behavior.py`, `IDMVehicle`; `highway_env/road/road.py`,
+//! `Road.neighbour_vehicles`; docs/highway-v0.md §5): the front/rear neighbour search with HighwayEnv's
 //! list-order tie rules, the IDM longitudinal model, and the MOBIL lane-change policy with its abort
 //! rule. Decisions are taken one vehicle at a time in list order, each seeing the targets set before it.
 
@@ -6,20 +7,22 @@ use crate::numeric::{clip, not_zero};
 use crate::road::Road;
 use crate::vehicle::{Control, Driver, Vehicle, steering_control};
 
-/// IDM parameters (spec §2, `IDMVehicle`).
+/// IDM parameters (`IDMVehicle.ACC_MAX`, `COMFORT_ACC_MAX`, `COMFORT_ACC_MIN`, `TIME_WANTED`).
 const ACC_MAX: f64 = 6.0;
 const COMFORT_ACC_MAX: f64 = 3.0;
 const COMFORT_ACC_MIN: f64 = -5.0;
-/// Jam distance 5 m + LENGTH (spec §2, `IDMVehicle.DISTANCE_WANTED`).
+/// Jam distance 5 m + LENGTH (`IDMVehicle.DISTANCE_WANTED`).
 const DISTANCE_WANTED: f64 = 10.0;
 const TIME_WANTED: f64 = 1.5;
-/// MOBIL parameters (spec §2). POLITENESS is 0, so the followers' own gains drop out of the criterion.
+/// MOBIL parameters (`IDMVehicle.LANE_CHANGE_*`). `IDMVehicle.POLITENESS` is 0, so the followers' own
+/// gains drop out of the criterion.
 const LANE_CHANGE_MIN_ACC_GAIN: f64 = 0.2;
 const LANE_CHANGE_MAX_BRAKING_IMPOSED: f64 = 2.0;
 const LANE_CHANGE_DELAY: f64 = 1.0;
-/// Neighbour candidates may sit up to 1 m beyond a lane's half width (spec §5.2, `on_lane(margin=1)`).
+/// Neighbour candidates may sit up to 1 m beyond a lane's half width (`Road.neighbour_vehicles`,
+/// `on_lane(margin=1)`).
 const NEIGHBOUR_LANE_MARGIN: f64 = 1.0;
-/// Vehicles slower than this do not consider lane changes (spec §5.3).
+/// Vehicles slower than this do not consider lane changes (`IDMVehicle.change_lane_policy`).
 const MIN_LANE_CHANGE_SPEED: f64 = 1.0;
 
 /// The neighbour candidates of every lane (`on_lane(margin=1)`), in list order. Positions do not change
@@ -175,8 +178,8 @@ impl Scene<'_> {
         (target, 0.0)
     }
 
-    /// `IDMVehicle.act()` for `me` (spec §5.1): the updated control, or `None` when `me` is crashed
-    /// (its stored command then stays and `clip_actions` overrides it).
+    /// `IDMVehicle.act()` for `me` (docs/highway-v0.md §5): the updated control, or `None` when `me`
+    /// is crashed (its stored command then stays and `clip_actions` overrides it).
     pub fn idm_decision(&self, me: usize, timer: f64, delta: f64) -> Option<Control> {
         if self.vehicles[me].crashed {
             return None;

@@ -1,23 +1,24 @@
 //! Vehicles of highway-v0: the body every observer reads ([`Vehicle`]), the control state the dynamics
-//! keep next to it ([`Control`]), the kinematic bicycle step (spec §4.2), the `ControlledVehicle`
-//! steering/speed controllers (§4.3) and the ego's `MDPVehicle` meta-actions (§4.4).
+//! keep next to it ([`Control`]), the kinematic bicycle step (`highway_env/vehicle/kinematics.py`,
+//! `Vehicle.step`), the `ControlledVehicle` steering/speed controllers and the ego's `MDPVehicle`
+//! meta-actions (`highway_env/vehicle/controller.py`); docs/highway-v0.md §3 and §4.
 
 use std::f64::consts::PI;
 
 use crate::numeric::{clip, not_zero, wrap_to_pi};
 use crate::road::Road;
 
-/// Body length and width (spec §2, `Vehicle.LENGTH` / `Vehicle.WIDTH`).
+/// Body length and width (`Vehicle.LENGTH` / `Vehicle.WIDTH`).
 pub const LENGTH: f64 = 5.0;
 pub const WIDTH: f64 = 2.0;
-/// Speed bounds of `clip_actions` (spec §2, `Vehicle.MAX_SPEED` / `MIN_SPEED`).
+/// Speed bounds of `clip_actions` (`Vehicle.MAX_SPEED` / `MIN_SPEED`).
 const MAX_SPEED: f64 = 40.0;
 const MIN_SPEED: f64 = -40.0;
-/// Controller time constants (spec §2, `ControlledVehicle`).
+/// Controller time constants (`ControlledVehicle.TAU_ACC`, `TAU_HEADING`, `TAU_LATERAL`).
 const TAU_ACC: f64 = 0.6;
 const TAU_HEADING: f64 = 0.2;
 const TAU_LATERAL: f64 = 0.6;
-/// Steering limit (spec §2, `ControlledVehicle.MAX_STEERING_ANGLE`).
+/// Steering limit (`ControlledVehicle.MAX_STEERING_ANGLE`).
 pub(crate) const MAX_STEERING_ANGLE: f64 = PI / 3.0;
 
 /// Which behaviour drives a vehicle; the renderer colours by it.
@@ -49,7 +50,7 @@ impl Vehicle {
         [c, s]
     }
 
-    /// `velocity` = speed · direction (no slip angle, spec §4.1).
+    /// `velocity` = speed · direction (no slip angle, as `RoadObject.velocity`).
     pub fn velocity(&self) -> [f64; 2] {
         let [c, s] = self.direction();
         [self.speed * c, self.speed * s]
@@ -99,7 +100,7 @@ pub struct Control {
     pub target_speed: f64,
     /// The command applied by the next step.
     pub command: Command,
-    /// Displacement to apply at the next step, set by a predicted collision (spec §7.1).
+    /// Displacement to apply at the next step, set by a predicted collision (docs/highway-v0.md §8).
     pub impact: Option<[f64; 2]>,
     pub driver: Driver,
 }
@@ -132,7 +133,8 @@ fn clip_command(v: &Vehicle, command: &mut Command) {
     }
 }
 
-/// `Vehicle.step(dt)` (spec §4.2), including `IDMVehicle`'s timer and the closest-lane update.
+/// `Vehicle.step(dt)` (docs/highway-v0.md §3), including `IDMVehicle`'s timer and the closest-lane
+/// update.
 pub fn step(v: &mut Vehicle, c: &mut Control, road: &Road, dt: f64) {
     if let Driver::Idm { timer, .. } = &mut c.driver {
         *timer += dt;
@@ -152,8 +154,8 @@ pub fn step(v: &mut Vehicle, c: &mut Control, road: &Road, dt: f64) {
     c.lane = road.closest_lane(v.position, v.heading);
 }
 
-/// `ControlledVehicle.steering_control(target_lane)` (spec §4.3): lateral P → heading reference →
-/// heading P → slip angle → steering, clipped to ±π/3.
+/// `ControlledVehicle.steering_control(target_lane)` (docs/highway-v0.md §3): lateral P → heading
+/// reference → heading P → slip angle → steering, clipped to ±π/3.
 pub fn steering_control(v: &Vehicle, target_lane: usize, road: &Road) -> f64 {
     let kp_lateral = 1.0 / TAU_LATERAL;
     let kp_heading = 1.0 / TAU_HEADING;
@@ -192,7 +194,7 @@ pub fn speed_to_index(target_speeds: &[f64], speed: f64) -> usize {
     let (first, last) = (target_speeds[0], target_speeds[target_speeds.len() - 1]);
     let top = (target_speeds.len() - 1) as f64;
     let x = (speed - first) / (last - first);
-    // numpy rounds half to even (spec §4.4); a NaN speed maps to the lowest index.
+    // numpy rounds half to even (`MDPVehicle.speed_to_index`); a NaN speed maps to the lowest index.
     clip((x * top).round_ties_even(), 0.0, top) as usize
 }
 

@@ -12,7 +12,8 @@ use spikedrive_highway::{Env, FixedPolicy, HighwayConfig, run_episode};
 
 /// The baseline stores returns rounded to 6 decimals; 1e-3 allows for that and ulp-level drift.
 const RETURN_TOL: f64 = 1e-3;
-/// Share of seeds that must match (18 of 20): dense traffic can amplify libm ulp differences (spec §11).
+/// Share of seeds that must match (18 of 20): dense traffic can amplify libm ulp differences
+/// (docs/highway-v0.md §12).
 const MIN_MATCHING_FRACTION: f64 = 0.9;
 
 fn baseline_returns(policy: &str) -> Vec<f64> {

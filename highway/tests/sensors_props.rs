@@ -9,7 +9,7 @@ use spikedrive_highway::sensors::{
 };
 use spikedrive_highway::vehicle::{Vehicle, VehicleKind};
 
-/// Every grey the renderer may produce (spec §9.1 palette).
+/// Every grey the renderer may produce (the palette of docs/highway-v0.md §10.1).
 const PALETTE: [u8; 9] = [100, 254, 60, 132, 171, 176, 222, 146, 179];
 
 fn vehicle(kind: VehicleKind) -> impl Strategy<Value = Vehicle> {

@@ -18,9 +18,9 @@ use spikedrive_highway::vehicle::Vehicle;
 use common::load_json;
 use sensors_common::{Npy, numbers, reference_road, scene};
 
-/// Grey of lane markings in our palette (spec §9.1) and the value this generator's numpy build gave
-/// for the same white: `np.dot(rgb, weights)` rounds to 254.99999999999997 or 255.0 depending on the
-/// BLAS build (spec §12), and the seed-0 reference (254) fixes ours.
+/// Grey of lane markings in our palette (docs/highway-v0.md §10.1) and the value this generator's
+/// numpy build gave for the same white: `np.dot(rgb, weights)` rounds to 254.99999999999997 or 255.0
+/// depending on the BLAS build, and the seed-0 reference (254) fixes ours.
 const MARKING_GREY: u8 = 254;
 const GENERATOR_MARKING_GREY: u8 = 255;
 

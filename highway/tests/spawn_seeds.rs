@@ -1,5 +1,6 @@
 //! Spawn conformance for seeds 0..19: positions, lanes, speeds and IDM exponents exactly as
-//! `numpy_rng_reference.py` (checked bit-exact against numpy and the real env) computes them.
+//! `tests/data/spawn_seeds_0_19.json` records them (a numpy replica of the spawn, checked bit-exact
+//! against numpy and the real env; origin in `tests/data/README.md`).
 
 mod common;
 

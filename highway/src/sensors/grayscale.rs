@@ -1,5 +1,6 @@
 //! HighwayEnv's `GrayscaleObservation` (the bird's-eye view), pixel-exact to highway-env 1.12.1 with
-//! pygame-ce 2.5.8 given the same state (spec §9.1).
+//! pygame-ce 2.5.8 given the same state (`highway_env/envs/common/observation.py`,
+//! `GrayscaleObservation`; docs/highway-v0.md §10.1).
 //!
 //! A frame is `W × H` grey levels in HighwayEnv's `[x, y]` layout: index `x * H + y`, the first axis
 //! along the road, world +y (towards the right-hand lanes) down the picture, the ego centred at
@@ -7,7 +8,7 @@
 //! of every lane (1-px lines, stripes 3 m every 4.33 m), then every vehicle in `road.vehicles` order as a
 //! sprite (body, headlights, outline) rotated with pygame-ce's fixed-point rotation (headings under 2°
 //! are drawn unrotated) and blitted at a truncated position. Greys come from the palette lookup of
-//! spec §9.1 (the RGB → grey conversion of the reference numpy build, white → 254).
+//! docs/highway-v0.md §10.1 (the RGB → grey conversion of the reference numpy build, white → 254).
 
 use std::f64::consts::PI;
 
@@ -20,10 +21,11 @@ use crate::vehicle::{Vehicle, VehicleKind};
 
 const SENSOR: &str = "grayscale";
 
-/// Pixels per metre when the observation config gives none: the env's `scaling` (spec §1).
+/// Pixels per metre when the observation config gives none: the env's `scaling`
+/// (`AbstractEnv.default_config`).
 pub const HIGHWAY_SCALING: f64 = 5.5;
 /// Ego position on the picture when the observation config gives none: the env's
-/// `centering_position` (spec §1).
+/// `centering_position` (`AbstractEnv.default_config`).
 pub const HIGHWAY_CENTERING: [f64; 2] = [0.3, 0.5];
 /// Largest supported picture side in pixels (a sanity bound, not a HighwayEnv limit).
 pub const MAX_SIDE: usize = 4096;
@@ -32,20 +34,20 @@ pub const MIN_SCALING: f64 = 0.1;
 /// Largest supported frame stack (a sanity bound, not a HighwayEnv limit).
 pub const MAX_STACK: usize = 64;
 
-/// Road and off-road grey, RGB (100,100,100) (spec §9.1 palette).
+/// Road and off-road grey, RGB (100,100,100) (`WorldSurface.GREY`; palette of docs/highway-v0.md §10.1).
 const ROAD_GREY: u8 = 100;
-/// Lane-marking grey, RGB (255,255,255) → 254 (spec §9.1 palette).
+/// Lane-marking grey, RGB (255,255,255) → 254 (`WorldSurface.WHITE`; docs/highway-v0.md §10.1).
 const MARKING_GREY: u8 = 254;
 /// (body, headlight) greys: ego green (50,200,0)/(73,255,0), IDM blue (100,200,255)/(147,255,255),
-/// crashed red (255,100,100)/(255,147,147) (spec §9.1 palette).
+/// crashed red (255,100,100)/(255,147,147) (`VehicleGraphics`, `lighten`; docs/highway-v0.md §10.1).
 const EGO_GREYS: (u8, u8) = (132, 171);
 const IDM_GREYS: (u8, u8) = (176, 222);
 const CRASHED_GREYS: (u8, u8) = (146, 179);
-/// `LaneGraphics.STRIPE_SPACING` / `STRIPE_LENGTH` / `STRIPE_WIDTH` (m) (spec §2).
+/// `LaneGraphics.STRIPE_SPACING` / `STRIPE_LENGTH` / `STRIPE_WIDTH` (m) (`highway_env/road/graphics.py`).
 const STRIPE_SPACING: f64 = 4.33;
 const STRIPE_LENGTH: f64 = 3.0;
 const STRIPE_WIDTH: f64 = 0.3;
-/// `WorldSurface.is_visible` margin (px): vehicles further off-picture are skipped (spec §9.1 4.1).
+/// `WorldSurface.is_visible` margin (px): vehicles further off-picture are skipped.
 const VISIBILITY_MARGIN: i64 = 50;
 /// Headings at most this large are drawn unrotated (`VehicleGraphics.display`, 2°).
 const NO_ROTATION_HEADING: f64 = 2.0 * PI / 180.0;
@@ -85,7 +87,7 @@ fn default_stack_size() -> usize {
 
 impl GrayscaleConfig {
     /// The paper preset: 128 × 128 px, 2 px/m (a 64 m × 64 m view), ego centred, one frame
-    /// (spec §9.1, DESIGN.md "The sensors").
+    /// (docs/highway-v0.md §10.1).
     pub fn paper() -> Self {
         Self {
             observation_shape: [128, 128],
@@ -232,7 +234,7 @@ impl GrayscaleSensor {
         [pix(x - origin[0], s), pix(y - origin[1], s)]
     }
 
-    /// `LaneGraphics.display` for every lane of `straight_road_network` (spec §3, §9.1 step 2).
+    /// `LaneGraphics.display` for every lane of `straight_road_network` (docs/highway-v0.md §2, §10.1).
     fn draw_lanes(&self, canvas: &mut Canvas<'_>, road: &Road, origin: [f64; 2]) {
         // The stripes start at a multiple of the spacing behind the camera; int() then Python's
         // float floor division, as LaneGraphics computes it.
@@ -283,7 +285,7 @@ impl GrayscaleSensor {
         }
     }
 
-    /// `VehicleGraphics.display`: visibility test, colour, rotation and blit (spec §9.1 step 4).
+    /// `VehicleGraphics.display`: visibility test, colour, rotation and blit (docs/highway-v0.md §10.1).
     fn draw_vehicle(&self, canvas: &mut Canvas<'_>, v: &Vehicle, origin: [f64; 2]) {
         let [px, py] = self.pos2pix(origin, v.position[0], v.position[1]);
         let (w, h) = (canvas.width as i64, canvas.height as i64);
@@ -318,7 +320,8 @@ enum Line {
     Continuous,
 }
 
-/// Line types of lane `lane` of `count` (spec §3): continuous outer edges, striped between lanes.
+/// Line types of lane `lane` of `count` (`RoadNetwork.straight_road_network`): continuous outer edges,
+/// striped between lanes.
 fn line_types(lane: usize, count: usize) -> [Line; 2] {
     let left = if lane == 0 {
         Line::Continuous
@@ -476,7 +479,7 @@ mod tests {
         assert_eq!(at(&frame, 60, 63), 132);
         assert_eq!(at(&frame, 67, 64), 171);
         assert_eq!(at(&frame, 69, 63), 100);
-        // Markings at y = -2, 2, 6, 10, 14 land on rows 36, 44, 52, 60, 68 (spec §9.1).
+        // Markings at y = -2, 2, 6, 10, 14 land on rows 36, 44, 52, 60, 68 (docs/highway-v0.md §10.1).
         for row in [36, 44, 52, 60, 68] {
             assert!(
                 (0..128).any(|x| at(&frame, x, row) == MARKING_GREY),

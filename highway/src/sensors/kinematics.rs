@@ -1,4 +1,5 @@
-//! HighwayEnv's `KinematicObservation` (spec §9.3) and the ego "IMU" reading the networks use.
+//! HighwayEnv's `KinematicObservation` (`highway_env/envs/common/observation.py`; docs/highway-v0.md
+//! §10.3) and the ego "IMU" reading the networks use.
 //!
 //! The kinematics table has `vehicles_count` rows of the configured features: the ego first (always
 //! absolute), then the nearest other vehicles by |longitudinal distance| on the ego's lane (ties keep
@@ -19,9 +20,9 @@ use crate::vehicle::{LENGTH, Vehicle};
 
 const SENSOR: &str = "kinematics";
 
-/// `Vehicle.MAX_SPEED` (m/s) (spec §2); the feature ranges are multiples of it.
+/// `Vehicle.MAX_SPEED` (m/s); the feature ranges are multiples of it.
 const MAX_SPEED: f64 = 40.0;
-/// `AbstractEnv.PERCEPTION_DISTANCE` = 5 · MAX_SPEED (m) (spec §2).
+/// `AbstractEnv.PERCEPTION_DISTANCE` = 5 · MAX_SPEED (m) (`highway_env/envs/common/abstract.py`).
 const PERCEPTION_DISTANCE: f64 = 5.0 * MAX_SPEED;
 /// Largest supported table (a sanity bound, not a HighwayEnv limit).
 pub const MAX_VEHICLES: usize = 1024;
@@ -62,8 +63,8 @@ impl Feature {
     }
 }
 
-/// HighwayEnv's `Kinematics` observation keys, with its defaults (spec §2): features
-/// [presence, x, y, vx, vy], 5 vehicles, relative, normalised, clipped, not seeing behind.
+/// HighwayEnv's `Kinematics` observation keys, with the defaults of `KinematicObservation.__init__`:
+/// features [presence, x, y, vx, vy], 5 vehicles, relative, normalised, clipped, not seeing behind.
 /// Only `order: "sorted"` exists here (the shuffled order draws from an RNG).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -102,8 +103,8 @@ impl Default for KinematicsConfig {
 }
 
 impl KinematicsConfig {
-    /// The "heading" variant of the seed work (spec §9.3): [presence, x, y, vx, vy, heading], the
-    /// other keys at their defaults.
+    /// The "heading" variant of the paper's sensor suite (docs/highway-v0.md §10.3): [presence, x, y,
+    /// vx, vy, heading], the other keys at their defaults.
     pub fn with_heading() -> Self {
         let mut config = Self::default();
         config.features.push(Feature::Heading);
@@ -265,7 +266,7 @@ impl KinematicsObservation {
 }
 
 /// `Vehicle.lane_distance_to(v)` on the ego's lane: s_v − s_ego, which on a straight lane along +x is
-/// the x difference (spec §3).
+/// the x difference (docs/highway-v0.md §2).
 fn lane_distance(ego: &Vehicle, v: &Vehicle) -> f64 {
     v.position[0] - ego.position[0]
 }
@@ -275,7 +276,7 @@ fn compare(a: (f64, usize), b: (f64, usize)) -> Ordering {
 }
 
 /// The ego "IMU": `[speed (m/s), heading (rad, wrapped to [−π, π))]` of `vehicles[0]`, the
-/// kinematics input of the networks (DESIGN.md "The sensors").
+/// kinematics input of the networks (paper §VI-A: "longitudinal velocity and heading angle").
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct ImuSensor;
 
@@ -305,7 +306,7 @@ impl ImuSensor {
     }
 }
 
-/// `utils.wrap_to_pi`: ((x + π) mod 2π) − π with a floor modulo (spec §3).
+/// `utils.wrap_to_pi`: ((x + π) mod 2π) − π with a floor modulo.
 fn wrap_to_pi(x: f64) -> f64 {
     (x + PI).rem_euclid(2.0 * PI) - PI
 }

@@ -1,6 +1,7 @@
-//! HighwayEnv's `LidarObservation` (spec §9.2): `cells` world-frame rays from the ego, each reporting
-//! (distance, relative radial velocity) of the nearest vehicle, both divided by the range when
-//! normalised; a ray that hits nothing reads (range, range).
+//! HighwayEnv's `LidarObservation` (`highway_env/envs/common/observation.py`, `LidarObservation.trace`;
+//! docs/highway-v0.md §10.2): `cells` world-frame rays from the ego, each reporting (distance,
+//! relative radial velocity) of the nearest vehicle, both divided by the range when normalised; a ray
+//! that hits nothing reads (range, range).
 //!
 //! Ray i points at angle i·α (α = 2π/cells) from +x towards +y. Each vehicle within range first writes
 //! its centre ray (centre distance − WIDTH/2), then every ray of the angular sector its corners span is
@@ -21,7 +22,7 @@ const SENSOR: &str = "lidar";
 pub const MAX_CELLS: usize = 1 << 20;
 
 /// Number of rays, range and normalisation (HighwayEnv's `LidarObservation` keys and defaults:
-/// 16 cells, 60 m, normalised; spec §2).
+/// 16 cells, 60 m, normalised; `LidarObservation.__init__`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LidarConfig {
@@ -44,7 +45,7 @@ impl Default for LidarConfig {
 }
 
 impl LidarConfig {
-    /// The paper preset: 800 rays, 60 m, normalised (DESIGN.md "The sensors").
+    /// The paper preset: 800 rays, 60 m, normalised (docs/highway-v0.md §10.2).
     pub fn paper() -> Self {
         Self {
             cells: 800,

@@ -5,10 +5,12 @@
 //! be exactly the sensor's `len()`. A scene is the [`Road`](crate::road::Road) and `road.vehicles` in
 //! HighwayEnv order, the ego at index 0. Nothing here draws random numbers or keeps state between calls.
 //!
-//! - [`grayscale`]: HighwayEnv's `GrayscaleObservation` (the bird's-eye view), pixel-exact (spec §9.1).
-//! - [`lidar`]: HighwayEnv's `LidarObservation` (spec §9.2).
-//! - [`kinematics`]: HighwayEnv's `KinematicObservation` (spec §9.3) and the ego "IMU" reading.
-//! - [`pseudo`]: spikedrive's LiDAR pseudo-image (DESIGN.md "The sensors").
+//! - [`grayscale`]: HighwayEnv's `GrayscaleObservation` (the bird's-eye view), pixel-exact
+//!   (docs/highway-v0.md §10.1).
+//! - [`lidar`]: HighwayEnv's `LidarObservation` (docs/highway-v0.md §10.2).
+//! - [`kinematics`]: HighwayEnv's `KinematicObservation` and the ego "IMU" reading
+//!   (docs/highway-v0.md §10.3).
+//! - [`pseudo`]: spikedrive's LiDAR pseudo-image (docs/highway-v0.md §10.4).
 //!
 //! ```
 //! use spikedrive_highway::road::Road;
@@ -119,7 +121,7 @@ fn is_finite(v: &Vehicle) -> bool {
         && v.speed.is_finite()
 }
 
-/// Velocity without slip, `speed · (cos h, sin h)` (spec §4.1, `Vehicle.velocity`).
+/// Velocity without slip, `speed · (cos h, sin h)` (`Vehicle.velocity`).
 pub(crate) fn velocity(v: &Vehicle) -> [f64; 2] {
     [v.speed * v.heading.cos(), v.speed * v.heading.sin()]
 }

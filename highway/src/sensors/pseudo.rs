@@ -1,5 +1,6 @@
-//! The LiDAR pseudo-image (DESIGN.md "The sensors", spikedrive's own sensor): a LiDAR scan and the
-//! ego's kinematics drawn into an ego-centred occupancy grid of values in [0, 1].
+//! The LiDAR pseudo-image (spikedrive's own sensor for the occupancy grid of paper §VI-A; the rule is
+//! docs/highway-v0.md §10.4): a LiDAR scan and the ego's kinematics drawn into an ego-centred
+//! occupancy grid of values in [0, 1].
 //!
 //! Geometry. The grid has `size = [rows, cols]` cells of `cell_size` metres, world-aligned like the BEV:
 //! rows along the road's x axis, columns along y, index `row * cols + col`. Cell (i, j) covers the
@@ -30,14 +31,14 @@ use crate::vehicle::{LENGTH, Vehicle, WIDTH};
 
 const SENSOR: &str = "pseudo-image";
 
-/// Base and span of a hit's value, and the velocity window it encodes (DESIGN.md "The sensors").
+/// Base and span of a hit's value, and the velocity window it encodes (docs/highway-v0.md §10.4).
 const HIT_BASE: f64 = 0.1;
 const HIT_SPAN: f64 = 0.9;
 const VELOCITY_OFFSET: f64 = 30.0;
 const VELOCITY_WINDOW: f64 = 60.0;
-/// Decay per cell behind the hit (DESIGN.md, the earlier MM-DSQN work's shadow).
+/// Decay per cell behind the hit: the occluded shadow (docs/highway-v0.md §10.4).
 const SHADOW_DECAY: f64 = 0.98;
-/// The ego footprint's value is speed / this (`Vehicle.MAX_SPEED`, spec §2; DESIGN.md).
+/// The ego footprint's value is speed / this (`Vehicle.MAX_SPEED`; docs/highway-v0.md §10.4).
 const EGO_SPEED_SCALE: f64 = 40.0;
 /// Largest supported grid side (a sanity bound).
 pub const MAX_SIDE: usize = 4096;
@@ -55,7 +56,7 @@ pub struct PseudoImageConfig {
 }
 
 impl PseudoImageConfig {
-    /// The paper preset: 150 × 150 cells of 0.5 m, i.e. ±37.5 m (DESIGN.md "The sensors").
+    /// The paper preset: 150 × 150 cells of 0.5 m, i.e. ±37.5 m (docs/highway-v0.md §10.4).
     pub fn paper() -> Self {
         Self {
             size: [150, 150],

@@ -1,5 +1,6 @@
 //! Vehicle sprites as HighwayEnv's `VehicleGraphics` draws them, and pygame-ce's `transform.rotate` +
-//! `blit_rotate` that put them on the frame (spec §9.1 steps 4.2–4.9), in grey levels.
+//! `blit_rotate` that put them on the frame (`highway_env/vehicle/graphics.py`; docs/highway-v0.md
+//! §10.1), in grey levels.
 //!
 //! A sprite is a square of grey levels indexed `[x][y]` where 0 marks a transparent pixel (no palette
 //! grey is 0). Rotation is not materialised: each destination pixel of the rotated surface is mapped back
@@ -10,7 +11,7 @@ use std::f64::consts::{FRAC_PI_2, PI, TAU};
 
 use crate::vehicle::{LENGTH, WIDTH};
 
-/// Grey of the 1-px body outline, RGB (60,60,60) (spec §9.1 palette, `VehicleGraphics.BLACK`).
+/// Grey of the 1-px body outline, RGB (60,60,60) (`VehicleGraphics.BLACK`; docs/highway-v0.md §10.1).
 const OUTLINE_GREY: u8 = 60;
 /// Tyre length that pads the sprite on both ends (m) (`VehicleGraphics.display`, `tire_length`).
 const TIRE_LENGTH: f64 = 1.0;
@@ -24,7 +25,7 @@ const VECTOR_EPSILON: f64 = 1e-6;
 #[allow(clippy::approx_constant)]
 const ROTATE_DEG_TO_RAD: f64 = 0.01745329251994329;
 
-/// `WorldSurface.pix`: metres to pixels, truncated toward zero (spec §9.1 camera).
+/// `WorldSurface.pix`: metres to pixels, truncated toward zero.
 pub(crate) fn pix(length: f64, scaling: f64) -> i64 {
     (length * scaling) as i64
 }
@@ -38,7 +39,7 @@ pub(crate) struct Sprite {
 
 impl Sprite {
     /// The sprite of a vehicle with the given body and headlight greys at `scaling` px/m: body rect,
-    /// two headlights, then the outline drawn over them (spec §9.1 steps 4.2–4.5). No tyres, no roof.
+    /// two headlights, then the outline drawn over them (`VehicleGraphics.display`). No tyres, no roof.
     pub(crate) fn vehicle(body: u8, headlight: u8, scaling: f64) -> Sprite {
         let sprite_length = LENGTH + 2.0 * TIRE_LENGTH;
         let size = pix(sprite_length, scaling).max(0) as usize;
@@ -143,7 +144,8 @@ impl Canvas<'_> {
 enum Mapping {
     /// `rotate90` by this many counter-clockwise quarter turns (0..=3).
     Quarter(u32),
-    /// The fixed-point inverse mapping of pygame-ce's `rotate()` (spec §9.1 step 4.8).
+    /// The fixed-point inverse mapping of pygame-ce's `rotate()` (`src_c/transform.c`;
+    /// docs/highway-v0.md §10.1).
     General {
         isin: i32,
         icos: i32,
@@ -197,7 +199,7 @@ impl Rotated {
             isin: (sa * 65536.0) as i32,
             icos: (ca * 65536.0) as i32,
             ax: (width << 15).wrapping_sub((ca * f64::from((width - 1) << 15)) as i32),
-            // pygame-ce uses the destination *width* here as well (spec §9.1 step 4.8).
+            // pygame-ce uses the destination *width* here as well (docs/highway-v0.md §10.1).
             ay: (height << 15).wrapping_sub((sa * f64::from((width - 1) << 15)) as i32),
             xd: (src - width) << 15,
             yd: (src - height) << 15,
@@ -271,7 +273,7 @@ fn vector2_rotate([x, y]: [f64; 2], angle_deg: f64) -> [f64; 2] {
 }
 
 /// `VehicleGraphics.blit_rotate` origin (top-left of the rotated surface) for a sprite of side `size`
-/// centred at pixel `pos`, before `Surface.blit` truncates it (spec §9.1 step 4.9).
+/// centred at pixel `pos`, before `Surface.blit` truncates it (docs/highway-v0.md §10.1).
 fn blit_origin(pos: [i64; 2], size: usize, angle_deg: f64) -> [f64; 2] {
     let (w, h) = (size as f64, size as f64);
     let corners = [[0.0, 0.0], [w, 0.0], [w, -h], [0.0, -h]].map(|p| vector2_rotate(p, angle_deg));
@@ -312,7 +314,7 @@ pub(crate) fn blit_rotated(
 mod tests {
     use super::*;
 
-    /// The paper preset (2 px/m) ego sprite, as rows of the spec's picture.
+    /// The paper preset (2 px/m) ego sprite (its rectangles are in docs/highway-v0.md §10.1).
     fn ego_sprite() -> Sprite {
         Sprite::vehicle(132, 171, 2.0)
     }
@@ -329,7 +331,7 @@ mod tests {
         let s = ego_sprite();
         assert_eq!(s.size(), 14);
         // Body (2, 5, 10, 4): outline ring, interior 132, the headlight at (10, 5) is covered by the
-        // outline and only (10, 7) stays visible (spec §9.1 step 4.5).
+        // outline and only (10, 7) stays visible (docs/highway-v0.md §10.1).
         assert_eq!(s.at(2, 5), OUTLINE_GREY);
         assert_eq!(s.at(11, 8), OUTLINE_GREY);
         assert_eq!(s.at(3, 6), 132);
