@@ -1,5 +1,5 @@
 //! Engine benchmark at the paper preset: the event-driven engine vs the dense reference of the
-//! same maths (`runtime/tests/engine_dense`, every neuron and connection every step) on the same
+//! same maths (`runtime/engine/tests/engine_dense`, every neuron and connection every step) on the same
 //! core, on BEV and pseudo-image frames rendered by the native highway-v0 simulator. Prints the
 //! measured firing rates, per-frame latency percentiles, frames/s and the speed ratio.
 //!

@@ -3,7 +3,7 @@
 
 Runs `highway-v0` from PyPI (highway-env 1.12.1) with a grayscale bird's-eye view and a LiDAR sized like
 the model's sensors, publishes every observation as spikedrive's `SensorFrame` over iceoryx2's Python
-bindings (a ctypes mirror of `runtime/src/ipc/frame.rs`: same type name, size and alignment, which is all
+bindings (a ctypes mirror of `runtime/ipc/src/frame.rs`: same type name, size and alignment, which is all
 iceoryx2 checks, plus the field offsets pinned by the Rust unit tests), waits for the daemon's decision
 and applies its action with `env.step`. One frame per policy step, so every decision steers the car.
 Prints one JSON summary line on stdout.
@@ -27,7 +27,7 @@ import time
 
 import numpy as np
 
-# --- the frame and decision layouts (runtime/src/ipc/frame.rs, decision.rs) ---------------------------
+# --- the frame and decision layouts (runtime/ipc/src/frame.rs, decision.rs) ---------------------------
 
 FRAME_MAGIC = int.from_bytes(b"SPKFRAME", "little")
 FRAME_VERSION = 1
@@ -136,7 +136,7 @@ def check_layout():
             raise SystemExit(f"highway_bridge: ctypes layout differs from the Rust frame ({got} != {want})")
 
 
-# --- service QoS (runtime/src/ipc/services.rs: every participant must open with the same) -------------
+# --- service QoS (runtime/ipc/src/services.rs: every participant must open with the same) -------------
 
 FRAME_BUFFER = 2
 DECISION_BUFFER = 8

@@ -10,7 +10,8 @@ pub const LANE_WIDTH: f64 = 4.0;
 pub const LANE_LENGTH: f64 = 10_000.0;
 /// Lane-end margin (`AbstractLane.VEHICLE_LENGTH`).
 const LANE_END_MARGIN: f64 = 5.0;
-/// Speed limit HighwayEnv gives every lane (`highway_env/envs/highway_env.py`, `HighwayEnv._create_road`).
+/// Speed limit HighwayEnv gives every lane (`highway_env/envs/highway_env.py`,
+/// `HighwayEnv._create_road`).
 pub const SPEED_LIMIT: f64 = 30.0;
 
 /// A straight road of `lanes_count` parallel lanes; lane `i` has its centre line at y = 4·i.

@@ -9,7 +9,7 @@ use spikedrive_model::{MANIFEST_FILE, Model, Preset, Variant, default_gain};
 /// Arguments of `spikedrive init-model`.
 #[derive(clap::Args)]
 #[command(
-    after_help = "The folder gets manifest.json and model.safetensors (format: runtime/FORMAT.md).\n\
+    after_help = "The folder gets manifest.json and model.safetensors (format: runtime/model/FORMAT.md).\n\
     Same variant, preset, seed and gain give bit-identical files."
 )]
 pub struct Args {

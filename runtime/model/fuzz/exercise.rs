@@ -1,5 +1,5 @@
 // The loader fuzz logic, shared by the libFuzzer target (`fuzz_targets/load.rs`) and the plain
-// property test (`runtime/tests/model_fuzz.rs`) through `include!`, so both check the same thing.
+// property test (`runtime/model/tests/model_fuzz.rs`) through `include!`, so both check the same thing.
 //
 // Input layout: a little-endian u32 `n`, then the manifest bytes (the first `n` bytes of the rest,
 // or all of it if shorter), then the tensor-file bytes. Each input is loaded twice: as given, and

@@ -1,7 +1,9 @@
 //! The layer graph derived from a variant and its sizes: per-layer shapes, token counts, and the one
-//! list ([`tensor_specs`]) of which tensors a variant has and their shapes (DESIGN.md "Model format").
+//! list ([`tensor_specs`]) of which tensors a variant has and their shapes (`runtime/model/FORMAT.md`,
+//! "Tensors").
 //!
-//! Convolutions have no padding (DESIGN.md's sizes imply it): output = floor((in - k) / s) + 1.
+//! Convolutions have no padding (the trunk sizes of docs/architecture.md §3 imply it): output =
+//! floor((in - k) / s) + 1.
 
 use serde::{Deserialize, Serialize};
 
@@ -244,7 +246,8 @@ fn conv_shape(name: &str, size: [usize; 2], conv: &ConvSize) -> Result<[usize; 2
 }
 
 /// Every tensor `variant` has at `geometry`, in a fixed order (encoder, trunks, embedding,
-/// attention, feed-forward, head, decoder, LayerNorms). Names and shapes follow DESIGN.md's table;
+/// attention, feed-forward, head, decoder, LayerNorms). Names and shapes follow the tensor table of
+/// `runtime/model/FORMAT.md`;
 /// this is the one place that knows them.
 pub fn tensor_specs(variant: Variant, geometry: &Geometry) -> Vec<TensorSpec> {
     let g = geometry;
@@ -330,7 +333,7 @@ mod tests {
         assert_eq!(conv_output(5, 5, 1), Some(1));
         assert_eq!(conv_output(5, 0, 1), None);
         assert_eq!(conv_output(5, 1, 0), None);
-        // DESIGN.md: 128 -> 42 -> 20 -> 18 and 150 -> 48 -> 15 -> 13.
+        // The paper trunks (docs/architecture.md §3): 128 -> 42 -> 20 -> 18 and 150 -> 48 -> 15 -> 13.
         assert_eq!(conv_output(128, 5, 3), Some(42));
         assert_eq!(conv_output(42, 3, 2), Some(20));
         assert_eq!(conv_output(20, 3, 1), Some(18));

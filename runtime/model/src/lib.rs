@@ -1,4 +1,4 @@
-//! The model format (DESIGN.md "Model format"; the byte-level description is `runtime/FORMAT.md`).
+//! The model format (docs/architecture.md §6; the byte-level description is `runtime/model/FORMAT.md`).
 //!
 //! A model is a folder with `manifest.json` ([`Manifest`]: format version, variant, sizes, derived
 //! layer graph, neuron/encoder/decoder parameters, sensor geometry, policy frequency, provenance,

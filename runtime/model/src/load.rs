@@ -3,7 +3,7 @@
 //! Order of checks, each failing with its own [`ModelError`]: manifest version, syntax and
 //! self-consistency; safetensors structure (truncation, header, offsets); SHA-256 against the
 //! manifest; tensor names (missing and unexpected); dtype; shape; finite values; membership-function
-//! order. Nothing here panics on any input bytes (see the fuzz target in `runtime/fuzz/`).
+//! order. Nothing here panics on any input bytes (see the fuzz target in `runtime/model/fuzz/`).
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;

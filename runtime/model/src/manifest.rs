@@ -20,11 +20,11 @@ use super::variant::{EncoderKind, Variant};
 /// `FORMAT_VERSION` would misread; readers reject every other version.
 pub const FORMAT_VERSION: u32 = 1;
 
-/// BEV pixels are uint8 0..=255 (highway-v0 spec §9.1); encoders see them divided by 255.
+/// BEV pixels are uint8 0..=255 (docs/highway-v0.md §10.1); encoders see them divided by 255.
 const BEV_INPUT_SCALE: f64 = 1.0 / 255.0;
-/// Pseudo-image values are already in [0, 1] (DESIGN.md "The sensors").
+/// Pseudo-image values are already in [0, 1] (docs/highway-v0.md §10.4).
 const PSEUDO_INPUT_SCALE: f64 = 1.0;
-/// Encoder IF neurons fire at 1.0 with subtractive reset (DESIGN.md "The networks").
+/// Encoder IF neurons fire at 1.0 with subtractive reset (docs/architecture.md §3).
 const ENCODER_THRESHOLD: f64 = 1.0;
 
 /// Free-form record of where a model came from: trainer, commit, seed, steps, evaluation results.

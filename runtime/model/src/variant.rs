@@ -1,4 +1,4 @@
-//! The network variants of DESIGN.md "The networks" and the properties that decide their tensors.
+//! The network variants (docs/architecture.md §3) and the properties that decide their tensors.
 
 use std::fmt;
 use std::str::FromStr;
@@ -38,7 +38,7 @@ pub enum EncoderKind {
 }
 
 impl Variant {
-    /// Every variant, in the order of DESIGN.md's table.
+    /// Every variant, in the order of the table in docs/architecture.md §3.
     pub const ALL: [Variant; 6] = [
         Variant::Ann,
         Variant::Rate,

@@ -1,7 +1,7 @@
-//! The loader fuzz target (`runtime/fuzz/`) as a plain property test, for machines without nightly
+//! The loader fuzz target (`runtime/model/fuzz/`) as a plain property test, for machines without nightly
 //! and libFuzzer: valid tiny models of every variant, damaged by random truncation, byte flips,
 //! splices and overwrites, must load or fail with an error, never panic; accepted ones must honour
-//! the `Model` contract (see `runtime/fuzz/exercise.rs`, included below).
+//! the `Model` contract (see `runtime/model/fuzz/exercise.rs`, included below).
 
 include!("../fuzz/exercise.rs");
 

@@ -1,5 +1,6 @@
 //! Presets and the tensor table: shipped presets load, bad ones are rejected with the reason, and the
-//! paper preset's shapes are DESIGN.md's numbers for every variant.
+//! paper preset's shapes are the numbers of docs/architecture.md §3 and runtime/model/FORMAT.md for
+//! every variant.
 
 mod model_common;
 
@@ -104,8 +105,8 @@ fn train_table_is_kept_opaque() {
 #[test]
 fn a_conv_larger_than_its_input_names_the_layer() {
     let text = PAPER.replace(
-        "{ kernel = 3, stride = 1, channels = 16 },\n]\n# DESIGN",
-        "{ kernel = 21, stride = 1, channels = 16 },\n]\n# DESIGN",
+        "{ kernel = 3, stride = 1, channels = 16 },\n]\n# Pseudo-image trunk",
+        "{ kernel = 21, stride = 1, channels = 16 },\n]\n# Pseudo-image trunk",
     );
     let reason = reason(&text);
     assert!(

@@ -1,5 +1,5 @@
 //! Writes the seed corpus of the `load` target: one valid tiny model per variant, packed as a fuzz
-//! input, into `corpus/load/` (run from `runtime/fuzz`: `cargo run --bin seed_corpus`).
+//! input, into `corpus/load/` (run from `runtime/model/fuzz`: `cargo run --bin seed_corpus`).
 
 include!("../exercise.rs");
 
