@@ -1,6 +1,6 @@
 //! Criterion benchmark of the native highway-v0: one env step alone and one full multimodal step
 //! (env step + the paper sensor suite). Prints the cost ratio of the two and the multimodal speed-up
-//! over Python HighwayEnv's lockstep figure (1.72 steps/s, highway-v0 spec §13).
+//! over Python HighwayEnv's lockstep figure (1.72 steps/s, docs/highway-v0.md §11).
 
 use std::hint::black_box;
 use std::num::NonZeroU32;
@@ -10,7 +10,7 @@ use criterion::Criterion;
 use spikedrive_highway::rng::Generator;
 use spikedrive_highway::{Action, Env, HighwayConfig, SensorSuite};
 
-/// Python lockstep grayscale + lidar + kinematics, median steps/s (highway-v0 spec §13).
+/// Python lockstep grayscale + lidar + kinematics, median steps/s (docs/highway-v0.md §11).
 const PYTHON_LOCKSTEP_STEPS_PER_S: f64 = 1.72;
 /// Steps timed for the printed ratio (outside criterion's own sampling).
 const RATIO_STEPS: usize = 1000;

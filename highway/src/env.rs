@@ -212,7 +212,8 @@ impl Env {
         self.vehicles.iter().map(|v| v.position[0]).reduce(f64::max)
     }
 
-    /// Places a new vehicle ahead of the front-most one (`Vehicle.create_random`, docs/highway-v0.md §6).
+    /// Places a new vehicle ahead of the front-most one (`Vehicle.create_random`,
+    /// docs/highway-v0.md §6).
     fn spawn_x(&mut self, offset: f64) -> f64 {
         let x0 = self.front_x().unwrap_or(SPAWN_FIRST_OFFSETS * offset);
         x0 + offset * self.rng.uniform(SPAWN_JITTER[0], SPAWN_JITTER[1])

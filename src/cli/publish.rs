@@ -16,7 +16,7 @@ use spikedrive_drive::recording::Replay;
 use spikedrive_drive::sim::Simulation;
 use spikedrive_drive::{DriveSummary, Publisher, PublisherConfig, Source, Status};
 
-/// Frame rate of the on-board sensors [Hz] (DESIGN.md "Deployment"; paper §III: "around 10 Hz").
+/// Frame rate of the on-board sensors [Hz] (paper §III: "around 10 Hz"; docs/architecture.md §2).
 pub const DEFAULT_RATE: f64 = 10.0;
 /// Longest wait for one decision in `--lockstep` mode.
 const LOCKSTEP_TIMEOUT: Duration = Duration::from_secs(10);

@@ -1,6 +1,5 @@
-//! The spiking network of every spiking variant, evaluated event by event (DESIGN.md "Spiking
-//! dataflow, one time step t"); the order of operations is documented in the module doc of
-//! [`crate::engine`].
+//! The spiking network of every spiking variant, evaluated event by event (docs/architecture.md
+//! §3, one time step); the order of operations is documented in the crate doc ([`crate`]).
 
 use super::attention::{AttentionShape, SpikingAttention};
 use super::conv::{CHUNK_STEPS, ChunkScratch, ConvShape, EventConv, Kernel};

@@ -8,8 +8,8 @@ use iceoryx2::prelude::ZeroCopySend;
 pub const DECISION_MAGIC: u64 = u64::from_le_bytes(*b"SPKDECSN");
 /// Version of this layout; bump it whenever a field moves.
 pub const DECISION_VERSION: u32 = 1;
-/// Number of meta-actions of highway-v0's DiscreteMetaAction (spec §4.4): LANE_LEFT, IDLE, LANE_RIGHT,
-/// FASTER, SLOWER.
+/// Number of meta-actions of highway-v0's `DiscreteMetaAction.ACTIONS_ALL`
+/// (`highway_env/envs/common/action.py`): LANE_LEFT, IDLE, LANE_RIGHT, FASTER, SLOWER.
 pub const ACTIONS: usize = 5;
 
 /// Outcome of one frame, as carried in [`Decision::status`].

@@ -12,11 +12,12 @@ use iceoryx2::prelude::ZeroCopySend;
 pub const FRAME_MAGIC: u64 = u64::from_le_bytes(*b"SPKFRAME");
 /// Version of this layout; bump it whenever a field moves.
 pub const FRAME_VERSION: u32 = 1;
-/// BEV capacity in pixels: the paper preset's 128x128 grayscale view (DESIGN.md "The sensors").
+/// BEV capacity in pixels: the paper preset's 128x128 grayscale view (docs/highway-v0.md §10.1).
 pub const BEV_CAPACITY: usize = 128 * 128;
-/// Pseudo-image capacity in cells: the paper preset's 150x150 grid of 0.5 m (DESIGN.md "The sensors").
+/// Pseudo-image capacity in cells: the paper preset's 150x150 grid of 0.5 m (docs/highway-v0.md §10.4).
 pub const PSEUDO_CAPACITY: usize = 150 * 150;
-/// LiDAR capacity in rays: 800 rays (DESIGN.md "The sensors", highway-v0 spec §9.2 with cells 800).
+/// LiDAR capacity in rays: the paper preset's 800 rays (`LidarObservation` with cells 800,
+/// docs/highway-v0.md §10.2).
 pub const LIDAR_CAPACITY: usize = 800;
 
 /// The sensor geometry a frame was rendered with. A daemon accepts a frame only when this equals the
@@ -144,7 +145,7 @@ pub struct FrameHeader {
     pub geometry: SensorGeometry,
 }
 
-/// The ego "IMU" and pose (DESIGN.md "The sensors": kinematics), world frame.
+/// The ego "IMU" and pose (docs/highway-v0.md §10.3), world frame.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("spikedrive::EgoKinematics")]
@@ -173,7 +174,8 @@ pub struct SensorFrame {
     pub bev: [u8; BEV_CAPACITY],
     /// LiDAR pseudo-image in [0, 1], [x, y] layout; prefix `pseudo_len()`.
     pub pseudo: [f32; PSEUDO_CAPACITY],
-    /// Raw LiDAR, per ray (distance, relative radial velocity) normalised by the range (spec §9.2);
+    /// Raw LiDAR, per ray (distance, relative radial velocity) normalised by the range
+    /// (docs/highway-v0.md §10.2);
     /// prefix `lidar_len()`.
     pub lidar: [[f32; 2]; LIDAR_CAPACITY],
 }

@@ -16,11 +16,9 @@
 //!
 //! Default gains ([`default_gain`]): `ann` uses Kaiming's sqrt(2) for ReLU nets (He et al. 2015).
 //! The spiking variants use 4: spiking inputs are sparse and a LIF neuron needs its current to
-//! reach the threshold 1, so unit-variance currents go silent after the first layer. Measured with
-//! the engine on the paper preset and highway-v0 frames (seed 0, 3 steps of IDLE), mean firing
-//! rates per layer were: gain 1, conv1 0.02 and zero from conv2 on (all Q-values 0); gain 4, BEV
-//! convs 0.17-0.26, embeddings 0.07-0.21, Q/K/V 0.06-0.15, FFN 0.05, head 0.03 (fuzzy, rate and
-//! analog-in alike), with nonzero, frame-dependent Q-values. The attention score neurons (threshold
+//! reach the threshold 1, so unit-variance currents go silent after the first layer; at gain 4
+//! every layer fires sparsely and the Q-values depend on the frame (the firing rates per layer at
+//! both gains are in docs/bench/README.md). At s_att 0.25 the attention score neurons (threshold
 //! 1 / s_att = 4 coincidences) stay silent at any gain that keeps the other layers sparse.
 
 use std::collections::BTreeMap;

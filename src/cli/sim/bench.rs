@@ -10,7 +10,7 @@ use spikedrive_highway::rng::Generator;
 use spikedrive_highway::{Action, Env, HighwayConfig, SensorSuite};
 
 /// Python HighwayEnv lockstep grayscale + lidar + kinematics (3 envs), median steps/s, offscreen
-/// rendering, 2-core x86-64 VM (highway-v0 spec §13).
+/// rendering, 2-core x86-64 VM (docs/highway-v0.md §11).
 pub const PYTHON_LOCKSTEP_STEPS_PER_S: f64 = 1.72;
 /// `Discrete(5)`.
 const ACTIONS: NonZeroU32 = NonZeroU32::new(Action::ALL.len() as u32).unwrap();

@@ -110,9 +110,10 @@ impl NonzeroIndex {
         }
     }
 
-    /// `as_chunks` with the width a constant: measured 3 % fewer instructions per frame than the
-    /// same loop over `chunks_exact(ci)` with `ci` constant-propagated (which keeps the slice
-    /// length checks), so the scaffold of [`NonzeroIndex::build_any`] is written twice.
+    /// `as_chunks` with the width a constant, which drops the slice length checks that the same
+    /// loop over `chunks_exact(ci)` keeps even with `ci` constant-propagated (the instruction
+    /// counts are in docs/bench/README.md), so the scaffold of [`NonzeroIndex::build_any`] is
+    /// written twice.
     #[inline(always)]
     fn build_fixed<const CI: usize>(&mut self, input: &[u8], taps: &[u32], full: u8) -> u64 {
         let positions = input.as_chunks::<CI>().0;
@@ -552,11 +553,11 @@ impl EventConv {
 /// step; if it also starts the chunk from the same membranes, bit for bit, it ends with the same
 /// membranes and spikes, which are copied instead of computed. Sensor frames are mostly
 /// background (empty pseudo-image cells, plain road), and a layer's outputs over uniform fields
-/// are themselves uniform: on the engine benchmark's simulator frames 96 % and 80 % of the
-/// positions of the pseudo-image and BEV first convs share, 50-90 % of the later convs' (counted
-/// once, with a temporary counter, on 2026-12-16). The op counts are those of the event-driven
-/// definition all the same (every input spike's fan-out, [`NonzeroIndex::build`]): sharing is
-/// this CPU's shortcut, not a change to what the network computes.
+/// are themselves uniform, so on simulator frames most positions of the first convs share, and
+/// many of the later convs' (the shares are in docs/bench/README.md). The op counts are those of
+/// the event-driven definition all the same (every input spike's fan-out,
+/// [`NonzeroIndex::build`]): sharing is this CPU's shortcut, not a change to what the network
+/// computes.
 struct SharedField<const CO: usize> {
     start: [f32; CO],
     end: [f32; CO],
