@@ -8,7 +8,7 @@ iceoryx2 checks, plus the field offsets pinned by the Rust unit tests), waits fo
 and applies its action with `env.step`. One frame per policy step, so every decision steers the car.
 Prints one JSON summary line on stdout.
 
-The LiDAR pseudo-image (spikedrive's own sensor, DESIGN.md "The sensors") is drawn here from the
+The LiDAR pseudo-image (spikedrive's own sensor, docs/highway-v0.md section 10.4) is drawn here from the
 HighwayEnv LiDAR scan by sampling each ray every 1/8 cell rather than by the exact grid traversal of the
 Rust sensor, so a cell a ray only grazes can differ; the values follow the same rule (hit value
 0.1 + 0.9 * clip((v_rel + 30) / 60, 0, 1), 0.98 per cell of shadow, ego footprint speed / 40, max wins).
@@ -164,13 +164,14 @@ def event(iox2, node, name):
 
 # --- sensors --------------------------------------------------------------------------------------------
 
-# highway-v0 simulation frequency (spec §1); the Rust publisher uses the same rule to fit the policy.
+# highway-v0 simulation frequency (HighwayEnv.default_config); the Rust publisher uses the same rule to
+# fit the policy (docs/architecture.md section 2).
 HIGHWAY_SIMULATION_FREQUENCY = 15
-# Pseudo-image rule (DESIGN.md "The sensors").
+# Pseudo-image rule (docs/highway-v0.md section 10.4).
 HIT_BASE, HIT_SPAN, VELOCITY_OFFSET, VELOCITY_WINDOW = 0.1, 0.9, 30.0, 60.0
 SHADOW_DECAY = 0.98
 EGO_SPEED_SCALE = 40.0
-# Vehicle body (spec §2, Vehicle.LENGTH / WIDTH).
+# Vehicle body (highway_env/vehicle/kinematics.py, Vehicle.LENGTH / WIDTH).
 LENGTH, WIDTH = 5.0, 2.0
 
 
@@ -267,7 +268,8 @@ def main():
     check_layout()
 
     if os.environ.get("SDL_VIDEODRIVER") == "dummy":
-        # spec §9.1: with the dummy driver HighwayEnv renders all-black grayscale observations.
+        # With the dummy driver HighwayEnv renders all-black grayscale observations (its EnvViewer is
+        # disabled; docs/highway-v0.md section 10.1).
         os.environ["SDL_VIDEODRIVER"] = "offscreen"
     import gymnasium as gym
     import highway_env  # noqa: F401  (registers highway-v0)

@@ -23,7 +23,7 @@ pub enum ConfigError {
     Invalid(&'static str, String),
 }
 
-/// DQN settings (DESIGN.md "Training", paper §V-A unless marked ours).
+/// DQN settings (docs/training.md; paper §VI-C and §VI-D unless marked ours).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
@@ -43,15 +43,15 @@ pub struct TrainConfig {
     pub learning_starts: u64,
     /// One gradient step every this many environment steps (ours: 1).
     pub train_every: u64,
-    /// Epsilon at step 0 (DESIGN.md: 1.0).
+    /// Epsilon at step 0 (ours: 1.0).
     pub epsilon_start: f64,
-    /// Final epsilon (DESIGN.md: 0.1).
+    /// Final epsilon (ours: 0.1).
     pub epsilon_end: f64,
     /// Steps over which epsilon decays linearly (ours).
     pub epsilon_steps: u64,
-    /// Checkpoint and evaluation period in environment steps (paper §V-B: 5000).
+    /// Checkpoint and evaluation period in environment steps (paper §VI-D: 5000).
     pub eval_every: u64,
-    /// Test episodes per evaluation (paper §V-B: 20).
+    /// Test episodes per evaluation (paper §VI-D: 20).
     pub eval_episodes: u64,
     /// First test seed; evaluation uses seeds eval_seed .. eval_seed + eval_episodes, training seeds
     /// never overlap them (ours: 0, the seeds of the reference baselines).

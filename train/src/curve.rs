@@ -31,7 +31,8 @@ pub struct Baseline {
     pub crash_rate: f64,
 }
 
-/// Always-IDLE and random (spec §13's reference policies) on seeds `first_seed..first_seed + episodes`.
+/// Always-IDLE and random (the reference policies of docs/highway-v0.md §11) on seeds
+/// `first_seed..first_seed + episodes`.
 pub fn baselines(
     config: &HighwayConfig,
     first_seed: u64,
@@ -326,7 +327,7 @@ mod tests {
 
     #[test]
     fn baselines_match_the_reference_policies_on_seeds_0_to_19() {
-        // highway-v0 spec §13 / highway/tests/data/python_highway_baseline.txt: IDLE 18.04 (18/20
+        // docs/highway-v0.md §11 / highway/tests/data/python_highway_baseline.txt: IDLE 18.04 (18/20
         // crashes), random 15.05 on seeds 0..19.
         let b = baselines(&HighwayConfig::default(), 0, 20).unwrap();
         assert_eq!(b[0].name, "always IDLE");

@@ -1,4 +1,4 @@
-//! DQN (Mnih et al. 2015) as DESIGN.md "Training" describes it: an online and a target Q-network, a
+//! DQN (Mnih et al. 2015) as paper §VI-C uses it (docs/training.md): an online and a target Q-network, a
 //! Huber TD loss against `r + gamma (1 - terminated) max_a' Q_target(s', a')`, Adam, and a target copy
 //! every `target_update` environment steps. Acting sees the sensors' exact frames (BEV bytes, f32
 //! pseudo-image), as the runtime does; replayed frames enter as u8 (BEV pixels, quantised pseudo-image) and

@@ -1,6 +1,6 @@
 //! Evaluation during training: the greedy online network drives one episode per test seed, all
 //! episodes stepped in lockstep so that each decision is one batched forward pass. Reports the paper's
-//! three metrics (paper §V-B): mean return, mean ego speed, crash frequency.
+//! three metrics (paper §VI-D): mean return, mean ego speed, crash frequency.
 
 use serde::{Deserialize, Serialize};
 use spikedrive_highway::{Action, Env, HighwayConfig};

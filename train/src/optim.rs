@@ -9,7 +9,7 @@ use tch::{Tensor, nn};
 /// Adam's constants; the defaults are the paper's Adam with PyTorch's betas and epsilon.
 #[derive(Clone, Copy, Debug)]
 pub struct AdamConfig {
-    /// Learning rate (paper §V-A: 1e-4).
+    /// Learning rate (paper §VI-C: 1e-4).
     pub lr: f64,
     /// First-moment decay.
     pub beta1: f64,

@@ -627,7 +627,8 @@ fn episode_seed(seed: u64, index: u64) -> u64 {
     TRAIN_SEED_BASE + seed.wrapping_mul(1 << 24).wrapping_add(index) % (u64::MAX - TRAIN_SEED_BASE)
 }
 
-/// libtorch gets one thread per core the simulator does not use (DESIGN.md "Training").
+/// libtorch gets one thread per core the simulator does not use (docs/training.md), so acting and
+/// learning do not contend for a core.
 fn set_threads() {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     tch::set_num_threads(cores.saturating_sub(1).max(1) as i32);

@@ -1,8 +1,9 @@
-//! The differentiable networks of DESIGN.md's variant table, built with tch from a runtime
-//! [`Preset`] and a [`Variant`]. [`QNet`] owns the parameters, named exactly as the runtime's model
-//! format names its tensors (`bev.conv1.weight`, `embed.lidar.pos`, `head.out.bias`, ...), so export is a
-//! copy by name. The spiking forward pass lives in [`spiking`], the `ann` baseline in [`ann`], the
-//! neuron and membership-function primitives in [`surrogate`].
+//! The differentiable networks of the variant table of docs/architecture.md §3, built with tch
+//! from a runtime [`Preset`] and a [`Variant`]. [`QNet`] owns the parameters, named exactly as the
+//! runtime's model format names its tensors (`bev.conv1.weight`, `embed.lidar.pos`,
+//! `head.out.bias`, ...), so export is a copy by name. The spiking forward pass lives in
+//! [`spiking`], the `ann` baseline in [`ann`], the neuron and membership-function primitives in
+//! [`surrogate`].
 
 pub mod ann;
 pub mod spiking;

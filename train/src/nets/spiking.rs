@@ -1,5 +1,5 @@
 //! Forward pass of the spiking variants (`rate`, `fuzzy`, `fuzzy-nodec`, `analog-in`, `gauss`):
-//! DESIGN.md's "spiking dataflow, one time step", evaluated layer by layer over all T steps at once.
+//! the time step of docs/architecture.md §3, evaluated layer by layer over all T steps at once.
 //! Because the network is feed-forward, a layer's input at step t depends only on earlier layers at
 //! steps <= t, so running each layer over `[T, B, ...]` (the synaptic op on all steps batched, then
 //! the membrane update step by step) gives the same spikes as the runtime's step-by-step propagation,

@@ -1,7 +1,7 @@
 //! The differentiable spiking primitives: Heaviside spikes with the arctangent surrogate gradient,
 //! binary and ternary LIF neurons, the IF encoder neuron, and the triangular / Gaussian membership
 //! functions of the fuzzy encoder. Every function works on a leading time axis `[T, ...]` and computes
-//! exactly the per-step maths of the runtime engine (DESIGN.md "Spiking rules"):
+//! exactly the per-step maths of the runtime engine (docs/architecture.md §3, spiking rules):
 //! `v <- v + (x - v) * (1 / tau_m)` (the reciprocal, as the engine computes it), fire at `v >= +thr` (and, ternary, at `v <= thr_neg`), subtractive reset,
 //! membranes start at 0 for every frame.
 
@@ -9,10 +9,10 @@ use std::f64::consts::PI;
 use tch::Tensor;
 
 /// Slope of the arctangent surrogate: spikingjelly's `ATan` default (alpha = 2), the surrogate the
-/// paper names (paper §V-A "arctangent surrogate gradients").
+/// paper names (paper §VI-C "arctangent surrogate gradients").
 pub const ATAN_ALPHA: f64 = 2.0;
 
-/// Neuron constants shared by every LIF of a network (paper §V-A: tau_m 2, thresholds (1.0, -4)).
+/// Neuron constants shared by every LIF of a network (paper §VI-C: tau_m 2, thresholds (1.0, -4)).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LifParams {
     /// Membrane time constant tau_m (> 0).
@@ -111,8 +111,9 @@ pub fn gaussian(p: &Tensor, mf: &Tensor) -> Tensor {
     flatten_mf(&(-(&d * &d) / (&sigma * &sigma * 2.0)).exp())
 }
 
-/// Keeps every triangle ordered, `a + gap <= b <= c - gap`, after an optimiser step (DESIGN.md: "keep
-/// the order during training"). Moves b first into `[a + gap, ...]`, then c into `[b + gap, ...]`.
+/// Keeps every triangle ordered, `a + gap <= b <= c - gap`, after an optimiser step, so that it stays
+/// a valid triangle (a < b < c, docs/architecture.md §3). Moves b first into `[a + gap, ...]`, then c
+/// into `[b + gap, ...]`.
 pub fn order_triangles(mf: &mut Tensor, gap: f64) {
     tch::no_grad(|| {
         let a = mf.select(2, 0);
