@@ -28,7 +28,7 @@ pub struct TensorSpec {
     pub name: String,
     /// Element type.
     pub dtype: Dtype,
-    /// Shape, PyTorch conventions: conv [out, in, kh, kw], linear [out, in], bias [out].
+    /// Shape, PyTorch conventions: conv `[out, in, kh, kw]`, linear `[out, in]`, bias `[out]`.
     pub shape: Vec<usize>,
 }
 
