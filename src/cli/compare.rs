@@ -16,7 +16,7 @@ use spikedrive_files::write_file;
 
 /// Arguments of `spikedrive compare`.
 #[derive(clap::Args, Debug)]
-pub struct Args {
+pub(crate) struct Args {
     /// Model folders (manifest.json + model.safetensors), e.g. runs/fuzzy-s0/best; give one per
     /// training seed of each variant.
     #[arg(required = true, value_name = "DIR")]
@@ -235,7 +235,7 @@ fn svg(variants: &[VariantRow], episodes: u64, seed: u64) -> String {
 }
 
 /// Runs `spikedrive compare`.
-pub fn run(args: Args) -> Result<()> {
+pub(crate) fn run(args: Args) -> Result<()> {
     let mut rows = Vec::with_capacity(args.models.len());
     for dir in &args.models {
         let eval = evaluate(dir, args.seed, args.episodes)

@@ -16,11 +16,11 @@ use spikedrive_model::Model;
 const SHIPPED_MANIFEST: &[u8] = include_bytes!("../../models/default/manifest.json");
 const SHIPPED_TENSORS: &[u8] = include_bytes!("../../models/default/model.safetensors");
 /// How the embedded model is named in messages and summaries.
-pub const SHIPPED_LABEL: &str = "models/default (embedded)";
+pub(crate) const SHIPPED_LABEL: &str = "models/default (embedded)";
 
 /// Loads the model folder `dir`, or the embedded shipped model when `dir` is `None`; returns the model
 /// and a label for messages (the folder, or [`SHIPPED_LABEL`]).
-pub fn load_model(dir: Option<&Path>) -> anyhow::Result<(Model, String)> {
+pub(crate) fn load_model(dir: Option<&Path>) -> anyhow::Result<(Model, String)> {
     match dir {
         Some(dir) => {
             let model = Model::load(dir).with_context(|| {
@@ -40,7 +40,7 @@ pub fn load_model(dir: Option<&Path>) -> anyhow::Result<(Model, String)> {
 }
 
 /// Silences iceoryx2's per-process "no config file" warning unless IOX2_LOG_LEVEL asks for more.
-pub fn quiet_iceoryx() {
+pub(crate) fn quiet_iceoryx() {
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
 }
 
@@ -50,7 +50,7 @@ const DEFAULT_PRIORITY: &str = "50";
 
 /// The real-time option of `daemon`, `publish`, `drive` and `report`.
 #[derive(clap::Args, Clone, Copy, Debug, Default)]
-pub struct RealtimeArgs {
+pub(crate) struct RealtimeArgs {
     /// Real-time mode, as on-board software runs: after warm-up, lock all memory in RAM
     /// (mlockall(MCL_CURRENT|MCL_FUTURE): no page faults while serving) and run the time-critical
     /// thread SCHED_FIFO at PRIO (1-99, default 50), so other work on the same cores cannot delay a
@@ -65,33 +65,33 @@ pub struct RealtimeArgs {
         default_missing_value = DEFAULT_PRIORITY,
         value_parser = clap::value_parser!(i32).range(1..=99),
     )]
-    pub realtime: Option<i32>,
+    pub(crate) realtime: Option<i32>,
 }
 
 /// Arguments of `spikedrive daemon`.
 #[derive(clap::Args)]
-pub struct Args {
+pub(crate) struct Args {
     /// Model folder (manifest.json + model.safetensors); default: the shipped model in models/default.
     #[arg(long)]
-    pub model: Option<PathBuf>,
+    pub(crate) model: Option<PathBuf>,
     /// Prefix of the iceoryx2 service names (`<prefix>/frames`, `<prefix>/decisions`).
     #[arg(long, default_value = DEFAULT_PREFIX)]
-    pub service_prefix: String,
+    pub(crate) service_prefix: String,
     /// Exit after answering this many frames (default: run until SIGINT/SIGTERM).
     #[arg(long)]
-    pub frames: Option<u64>,
+    pub(crate) frames: Option<u64>,
     /// Print the summary as one JSON object on stdout.
     #[arg(long)]
-    pub json: bool,
+    pub(crate) json: bool,
     /// Do not log rejected frames and new publisher streams to stderr.
     #[arg(long)]
-    pub quiet: bool,
+    pub(crate) quiet: bool,
     #[command(flatten)]
-    pub realtime: RealtimeArgs,
+    pub(crate) realtime: RealtimeArgs,
 }
 
 /// Prints a daemon summary for people.
-pub fn print_summary(s: &DaemonSummary) {
+pub(crate) fn print_summary(s: &DaemonSummary) {
     println!(
         "daemon: {} frames, {} decisions, {} rejected, {} skipped, {} engine errors, {} publisher streams",
         s.frames, s.decisions, s.rejected, s.skipped, s.engine_errors, s.streams
@@ -114,7 +114,7 @@ pub fn print_summary(s: &DaemonSummary) {
 }
 
 /// Prints a process's resident memory after warm-up and at the last sample, and their ratio.
-pub fn print_memory(who: &str, m: &MemoryUse) {
+pub(crate) fn print_memory(who: &str, m: &MemoryUse) {
     let (Some(warm), Some(last), Some(peak)) = (m.after_warmup_kib, m.last_kib, m.peak_kib) else {
         println!("  {who} resident memory: fewer than {MEMORY_WARMUP_FRAMES} frames, not sampled");
         return;
@@ -125,7 +125,7 @@ pub fn print_memory(who: &str, m: &MemoryUse) {
     );
 }
 
-pub fn run(args: Args) -> anyhow::Result<()> {
+pub(crate) fn run(args: Args) -> anyhow::Result<()> {
     quiet_iceoryx();
     let (model, dir) = load_model(args.model.as_deref())?;
     let policy = EnginePolicy::new(&model)

@@ -22,12 +22,12 @@ const DAEMON_START: Duration = Duration::from_secs(10);
 
 /// Arguments of `spikedrive drive`.
 #[derive(clap::Args)]
-pub struct Args {
+pub(crate) struct Args {
     /// Model folder; default: the shipped model (models/default, embedded in the binary).
     #[arg(long)]
-    pub model: Option<PathBuf>,
+    pub(crate) model: Option<PathBuf>,
     #[command(flatten)]
-    pub drive: DriveArgs,
+    pub(crate) drive: DriveArgs,
 }
 
 /// `drive --json`: the publisher's summary plus the daemon's view and the model used.
@@ -39,7 +39,7 @@ struct JsonSummary<'a> {
     daemon: &'a DaemonSummary,
 }
 
-pub fn run(args: Args) -> anyhow::Result<()> {
+pub(crate) fn run(args: Args) -> anyhow::Result<()> {
     super::daemon::quiet_iceoryx();
     let (model, dir) = super::daemon::load_model(args.model.as_deref())?;
     let json = args.drive.json;
@@ -67,7 +67,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 
 /// Runs the in-process daemon on `model` and the publisher against it until the drive ends; returns
 /// both summaries. `status` sees every frame.
-pub fn closed_loop(
+pub(crate) fn closed_loop(
     model: &Model,
     dir: &str,
     args: &DriveArgs,

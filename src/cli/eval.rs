@@ -13,7 +13,7 @@ use spikedrive_scene::{SensorRig, highway_config};
 
 /// Arguments of `spikedrive eval`.
 #[derive(clap::Args, Debug)]
-pub struct Args {
+pub(crate) struct Args {
     /// Model folder (manifest.json + model.safetensors), e.g. RUN/best.
     #[arg(long, value_name = "DIR")]
     model: PathBuf,
@@ -32,37 +32,37 @@ pub struct Args {
 }
 
 /// The outcome of greedy test episodes of one model.
-pub struct Evaluation {
+pub(crate) struct Evaluation {
     /// The model's variant (manifest).
-    pub variant: Variant,
+    pub(crate) variant: Variant,
     /// Per episode: return, mean ego speed [m/s], steps.
-    pub returns: Vec<f64>,
-    pub speeds: Vec<f64>,
-    pub lengths: Vec<u64>,
+    pub(crate) returns: Vec<f64>,
+    pub(crate) speeds: Vec<f64>,
+    pub(crate) lengths: Vec<u64>,
     /// Episodes that ended in a collision.
-    pub crashes: u64,
+    pub(crate) crashes: u64,
 }
 
 impl Evaluation {
     /// Mean episode return.
-    pub fn mean_return(&self) -> f64 {
+    pub(crate) fn mean_return(&self) -> f64 {
         mean(&self.returns)
     }
 
     /// Fraction of episodes that ended in a collision.
-    pub fn crash_rate(&self) -> f64 {
+    pub(crate) fn crash_rate(&self) -> f64 {
         self.crashes as f64 / self.returns.len() as f64
     }
 }
 
 /// Mean of a non-empty slice.
-pub fn mean(v: &[f64]) -> f64 {
+pub(crate) fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len() as f64
 }
 
 /// Runs `episodes` (> 0) greedy episodes of the model in `dir` through the runtime, on seeds
 /// `first_seed`, `first_seed + 1`, ...
-pub fn evaluate(dir: &Path, first_seed: u64, episodes: u64) -> Result<Evaluation> {
+pub(crate) fn evaluate(dir: &Path, first_seed: u64, episodes: u64) -> Result<Evaluation> {
     let model = Model::load(dir).with_context(|| format!("loading {}", dir.display()))?;
     let manifest = model.manifest();
     let mut engine = Engine::new(&model).context("building the engine")?;
@@ -106,7 +106,7 @@ pub fn evaluate(dir: &Path, first_seed: u64, episodes: u64) -> Result<Evaluation
 }
 
 /// Runs `spikedrive eval`.
-pub fn run(args: Args) -> Result<()> {
+pub(crate) fn run(args: Args) -> Result<()> {
     let eval = evaluate(&args.model, args.seed, args.episodes)?;
     let n = args.episodes as f64;
     let summary = json!({

@@ -16,7 +16,7 @@ use spikedrive_model::Model;
     little-endian, values in [0, 1]), at the model's sensor sizes. Frame k uses rate-encoder seed k.\n\
     --random N draws N frames of uniform noise from --seed."
 )]
-pub struct Args {
+pub(crate) struct Args {
     /// Model folder (manifest.json + model.safetensors).
     #[arg(long, value_name = "DIR")]
     model: PathBuf,
@@ -45,7 +45,7 @@ struct Frame {
     pseudo: Vec<f32>,
 }
 
-pub fn run(args: Args) -> anyhow::Result<()> {
+pub(crate) fn run(args: Args) -> anyhow::Result<()> {
     let model = Model::load(&args.model)
         .with_context(|| format!("loading the model in {}", args.model.display()))?;
     let mut engine = Engine::new(&model).context("building the engine")?;

@@ -12,7 +12,7 @@ use spikedrive_model::{MANIFEST_FILE, Model, Preset, Variant, default_gain};
     after_help = "The folder gets manifest.json and model.safetensors (format: runtime/model/FORMAT.md).\n\
     Same variant, preset, seed and gain give bit-identical files."
 )]
-pub struct Args {
+pub(crate) struct Args {
     /// Network variant: ann, rate, fuzzy, fuzzy-nodec, analog-in or gauss.
     #[arg(long)]
     variant: Variant,
@@ -33,7 +33,7 @@ pub struct Args {
     dir: PathBuf,
 }
 
-pub fn run(args: Args) -> anyhow::Result<()> {
+pub(crate) fn run(args: Args) -> anyhow::Result<()> {
     let preset = preset(&args.preset)?;
     if args.dir.join(MANIFEST_FILE).exists() && !args.force {
         bail!(

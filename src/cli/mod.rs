@@ -1,13 +1,13 @@
 //! One module per subcommand, and the file output they share.
 
-pub mod compare;
-pub mod daemon;
-pub mod drive;
-pub mod eval;
-pub mod infer;
-pub mod init_model;
-pub mod publish;
-pub mod report;
-pub mod sim;
+pub(crate) mod compare;
+pub(crate) mod daemon;
+pub(crate) mod drive;
+pub(crate) mod eval;
+pub(crate) mod infer;
+pub(crate) mod init_model;
+pub(crate) mod publish;
+pub(crate) mod report;
+pub(crate) mod sim;
 #[cfg(feature = "train")]
-pub mod train;
+pub(crate) mod train;

@@ -17,43 +17,43 @@ use spikedrive_drive::sim::Simulation;
 use spikedrive_drive::{DriveSummary, Publisher, PublisherConfig, Source, Status};
 
 /// Frame rate of the on-board sensors [Hz] (paper §III: "around 10 Hz"; docs/architecture.md §2).
-pub const DEFAULT_RATE: f64 = 10.0;
+pub(crate) const DEFAULT_RATE: f64 = 10.0;
 /// Longest wait for one decision in `--lockstep` mode.
 const LOCKSTEP_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// Options shared by `publish` and `drive`.
 #[derive(clap::Args, Clone)]
-pub struct DriveArgs {
+pub(crate) struct DriveArgs {
     /// Frames per second (wall clock).
     #[arg(long, default_value_t = DEFAULT_RATE, value_parser = positive_rate)]
-    pub rate: f64,
+    pub(crate) rate: f64,
     /// Stop after this many frames (default: until SIGINT/SIGTERM or the end of a replay).
     #[arg(long)]
-    pub frames: Option<u64>,
+    pub(crate) frames: Option<u64>,
     /// Seed of the first episode; episode e uses seed + e.
     #[arg(long, default_value_t = 0)]
-    pub seed: u64,
+    pub(crate) seed: u64,
     /// Number of other vehicles (highway-v0: 50).
     #[arg(long)]
-    pub vehicles: Option<usize>,
+    pub(crate) vehicles: Option<usize>,
     /// Wait for each frame's decision (up to 10 s) before sending the next (deterministic closed loop
     /// even when inference is slower than the frame period).
     #[arg(long)]
-    pub lockstep: bool,
+    pub(crate) lockstep: bool,
     /// Record every published frame to FILE (written atomically when the drive ends).
     #[arg(long, value_name = "FILE")]
-    pub record: Option<PathBuf>,
+    pub(crate) record: Option<PathBuf>,
     /// Replay a recorded drive instead of running the simulator (decisions are booked, not applied).
     #[arg(long, value_name = "FILE", conflicts_with_all = ["record", "seed", "vehicles"])]
-    pub replay: Option<PathBuf>,
+    pub(crate) replay: Option<PathBuf>,
     /// Prefix of the iceoryx2 service names (`<prefix>/frames`, `<prefix>/decisions`).
     #[arg(long, default_value = DEFAULT_PREFIX)]
-    pub service_prefix: String,
+    pub(crate) service_prefix: String,
     /// Print the summary as one JSON object on stdout.
     #[arg(long)]
-    pub json: bool,
+    pub(crate) json: bool,
     #[command(flatten)]
-    pub realtime: RealtimeArgs,
+    pub(crate) realtime: RealtimeArgs,
 }
 
 fn positive_rate(s: &str) -> Result<f64, String> {
@@ -65,23 +65,23 @@ fn positive_rate(s: &str) -> Result<f64, String> {
 
 /// Arguments of `spikedrive publish`.
 #[derive(clap::Args)]
-pub struct Args {
+pub(crate) struct Args {
     /// Model being driven: its sensor geometry and policy frequency shape the frames (default: the
     /// shipped model in models/default).
     #[arg(long)]
-    pub model: Option<PathBuf>,
+    pub(crate) model: Option<PathBuf>,
     /// Seconds to wait for a daemon to subscribe before the first frame (0: do not wait).
     #[arg(long, default_value_t = 30.0)]
-    pub wait_daemon: f64,
+    pub(crate) wait_daemon: f64,
     /// Do not print the live status line.
     #[arg(long)]
-    pub quiet: bool,
+    pub(crate) quiet: bool,
     #[command(flatten)]
-    pub drive: DriveArgs,
+    pub(crate) drive: DriveArgs,
 }
 
 /// Builds the publisher for a model's geometry and policy frequency.
-pub fn build_publisher(
+pub(crate) fn build_publisher(
     model: &Model,
     args: &DriveArgs,
     wait_for_daemon: Duration,
@@ -120,7 +120,7 @@ const LOG_EVERY: u64 = 100;
 
 /// Shows the live status of `publish`, `drive` and `report` on stderr: rewritten in place on a
 /// terminal, one line every [`LOG_EVERY`] frames otherwise, so logs and pipes get whole lines.
-pub fn show_status(s: &Status) {
+pub(crate) fn show_status(s: &Status) {
     if std::io::stderr().is_terminal() {
         eprint!("\r{}", status_line(s));
     } else if s.frame.is_multiple_of(LOG_EVERY) {
@@ -129,7 +129,7 @@ pub fn show_status(s: &Status) {
 }
 
 /// Ends the status shown by [`show_status`] (the line a terminal was rewriting).
-pub fn end_status() {
+pub(crate) fn end_status() {
     if std::io::stderr().is_terminal() {
         eprintln!();
     }
@@ -156,7 +156,7 @@ fn status_line(s: &Status) -> String {
 }
 
 /// Prints a drive summary for people.
-pub fn print_summary(s: &DriveSummary) {
+pub(crate) fn print_summary(s: &DriveSummary) {
     println!(
         "drive: {} frames, {} decisions, {} rejected, {} skipped, {} deadline misses, {} late actions",
         s.frames, s.decisions, s.rejected, s.skipped, s.deadline_misses, s.late_actions
@@ -180,7 +180,7 @@ pub fn print_summary(s: &DriveSummary) {
     print_memory("publisher", &s.memory);
 }
 
-pub fn run(args: Args) -> anyhow::Result<()> {
+pub(crate) fn run(args: Args) -> anyhow::Result<()> {
     super::daemon::quiet_iceoryx();
     let (model, dir) = super::daemon::load_model(args.model.as_deref())?;
     let wait = Duration::try_from_secs_f64(args.wait_daemon)

@@ -21,47 +21,47 @@ use spikedrive_files::write_file;
 
 /// Arguments of `spikedrive report`.
 #[derive(clap::Args)]
-pub struct Args {
+pub(crate) struct Args {
     /// Model folder (default: the shipped model, embedded in the binary).
     #[arg(long)]
-    pub model: Option<PathBuf>,
+    pub(crate) model: Option<PathBuf>,
     /// Folder for report.json, report.svg and the recorded drive (created if missing).
     #[arg(long, default_value = "report")]
-    pub out: PathBuf,
+    pub(crate) out: PathBuf,
     #[command(flatten)]
-    pub drive: DriveArgs,
+    pub(crate) drive: DriveArgs,
 }
 
 /// One layer's mean counts per frame.
 #[derive(Debug, Clone, Serialize)]
-pub struct LayerRow {
-    pub name: String,
-    pub input_events: f64,
-    pub synaptic_ops: f64,
-    pub macs: f64,
-    pub neuron_updates: f64,
-    pub spikes: f64,
-    pub firing_rate: f64,
-    pub dense_macs: u64,
+pub(crate) struct LayerRow {
+    pub(crate) name: String,
+    pub(crate) input_events: f64,
+    pub(crate) synaptic_ops: f64,
+    pub(crate) macs: f64,
+    pub(crate) neuron_updates: f64,
+    pub(crate) spikes: f64,
+    pub(crate) firing_rate: f64,
+    pub(crate) dense_macs: u64,
 }
 
 /// What `report.json` holds.
 #[derive(Serialize)]
-pub struct Report<'a> {
-    pub model: String,
-    pub variant: String,
-    pub drive: &'a DriveSummary,
-    pub daemon: &'a DaemonSummary,
+pub(crate) struct Report<'a> {
+    pub(crate) model: String,
+    pub(crate) variant: String,
+    pub(crate) drive: &'a DriveSummary,
+    pub(crate) daemon: &'a DaemonSummary,
     /// Frames replayed through the engine for the op counts.
-    pub frames_counted: u64,
-    pub layers: Vec<LayerRow>,
+    pub(crate) frames_counted: u64,
+    pub(crate) layers: Vec<LayerRow>,
     /// Mean per frame, all layers.
-    pub synaptic_ops_per_frame: f64,
-    pub macs_per_frame: f64,
-    pub dense_macs_per_frame: u64,
+    pub(crate) synaptic_ops_per_frame: f64,
+    pub(crate) macs_per_frame: f64,
+    pub(crate) dense_macs_per_frame: u64,
     /// Mean energy per frame [pJ] and the dense-ANN / event-driven ratio (fp32).
-    pub energy_pj: Energy,
-    pub ann_to_snn_energy_ratio: f64,
+    pub(crate) energy_pj: Energy,
+    pub(crate) ann_to_snn_energy_ratio: f64,
 }
 
 /// Replays every frame of `recording` through an engine for `model`; mean per-layer counts.
@@ -137,7 +137,7 @@ pub(crate) fn esc(s: &str) -> String {
 
 /// The picture: a text header (latency, misses, energy) and per-layer bars on a log scale of ops per
 /// frame: synaptic ops (event-driven), MACs, and the dense-ANN MACs of the same layer.
-pub fn svg(report: &Report) -> String {
+pub(crate) fn svg(report: &Report) -> String {
     const ROW: f64 = 22.0;
     const LEFT: f64 = 170.0;
     const WIDTH: f64 = 560.0;
@@ -242,7 +242,7 @@ pub fn svg(report: &Report) -> String {
     s
 }
 
-pub fn run(args: Args) -> anyhow::Result<()> {
+pub(crate) fn run(args: Args) -> anyhow::Result<()> {
     super::daemon::quiet_iceoryx();
     let (model, dir) = super::daemon::load_model(args.model.as_deref())?;
     std::fs::create_dir_all(&args.out)

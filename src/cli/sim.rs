@@ -39,7 +39,7 @@ The random policy draws numpy.random.default_rng(1000 + seed).integers(5) per st
 Python baseline script, so its returns are comparable seed by seed."
 )]
 #[command(group = clap::ArgGroup::new("mode").required(true).multiple(true).args(["actions", "policy", "png", "bench"]))]
-pub struct Args {
+pub(crate) struct Args {
     /// Episode seed (the first one with --policy).
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -121,7 +121,7 @@ fn parse_positive(s: &str) -> Result<usize, String> {
     }
 }
 
-pub fn run(args: Args) -> Result<()> {
+pub(crate) fn run(args: Args) -> Result<()> {
     if args.bench {
         if args.config.is_some() {
             bail!("--bench measures the default highway-v0 config; drop --config");

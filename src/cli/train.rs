@@ -19,7 +19,7 @@ best/. `--resume RUN` continues a run from its last checkpoint exactly as if it 
 Every preset value can be overridden: --set train.steps=20000 --set train.lr=3e-4 \
 --set spiking.time_steps=3 (keys as in models/presets/*.toml; [train] keys in docs/training.md)."
 )]
-pub struct Args {
+pub(crate) struct Args {
     /// Run folder to create.
     #[arg(
         long,
@@ -64,7 +64,7 @@ pub struct Args {
 }
 
 /// Runs `spikedrive train`.
-pub fn run(args: Args) -> Result<()> {
+pub(crate) fn run(args: Args) -> Result<()> {
     let opts = RunOptions {
         device: parse_device(&args.device)?,
         progress: !args.no_progress,

@@ -10,23 +10,23 @@ use std::process::Child;
 use std::time::Duration;
 
 #[allow(unused_imports)] // each test binary uses a different subset
-pub use process::{Monitor, bin, signal};
+pub(crate) use process::{Monitor, bin, signal};
 use serde_json::Value;
 use spikedrive_ipc::decision::Decision;
 use spikedrive_ipc::services::ServiceNames;
 use spikedrive_model::{Model, Preset, Variant};
 
 /// Upper bound for any single wait in these tests (they finish in seconds when healthy).
-pub const TIMEOUT: Duration = Duration::from_secs(90);
+pub(crate) const TIMEOUT: Duration = Duration::from_secs(90);
 
 /// A unique scratch folder and service prefix for one test.
-pub struct Scratch {
-    pub dir: PathBuf,
-    pub prefix: String,
+pub(crate) struct Scratch {
+    pub(crate) dir: PathBuf,
+    pub(crate) prefix: String,
 }
 
 impl Scratch {
-    pub fn new(test: &str) -> Scratch {
+    pub(crate) fn new(test: &str) -> Scratch {
         process::quiet_iceoryx();
         let tag = format!(
             "{test}-{}-{:x}",
@@ -43,7 +43,7 @@ impl Scratch {
 
     /// A random `fuzzy` model at the tiny preset's sizes (milliseconds per frame even in debug builds),
     /// with the BEV at 1 px/m: the grayscale sensor renders 1..20/3 px/m, the tiny preset says 0.5.
-    pub fn model(&self) -> PathBuf {
+    pub(crate) fn model(&self) -> PathBuf {
         let path = self.dir.join("model");
         let mut preset = Preset::by_name("tiny").unwrap();
         preset.sensors.bev.scaling = 1.0;
@@ -52,28 +52,28 @@ impl Scratch {
         path
     }
 
-    pub fn names(&self) -> ServiceNames {
+    pub(crate) fn names(&self) -> ServiceNames {
         ServiceNames::new(&self.prefix).unwrap()
     }
 
-    pub fn daemon(&self, model: &Path, extra: &[&str]) -> Child {
+    pub(crate) fn daemon(&self, model: &Path, extra: &[&str]) -> Child {
         process::spawn("daemon", Some(model), &self.prefix, extra)
     }
 
     /// A simulator publisher with a light traffic (8 vehicles).
-    pub fn publisher(&self, model: &Path, extra: &[&str]) -> Child {
+    pub(crate) fn publisher(&self, model: &Path, extra: &[&str]) -> Child {
         let mut args = vec!["--vehicles", "8"];
         args.extend_from_slice(extra);
         self.publisher_raw(model, &args)
     }
 
     /// A publisher with exactly these extra arguments.
-    pub fn publisher_raw(&self, model: &Path, extra: &[&str]) -> Child {
+    pub(crate) fn publisher_raw(&self, model: &Path, extra: &[&str]) -> Child {
         process::spawn("publish", Some(model), &self.prefix, extra)
     }
 
     /// A monitor of this test's decision channel.
-    pub fn monitor(&self) -> Monitor {
+    pub(crate) fn monitor(&self) -> Monitor {
         Monitor::new(&self.names(), TIMEOUT)
     }
 }
@@ -86,17 +86,17 @@ impl Drop for Scratch {
 
 /// Waits for `child` to exit (killing it after [`TIMEOUT`]) and returns its JSON summary; panics with
 /// its stderr if it failed.
-pub fn finish(child: Child, what: &str) -> Value {
+pub(crate) fn finish(child: Child, what: &str) -> Value {
     process::finish_within(child, what, TIMEOUT)
 }
 
-pub fn streams(seen: &[Decision]) -> Vec<u64> {
+pub(crate) fn streams(seen: &[Decision]) -> Vec<u64> {
     let mut streams: Vec<u64> = seen.iter().map(|d| d.stream_id).collect();
     streams.dedup();
     streams
 }
 
-pub fn u(v: &Value, key: &str) -> u64 {
+pub(crate) fn u(v: &Value, key: &str) -> u64 {
     v[key]
         .as_u64()
         .unwrap_or_else(|| panic!("no integer {key} in {v}"))

@@ -16,12 +16,12 @@ use spikedrive_ipc::decision::Decision;
 use spikedrive_ipc::services::{self, Receiver, ServiceNames};
 
 /// Keeps this process's iceoryx2 "no config file" warning quiet (it is a participant too).
-pub fn quiet_iceoryx() {
+pub(crate) fn quiet_iceoryx() {
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
 }
 
 /// The binary under test, with iceoryx2's "no config file" warning silenced.
-pub fn bin() -> Command {
+pub(crate) fn bin() -> Command {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_spikedrive"));
     cmd.env("IOX2_LOG_LEVEL", "Error");
     cmd
@@ -29,7 +29,7 @@ pub fn bin() -> Command {
 
 /// Starts `spikedrive <subcommand> --json` on `prefix` with `model` (`None`: the shipped model) and
 /// `extra` arguments, stdout and stderr captured for [`finish_within`].
-pub fn spawn(subcommand: &str, model: Option<&Path>, prefix: &str, extra: &[&str]) -> Child {
+pub(crate) fn spawn(subcommand: &str, model: Option<&Path>, prefix: &str, extra: &[&str]) -> Child {
     let mut cmd = bin();
     cmd.args([subcommand, "--json", "--service-prefix", prefix]);
     if let Some(model) = model {
@@ -44,7 +44,7 @@ pub fn spawn(subcommand: &str, model: Option<&Path>, prefix: &str, extra: &[&str
 
 /// Waits for `child` to exit (killing it after `timeout`) and returns its JSON summary; panics with its
 /// stderr if it failed or printed no JSON.
-pub fn finish_within(mut child: Child, what: &str, timeout: Duration) -> Value {
+pub(crate) fn finish_within(mut child: Child, what: &str, timeout: Duration) -> Value {
     let start = Instant::now();
     let status = loop {
         if let Some(status) = child.try_wait().unwrap() {
@@ -70,7 +70,7 @@ fn read_all(mut pipe: impl Read) -> String {
 }
 
 /// Sends `sig` (e.g. `-TERM`, `-9`) to `child`.
-pub fn signal(child: &Child, sig: &str) {
+pub(crate) fn signal(child: &Child, sig: &str) {
     let ok = Command::new("kill")
         .args([sig, &child.id().to_string()])
         .status()
@@ -81,7 +81,7 @@ pub fn signal(child: &Child, sig: &str) {
 
 /// The decision channel as a third participant sees it: a thread that collects every decision with the
 /// CLOCK_MONOTONIC time it arrived.
-pub struct Monitor {
+pub(crate) struct Monitor {
     seen: Arc<Mutex<Watched>>,
     stop: Arc<AtomicBool>,
     timeout: Duration,
@@ -90,16 +90,16 @@ pub struct Monitor {
 
 /// What a [`Monitor`] collected, in arrival order.
 #[derive(Default)]
-pub struct Watched {
-    pub decisions: Vec<Decision>,
+pub(crate) struct Watched {
+    pub(crate) decisions: Vec<Decision>,
     /// Arrival time of each decision at the monitor [CLOCK_MONOTONIC ns].
-    pub arrived_ns: Vec<u64>,
+    pub(crate) arrived_ns: Vec<u64>,
 }
 
 impl Monitor {
     /// Starts collecting; returns once the subscriber exists. Every wait of the monitor, this one
     /// included, panics after `timeout`.
-    pub fn new(names: &ServiceNames, timeout: Duration) -> Monitor {
+    pub(crate) fn new(names: &ServiceNames, timeout: Duration) -> Monitor {
         quiet_iceoryx();
         let seen = Arc::new(Mutex::new(Watched::default()));
         let stop = Arc::new(AtomicBool::new(false));
@@ -131,12 +131,12 @@ impl Monitor {
     }
 
     /// The decisions seen so far.
-    pub fn decisions(&self) -> Vec<Decision> {
+    pub(crate) fn decisions(&self) -> Vec<Decision> {
         self.seen.lock().unwrap().decisions.clone()
     }
 
     /// Waits until `done` holds for the decisions seen so far.
-    pub fn until(&self, what: &str, done: impl Fn(&[Decision]) -> bool) {
+    pub(crate) fn until(&self, what: &str, done: impl Fn(&[Decision]) -> bool) {
         let start = Instant::now();
         while !done(&self.seen.lock().unwrap().decisions) {
             let n = self.seen.lock().unwrap().decisions.len();
@@ -149,7 +149,7 @@ impl Monitor {
     }
 
     /// Stops collecting and returns everything seen.
-    pub fn stop(mut self) -> Watched {
+    pub(crate) fn stop(mut self) -> Watched {
         self.stop.store(true, Ordering::Release);
         self.thread.take().unwrap().join().unwrap();
         core::mem::take(&mut *self.seen.lock().unwrap())

@@ -24,7 +24,10 @@ fn tiny_preset_trains_at_its_own_policy_frequency() {
     .map(String::from)
     .to_vec();
     let preset = resolve_preset("tiny", &overrides).unwrap();
-    assert_eq!(preset.policy_frequency, 10.0, "the tiny preset decides at 10 Hz");
+    assert_eq!(
+        preset.policy_frequency, 10.0,
+        "the tiny preset decides at 10 Hz"
+    );
     let config = env_config(&preset).unwrap();
     assert_eq!(
         (config.simulation_frequency, config.policy_frequency),
@@ -44,9 +47,14 @@ fn tiny_preset_trains_at_its_own_policy_frequency() {
     assert_eq!(summary.steps, 60);
     let model = Model::load(&dir.join("last")).unwrap();
     assert_eq!(model.manifest().policy_frequency, 10.0);
-    let row: Value =
-        serde_json::from_str(fs::read_to_string(dir.join("eval.jsonl")).unwrap().lines().next().unwrap())
-            .unwrap();
+    let row: Value = serde_json::from_str(
+        fs::read_to_string(dir.join("eval.jsonl"))
+            .unwrap()
+            .lines()
+            .next()
+            .unwrap(),
+    )
+    .unwrap();
     // A 40 s highway-v0 episode at 10 Hz lasts up to 400 decisions (40 at highway-v0's own 1 Hz).
     let length = row["mean_length"].as_f64().unwrap();
     assert!((1.0..=400.0).contains(&length), "{row}");

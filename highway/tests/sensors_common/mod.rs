@@ -14,15 +14,15 @@ use spikedrive_highway::vehicle::{Vehicle, VehicleKind};
 use crate::common::{data_path, load_json};
 
 /// A C-order `.npy` array: its shape and raw little-endian payload.
-pub struct Npy {
-    pub shape: Vec<usize>,
-    pub descr: String,
-    pub data: Vec<u8>,
+pub(crate) struct Npy {
+    pub(crate) shape: Vec<usize>,
+    pub(crate) descr: String,
+    pub(crate) data: Vec<u8>,
 }
 
 impl Npy {
     /// Reads a version 1/2 `.npy` file from `highway/tests/data/` (C order only).
-    pub fn load(name: &str) -> Npy {
+    pub(crate) fn load(name: &str) -> Npy {
         let path = data_path(name);
         let bytes =
             std::fs::read(&path).unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
@@ -54,13 +54,13 @@ impl Npy {
     }
 
     /// The payload as bytes (`|u1`).
-    pub fn u8s(&self) -> &[u8] {
+    pub(crate) fn u8s(&self) -> &[u8] {
         assert_eq!(self.descr, "|u1");
         &self.data
     }
 
     /// The payload as float32 (`<f4`).
-    pub fn f32s(&self) -> Vec<f32> {
+    pub(crate) fn f32s(&self) -> Vec<f32> {
         assert_eq!(self.descr, "<f4");
         self.data
             .chunks_exact(4)
@@ -88,7 +88,7 @@ fn num(v: &Value, key: &str) -> f64 {
 
 /// The scene (`road.vehicles` order, ego first) of a JSON list of vehicle states as written by
 /// `make_highway_reference.py` (`cls`, `x`, `y`, `heading`, `speed`, `crashed`).
-pub fn scene(vehicles: &Value) -> Vec<Vehicle> {
+pub(crate) fn scene(vehicles: &Value) -> Vec<Vehicle> {
     let list = vehicles.as_array().expect("a vehicle list");
     list.iter()
         .enumerate()
@@ -115,7 +115,7 @@ pub fn scene(vehicles: &Value) -> Vec<Vehicle> {
 }
 
 /// The reset scene and the scene after each of the 10 steps of `highway_v0_seed0.json`.
-pub fn seed0_scenes() -> Vec<Vec<Vehicle>> {
+pub(crate) fn seed0_scenes() -> Vec<Vec<Vehicle>> {
     let json = load_json("highway_v0_seed0.json");
     let steps = json["steps"].as_array().expect("steps");
     std::iter::once(scene(&json["initial"]["vehicles"]))
@@ -124,7 +124,7 @@ pub fn seed0_scenes() -> Vec<Vec<Vehicle>> {
 }
 
 /// The road of the reference scenes (highway-v0 defaults: 4 lanes, 30 m/s limit).
-pub fn reference_road() -> Road {
+pub(crate) fn reference_road() -> Road {
     Road {
         lanes_count: 4,
         speed_limit: 30.0,
@@ -132,7 +132,7 @@ pub fn reference_road() -> Road {
 }
 
 /// A reference table (rows of numbers) flattened row-major.
-pub fn numbers(table: &Value) -> Vec<f64> {
+pub(crate) fn numbers(table: &Value) -> Vec<f64> {
     table
         .as_array()
         .expect("rows")
@@ -147,21 +147,21 @@ pub fn numbers(table: &Value) -> Vec<f64> {
 }
 
 /// The paper preset's sensors with an output buffer each (the IMU is stateless: `ImuSensor`).
-pub struct PaperSensors {
-    pub gray: GrayscaleSensor,
-    pub lidar: LidarSensor,
-    pub pseudo: PseudoImageSensor,
-    pub kin: KinematicsObservation,
-    pub g: Vec<u8>,
-    pub l: Vec<f32>,
-    pub p: Vec<f32>,
-    pub k: Vec<f32>,
-    pub imu: [f32; 2],
+pub(crate) struct PaperSensors {
+    pub(crate) gray: GrayscaleSensor,
+    pub(crate) lidar: LidarSensor,
+    pub(crate) pseudo: PseudoImageSensor,
+    pub(crate) kin: KinematicsObservation,
+    pub(crate) g: Vec<u8>,
+    pub(crate) l: Vec<f32>,
+    pub(crate) p: Vec<f32>,
+    pub(crate) k: Vec<f32>,
+    pub(crate) imu: [f32; 2],
 }
 
 impl PaperSensors {
     /// The paper preset, with the grayscale view stacking `stack_size` frames.
-    pub fn new(stack_size: usize) -> PaperSensors {
+    pub(crate) fn new(stack_size: usize) -> PaperSensors {
         let gray = GrayscaleSensor::new(GrayscaleConfig {
             stack_size,
             ..GrayscaleConfig::paper()

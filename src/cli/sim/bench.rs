@@ -11,35 +11,35 @@ use spikedrive_highway::{Action, Env, HighwayConfig, SensorSuite};
 
 /// Python HighwayEnv lockstep grayscale + lidar + kinematics (3 envs), median steps/s, offscreen
 /// rendering, 2-core x86-64 VM (docs/highway-v0.md §11).
-pub const PYTHON_LOCKSTEP_STEPS_PER_S: f64 = 1.72;
+pub(crate) const PYTHON_LOCKSTEP_STEPS_PER_S: f64 = 1.72;
 /// `Discrete(5)`.
 const ACTIONS: NonZeroU32 = NonZeroU32::new(Action::ALL.len() as u32).unwrap();
 
 /// Throughput of one measured configuration.
 #[derive(Debug, Clone, Copy, Serialize)]
-pub struct Throughput {
+pub(crate) struct Throughput {
     /// 1 / median per-step time (the statistic the Python baseline reports).
-    pub median_steps_per_s: f64,
+    pub(crate) median_steps_per_s: f64,
     /// Steps / total step time.
-    pub mean_steps_per_s: f64,
+    pub(crate) mean_steps_per_s: f64,
 }
 
 /// The benchmark's result.
 #[derive(Debug, Clone, Copy, Serialize)]
-pub struct Report {
-    pub steps: usize,
+pub(crate) struct Report {
+    pub(crate) steps: usize,
     /// Env step + grayscale + LiDAR + kinematics/IMU + pseudo-image.
-    pub multimodal: Throughput,
+    pub(crate) multimodal: Throughput,
     /// Env step alone.
-    pub step_only: Throughput,
-    pub python_lockstep_steps_per_s: f64,
+    pub(crate) step_only: Throughput,
+    pub(crate) python_lockstep_steps_per_s: f64,
     /// multimodal median / Python lockstep median.
-    pub speedup_vs_python: f64,
+    pub(crate) speedup_vs_python: f64,
 }
 
 /// Runs `steps` timed steps of uniformly random actions (seeded by `seed`) in each configuration;
 /// finished episodes are reset on the next seed, outside the timed region (as the Python script does).
-pub fn run(steps: usize, seed: u64) -> Result<Report> {
+pub(crate) fn run(steps: usize, seed: u64) -> Result<Report> {
     let mut suite = SensorSuite::paper()?;
     let multimodal = measure(steps, seed, |env| Ok(suite.observe(env)?))?;
     let step_only = measure(steps, seed, |_| Ok(()))?;

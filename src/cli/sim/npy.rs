@@ -8,7 +8,7 @@ const MAGIC: &[u8] = b"\x93NUMPY\x01\x00";
 const ALIGN: usize = 64;
 
 /// Element types the writer supports.
-pub trait Element: Copy {
+pub(crate) trait Element: Copy {
     /// NumPy dtype descriptor (little-endian where it matters).
     const DESCR: &'static str;
     fn append_le(self, out: &mut Vec<u8>);
@@ -29,7 +29,7 @@ impl Element for f32 {
 }
 
 /// Encodes `data` with `shape` (C order) as a complete `.npy` file.
-pub fn encode<T: Element>(shape: &[usize], data: &[T]) -> Result<Vec<u8>> {
+pub(crate) fn encode<T: Element>(shape: &[usize], data: &[T]) -> Result<Vec<u8>> {
     let count: usize = shape.iter().product();
     ensure!(
         count == data.len(),

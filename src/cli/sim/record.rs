@@ -14,7 +14,7 @@ const PNG_GAP_GREY: u8 = 0;
 const PNG_GAP: usize = 4;
 
 /// Writes `grayscale_{k}.npy` (uint8 [stack, x, y]) and `lidar_{k}.npy` (float32 [cells, 2]) in `dir`.
-pub fn record(suite: &SensorSuite, dir: &Path, k: usize) -> Result<()> {
+pub(crate) fn record(suite: &SensorSuite, dir: &Path, k: usize) -> Result<()> {
     let gray = suite.grayscale().config();
     let [w, h] = gray.observation_shape;
     let gray_bytes = npy::encode(&[gray.stack_size, w, h], suite.grayscale_obs())?;
@@ -26,7 +26,7 @@ pub fn record(suite: &SensorSuite, dir: &Path, k: usize) -> Result<()> {
 
 /// Writes the scene picture: the newest BEV frame and the pseudo-image side by side, both with the
 /// road's x axis horizontal (the arrays are [x][y], so they are transposed into image rows = y).
-pub fn write_png(suite: &SensorSuite, path: &Path) -> Result<()> {
+pub(crate) fn write_png(suite: &SensorSuite, path: &Path) -> Result<()> {
     let [gw, gh] = suite.grayscale().config().observation_shape;
     let [pr, pc] = suite.pseudo_image().config().size;
     let (width, height) = (gw + PNG_GAP + pr, gh.max(pc));

@@ -13,10 +13,10 @@ use sha2::{Digest, Sha256};
 use spikedrive_model::{MANIFEST_FILE, Model, Preset, TENSORS_FILE, Variant};
 
 /// A scratch folder under the system temp dir, removed on drop.
-pub struct Scratch(pub PathBuf);
+pub(crate) struct Scratch(pub PathBuf);
 
 impl Scratch {
-    pub fn new(tag: &str) -> Scratch {
+    pub(crate) fn new(tag: &str) -> Scratch {
         static NEXT: AtomicUsize = AtomicUsize::new(0);
         let n = NEXT.fetch_add(1, Ordering::Relaxed);
         let dir = std::env::temp_dir().join(format!("spikedrive-{tag}-{}-{n}", std::process::id()));
@@ -25,7 +25,7 @@ impl Scratch {
         Scratch(dir)
     }
 
-    pub fn path(&self, name: &str) -> PathBuf {
+    pub(crate) fn path(&self, name: &str) -> PathBuf {
         self.0.join(name)
     }
 }
@@ -36,12 +36,12 @@ impl Drop for Scratch {
     }
 }
 
-pub fn tiny() -> Preset {
+pub(crate) fn tiny() -> Preset {
     Preset::by_name("tiny").unwrap()
 }
 
 /// A saved random tiny model of `variant` in a fresh scratch folder; returns (scratch, model dir).
-pub fn saved(variant: Variant) -> (Scratch, PathBuf) {
+pub(crate) fn saved(variant: Variant) -> (Scratch, PathBuf) {
     let scratch = Scratch::new("model");
     let dir = scratch.path("m");
     Model::random(variant, &tiny(), 11)
@@ -51,11 +51,11 @@ pub fn saved(variant: Variant) -> (Scratch, PathBuf) {
     (scratch, dir)
 }
 
-pub fn read_manifest(dir: &Path) -> Value {
+pub(crate) fn read_manifest(dir: &Path) -> Value {
     serde_json::from_slice(&std::fs::read(dir.join(MANIFEST_FILE)).unwrap()).unwrap()
 }
 
-pub fn write_manifest(dir: &Path, manifest: &Value) {
+pub(crate) fn write_manifest(dir: &Path, manifest: &Value) {
     std::fs::write(
         dir.join(MANIFEST_FILE),
         serde_json::to_vec_pretty(manifest).unwrap(),
@@ -64,14 +64,14 @@ pub fn write_manifest(dir: &Path, manifest: &Value) {
 }
 
 /// One tensor as raw safetensors parts.
-pub struct RawTensor {
-    pub dtype: Dtype,
-    pub shape: Vec<usize>,
-    pub bytes: Vec<u8>,
+pub(crate) struct RawTensor {
+    pub(crate) dtype: Dtype,
+    pub(crate) shape: Vec<usize>,
+    pub(crate) bytes: Vec<u8>,
 }
 
 impl RawTensor {
-    pub fn f32(shape: Vec<usize>, values: &[f32]) -> RawTensor {
+    pub(crate) fn f32(shape: Vec<usize>, values: &[f32]) -> RawTensor {
         RawTensor {
             dtype: Dtype::F32,
             shape,
@@ -79,7 +79,7 @@ impl RawTensor {
         }
     }
 
-    pub fn values(&self) -> Vec<f32> {
+    pub(crate) fn values(&self) -> Vec<f32> {
         self.bytes
             .chunks_exact(4)
             .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
@@ -88,7 +88,7 @@ impl RawTensor {
 }
 
 /// The tensors of the saved model in `dir`, by name.
-pub fn read_tensors(dir: &Path) -> Vec<(String, RawTensor)> {
+pub(crate) fn read_tensors(dir: &Path) -> Vec<(String, RawTensor)> {
     let bytes = std::fs::read(dir.join(TENSORS_FILE)).unwrap();
     let file = SafeTensors::deserialize(&bytes).unwrap();
     let mut out: Vec<_> = file
@@ -110,7 +110,7 @@ pub fn read_tensors(dir: &Path) -> Vec<(String, RawTensor)> {
 
 /// Replaces the tensor file of `dir` with `tensors` and updates the manifest's checksum, so only
 /// the tensor contents differ from a valid model.
-pub fn write_tensors(dir: &Path, tensors: &[(String, RawTensor)]) {
+pub(crate) fn write_tensors(dir: &Path, tensors: &[(String, RawTensor)]) {
     let views: Vec<_> = tensors
         .iter()
         .map(|(name, t)| {
@@ -126,7 +126,7 @@ pub fn write_tensors(dir: &Path, tensors: &[(String, RawTensor)]) {
 }
 
 /// Sets the manifest's checksum to the tensor file's actual SHA-256.
-pub fn fix_checksum(dir: &Path) {
+pub(crate) fn fix_checksum(dir: &Path) {
     let bytes = std::fs::read(dir.join(TENSORS_FILE)).unwrap();
     let hex: String = Sha256::digest(&bytes)
         .iter()
@@ -138,7 +138,7 @@ pub fn fix_checksum(dir: &Path) {
 }
 
 /// Applies `edit` to the named tensor of the saved model in `dir` (checksum kept right).
-pub fn edit_tensor(dir: &Path, name: &str, edit: impl FnOnce(&mut RawTensor)) {
+pub(crate) fn edit_tensor(dir: &Path, name: &str, edit: impl FnOnce(&mut RawTensor)) {
     let mut tensors = read_tensors(dir);
     let (_, tensor) = tensors.iter_mut().find(|(n, _)| n == name).unwrap();
     edit(tensor);
