@@ -39,9 +39,10 @@ fn joining_another_users_channel_names_the_owner() {
         .output()
         .expect("the test binary runs as nobody (its folders must be traversable)");
     let stdout = String::from_utf8_lossy(&out.stdout);
+    // The harness prints the test's name on the same line before the child's own output.
     let line = stdout
         .lines()
-        .find(|l| l.starts_with("child: "))
+        .find_map(|l| l.split_once("child: ").map(|(_, report)| report))
         .unwrap_or_else(|| {
             panic!(
                 "no child report; stdout {stdout}\nstderr {}",
