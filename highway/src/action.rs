@@ -6,10 +6,18 @@ use std::fmt;
 /// A meta-action of the ego, with HighwayEnv's indices.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Action {
+    /// `LANE_LEFT`: target the next lane towards lane 0 (smaller y), if it exists and is reachable;
+    /// on the leftmost lane the target lane stays.
     LaneLeft = 0,
+    /// `IDLE`: keep the current target lane and target speed.
     Idle = 1,
+    /// `LANE_RIGHT`: target the next lane towards the last lane (larger y), if it exists and is
+    /// reachable.
     LaneRight = 2,
+    /// `FASTER`: the target speed becomes the configured target speed one index above the one nearest
+    /// the current speed (`MDPVehicle.act`), clipped to the last.
     Faster = 3,
+    /// `SLOWER`: as `Faster`, one index below, clipped to the first.
     Slower = 4,
 }
 

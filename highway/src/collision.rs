@@ -37,7 +37,7 @@ impl Sweep {
     /// Every pair (i, j), i < j, whose |dx| is within the largest pre-check radius, in the (i, j)
     /// lexicographic order of HighwayEnv's double loop. Pairs left out fail `check`'s pre-check
     /// anyway, because |dx| above a vehicle's radius puts the centre distance above it too.
-    pub fn candidate_pairs(&mut self, vehicles: &[Vehicle], dt: f64) -> &[(usize, usize)] {
+    pub(crate) fn candidate_pairs(&mut self, vehicles: &[Vehicle], dt: f64) -> &[(usize, usize)] {
         let max_speed = vehicles
             .iter()
             .map(|v| v.speed)

@@ -51,20 +51,26 @@ pub struct Rewards {
 pub struct Info {
     /// Ego speed [m/s] (not the forward speed).
     pub speed: f64,
+    /// The ego has collided with another vehicle (`Vehicle.crashed`); it stays set until the next
+    /// reset.
     pub crashed: bool,
     /// The action passed to the step.
     pub action: Action,
+    /// The unweighted reward terms the step's reward is built from (`HighwayEnv._rewards`).
     pub rewards: Rewards,
 }
 
 /// What a policy step returns (gymnasium's reward, terminated, truncated, info).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StepOutcome {
+    /// The scalar reward (`HighwayEnv._reward`): the configured weights times [`Rewards`], mapped to
+    /// [0, 1] when `normalize_reward` is set, and 0 while the ego is off the road.
     pub reward: f64,
     /// The ego crashed (or left the road with `offroad_terminal`).
     pub terminated: bool,
     /// `time >= duration`.
     pub truncated: bool,
+    /// Diagnostics of the step (gymnasium's `info` dict).
     pub info: Info,
 }
 
@@ -180,6 +186,7 @@ impl Env {
         &self.vehicles[0]
     }
 
+    /// The road the scene drives on (lane count and speed limit from the configuration).
     pub fn road(&self) -> &Road {
         &self.road
     }
@@ -189,6 +196,7 @@ impl Env {
         self.time
     }
 
+    /// The configuration the environment was built with.
     pub fn config(&self) -> &HighwayConfig {
         &self.config
     }

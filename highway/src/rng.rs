@@ -79,7 +79,9 @@ fn mix(x: u32, y: u32) -> u32 {
 /// The complete state of a [`Pcg64`], as numpy's `bit_generator.state` reports it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Pcg64State {
+    /// The 128-bit LCG state (numpy's `state["state"]["state"]`).
     pub state: u128,
+    /// The LCG increment, always odd (numpy's `state["state"]["inc"]`); it selects the stream.
     pub inc: u128,
     /// The buffered high half of the last u64 (numpy's `has_uint32`/`uinteger`), if any.
     pub buffered_u32: Option<u32>,

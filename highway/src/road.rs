@@ -17,7 +17,9 @@ pub const SPEED_LIMIT: f64 = 30.0;
 /// A straight road of `lanes_count` parallel lanes; lane `i` has its centre line at y = 4·i.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Road {
+    /// Number of lanes (`lanes_count` of the configuration); lane 0 is the leftmost, at y = 0.
     pub lanes_count: usize,
+    /// Speed limit of every lane [m/s] (`AbstractLane.speed_limit`), the cap of the IDM target speed.
     pub speed_limit: f64,
 }
 

@@ -63,14 +63,17 @@ impl SensorSuite {
             .render(&self.lidar_obs, env.ego(), &mut self.pseudo_obs)
     }
 
+    /// The bird's-eye-view sensor, for its configuration and buffer lengths.
     pub fn grayscale(&self) -> &GrayscaleSensor {
         &self.gray
     }
 
+    /// The LiDAR sensor, for its configuration (rays, range) and ray directions.
     pub fn lidar(&self) -> &LidarSensor {
         &self.lidar
     }
 
+    /// The pseudo-image sensor, for its grid configuration.
     pub fn pseudo_image(&self) -> &PseudoImageSensor {
         &self.pseudo
     }

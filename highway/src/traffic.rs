@@ -34,7 +34,7 @@ pub(crate) struct LaneMembers {
 
 impl LaneMembers {
     /// Recomputes the members from the current positions, reusing the buffers.
-    pub fn rebuild(&mut self, road: &Road, vehicles: &[Vehicle]) {
+    pub(crate) fn rebuild(&mut self, road: &Road, vehicles: &[Vehicle]) {
         self.lanes.resize_with(road.lanes_count, Vec::new);
         for (lane, members) in self.lanes.iter_mut().enumerate() {
             members.clear();
@@ -73,7 +73,7 @@ pub(crate) struct Neighbours {
 impl Scene<'_> {
     /// `Road.neighbour_vehicles(me, lane)`: one scan of the lane's candidates in list order. Front: the
     /// smallest s_v >= s, later vehicles winning ties; rear: the largest s_v < s, earlier ones winning.
-    pub fn neighbours(&self, me: usize, lane: usize) -> Neighbours {
+    pub(crate) fn neighbours(&self, me: usize, lane: usize) -> Neighbours {
         let s = self.vehicles[me].position[0];
         let mut front: Option<(usize, f64)> = None;
         let mut rear: Option<(usize, f64)> = None;
@@ -97,7 +97,7 @@ impl Scene<'_> {
 
     /// `IDMVehicle.desired_gap(ego, front)`: d0 + v·T + v·Δv / (2·sqrt(a·b)), with Δv the closing speed
     /// projected on the ego's direction.
-    pub fn desired_gap(&self, ego: usize, front: usize) -> f64 {
+    pub(crate) fn desired_gap(&self, ego: usize, front: usize) -> f64 {
         let (e, f) = (&self.vehicles[ego], &self.vehicles[front]);
         let (ve, vf, dir) = (e.velocity(), f.velocity(), e.direction());
         let dv = (ve[0] - vf[0]) * dir[0] + (ve[1] - vf[1]) * dir[1];
@@ -106,7 +106,7 @@ impl Scene<'_> {
     }
 
     /// `IDMVehicle.acceleration(ego, front)` with the calling vehicle's exponent `delta`; 0 without an ego.
-    pub fn idm(&self, delta: f64, ego: Option<usize>, front: Option<usize>) -> f64 {
+    pub(crate) fn idm(&self, delta: f64, ego: Option<usize>, front: Option<usize>) -> f64 {
         let Some(e) = ego else { return 0.0 };
         let v = &self.vehicles[e];
         let target = clip(self.controls[e].target_speed, 0.0, self.road.speed_limit);
@@ -180,7 +180,7 @@ impl Scene<'_> {
 
     /// `IDMVehicle.act()` for `me` (docs/highway-v0.md §5): the updated control, or `None` when `me`
     /// is crashed (its stored command then stays and `clip_actions` overrides it).
-    pub fn idm_decision(&self, me: usize, timer: f64, delta: f64) -> Option<Control> {
+    pub(crate) fn idm_decision(&self, me: usize, timer: f64, delta: f64) -> Option<Control> {
         if self.vehicles[me].crashed {
             return None;
         }

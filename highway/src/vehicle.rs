@@ -8,8 +8,9 @@ use std::f64::consts::PI;
 use crate::numeric::{clip, not_zero, wrap_to_pi};
 use crate::road::Road;
 
-/// Body length and width (`Vehicle.LENGTH` / `Vehicle.WIDTH`).
+/// Body length [m], along the heading (`Vehicle.LENGTH`).
 pub const LENGTH: f64 = 5.0;
+/// Body width [m], across the heading (`Vehicle.WIDTH`).
 pub const WIDTH: f64 = 2.0;
 /// Speed bounds of `clip_actions` (`Vehicle.MAX_SPEED` / `MIN_SPEED`).
 const MAX_SPEED: f64 = 40.0;
@@ -33,6 +34,7 @@ pub enum VehicleKind {
 /// The state every observer reads. `road.vehicles[0]` is always the ego.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Vehicle {
+    /// Whether this is the ego or a traffic vehicle.
     pub kind: VehicleKind,
     /// Centre position [m], world frame (x along the road, y towards the right-hand lanes).
     pub position: [f64; 2],
@@ -40,6 +42,8 @@ pub struct Vehicle {
     pub heading: f64,
     /// Speed [m/s].
     pub speed: f64,
+    /// Set by a collision (`Vehicle.crashed`) and never cleared: a crashed vehicle brakes to a stop
+    /// with zero steering (`Vehicle.clip_actions`).
     pub crashed: bool,
 }
 
@@ -83,9 +87,19 @@ pub struct Command {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Driver {
     /// `MDPVehicle`: index into the configured target speeds.
-    Mdp { speed_index: usize },
+    Mdp {
+        /// Index into the env's `target_speeds` of the speed the ego aims at (`MDPVehicle.speed_index`).
+        speed_index: usize,
+    },
     /// `IDMVehicle`: lane-change timer [s] and the randomised IDM exponent DELTA.
-    Idm { timer: f64, delta: f64 },
+    Idm {
+        /// Time since the last lane-change decision [s] (`IDMVehicle.timer`); the vehicle considers a
+        /// lane change once it exceeds `LANE_CHANGE_DELAY` (1 s).
+        timer: f64,
+        /// The IDM acceleration exponent, drawn per vehicle from [3.5, 4.5] at spawn
+        /// (`IDMVehicle.randomize_behavior`).
+        delta: f64,
+    },
 }
 
 /// The dynamics state HighwayEnv keeps on a vehicle besides its body: lanes, targets, the stored
@@ -102,6 +116,7 @@ pub struct Control {
     pub command: Command,
     /// Displacement to apply at the next step, set by a predicted collision (docs/highway-v0.md §8).
     pub impact: Option<[f64; 2]>,
+    /// The ego's or the traffic's own decision state.
     pub driver: Driver,
 }
 

@@ -57,23 +57,33 @@ pub enum SensorError {
     /// The configuration is outside what the sensor supports.
     #[error("{sensor}: invalid configuration: {reason}")]
     InvalidConfig {
+        /// The sensor that refused it: "grayscale", "lidar", "kinematics" or "pseudo-image".
         sensor: &'static str,
+        /// Which parameter is out of range, usually with its value and the accepted range.
         reason: String,
     },
     /// The output (or input) buffer does not have the length the sensor needs.
     #[error("{sensor}: buffer holds {actual} values, expected {expected}")]
     BufferLength {
+        /// The sensor that was called.
         sensor: &'static str,
+        /// The sensor's `len()`: the number of values one observation has.
         expected: usize,
+        /// The length of the slice the caller passed.
         actual: usize,
     },
     /// The vehicle slice is empty or does not start with the ego.
     #[error("{sensor}: the scene must start with the ego vehicle (vehicles[0].kind == Ego)")]
-    MissingEgo { sensor: &'static str },
+    MissingEgo {
+        /// The sensor that was called.
+        sensor: &'static str,
+    },
     /// The scene or an input observation holds a value the sensor cannot use (NaN, infinity).
     #[error("{sensor}: invalid input: {reason}")]
     InvalidInput {
+        /// The sensor that was called.
         sensor: &'static str,
+        /// Which value is not finite: a vehicle or a LiDAR reading (by index), or the ego state.
         reason: String,
     },
 }
