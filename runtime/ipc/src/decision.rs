@@ -70,7 +70,9 @@ pub struct Decision {
     pub version: u32,
     /// A [`DecisionStatus`] code.
     pub status: u32,
+    /// Echo of the answered frame's `FrameHeader::stream_id`: the publisher run it came from.
     pub stream_id: u64,
+    /// Echo of the answered frame's `FrameHeader::frame_id`.
     pub frame_id: u64,
     /// The chosen meta-action (argmax of `q`); meaningful only when the status is OK.
     pub action: u32,
@@ -83,14 +85,19 @@ pub struct Decision {
     pub q: [f32; ACTIONS],
     /// Padding, always zero (keeps the following u64 fields aligned without implicit padding).
     pub reserved: u32,
-    /// Echo of the frame's CLOCK_MONOTONIC capture and publish stamps [ns].
+    /// Echo of the frame's `FrameHeader::capture_ns`: CLOCK_MONOTONIC [ns] when its sensors were
+    /// sampled.
     pub capture_ns: u64,
+    /// Echo of the frame's `FrameHeader::publish_ns`: CLOCK_MONOTONIC [ns] right before it was sent.
     pub publish_ns: u64,
-    /// CLOCK_MONOTONIC [ns] when the daemon took the frame and right before it sent this decision.
+    /// CLOCK_MONOTONIC [ns] when the daemon took the frame from the subscriber.
     pub receive_ns: u64,
+    /// CLOCK_MONOTONIC [ns] right before the daemon sent this decision; `decide_ns - capture_ns` is
+    /// the sensor-to-decision latency seen from the daemon.
     pub decide_ns: u64,
     /// Time spent inside the engine [ns].
     pub inference_ns: u64,
+    /// What the engine computed for this frame (zero unless OK).
     pub ops: OpTotals,
 }
 

@@ -26,11 +26,13 @@ pub const LIDAR_CAPACITY: usize = 800;
 #[repr(C)]
 #[type_name("spikedrive::SensorGeometry")]
 pub struct SensorGeometry {
-    /// BEV width (first axis, along the road) and height in pixels.
+    /// BEV width in pixels: the first axis, along the road (x).
     pub bev_width: u32,
+    /// BEV height in pixels: the second axis, across the lanes (y).
     pub bev_height: u32,
-    /// Pseudo-image width (first axis, along the road) and height in cells.
+    /// Pseudo-image width in cells: the first axis, along the road (x).
     pub pseudo_width: u32,
+    /// Pseudo-image height in cells: the second axis, across the lanes (y).
     pub pseudo_height: u32,
     /// Number of LiDAR rays.
     pub lidar_cells: u32,
@@ -142,6 +144,7 @@ pub struct FrameHeader {
     pub capture_ns: u64,
     /// CLOCK_MONOTONIC [ns] right before `send`; `receive - publish` is the transport latency.
     pub publish_ns: u64,
+    /// The geometry the arrays were rendered with; it fixes how much of each array is in use.
     pub geometry: SensorGeometry,
 }
 
@@ -150,11 +153,13 @@ pub struct FrameHeader {
 #[repr(C)]
 #[type_name("spikedrive::EgoKinematics")]
 pub struct EgoKinematics {
-    /// Position [m]: x along the road, y towards the right-hand lanes.
+    /// Position along the road [m] (the vehicle's centre).
     pub x: f32,
+    /// Lateral position [m], growing towards the right-hand lanes; lane `i`'s centre is at 4·i.
     pub y: f32,
-    /// Velocity [m/s] = speed * (cos h, sin h).
+    /// Velocity along x [m/s]: speed · cos(heading).
     pub vx: f32,
+    /// Velocity along y [m/s]: speed · sin(heading).
     pub vy: f32,
     /// Heading [rad], not wrapped.
     pub heading: f32,
@@ -168,7 +173,9 @@ pub struct EgoKinematics {
 #[repr(C)]
 #[type_name("spikedrive::SensorFrame")]
 pub struct SensorFrame {
+    /// Identity, timestamps and geometry of the frame; read it before the arrays.
     pub header: FrameHeader,
+    /// The ego's pose and velocity when the sensors were sampled.
     pub kinematics: EgoKinematics,
     /// Grayscale BEV, u8 in HighwayEnv's [x, y] layout (index = x * height + y); prefix `bev_len()`.
     pub bev: [u8; BEV_CAPACITY],
@@ -237,21 +244,41 @@ impl SensorFrame {
 /// Why a frame was rejected. Each variant is one counter in the daemon's summary.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
 pub enum FrameError {
+    /// The first eight bytes are not [`FRAME_MAGIC`] (the value found): not a spikedrive frame.
     #[error("bad magic {0:#018x} (expected {FRAME_MAGIC:#018x})")]
     BadMagic(u64),
+    /// The header's layout version (the value found) is not [`FRAME_VERSION`].
     #[error("unsupported frame version {0} (expected {FRAME_VERSION})")]
     BadVersion(u32),
+    /// The frame was rendered for sensors other than those the model was trained on.
     #[error("geometry {found:?} differs from the model's {expected:?}")]
     GeometryMismatch {
+        /// The geometry in the frame's header.
         found: SensorGeometry,
+        /// The geometry of the daemon's model.
         expected: SensorGeometry,
     },
+    /// The header's geometry (the value found) needs more than the arrays' capacity, has an empty
+    /// sensor, or a scale that is not finite and positive ([`SensorGeometry::check_fits`]).
     #[error("geometry {0:?} does not fit the frame's capacity or has a non-positive scale")]
     GeometryDoesNotFit(SensorGeometry),
+    /// A float in use is NaN or infinite.
     #[error("non-finite value in {field} at index {index}")]
-    NonFinite { field: &'static str, index: usize },
+    NonFinite {
+        /// The part holding it: `kinematics`, `lidar` or `pseudo`.
+        field: &'static str,
+        /// Its index in that part, flattened (kinematics in the order x, y, vx, vy, heading, speed;
+        /// LiDAR as distance, velocity per ray).
+        index: usize,
+    },
+    /// A pseudo-image cell lies outside [0, 1], the range the renderer produces.
     #[error("pseudo-image cell {index} = {value} lies outside [0, 1]")]
-    PseudoOutOfRange { index: usize, value: f32 },
+    PseudoOutOfRange {
+        /// Index of the first such cell in the [x, y] layout.
+        index: usize,
+        /// Its value.
+        value: f32,
+    },
 }
 
 impl FrameError {

@@ -10,21 +10,36 @@ use serde::Serialize;
 /// Why a real-time request was refused.
 #[derive(Debug, thiserror::Error)]
 pub enum HostError {
+    /// The priority asked for lies outside `sched_get_priority_min/max(SCHED_FIFO)` (1..=99 on Linux).
     #[error("SCHED_FIFO priority {priority} is outside this OS's range {min}..={max}")]
-    PriorityRange { priority: i32, min: i32, max: i32 },
+    PriorityRange {
+        /// The SCHED_FIFO priority asked for.
+        priority: i32,
+        /// The lowest SCHED_FIFO priority this OS accepts.
+        min: i32,
+        /// The highest SCHED_FIFO priority this OS accepts.
+        max: i32,
+    },
+    /// `pthread_setschedparam` refused SCHED_FIFO, usually for lack of privilege.
     #[error(
         "the OS refused SCHED_FIFO priority {priority}: {source}{}",
         privilege_hint(source, FIFO_HINT)
     )]
     Fifo {
+        /// The SCHED_FIFO priority asked for.
         priority: i32,
+        /// The OS error (EPERM when the caller lacks CAP_SYS_NICE or a high enough rtprio limit).
         source: std::io::Error,
     },
+    /// `mlockall` refused to lock the process's memory, usually for lack of privilege.
     #[error(
         "the OS refused to lock the process's memory (mlockall): {source}{}",
         privilege_hint(source, LOCK_HINT)
     )]
-    Lock { source: std::io::Error },
+    Lock {
+        /// The OS error (EPERM without CAP_IPC_LOCK, ENOMEM when the memlock limit is too low).
+        source: std::io::Error,
+    },
 }
 
 /// What an unprivileged user needs for SCHED_FIFO.
@@ -130,8 +145,11 @@ pub fn resident_kib() -> Option<u64> {
 /// SCHED_FIFO; what is left of a latency tail then comes from outside the process.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
 pub struct ThreadUsage {
+    /// Page faults served without disk I/O (`ru_minflt`).
     pub minor_faults: u64,
+    /// Page faults that had to read from disk or swap (`ru_majflt`).
     pub major_faults: u64,
+    /// Times the scheduler took the CPU from the runnable thread (`ru_nivcsw`).
     pub involuntary_switches: u64,
 }
 

@@ -195,14 +195,18 @@ type PubSubFactory<T> =
 
 /// The sending end of a channel: the pub-sub publisher and the notifier that wakes receivers.
 pub struct Sender<T: core::fmt::Debug + ZeroCopySend + 'static> {
+    /// Loans samples in shared memory and sends them to every subscriber of the channel.
     pub publisher: Publisher<ipc::Service, T, ()>,
+    /// Signals the channel's event service after a send, so a receiver blocked in its WaitSet wakes.
     pub notifier: Notifier<ipc::Service>,
     service: PubSubFactory<T>,
 }
 
 /// The receiving end of a channel: the subscriber and the listener a WaitSet sleeps on.
 pub struct Receiver<T: core::fmt::Debug + ZeroCopySend + 'static> {
+    /// Takes the samples sent on the channel, in place in shared memory.
     pub subscriber: Subscriber<ipc::Service, T, ()>,
+    /// The channel's event listener; attach it to a WaitSet to sleep until a sender notifies.
     pub listener: Listener<ipc::Service>,
 }
 

@@ -36,11 +36,17 @@ impl Default for Histogram {
 /// Percentile summary in microseconds, as the CLIs print it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct LatencySummary {
+    /// Number of samples recorded.
     pub count: u64,
+    /// Median [µs], within the histogram's 1/64 relative error.
     pub p50: f64,
+    /// 90th percentile [µs], within the histogram's 1/64 relative error.
     pub p90: f64,
+    /// 99th percentile [µs], within the histogram's 1/64 relative error.
     pub p99: f64,
+    /// Largest sample [µs], exact.
     pub max: f64,
+    /// Arithmetic mean [µs] (of whole nanoseconds); 0 without samples.
     pub mean: f64,
 }
 
