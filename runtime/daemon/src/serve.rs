@@ -29,8 +29,11 @@ use spikedrive_ipc::stats::{Histogram, LatencySummary};
 /// What a policy computes for one valid frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PolicyOutput {
+    /// Q-value of each meta-action, in `DiscreteMetaAction` index order.
     pub q: [f32; ACTIONS],
+    /// The chosen meta-action's index (LANE_LEFT = 0 ... SLOWER = 4), sent as [`Decision::action`].
     pub action: u32,
+    /// What the inference computed, sent as [`Decision::ops`].
     pub ops: OpTotals,
 }
 
@@ -79,6 +82,7 @@ pub fn warm_up_frame(geometry: SensorGeometry) -> Box<SensorFrame> {
 /// How the loop runs.
 #[derive(Debug, Clone)]
 pub struct DaemonConfig {
+    /// The frame channel the daemon subscribes to and the decision channel it publishes on.
     pub names: ServiceNames,
     /// iceoryx2 node name (shows up in introspection).
     pub node_name: String,
@@ -97,10 +101,18 @@ pub struct DaemonConfig {
 /// Why the loop stopped with an error.
 #[derive(Debug, thiserror::Error)]
 pub enum DaemonError {
+    /// The node or a channel could not be created or opened.
     #[error(transparent)]
     Service(#[from] ServiceError),
+    /// An iceoryx2 call of the serving loop failed.
     #[error("iceoryx2 {what} failed: {reason}")]
-    Iceoryx { what: &'static str, reason: String },
+    Iceoryx {
+        /// The operation that failed, e.g. `WaitSet wait`, `receive`, `loan` or `send`.
+        what: &'static str,
+        /// iceoryx2's error, as its `Debug` form.
+        reason: String,
+    },
+    /// The policy returned an error on a synthetic warm-up frame (its message), before serving began.
     #[error("the policy failed on a warm-up frame: {0}")]
     WarmUp(String),
 }
@@ -127,16 +139,20 @@ pub enum StopReason {
 /// Counters and latency percentiles of one daemon run.
 #[derive(Debug, Clone, Serialize)]
 pub struct DaemonSummary {
+    /// Why the loop ended.
     pub stopped_by: StopReason,
     /// Samples taken from the channel (processed + dropped as stale).
     pub frames: u64,
     /// Decisions with status OK.
     pub decisions: u64,
-    /// Frames that failed validation, in total and per reason name.
+    /// Frames that failed validation.
     pub rejected: u64,
+    /// The rejections per reason: every name of `FrameError::REASON_NAMES`, in its order, with its
+    /// count (zeros included).
     pub rejected_by_reason: Vec<(&'static str, u64)>,
     /// Stale frames dropped unprocessed plus frames lost in the queue before the daemon saw them.
     pub skipped: u64,
+    /// Valid frames the policy failed on (answered with an EngineError decision).
     pub engine_errors: u64,
     /// Distinct publisher runs seen (a restarted publisher starts a new stream).
     pub streams: u64,

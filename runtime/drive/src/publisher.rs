@@ -43,7 +43,9 @@ impl Source {
 
 /// How a drive runs.
 pub struct PublisherConfig {
+    /// The frame channel the publisher sends on and the decision channel it subscribes to.
     pub names: ServiceNames,
+    /// iceoryx2 node name (shows up in introspection).
     pub node_name: String,
     /// Frames per second of wall-clock time.
     pub rate: f64,
@@ -102,11 +104,18 @@ pub struct DriveSummary {
 /// One line of live status, handed to the caller after every frame.
 #[derive(Clone, Copy)]
 pub struct Status<'a> {
+    /// Id of the frame just published (0-based, the header's `frame_id`).
     pub frame: u64,
+    /// The simulator's episode index (0 for a replay).
     pub episode: u32,
+    /// The meta-action the simulator is driving with (`None` for a replay).
     pub action: Option<Action>,
+    /// The ego's speed [m/s] (0 for a replay).
     pub speed: f64,
+    /// Reward of the policy steps that ended while advancing to this frame, summed (`None` when no
+    /// step ended, and for a replay).
     pub reward: Option<f64>,
+    /// The drive's counters so far.
     pub summary: &'a Counters,
 }
 
@@ -127,17 +136,30 @@ struct Slot {
 /// Running counters of a drive.
 #[derive(Clone, Default)]
 pub struct Counters {
+    /// Frames published.
     pub frames: u64,
+    /// Decisions with status OK received for this stream's frames.
     pub decisions: u64,
+    /// Frames the daemon answered with a Rejected or EngineError decision.
     pub rejected: u64,
+    /// Frames the daemon dropped unprocessed, summed from its decisions' `skipped_before`.
     pub skipped: u64,
+    /// Frames whose decision arrived after its deadline (capture plus one frame period), plus frames
+    /// that left the window of recent frames unanswered.
     pub deadline_misses: u64,
+    /// Policy boundaries that had to use an older decision, or none, because the current one was late.
     pub late_actions: u64,
+    /// Capture-to-decision-received latency of the OK decisions [ns].
     pub latency: Histogram,
+    /// Synaptic ops summed over the OK decisions.
     pub sops: u128,
+    /// Episodes completed (crash or time limit).
     pub episodes: u64,
+    /// Sum of the completed episodes' returns.
     pub returns: f64,
+    /// Reward summed so far in the episode that is running.
     pub running_return: f64,
+    /// Resident memory, sampled every [`host::MEMORY_WARMUP_FRAMES`] published frames.
     pub memory: MemoryUse,
 }
 

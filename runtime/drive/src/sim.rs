@@ -26,6 +26,7 @@ pub struct Advance {
 /// The newest decision the publisher holds, as the simulator needs it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Latest {
+    /// The meta-action the decision chose.
     pub action: Action,
     /// True when it answers the newest frame of this episode that was published.
     pub current: bool,
