@@ -14,8 +14,8 @@ pub enum Action {
     /// `LANE_RIGHT`: target the next lane towards the last lane (larger y), if it exists and is
     /// reachable.
     LaneRight = 2,
-    /// `FASTER`: the target speed becomes the configured target speed one index above the one nearest
-    /// the current speed (`MDPVehicle.act`), clipped to the last.
+    /// `FASTER`: the target speed becomes the configured target speed one index above the current
+    /// speed's index (`MDPVehicle.act`, `MDPVehicle.speed_to_index`), clipped to the last.
     Faster = 3,
     /// `SLOWER`: as `Faster`, one index below, clipped to the first.
     Slower = 4,

@@ -63,8 +63,8 @@ pub struct Info {
 /// What a policy step returns (gymnasium's reward, terminated, truncated, info).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StepOutcome {
-    /// The scalar reward (`HighwayEnv._reward`): the configured weights times [`Rewards`], mapped to
-    /// [0, 1] when `normalize_reward` is set, and 0 while the ego is off the road.
+    /// The scalar reward (`HighwayEnv._reward`): the configured weights times [`Rewards`], mapped
+    /// to [0, 1] when `normalize_reward` is set, and 0 while the ego is off the road.
     pub reward: f64,
     /// The ego crashed (or left the road with `offroad_terminal`).
     pub terminated: bool,

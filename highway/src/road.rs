@@ -19,7 +19,8 @@ pub const SPEED_LIMIT: f64 = 30.0;
 pub struct Road {
     /// Number of lanes (`lanes_count` of the configuration); lane 0 is the leftmost, at y = 0.
     pub lanes_count: usize,
-    /// Speed limit of every lane [m/s] (`AbstractLane.speed_limit`), the cap of the IDM target speed.
+    /// Speed limit of every lane [m/s] (`AbstractLane.speed_limit`): it caps the IDM target speed
+    /// and scales the traffic's spawn speeds.
     pub speed_limit: f64,
 }
 

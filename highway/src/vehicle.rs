@@ -88,13 +88,14 @@ pub struct Command {
 pub enum Driver {
     /// `MDPVehicle`: index into the configured target speeds.
     Mdp {
-        /// Index into the env's `target_speeds` of the speed the ego aims at (`MDPVehicle.speed_index`).
+        /// Index into the env's `target_speeds` of the speed the ego aims at
+        /// (`MDPVehicle.speed_index`).
         speed_index: usize,
     },
     /// `IDMVehicle`: lane-change timer [s] and the randomised IDM exponent DELTA.
     Idm {
-        /// Time since the last lane-change decision [s] (`IDMVehicle.timer`); the vehicle considers a
-        /// lane change once it exceeds `LANE_CHANGE_DELAY` (1 s).
+        /// Time since the last lane-change decision [s] (`IDMVehicle.timer`); the vehicle
+        /// considers a lane change once it exceeds `LANE_CHANGE_DELAY` (1 s).
         timer: f64,
         /// The IDM acceleration exponent, drawn per vehicle from [3.5, 4.5] at spawn
         /// (`IDMVehicle.randomize_behavior`).

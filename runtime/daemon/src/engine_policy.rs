@@ -15,8 +15,8 @@ pub enum EnginePolicyError {
     /// The model's sensors cannot be carried by a frame.
     #[error(transparent)]
     Geometry(#[from] ModelGeometryError),
-    /// The model's action count (the value given) is not highway-v0's five meta-actions, the Q-values
-    /// a [`Decision`](spikedrive_ipc::decision::Decision) carries.
+    /// The model's action count (the value given) is not highway-v0's five meta-actions, whose
+    /// Q-values a [`Decision`](spikedrive_ipc::decision::Decision) carries.
     #[error("the model has {0} actions; decisions carry highway-v0's {ACTIONS}")]
     Actions(usize),
     /// The engine refused the model's tensors or sizes.

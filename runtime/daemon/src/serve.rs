@@ -112,7 +112,7 @@ pub enum DaemonError {
         /// iceoryx2's error, as its `Debug` form.
         reason: String,
     },
-    /// The policy returned an error on a synthetic warm-up frame (its message), before serving began.
+    /// The policy failed on a synthetic warm-up frame, before serving began; its error message.
     #[error("the policy failed on a warm-up frame: {0}")]
     WarmUp(String),
 }

@@ -3,8 +3,8 @@
 //! daemon, and books the decisions that come back: latency from capture to decision, deadline misses
 //! (no decision within one frame period of the capture, i.e. before the next frame was due), rejects and
 //! skips reported by the daemon. Decisions are applied to the simulator at the model's policy frequency
-//! (see [`sim`]). Before the first frame the sensors render once into a scratch frame and, on request,
-//! memory is locked and the publishing thread made SCHED_FIFO.
+//! (see [`sim`](crate::sim)). Before the first frame the sensors render once into a scratch frame
+//! and, on request, memory is locked and the publishing thread made SCHED_FIFO.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -144,10 +144,11 @@ pub struct Counters {
     pub rejected: u64,
     /// Frames the daemon dropped unprocessed, summed from its decisions' `skipped_before`.
     pub skipped: u64,
-    /// Frames whose decision arrived after its deadline (capture plus one frame period), plus frames
-    /// that left the window of recent frames unanswered.
+    /// Frames whose decision arrived after its deadline (capture plus one frame period), plus
+    /// frames that left the window of recent frames unanswered.
     pub deadline_misses: u64,
-    /// Policy boundaries that had to use an older decision, or none, because the current one was late.
+    /// Policy boundaries that had to use an older decision, or none, because the current one was
+    /// late.
     pub late_actions: u64,
     /// Capture-to-decision-received latency of the OK decisions [ns].
     pub latency: Histogram,

@@ -88,7 +88,7 @@ pub struct Decision {
     /// Echo of the frame's `FrameHeader::capture_ns`: CLOCK_MONOTONIC [ns] when its sensors were
     /// sampled.
     pub capture_ns: u64,
-    /// Echo of the frame's `FrameHeader::publish_ns`: CLOCK_MONOTONIC [ns] right before it was sent.
+    /// Echo of the frame's `FrameHeader::publish_ns`: CLOCK_MONOTONIC [ns] right before its send.
     pub publish_ns: u64,
     /// CLOCK_MONOTONIC [ns] when the daemon took the frame from the subscriber.
     pub receive_ns: u64,

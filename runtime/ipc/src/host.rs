@@ -10,7 +10,7 @@ use serde::Serialize;
 /// Why a real-time request was refused.
 #[derive(Debug, thiserror::Error)]
 pub enum HostError {
-    /// The priority asked for lies outside `sched_get_priority_min/max(SCHED_FIFO)` (1..=99 on Linux).
+    /// The priority lies outside `sched_get_priority_min/max(SCHED_FIFO)` (1..=99 on Linux).
     #[error("SCHED_FIFO priority {priority} is outside this OS's range {min}..={max}")]
     PriorityRange {
         /// The SCHED_FIFO priority asked for.

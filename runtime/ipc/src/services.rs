@@ -197,7 +197,7 @@ type PubSubFactory<T> =
 pub struct Sender<T: core::fmt::Debug + ZeroCopySend + 'static> {
     /// Loans samples in shared memory and sends them to every subscriber of the channel.
     pub publisher: Publisher<ipc::Service, T, ()>,
-    /// Signals the channel's event service after a send, so a receiver blocked in its WaitSet wakes.
+    /// Signals the channel's event service after a send, waking a receiver blocked in its WaitSet.
     pub notifier: Notifier<ipc::Service>,
     service: PubSubFactory<T>,
 }
