@@ -219,6 +219,10 @@ impl MemoryUse {
 mod tests {
     use super::*;
 
+    /// Held by the tests that lock the process's memory or count page faults: while `mlockall` with
+    /// MCL_FUTURE is in force, new mappings are faulted in at once and a fault count reads zero.
+    static PROCESS_MEMORY: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
     #[test]
     fn priorities_outside_the_fifo_range_are_refused_before_asking() {
         for priority in [0, -1, 100] {
@@ -268,6 +272,7 @@ mod tests {
 
     #[test]
     fn memory_is_locked_or_refused_with_the_remedy() {
+        let _memory = PROCESS_MEMORY.lock().unwrap_or_else(|e| e.into_inner());
         match lock_memory() {
             Ok(()) => {
                 assert!(locked_kib() > 0);
@@ -293,6 +298,7 @@ mod tests {
 
     #[test]
     fn the_calling_threads_page_faults_are_counted() {
+        let _memory = PROCESS_MEMORY.lock().unwrap_or_else(|e| e.into_inner());
         // A fresh anonymous mapping: each first write to one of its pages is a minor fault. (A
         // Vec could reuse pages the allocator already holds, faulted in by earlier tests.)
         let len = 64 * 4096;
