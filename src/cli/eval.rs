@@ -16,6 +16,8 @@ use spikedrive_runtime::model::{Model, SensorGeometry, Variant};
 
 /// Ego-centred BEV (DESIGN.md "The sensors"), as the model was trained.
 const BEV_CENTRE: [f64; 2] = [0.5, 0.5];
+/// highway-v0's number of actions.
+const ACTIONS: usize = Action::ALL.len();
 
 /// Arguments of `spikedrive eval`.
 #[derive(clap::Args, Debug)]
@@ -32,7 +34,9 @@ pub struct Args {
     #[arg(long, default_value_t = 0)]
     seed: u64,
 
-    /// Print one JSON object instead of text.
+    /// Print one JSON object instead of text: the means, and per episode (in seed order) the return,
+    /// mean speed, length, crash, the count of each action (in `actions_order`) and the action of
+    /// every step.
     #[arg(long)]
     json: bool,
 }
@@ -91,10 +95,13 @@ impl Sensors {
 pub struct Evaluation {
     /// The model's variant (manifest).
     pub variant: Variant,
-    /// Per episode: return, mean ego speed [m/s], steps.
+    /// Per episode: return, mean ego speed [m/s], steps, whether it ended in a collision, and the
+    /// action (index into [`Action::ALL`]) of every step.
     pub returns: Vec<f64>,
     pub speeds: Vec<f64>,
     pub lengths: Vec<u64>,
+    pub crashed: Vec<bool>,
+    pub actions: Vec<Vec<u8>>,
     /// Episodes that ended in a collision.
     pub crashes: u64,
 }
@@ -108,6 +115,18 @@ impl Evaluation {
     /// Fraction of episodes that ended in a collision.
     pub fn crash_rate(&self) -> f64 {
         self.crashes as f64 / self.returns.len() as f64
+    }
+
+    /// Per episode, how often each action was taken (in [`Action::ALL`] order).
+    pub fn action_counts(&self) -> Vec<[u64; ACTIONS]> {
+        self.actions
+            .iter()
+            .map(|episode| {
+                let mut counts = [0; ACTIONS];
+                episode.iter().for_each(|&a| counts[usize::from(a)] += 1);
+                counts
+            })
+            .collect()
     }
 }
 
@@ -133,13 +152,16 @@ pub fn evaluate(dir: &Path, first_seed: u64, episodes: u64) -> Result<Evaluation
         returns: vec![],
         speeds: vec![],
         lengths: vec![],
+        crashed: vec![],
+        actions: vec![],
         crashes: 0,
     };
     let mut frame = 0u64;
     for seed in first_seed..first_seed + episodes {
         env.reset(Some(seed));
         let (mut ret, mut speed, mut len) = (0.0, 0.0, 0u64);
-        loop {
+        let mut actions = Vec::new();
+        let crashed = loop {
             sensors.observe(&env)?;
             let input = FrameInput {
                 bev: &sensors.bev_buf,
@@ -147,16 +169,19 @@ pub fn evaluate(dir: &Path, first_seed: u64, episodes: u64) -> Result<Evaluation
                 seed: frame,
             };
             let action = engine.infer(&input)?.action;
+            actions.push(u8::try_from(action).context("action index beyond u8")?);
             frame += 1;
             let out = env.step(Action::ALL[action]);
             ret += out.reward;
             speed += out.info.speed;
             len += 1;
             if out.terminated || out.truncated {
-                eval.crashes += u64::from(out.info.crashed);
-                break;
+                break out.info.crashed;
             }
-        }
+        };
+        eval.crashes += u64::from(crashed);
+        eval.crashed.push(crashed);
+        eval.actions.push(actions);
         eval.returns.push(ret);
         eval.speeds.push(speed / len as f64);
         eval.lengths.push(len);
@@ -171,7 +196,10 @@ pub fn run(args: Args) -> Result<()> {
     let summary = json!({
         "model": args.model, "variant": eval.variant, "episodes": args.episodes, "first_seed": args.seed,
         "mean_return": eval.mean_return(), "mean_speed": mean(&eval.speeds), "crash_rate": eval.crash_rate(),
-        "mean_length": eval.lengths.iter().sum::<u64>() as f64 / n, "returns": eval.returns,
+        "mean_length": eval.lengths.iter().sum::<u64>() as f64 / n,
+        "actions_order": Action::ALL.map(Action::name), "returns": eval.returns,
+        "speeds": eval.speeds, "lengths": eval.lengths, "crashed": eval.crashed,
+        "action_counts": eval.action_counts(), "actions": eval.actions,
     });
     if args.json {
         println!("{summary}");

@@ -13,7 +13,8 @@ use spikedrive_train::run::{self, RunOptions, RunSpec, parse_device};
 #[command(
     about = "Train a Q-network of the MM-DSQN family with DQN on the native highway-v0",
     long_about = "Train a Q-network of the MM-DSQN family with DQN on the native highway-v0 simulator.\n\n\
-A run folder gets run.json, eval.jsonl/eval.csv (one row per evaluation), train.jsonl (one row per \
+A run folder gets run.json, eval.jsonl/eval.csv (one row per evaluation), heldout.jsonl (per \
+evaluation, every episode on the held-out seeds that selection never sees), train.jsonl (one row per \
 episode), checkpoint/ (replaced atomically after every evaluation) and the runtime models last/ and \
 best/. `--resume RUN` continues a run from its last checkpoint exactly as if it had not stopped.\n\n\
 Every preset value can be overridden: --set train.steps=20000 --set train.lr=3e-4 \

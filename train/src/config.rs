@@ -56,6 +56,12 @@ pub struct TrainConfig {
     /// First test seed; evaluation uses seeds eval_seed .. eval_seed + eval_episodes, training seeds
     /// never overlap them (ours: 0, the seeds of the reference baselines).
     pub eval_seed: u64,
+    /// Held-out episodes per evaluation, on seeds heldout_seed .. heldout_seed + heldout_episodes: each
+    /// checkpoint is also evaluated there and stored per episode (`heldout.jsonl`), but model selection
+    /// (`best/`) never sees them; 0 disables it (ours: 50).
+    pub heldout_episodes: u64,
+    /// First held-out seed; the range must not overlap the test seeds (ours: 100).
+    pub heldout_seed: u64,
     /// Global gradient-norm clip; 0 disables it (ours: 10, Stable-Baselines3's DQN default).
     pub grad_clip: f64,
     /// Gain of the runtime's seeded initialisation (`Model::random_with_gain`); absent: the
@@ -82,6 +88,8 @@ impl Default for TrainConfig {
             eval_every: 5_000,
             eval_episodes: 20,
             eval_seed: 0,
+            heldout_episodes: 50,
+            heldout_seed: 100,
             grad_clip: 10.0,
             init_gain: None,
             huber_delta: 1.0,
@@ -139,6 +147,21 @@ impl TrainConfig {
             return bad(
                 "eval_every",
                 "eval_every and eval_episodes must be at least 1",
+            );
+        }
+        let overlap =
+            |a: u64, n: u64, b: u64, m: u64| a < b.saturating_add(m) && b < a.saturating_add(n);
+        if self.heldout_episodes > 0
+            && overlap(
+                self.eval_seed,
+                self.eval_episodes,
+                self.heldout_seed,
+                self.heldout_episodes,
+            )
+        {
+            return bad(
+                "heldout_seed",
+                "held-out seeds must not overlap the test seeds eval_seed .. eval_seed + eval_episodes",
             );
         }
         if !(self.grad_clip.is_finite() && self.grad_clip >= 0.0) {
@@ -263,6 +286,26 @@ mod tests {
             Err(ConfigError::Invalid("gamma", _))
         ));
         assert!(resolve_preset("tiny", &["network.heads=0".into()]).is_err());
+    }
+
+    #[test]
+    fn heldout_seeds_must_not_overlap_the_test_seeds() {
+        let with = |heldout_seed, heldout_episodes| TrainConfig {
+            eval_seed: 0,
+            eval_episodes: 20,
+            heldout_seed,
+            heldout_episodes,
+            ..TrainConfig::default()
+        };
+        assert!(with(20, 50).validate().is_ok());
+        assert!(with(100, 50).validate().is_ok());
+        assert!(with(19, 50).validate().is_err());
+        assert!(matches!(
+            with(0, 1).validate(),
+            Err(ConfigError::Invalid("heldout_seed", _))
+        ));
+        // Disabled: no seeds, no overlap.
+        assert!(with(0, 0).validate().is_ok());
     }
 
     #[test]

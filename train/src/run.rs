@@ -5,6 +5,9 @@
 //!   and target networks and Adam's moments (safetensors), and the replay buffer; replaced atomically
 //!   (written as `checkpoint.tmp/`, then renamed) after every evaluation;
 //! - `eval.jsonl` and `eval.csv` (one row per evaluation) and `train.jsonl` (one row per episode);
+//! - `heldout.jsonl`: one row per evaluation on the held-out seeds (`heldout_seed`, `heldout_episodes`)
+//!   with every episode's seed, return, mean speed, crash, length and action counts; its means are
+//!   also columns of `eval.jsonl` and `eval.csv`, but `best/` is chosen on the test seeds alone;
 //! - `curve.svg`: the evaluations against the always-IDLE and random policies (see [`crate::curve`]);
 //! - `last/` and `best/`: the latest and the best-evaluated networks in the runtime's model format.
 //!
@@ -29,7 +32,7 @@ use tch::Tensor;
 use crate::config::{ConfigError, TrainConfig, with_overrides};
 use crate::curve::{self, Baseline, Point};
 use crate::dqn::Dqn;
-use crate::eval::{EvalResult, evaluate};
+use crate::eval::{EpisodeTable, EvalResult, drive, evaluate};
 use crate::export::{ExportError, initial_model, to_model};
 use crate::nets::NetSpec;
 use crate::observe::Observer;
@@ -193,6 +196,35 @@ pub struct EvalRecord {
     /// The results.
     #[serde(flatten)]
     pub result: EvalResult,
+    /// The means on the held-out seeds (absent when `heldout_episodes` is 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub heldout: Option<HeldoutMeans>,
+}
+
+/// The aggregate columns of a held-out evaluation in `eval.jsonl` and `eval.csv`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HeldoutMeans {
+    /// Mean undiscounted return.
+    pub mean_return: f64,
+    /// Mean over episodes of the episode's mean ego speed [m/s].
+    pub mean_speed: f64,
+    /// Fraction of episodes that ended in a crash.
+    pub crash_rate: f64,
+}
+
+/// One row of `heldout.jsonl`: a checkpoint evaluated on the held-out seeds, episode by episode.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HeldoutRecord {
+    /// Environment steps when it was taken.
+    pub step: u64,
+    /// Gradient steps when it was taken.
+    pub gradient_steps: i64,
+    /// The means and the return of each episode.
+    #[serde(flatten)]
+    pub result: EvalResult,
+    /// Every other per-episode value.
+    #[serde(flatten)]
+    pub episodes: EpisodeTable,
 }
 
 /// The current episode, enough to rebuild the simulator state by replay.
@@ -219,9 +251,10 @@ const RUN_FILE: &str = "run.json";
 const CHECKPOINT: &str = "checkpoint";
 const EVAL_JSONL: &str = "eval.jsonl";
 const EVAL_CSV: &str = "eval.csv";
+const HELDOUT_JSONL: &str = "heldout.jsonl";
 const CURVE_SVG: &str = "curve.svg";
 const TRAIN_JSONL: &str = "train.jsonl";
-const CSV_HEADER: &str = "step,gradient_steps,epsilon,mean_return,mean_speed,crash_rate,mean_length,env_steps_per_s,grad_steps_per_s";
+const CSV_HEADER: &str = "step,gradient_steps,epsilon,mean_return,mean_speed,crash_rate,mean_length,env_steps_per_s,grad_steps_per_s,heldout_mean_return,heldout_mean_speed,heldout_crash_rate";
 
 /// Starts a new run in `dir` (which must not hold a run yet) and trains it to its budget.
 pub fn start(dir: &Path, spec: RunSpec, opts: &RunOptions) -> Result<Summary, RunError> {
@@ -302,10 +335,12 @@ impl<'a> Trainer<'a> {
     ) -> Result<Trainer<'a>, RunError> {
         let preset = run_preset(&spec)?;
         let hp = TrainConfig::from_preset(&preset)?;
-        if hp.eval_seed + hp.eval_episodes > TRAIN_SEED_BASE {
+        if hp.eval_seed + hp.eval_episodes > TRAIN_SEED_BASE
+            || hp.heldout_seed.saturating_add(hp.heldout_episodes) > TRAIN_SEED_BASE
+        {
             return Err(ConfigError::Invalid(
                 "eval_seed",
-                "test seeds must stay below 2^32".into(),
+                "test and held-out seeds must stay below 2^32".into(),
             )
             .into());
         }
@@ -511,6 +546,7 @@ impl<'a> Trainer<'a> {
             self.hp.eval_seed,
             self.hp.eval_episodes,
         )?;
+        let heldout = self.evaluate_heldout()?;
         let (t0, s0, g0) = self.clock;
         let secs = t0.elapsed().as_secs_f64().max(1e-9);
         let record = EvalRecord {
@@ -520,8 +556,17 @@ impl<'a> Trainer<'a> {
             env_steps_per_s: (self.state.step - s0) as f64 / secs,
             grad_steps_per_s: (self.dqn.gradient_steps() - g0) as f64 / secs,
             result,
+            heldout: heldout.as_ref().map(|h| HeldoutMeans {
+                mean_return: h.result.mean_return,
+                mean_speed: h.result.mean_speed,
+                crash_rate: h.result.crash_rate,
+            }),
         };
         self.clock = (Instant::now(), self.state.step, self.dqn.gradient_steps());
+        if let Some(h) = &heldout {
+            let row = serde_json::to_string(h).expect("HeldoutRecord serialises");
+            append_line(&self.dir.join(HELDOUT_JSONL), &row)?;
+        }
         write_eval(&self.dir, &record)?;
         self.write_curve()?;
         let improved = self
@@ -545,6 +590,21 @@ impl<'a> Trainer<'a> {
         ));
         self.state.last = Some(record);
         self.checkpoint()
+    }
+
+    /// The current network on the held-out seeds, or `None` when they are disabled.
+    fn evaluate_heldout(&mut self) -> Result<Option<HeldoutRecord>, RunError> {
+        let (first, n) = (self.hp.heldout_seed, self.hp.heldout_episodes);
+        if n == 0 {
+            return Ok(None);
+        }
+        let stats = drive(&self.dqn, &self.env_cfg, &mut self.observer, first, n)?;
+        Ok(Some(HeldoutRecord {
+            step: self.state.step,
+            gradient_steps: self.dqn.gradient_steps(),
+            result: EvalResult::from_episodes(first, &stats),
+            episodes: EpisodeTable::from_episodes(first, &stats),
+        }))
     }
 
     fn export(&self, name: &str, record: &EvalRecord) -> Result<(), RunError> {
@@ -703,7 +763,7 @@ fn load_checkpoint(
 
 /// Drops metric rows with `step > step` (written after the checkpoint being resumed).
 fn truncate_metrics(dir: &Path, step: u64) -> Result<(), RunError> {
-    for name in [EVAL_JSONL, TRAIN_JSONL] {
+    for name in [EVAL_JSONL, HELDOUT_JSONL, TRAIN_JSONL] {
         let path = dir.join(name);
         let Ok(f) = fs::File::open(&path) else {
             continue;
@@ -751,8 +811,17 @@ fn write_eval(dir: &Path, r: &EvalRecord) -> Result<(), RunError> {
 
 fn csv_row(r: &EvalRecord) -> String {
     let e = &r.result;
+    let heldout = r.heldout.as_ref().map_or_else(
+        || ",,".to_owned(),
+        |h| {
+            format!(
+                "{:.4},{:.4},{:.4}",
+                h.mean_return, h.mean_speed, h.crash_rate
+            )
+        },
+    );
     format!(
-        "{},{},{:.4},{:.4},{:.4},{:.4},{:.2},{:.3},{:.3}\n",
+        "{},{},{:.4},{:.4},{:.4},{:.4},{:.2},{:.3},{:.3},{heldout}\n",
         r.step,
         r.gradient_steps,
         r.epsilon,

@@ -27,6 +27,7 @@ fn spec() -> RunSpec {
         "train.epsilon_steps=200",
         "train.eval_every=100",
         "train.eval_episodes=2",
+        "train.heldout_episodes=3",
     ]
     .map(String::from)
     .to_vec();
@@ -41,6 +42,15 @@ fn opts(stop_after: Option<u64>) -> RunOptions {
         stop_after,
         handle_signals: false,
     }
+}
+
+/// Rows of a JSONL metrics file.
+fn rows(dir: &Path, name: &str) -> Vec<Value> {
+    fs::read_to_string(dir.join(name))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
 }
 
 /// Evaluation rows without the wall-clock throughput fields.
@@ -86,11 +96,23 @@ fn train_checkpoint_resume_export_and_drive() {
         "resumed run must continue exactly"
     );
     assert_eq!(evals(&whole).len(), 3);
+    let heldout = rows(&whole, "heldout.jsonl");
+    assert_eq!(
+        rows(&split, "heldout.jsonl"),
+        heldout,
+        "resumed run's held-out rows must continue exactly"
+    );
+    check_heldout(&heldout, &evals(&whole));
     let csv = fs::read_to_string(split.join("eval.csv")).unwrap();
     assert_eq!(
         csv.lines().count(),
         4,
         "header + one row per evaluation:\n{csv}"
+    );
+
+    assert!(
+        csv.lines().skip(1).all(|l| l.split(',').count() == 12),
+        "held-out columns in every row:\n{csv}"
     );
 
     for name in ["last", "best"] {
@@ -131,4 +153,49 @@ fn train_checkpoint_resume_export_and_drive() {
     }
     assert!(steps >= 1);
     fs::remove_dir_all(&tmp).unwrap();
+}
+
+/// One held-out row per evaluation at the same steps, on seeds 100, 101, 102, with consistent
+/// per-episode arrays whose means are the evaluation row's held-out columns.
+fn check_heldout(heldout: &[Value], evals: &[Value]) {
+    assert_eq!(heldout.len(), evals.len());
+    for (h, e) in heldout.iter().zip(evals) {
+        assert_eq!(h["step"], e["step"]);
+        assert_eq!(h["seeds"], serde_json::json!([100, 101, 102]));
+        let lengths: Vec<u64> = h["lengths"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_u64().unwrap())
+            .collect();
+        let counts = h["action_counts"].as_array().unwrap();
+        assert_eq!(counts.len(), 3);
+        for (c, &len) in counts.iter().zip(&lengths) {
+            let c: Vec<u64> = c
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_u64().unwrap())
+                .collect();
+            assert_eq!(c.len(), 5);
+            assert_eq!(
+                c.iter().sum::<u64>(),
+                len,
+                "action counts add up to the length"
+            );
+        }
+        for key in ["returns", "speeds", "crashed"] {
+            assert_eq!(h[key].as_array().unwrap().len(), 3, "{key}");
+        }
+        let returns: Vec<f64> = h["returns"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        let mean = returns.iter().sum::<f64>() / 3.0;
+        assert!((h["mean_return"].as_f64().unwrap() - mean).abs() < 1e-12);
+        assert_eq!(e["heldout"]["mean_return"], h["mean_return"]);
+        assert_eq!(e["heldout"]["crash_rate"], h["crash_rate"]);
+    }
 }
