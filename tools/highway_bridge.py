@@ -51,6 +51,7 @@ BEV_CAPACITY = 128 * 128
 PSEUDO_CAPACITY = 150 * 150
 LIDAR_CAPACITY = 800
 ACTIONS = 5
+IDLE = 1  # what a refused or unanswered frame does
 STATUS_OK = 0
 
 
@@ -378,8 +379,6 @@ class DaemonLink:
 
 
 # --- episodes --------------------------------------------------------------------------------------------
-
-IDLE = 1
 
 
 class Sensors:

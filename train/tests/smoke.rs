@@ -155,6 +155,15 @@ fn train_checkpoint_resume_export_and_drive() {
     fs::remove_dir_all(&tmp).unwrap();
 }
 
+/// The numbers of a JSON array, read by `get`.
+fn array<T>(v: &Value, get: fn(&Value) -> Option<T>) -> Vec<T> {
+    v.as_array()
+        .unwrap_or_else(|| panic!("not an array: {v}"))
+        .iter()
+        .map(|x| get(x).unwrap_or_else(|| panic!("unexpected element in {v}")))
+        .collect()
+}
+
 /// One held-out row per evaluation at the same steps, on seeds 100, 101, 102, with consistent
 /// per-episode arrays whose means are the evaluation row's held-out columns.
 fn check_heldout(heldout: &[Value], evals: &[Value]) {
@@ -162,21 +171,11 @@ fn check_heldout(heldout: &[Value], evals: &[Value]) {
     for (h, e) in heldout.iter().zip(evals) {
         assert_eq!(h["step"], e["step"]);
         assert_eq!(h["seeds"], serde_json::json!([100, 101, 102]));
-        let lengths: Vec<u64> = h["lengths"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_u64().unwrap())
-            .collect();
+        let lengths = array(&h["lengths"], Value::as_u64);
         let counts = h["action_counts"].as_array().unwrap();
         assert_eq!(counts.len(), 3);
         for (c, &len) in counts.iter().zip(&lengths) {
-            let c: Vec<u64> = c
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|v| v.as_u64().unwrap())
-                .collect();
+            let c = array(c, Value::as_u64);
             assert_eq!(c.len(), 5);
             assert_eq!(
                 c.iter().sum::<u64>(),
@@ -187,13 +186,7 @@ fn check_heldout(heldout: &[Value], evals: &[Value]) {
         for key in ["returns", "speeds", "crashed"] {
             assert_eq!(h[key].as_array().unwrap().len(), 3, "{key}");
         }
-        let returns: Vec<f64> = h["returns"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_f64().unwrap())
-            .collect();
-        let mean = returns.iter().sum::<f64>() / 3.0;
+        let mean = array(&h["returns"], Value::as_f64).iter().sum::<f64>() / 3.0;
         assert!((h["mean_return"].as_f64().unwrap() - mean).abs() < 1e-12);
         assert_eq!(e["heldout"]["mean_return"], h["mean_return"]);
         assert_eq!(e["heldout"]["crash_rate"], h["crash_rate"]);
