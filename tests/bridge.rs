@@ -256,7 +256,26 @@ fn shipped_model_drives_the_same_episodes_in_highway_env_and_natively() {
             (bridged - simulated).abs() <= RETURN_TOLERANCE,
             "seed {seed}: return {bridged} in HighwayEnv, {simulated} natively"
         );
-        assert!(episode["length"].as_u64().unwrap() > 0);
+        // The rest of eval's per-episode report agrees too.
+        let length = u(episode, "length");
+        assert!(length > 0);
+        assert_eq!(native["lengths"][k], length, "seed {seed}");
+        assert_eq!(native["crashed"][k], episode["crashed"], "seed {seed}");
+        let speed = native["speeds"][k].as_f64().unwrap();
+        assert!(
+            (speed - episode["mean_speed"].as_f64().unwrap()).abs() <= RETURN_TOLERANCE,
+            "seed {seed}: mean speed {speed} natively, {} in HighwayEnv",
+            episode["mean_speed"]
+        );
+        let mut counts = [0u64; 5];
+        for a in episode["actions"].as_array().unwrap() {
+            counts[a.as_u64().unwrap() as usize] += 1;
+        }
+        assert_eq!(
+            native["action_counts"][k],
+            serde_json::json!(counts),
+            "seed {seed}"
+        );
     }
     assert_eq!(b["episodes"].as_array().unwrap().len() as u64, episodes);
     // The bridge's own comparison says the same.
