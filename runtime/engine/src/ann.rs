@@ -15,11 +15,12 @@
 //! `approximate="tanh"`). Convolutions and linear layers skip zero activations (the sums are the
 //! dense ones); their MACs count the products actually formed.
 
-use super::conv::{ConvShape, EventConv};
-use super::events::{Events, Scatter};
-use super::linear::EventLinear;
-use super::network::Layers;
-use super::{EngineError, Weights};
+use crate::conv::{ConvShape, EventConv};
+use crate::error::EngineError;
+use crate::events::{Events, Scatter};
+use crate::ledger::Layers;
+use crate::linear::EventLinear;
+use crate::tensors::{Weights, expect_len};
 use spikedrive_model::{Geometry, Model, Trunk};
 
 /// PyTorch's LayerNorm default epsilon.
@@ -330,7 +331,7 @@ fn linear(
 fn norm(w: &Weights, name: &str, layers: &mut Layers) -> Result<LayerNorm, EngineError> {
     let weight = w.get(&format!("{name}.weight"))?.to_vec();
     let bias = w.get(&format!("{name}.bias"))?.to_vec();
-    super::conv::expect_len(name, "bias", bias.len(), weight.len())?;
+    expect_len(name, "bias", bias.len(), weight.len())?;
     Ok(LayerNorm {
         weight,
         bias,

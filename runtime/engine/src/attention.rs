@@ -1,5 +1,5 @@
 //! Ternary spiking cross-attention (TTSA): integer scores of ternary spikes, score neurons, and
-//! the coincidence counts of attention x V (DESIGN.md "The networks", spiking dataflow).
+//! the coincidence counts of attention x V (steps 4 and 5 of the crate doc).
 //!
 //! Per step, with Q [queries][D] and K [keys][D] ternary, V [keys][D] binary, D = heads x dh, head
 //! h owning features h*dh .. (h+1)*dh:
@@ -33,69 +33,71 @@
 //! dh = 4, theta = 1 and the default s_att = 0.25 the folded threshold is 4 and **A is always 0**
 //! for any practical T (the paper's T is 5), so the attention branch is silent.
 //!
-//! Counting (anchors note §2, spike x spike): score synaptic ops are the coincidences, the nonzero
+//! Counting (spike x spike): score synaptic ops are the coincidences, the nonzero
 //! products Q * K; attention x V ops are the coincident A * V pairs. Neuron updates count the
 //! row-granular event-driven work, whichever kernel ran: every neuron of a visited row, deferred
 //! leaks included (a row that never gets input in a frame costs nothing).
 
-use super::events::{Events, add_row};
-use super::neuron::Lif;
+use crate::events::{Events, add_row};
+use crate::neuron::Lif;
+use crate::simd::Simd;
 
 /// Sizes of one cross-attention.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct AttentionShape {
+pub(crate) struct AttentionShape {
     /// Heads.
-    pub heads: usize,
+    pub(crate) heads: usize,
     /// Width of one head (dh).
-    pub head_dim: usize,
+    pub(crate) head_dim: usize,
     /// Query tokens.
-    pub queries: usize,
+    pub(crate) queries: usize,
     /// Key/value tokens.
-    pub keys: usize,
+    pub(crate) keys: usize,
 }
 
 impl AttentionShape {
     /// Feature width D = heads x dh.
-    pub fn width(&self) -> usize {
+    pub(crate) fn width(&self) -> usize {
         self.heads * self.head_dim
     }
 
     /// Score neurons: heads x queries x keys.
-    pub fn score_neurons(&self) -> usize {
+    pub(crate) fn score_neurons(&self) -> usize {
         self.heads * self.queries * self.keys
     }
 
     /// Dense multiply-accumulates of Q K^T (equal to those of A V).
-    pub fn dense_macs(&self) -> u64 {
+    pub(crate) fn dense_macs(&self) -> u64 {
         (self.score_neurons() * self.head_dim) as u64
     }
 }
 
 /// What one attention step did.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct AttentionStep {
+pub(crate) struct AttentionStep {
     /// Nonzero Q events that reached a score row.
-    pub query_events: u64,
+    pub(crate) query_events: u64,
     /// Coincidences Q * K (score synaptic ops).
-    pub score_ops: u64,
+    pub(crate) score_ops: u64,
     /// Score-neuron updates computed (deferred leaks included).
-    pub score_updates: u64,
+    pub(crate) score_updates: u64,
     /// Score spikes (A).
-    pub score_spikes: u64,
+    pub(crate) score_spikes: u64,
     /// Coincidences A * V (attention x V synaptic ops).
-    pub value_ops: u64,
+    pub(crate) value_ops: u64,
 }
 
 /// Coincidences per visited row above which a frame runs the dense row kernel (module doc). On the
 /// engine benchmark's frames the dense kernel made frames 5-13 % slower at 7.5 per row (7.7 %
 /// firing) and about 1.8x faster at 88 (18.5 %); 12 lies between, near the low end, where the
 /// estimated costs per key (a scattered membrane access against a few vector lanes) cross.
-pub const DENSE_ROW_COINCIDENCES: u64 = 12;
+pub(crate) const DENSE_ROW_COINCIDENCES: u64 = 12;
 
 /// The attention kernel with its per-frame state, allocated at load.
 #[derive(Clone, Debug)]
-pub struct SpikingAttention {
+pub(crate) struct SpikingAttention {
     shape: AttentionShape,
+    simd: Simd,
     lif: Lif,
     defer_leak: bool,
     /// The kernel of this frame, and the visited rows and coincidences so far (which choose the
@@ -146,8 +148,15 @@ struct DenseRows {
 }
 
 impl SpikingAttention {
-    /// Score neurons with leak `beta` and threshold `theta / s_att` (`threshold` > 0, `scale` > 0).
-    pub fn new(shape: AttentionShape, beta: f32, threshold: f64, scale: f64) -> SpikingAttention {
+    /// Score neurons with leak `beta` and threshold `theta / s_att` (`threshold` > 0, `scale` > 0);
+    /// the steps run the copy `simd` selects.
+    pub(crate) fn new(
+        shape: AttentionShape,
+        simd: Simd,
+        beta: f32,
+        threshold: f64,
+        scale: f64,
+    ) -> SpikingAttention {
         let lif = Lif {
             beta,
             threshold: (threshold / scale) as f32,
@@ -158,6 +167,7 @@ impl SpikingAttention {
         let key_words = nk.div_ceil(64);
         SpikingAttention {
             shape,
+            simd,
             lif,
             defer_leak,
             dense_rows: false,
@@ -185,29 +195,30 @@ impl SpikingAttention {
     }
 
     /// The sizes.
-    pub fn shape(&self) -> &AttentionShape {
+    pub(crate) fn shape(&self) -> &AttentionShape {
         &self.shape
     }
 
     /// The score neurons' parameters (threshold already divided by s_att).
-    pub fn score_lif(&self) -> &Lif {
+    #[cfg(test)]
+    pub(crate) fn score_lif(&self) -> &Lif {
         &self.lif
     }
 
     /// Puts every score neuron at rest (membranes are marked stale, not written) and picks this
     /// frame's kernel from the last frame's coincidences per visited row.
-    pub fn begin_frame(&mut self) {
+    pub(crate) fn begin_frame(&mut self) {
         self.dense_rows = self.coincidences > DENSE_ROW_COINCIDENCES * self.visited;
         (self.visited, self.coincidences) = (0, 0);
         self.row_step.fill(0);
         self.sparse.live.fill(0);
     }
 
-    avx2_copy! {
+    simd_copies! {
         /// Step `t` (< 255) of the frame: Q/K/V events (index token * D + feature) in, O's input
         /// current (length queries x D, overwritten) out. Score spikes are appended to `trace`,
         /// if given, with index `((i * heads + h) * keys + j)`.
-        pub fn step(
+        pub(crate) fn step(
             &mut self,
             t: usize,
             q: &Events,
@@ -215,10 +226,10 @@ impl SpikingAttention {
             v: &Events,
             o_current: &mut [f32],
             trace: Option<&mut Events>,
-        ) -> AttentionStep = step_avx2 => step_pass
+        ) -> AttentionStep = step_avx2 => step_pass, by self.simd
     }
 
-    /// The loop of [`SpikingAttention::step`], inlined into a baseline and an AVX2 copy.
+    /// The loop of [`SpikingAttention::step`], inlined into each of its copies.
     #[inline(always)]
     fn step_pass(
         &mut self,
@@ -505,7 +516,12 @@ mod tests {
                                 .sum()
                         })
                         .collect();
-                    lif.update(&mut v_mem[row * nk..][..nk], &score, &mut flags);
+                    lif.update(
+                        Simd::Portable,
+                        &mut v_mem[row * nk..][..nk],
+                        &score,
+                        &mut flags,
+                    );
                     for j in 0..nk {
                         a[row * nk + j] = f32::from(flags[j]);
                         for e in 0..dh {
@@ -532,7 +548,7 @@ mod tests {
     #[test]
     fn no_queries_means_no_work() {
         let shape = shape(2, 2, 3, 4);
-        let mut att = SpikingAttention::new(shape, 0.5, 1.0, 0.5);
+        let mut att = SpikingAttention::new(shape, Simd::detect(), 0.5, 1.0, 0.5);
         let mut o = vec![1.0; 12];
         let k = events(&[1.0; 16]);
         let step = att.step(0, &Events::with_capacity(0), &k, &k, &mut o, None);
@@ -544,7 +560,7 @@ mod tests {
     fn default_scale_does_not_fire_at_head_dim_4() {
         // tau_m 2, theta 1, s_att 0.25: threshold 4 = the largest possible score.
         let shape = shape(1, 4, 1, 1);
-        let mut att = SpikingAttention::new(shape, 0.5, 1.0, 0.25);
+        let mut att = SpikingAttention::new(shape, Simd::detect(), 0.5, 1.0, 0.25);
         let ones = events(&[1.0; 4]);
         let mut o = vec![0.0; 4];
         // 20 steps: f32 rounding closes the gap to 4 at step 24.
@@ -560,7 +576,7 @@ mod tests {
     fn all_ones_count_every_product() {
         // beta 1: v = score = dh = 2, which meets threshold 1 / 0.5 = 2 at once.
         let shape = shape(2, 2, 3, 4);
-        let mut att = SpikingAttention::new(shape, 1.0, 1.0, 0.5);
+        let mut att = SpikingAttention::new(shape, Simd::detect(), 1.0, 1.0, 0.5);
         let ones = events(&[1.0; 16]);
         let mut o = vec![0.0; 12];
         let step = att.step(0, &events(&[1.0; 12]), &ones, &ones, &mut o, None);
@@ -574,10 +590,14 @@ mod tests {
     fn a_neuron_without_input_leaks_before_its_next_input() {
         // dh 4, s_att 0.5: threshold 2. Score 3 at step 0 gives v = 1.5; step 1 has no query
         // (v leaks to 0.75); score 3 at step 2 gives 1.875, no spike. Without the leak it
-        // would be 2.25, a spike. Both kernels.
+        // would be 2.25, a spike. Both kernels, every copy.
         let shape = shape(1, 4, 1, 1);
-        for dense_rows in [false, true] {
-            let mut att = SpikingAttention::new(shape, 0.5, 1.0, 0.5);
+        for (dense_rows, simd) in [false, true]
+            .into_iter()
+            .flat_map(|d| Simd::available().into_iter().map(move |s| (d, s)))
+        {
+            let what = format!("dense rows {dense_rows}, {simd:?}");
+            let mut att = SpikingAttention::new(shape, simd, 0.5, 1.0, 0.5);
             att.begin_frame();
             att.dense_rows = dense_rows;
             let (q, k) = (events(&[1.0, 1.0, 1.0, 0.0]), events(&[1.0; 4]));
@@ -588,10 +608,10 @@ mod tests {
                 .enumerate()
                 .map(|(t, q)| att.step(t, q, &k, &k, &mut o, None).score_spikes)
                 .collect();
-            assert_eq!(spikes, [0, 0, 0], "dense rows {dense_rows}");
+            assert_eq!(spikes, [0, 0, 0], "{what}");
             // Step 3, score 3 again: 1.875 + 0.5625 = 2.4375, a spike.
             let step = att.step(3, &q, &k, &k, &mut o, None);
-            assert_eq!(step.score_spikes, 1, "dense rows {dense_rows}");
+            assert_eq!(step.score_spikes, 1, "{what}");
         }
     }
 
@@ -599,7 +619,7 @@ mod tests {
     fn each_frame_runs_the_kernel_its_predecessor_suits() {
         // 1 query, 64 keys, every K feature spiking: a row holds 64 * 4 coincidences.
         let shape = shape(1, 4, 1, 64);
-        let mut att = SpikingAttention::new(shape, 0.5, 1.0, 0.5);
+        let mut att = SpikingAttention::new(shape, Simd::detect(), 0.5, 1.0, 0.5);
         let (q, k) = (events(&[1.0; 4]), events(&[1.0; 256]));
         let sparse_k = events(&[&[1.0; 4][..], &[0.0; 252][..]].concat());
         let mut o = vec![0.0; 4];
@@ -636,8 +656,7 @@ mod tests {
                 keys,
             };
             let d = shape.width();
-            let mut att = SpikingAttention::new(shape, 0.5, 1.0, scale);
-            let lif = *att.score_lif();
+            let lif = *SpikingAttention::new(shape, Simd::Portable, 0.5, 1.0, scale).score_lif();
             let t_n = 6;
             let qs: Vec<_> = (0..t_n).map(|t| ternary(5 * d, t, q_density)).collect();
             let ks: Vec<_> = (0..t_n)
@@ -657,31 +676,37 @@ mod tests {
                 fires || scale < 0.5,
                 "no score spikes to compare at scale {scale}"
             );
-            // Both kernels, each for a frame after one of the other (their state must not leak).
-            for (frame, dense_rows) in [false, true, false, true].into_iter().enumerate() {
-                att.begin_frame();
-                att.dense_rows = dense_rows;
-                let mut updates = 0;
-                for t in 0..t_n as usize {
-                    let mut o = vec![0.0; 5 * d];
-                    let mut trace = Events::with_capacity(shape.score_neurons());
-                    let step = att.step(
-                        t,
-                        &events(&qs[t]),
-                        &events(&ks[t]),
-                        &events(&vs[t]),
-                        &mut o,
-                        Some(&mut trace),
-                    );
-                    assert_eq!(
-                        trace.to_dense(shape.score_neurons()),
-                        expected[t].0,
-                        "A, scale {scale} t {t} frame {frame}, dense rows {dense_rows}"
-                    );
-                    assert_eq!(o, expected[t].1, "O input, scale {scale} t {t}");
-                    updates += step.score_updates;
+            // Every copy of both kernels, each kernel for a frame after one of the other (their
+            // state must not leak).
+            for simd in Simd::available() {
+                let mut att = SpikingAttention::new(shape, simd, 0.5, 1.0, scale);
+                for (frame, dense_rows) in [false, true, false, true].into_iter().enumerate() {
+                    att.begin_frame();
+                    att.dense_rows = dense_rows;
+                    let what =
+                        format!("scale {scale} frame {frame}, dense rows {dense_rows}, {simd:?}");
+                    let mut updates = 0;
+                    for t in 0..t_n as usize {
+                        let mut o = vec![0.0; 5 * d];
+                        let mut trace = Events::with_capacity(shape.score_neurons());
+                        let step = att.step(
+                            t,
+                            &events(&qs[t]),
+                            &events(&ks[t]),
+                            &events(&vs[t]),
+                            &mut o,
+                            Some(&mut trace),
+                        );
+                        assert_eq!(
+                            trace.to_dense(shape.score_neurons()),
+                            expected[t].0,
+                            "A, t {t}, {what}"
+                        );
+                        assert_eq!(o, expected[t].1, "O input, t {t}, {what}");
+                        updates += step.score_updates;
+                    }
+                    deferred |= updates < (shape.score_neurons() * t_n as usize) as u64;
                 }
-                deferred |= updates < (shape.score_neurons() * t_n as usize) as u64;
             }
         }
         assert!(deferred, "no case skipped a score-neuron update");

@@ -1,5 +1,6 @@
 //! Event-driven convolution: for each input event, scatter-add the contiguous weight vectors of
-//! its valid kernel taps into the output currents (accumulate-only, anchors note §3).
+//! its valid kernel taps into the output currents (accumulate-only: the weights are added, scaled
+//! only by the event's value).
 //!
 //! Layouts. Input and output maps are position-major with channels fastest: element (x, y, c) of
 //! a map with second-axis size `w` and `ch` channels is at `(x * w + y) * ch + c` (x is the first
@@ -15,31 +16,30 @@
 //! each output is `bias + sum of value * weight` over its events in ascending input index, which is
 //! the order a dense loop over (ky, kx, c) visits them.
 
-mod raster;
+pub(crate) mod raster;
 
-pub(crate) use raster::{CHUNK_STEPS, ChunkScratch, Kernel};
-
-use super::EngineError;
-use super::events::{Events, IndexSplit, add_row, add_rows_fixed};
+use crate::error::EngineError;
+use crate::events::{Events, IndexSplit, Scatter, add_row, add_rows_fixed};
+use crate::tensors::expect_len;
 
 /// Sizes of one unpadded square-kernel convolution over a map of `input` = [first, second].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct ConvShape {
+pub(crate) struct ConvShape {
     /// Input channels.
-    pub in_channels: usize,
+    pub(crate) in_channels: usize,
     /// Output channels.
-    pub out_channels: usize,
+    pub(crate) out_channels: usize,
     /// Kernel edge.
-    pub kernel: usize,
+    pub(crate) kernel: usize,
     /// Stride on both axes.
-    pub stride: usize,
+    pub(crate) stride: usize,
     /// Input size [first, second].
-    pub input: [usize; 2],
+    pub(crate) input: [usize; 2],
 }
 
 impl ConvShape {
     /// Output size [first, second], or `None` if the input is smaller than the kernel or a size is 0.
-    pub fn output(&self) -> Option<[usize; 2]> {
+    pub(crate) fn output(&self) -> Option<[usize; 2]> {
         let out = |n: usize| {
             (self.kernel > 0 && self.stride > 0 && n >= self.kernel)
                 .then(|| (n - self.kernel) / self.stride + 1)
@@ -48,12 +48,12 @@ impl ConvShape {
     }
 
     /// Elements of the input map.
-    pub fn input_len(&self) -> usize {
+    pub(crate) fn input_len(&self) -> usize {
         self.input[0] * self.input[1] * self.in_channels
     }
 
     /// Dense multiply-accumulates of one application: outputs x in_channels x kernel².
-    pub fn dense_macs(&self, output: [usize; 2]) -> u64 {
+    pub(crate) fn dense_macs(&self, output: [usize; 2]) -> u64 {
         (output[0] * output[1] * self.out_channels * self.in_channels * self.kernel * self.kernel)
             as u64
     }
@@ -75,7 +75,7 @@ struct Tap {
 
 /// A convolution ready for event-driven evaluation.
 #[derive(Clone, Debug)]
-pub struct EventConv {
+pub(crate) struct EventConv {
     shape: ConvShape,
     output: [usize; 2],
     /// [kh][kw][in][out].
@@ -92,7 +92,7 @@ pub struct EventConv {
 impl EventConv {
     /// Builds the layer from PyTorch-layout `weight` [out, in, k, k] and `bias` [out].
     /// Fails if the shape has an empty output or the tensors have the wrong length.
-    pub fn new(
+    pub(crate) fn new(
         name: &str,
         shape: ConvShape,
         weight: &[f32],
@@ -138,23 +138,18 @@ impl EventConv {
         })
     }
 
-    /// The layer's sizes.
-    pub fn shape(&self) -> &ConvShape {
-        &self.shape
-    }
-
     /// Output size [first, second].
-    pub fn output(&self) -> [usize; 2] {
+    pub(crate) fn output(&self) -> [usize; 2] {
         self.output
     }
 
     /// Elements of the output map (positions x out_channels).
-    pub fn output_len(&self) -> usize {
+    pub(crate) fn output_len(&self) -> usize {
         self.output[0] * self.output[1] * self.shape.out_channels
     }
 
     /// Sets `current` (length [`EventConv::output_len`]) to the bias of every output.
-    pub fn reset_current(&self, current: &mut [f32]) {
+    pub(crate) fn reset_current(&self, current: &mut [f32]) {
         for row in current.chunks_exact_mut(self.shape.out_channels) {
             row.copy_from_slice(&self.bias);
         }
@@ -163,7 +158,7 @@ impl EventConv {
     /// Adds `value * weight` of every connection of every event into `current` and returns the
     /// number of connections touched (the events' total fan-out). Event indices must lie in the
     /// input map.
-    pub fn scatter(&self, events: &Events, current: &mut [f32]) -> u64 {
+    pub(crate) fn scatter(&self, events: &Events, current: &mut [f32]) -> u64 {
         // Binary spikes add the weights without the (exact, but not free) multiply by 1.
         if events.all_unit() {
             self.scatter_width::<true>(events, current)
@@ -265,7 +260,8 @@ impl EventConv {
     }
 
     /// Fan-out of one input element at position (x, y): out_channels x valid taps.
-    pub fn fan_out(&self, x: usize, y: usize) -> u64 {
+    #[cfg(test)]
+    pub(crate) fn fan_out(&self, x: usize, y: usize) -> u64 {
         u64::from(self.tap_counts[x * self.shape.input[1] + y]) * self.shape.out_channels as u64
     }
 }
@@ -304,19 +300,12 @@ fn tap_position(i: usize, k: usize, stride: usize, out: usize) -> Option<usize> 
     (d % stride == 0 && d / stride < out).then_some(d / stride)
 }
 
-pub(crate) fn expect_len(
-    layer: &str,
-    tensor: &str,
-    got: usize,
-    expected: usize,
-) -> Result<(), EngineError> {
-    if got == expected {
-        Ok(())
-    } else {
-        Err(EngineError::Shape {
-            layer: layer.to_owned(),
-            reason: format!("{tensor} has {got} values, expected {expected}"),
-        })
+impl Scatter for EventConv {
+    fn reset_current(&self, current: &mut [f32]) {
+        EventConv::reset_current(self, current)
+    }
+    fn scatter(&self, events: &Events, current: &mut [f32]) -> u64 {
+        EventConv::scatter(self, events, current)
     }
 }
 

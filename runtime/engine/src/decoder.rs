@@ -1,16 +1,17 @@
-//! Output stage: the Q-values from the output layer's values summed over T (DESIGN.md "Q-values").
+//! Output stage: the Q-values from the output layer's values summed over T (the crate doc's
+//! last paragraph).
 //!
 //! Weighted-sum variants: `Q = lambda` (lambda = sum over t of `W_out G_t + b_out`). Population
 //! variants: lambda has `M` values per action (action-major); every action shares one MLP
 //! `Q_a = W2 relu(W1 lambda_a + b1) + b2`, W1 [hidden, M], W2 [1, hidden], evaluated densely in f32
 //! (sums in ascending input order, bias first).
 
-use super::EngineError;
-use super::conv::expect_len;
+use crate::error::EngineError;
+use crate::tensors::expect_len;
 
 /// The population decoder MLP shared by all actions.
 #[derive(Clone, Debug)]
-pub struct PopulationDecoder {
+pub(crate) struct PopulationDecoder {
     population: usize,
     w1: Vec<f32>,
     b1: Vec<f32>,
@@ -21,7 +22,7 @@ pub struct PopulationDecoder {
 
 impl PopulationDecoder {
     /// From `decoder.1` ([hidden, M], [hidden]) and `decoder.2` ([1, hidden], [1]).
-    pub fn new(
+    pub(crate) fn new(
         population: usize,
         w1: &[f32],
         b1: &[f32],
@@ -42,18 +43,13 @@ impl PopulationDecoder {
         })
     }
 
-    /// Neurons per action (M).
-    pub fn population(&self) -> usize {
-        self.population
-    }
-
     /// MACs of one decode of `actions` actions.
-    pub fn macs(&self, actions: usize) -> u64 {
+    pub(crate) fn macs(&self, actions: usize) -> u64 {
         (actions * self.hidden.len() * (self.population + 1)) as u64
     }
 
     /// Writes one Q-value per action into `q` from `lambda` (length q.len() x M).
-    pub fn decode(&mut self, lambda: &[f32], q: &mut [f32]) {
+    pub(crate) fn decode(&mut self, lambda: &[f32], q: &mut [f32]) {
         let m = self.population;
         for (q, lam) in q.iter_mut().zip(lambda.chunks_exact(m)) {
             for (h, (w, &b)) in self

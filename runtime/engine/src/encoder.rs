@@ -9,15 +9,17 @@
 //! - **Membership** (`fuzzy`, `fuzzy-nodec`, `gauss`): each element p of input channel ch is
 //!   expanded into N channels `ch * N + i` with degree `mu_i(p)` (computed once per frame), and
 //!   each expanded element is an IF neuron: `v <- v + mu; if v >= th { spike; v <- v - th }`, v = 0
-//!   at frame start, th = the manifest's `encoder.if_threshold` (1.0, DESIGN.md "Spiking rules"). Triangular (a, b, c), paper eq. (4): 0 for p <= a, `(p - a) / (b - a)` for
-//!   a < p <= b, `(c - p) / (c - b)` for b < p <= c, 0 for p > c. Gaussian (m, sigma, _):
+//!   at frame start, th = the manifest's `encoder.if_threshold` (1.0). Triangular (a, b, c),
+//!   paper eq. (4): 0 for p <= a, `(p - a) / (b - a)` for a < p <= b, `(c - p) / (c - b)` for
+//!   b < p <= c, 0 for p > c. Gaussian (m, sigma, _):
 //!   `exp(-((p - m) * (p - m)) / (2 * sigma * sigma))`. All in f32, in that order of operations.
 //! - **Analog** (`analog-in`): the pixel values themselves, as graded events.
 //!
 //! Element e of a [first, second, channels] picture is `(x * second + y) * channels + ch`.
 
-use super::EngineError;
-use super::events::Events;
+use crate::error::EngineError;
+use crate::events::Events;
+use crate::tensors::expect_len;
 use spikedrive_model::{EncoderKind, check_membership};
 
 /// SplitMix64's increment (Steele, Lea, Flood, "Fast splittable pseudorandom number generators",
@@ -37,7 +39,7 @@ pub fn rate_uniform(seed: u64, stream: u64, step: u64, element: u64) -> f32 {
 
 /// Which membership function family a bank holds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum MembershipKind {
+pub(crate) enum MembershipKind {
     /// Triangles (a, b, c) with a < b < c.
     Triangular,
     /// Gaussians (mean, sigma > 0, unused).
@@ -46,7 +48,7 @@ pub enum MembershipKind {
 
 /// N membership functions for each input channel, from a tensor [channels, N, 3].
 #[derive(Clone, Debug)]
-pub struct MembershipBank {
+pub(crate) struct MembershipBank {
     kind: MembershipKind,
     count: usize,
     /// [channel][i] -> parameters.
@@ -56,14 +58,14 @@ pub struct MembershipBank {
 impl MembershipBank {
     /// Reads `channels * count` parameter triples, valid by the model format's rule
     /// ([`spikedrive_model::check_membership`]).
-    pub fn new(
+    pub(crate) fn new(
         name: &str,
         kind: MembershipKind,
         channels: usize,
         count: usize,
         tensor: &[f32],
     ) -> Result<MembershipBank, EngineError> {
-        super::conv::expect_len(name, "mf", tensor.len(), channels * count * 3)?;
+        expect_len(name, "mf", tensor.len(), channels * count * 3)?;
         let format_kind = match kind {
             MembershipKind::Triangular => EncoderKind::Triangular,
             MembershipKind::Gaussian => EncoderKind::Gaussian,
@@ -81,12 +83,12 @@ impl MembershipBank {
     }
 
     /// Functions per input channel (N).
-    pub fn count(&self) -> usize {
+    pub(crate) fn count(&self) -> usize {
         self.count
     }
 
     /// Degree of membership of `p` in function `i` of input channel `ch`.
-    pub fn degree(&self, ch: usize, i: usize, p: f32) -> f32 {
+    pub(crate) fn degree(&self, ch: usize, i: usize, p: f32) -> f32 {
         let [a, b, c] = self.params[ch * self.count + i];
         match self.kind {
             MembershipKind::Triangular => {
@@ -108,7 +110,7 @@ impl MembershipBank {
 
 /// How one modality's pixels become the first layer's input.
 #[derive(Clone, Debug)]
-pub enum Encoding {
+pub(crate) enum Encoding {
     /// Pixels as graded events (no neurons).
     Analog,
     /// Bernoulli rate code on the given stream (0 = BEV, 1 = pseudo-image).
@@ -122,7 +124,7 @@ pub enum Encoding {
 
 /// Per-frame state of one modality's encoder, preallocated at load.
 #[derive(Clone, Debug)]
-pub struct InputEncoder {
+pub(crate) struct InputEncoder {
     encoding: Encoding,
     channels: usize,
     /// Input picture, values in [0, 1], [pixels][channels].
@@ -174,7 +176,7 @@ impl SpikeMemo {
 
 impl InputEncoder {
     /// An encoder for pictures of `elements` values (positions x `channels`).
-    pub fn new(encoding: Encoding, elements: usize, channels: usize) -> InputEncoder {
+    pub(crate) fn new(encoding: Encoding, elements: usize, channels: usize) -> InputEncoder {
         let expanded = elements * expansion(&encoding);
         let neurons = if matches!(encoding, Encoding::Analog) {
             0
@@ -203,24 +205,24 @@ impl InputEncoder {
     }
 
     /// Elements of the encoded map (the first conv's input).
-    pub fn output_len(&self) -> usize {
+    pub(crate) fn output_len(&self) -> usize {
         self.pixels.len() * expansion(&self.encoding)
     }
 
     /// Encoder neurons (0 for analog).
-    pub fn neurons(&self) -> usize {
+    pub(crate) fn neurons(&self) -> usize {
         self.membrane.len()
     }
 
     /// The picture of the current frame, [pixels][channels], values in [0, 1].
-    pub fn pixels_mut(&mut self) -> &mut [f32] {
+    pub(crate) fn pixels_mut(&mut self) -> &mut [f32] {
         &mut self.pixels
     }
 
     /// Starts a frame on the picture in [`InputEncoder::pixels_mut`]. Returns the
     /// multiply-accumulates of the frame's membership degrees (one per degree; they are computed
     /// by the first [`InputEncoder::encode_chunk`], as are the IF membranes' starts at 0).
-    pub fn begin_frame(&mut self) -> u64 {
+    pub(crate) fn begin_frame(&mut self) -> u64 {
         self.degrees.len() as u64
     }
 
@@ -238,7 +240,7 @@ impl InputEncoder {
 
     /// The events of an `analog` encoder: the nonzero pixels with their values, into `out`
     /// (cleared first). Other encodings emit nothing here ([`InputEncoder::encode_chunk`]).
-    pub fn analog_events(&self, out: &mut Events) {
+    pub(crate) fn analog_events(&self, out: &mut Events) {
         out.clear();
         if matches!(self.encoding, Encoding::Analog) {
             for (e, &p) in self.pixels.iter().enumerate() {
@@ -255,7 +257,7 @@ impl InputEncoder {
     /// membranes carry over); `last` says that no chunk of this frame follows, so the IF state
     /// is not stored (a frame of at most 8 steps keeps none). Returns the neuron updates done;
     /// an `analog` encoder has no neurons, leaves `raster` silent and returns 0.
-    pub fn encode_chunk(
+    pub(crate) fn encode_chunk(
         &mut self,
         seed: u64,
         t0: usize,
@@ -383,7 +385,7 @@ fn copy_back<T: Copy>(buf: &mut [T], from: usize, to: usize, n: usize) {
     }
 }
 
-/// `steps` steps of one IF neuron with subtractive reset (DESIGN.md "Spiking rules") and input
+/// `steps` steps of one IF neuron with subtractive reset (module doc) and input
 /// `x`; returns its spikes, bit t = step t.
 #[inline(always)]
 fn integrate_and_fire(v: &mut f32, x: f32, threshold: f32, steps: usize) -> u8 {

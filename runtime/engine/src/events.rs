@@ -14,7 +14,7 @@
 /// is a plain store into the next slot (no capacity test and growth path of `Vec::push` on the
 /// hot path of [`Events::push_flags`]).
 #[derive(Clone, Debug)]
-pub struct Events {
+pub(crate) struct Events {
     /// `index[..len]` are the events; the rest is scratch of the same length as `value`.
     index: Vec<u32>,
     value: Vec<f32>,
@@ -25,7 +25,7 @@ pub struct Events {
 
 impl Events {
     /// An empty list that holds up to `capacity` events without allocating.
-    pub fn with_capacity(capacity: usize) -> Events {
+    pub(crate) fn with_capacity(capacity: usize) -> Events {
         Events {
             index: vec![0; capacity],
             value: vec![0.0; capacity],
@@ -35,7 +35,7 @@ impl Events {
     }
 
     /// Removes every event, keeping the buffers.
-    pub fn clear(&mut self) {
+    pub(crate) fn clear(&mut self) {
         self.len = 0;
         self.non_unit = 0;
     }
@@ -43,7 +43,7 @@ impl Events {
     /// Appends one event. Callers push indices in ascending order and stay within the load-time
     /// `capacity()` (both checked in debug builds); in release builds a push past it grows the
     /// buffers (an allocation) rather than failing.
-    pub fn push(&mut self, index: u32, value: f32) {
+    pub(crate) fn push(&mut self, index: u32, value: f32) {
         debug_assert!(
             self.len < self.index.len(),
             "event list over its load-time capacity"
@@ -140,45 +140,46 @@ impl Events {
 
     /// True when every event has value 1 (binary spikes): consumers may then add weights
     /// without multiplying, with identical results.
-    pub fn all_unit(&self) -> bool {
+    pub(crate) fn all_unit(&self) -> bool {
         self.non_unit == 0
     }
 
     /// Number of events.
-    pub fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.len
     }
 
     /// True when no event is held.
-    pub fn is_empty(&self) -> bool {
+    pub(crate) fn is_empty(&self) -> bool {
         self.len == 0
     }
 
     /// Events held without reallocation.
-    pub fn capacity(&self) -> usize {
+    pub(crate) fn capacity(&self) -> usize {
         self.index.len()
     }
 
     /// The event indices, ascending.
-    pub fn indices(&self) -> &[u32] {
+    pub(crate) fn indices(&self) -> &[u32] {
         &self.index[..self.len]
     }
 
     /// The event values, parallel to [`Events::indices`].
-    pub fn values(&self) -> &[f32] {
+    pub(crate) fn values(&self) -> &[f32] {
         &self.value[..self.len]
     }
 
     /// (index, value) pairs in ascending index order.
-    pub fn iter(&self) -> impl Iterator<Item = (u32, f32)> + '_ {
+    pub(crate) fn iter(&self) -> impl Iterator<Item = (u32, f32)> + '_ {
         self.indices()
             .iter()
             .copied()
             .zip(self.values().iter().copied())
     }
 
-    /// Writes the events into a dense vector of `len` zeros (test and trace helper).
-    pub fn to_dense(&self, len: usize) -> Vec<f32> {
+    /// Writes the events into a dense vector of `len` zeros.
+    #[cfg(test)]
+    pub(crate) fn to_dense(&self, len: usize) -> Vec<f32> {
         let mut dense = vec![0.0; len];
         for (i, v) in self.iter() {
             dense[i as usize] = v;
@@ -277,31 +278,13 @@ pub(crate) fn add_rows_fixed<'a, const WIDTH: usize, const UNIT: bool>(
     *out = row;
 }
 
-/// What the spiking trunk and the dense `ann` path need of a synaptic kernel (event convolution or event
-/// linear layer): reset the output current to the bias, then add the weight rows of the input events.
+/// What the dense `ann` path needs of a synaptic kernel (event convolution or event linear
+/// layer): reset the output current to the bias, then add the weight rows of the input events.
 pub(crate) trait Scatter {
     /// Sets `current` to the layer's bias (the constant input current of every time step).
     fn reset_current(&self, current: &mut [f32]);
     /// Adds the weight rows of `events` into `current`; returns the synaptic accumulates done.
     fn scatter(&self, events: &Events, current: &mut [f32]) -> u64;
-}
-
-impl Scatter for super::conv::EventConv {
-    fn reset_current(&self, current: &mut [f32]) {
-        super::conv::EventConv::reset_current(self, current)
-    }
-    fn scatter(&self, events: &Events, current: &mut [f32]) -> u64 {
-        super::conv::EventConv::scatter(self, events, current)
-    }
-}
-
-impl Scatter for super::linear::EventLinear {
-    fn reset_current(&self, current: &mut [f32]) {
-        super::linear::EventLinear::reset_current(self, current)
-    }
-    fn scatter(&self, events: &Events, current: &mut [f32]) -> u64 {
-        super::linear::EventLinear::scatter(self, events, current)
-    }
 }
 
 #[cfg(test)]

@@ -8,14 +8,15 @@
 //! where `rest` is the bias, plus the positional term per token for the embeddings (summed once at
 //! load as `bias + pos`). Each event touches `out_features` connections.
 
-use super::conv::expect_len;
-use super::events::{Events, IndexSplit, add_row};
-use super::neuron::Lif;
-use super::{EngineError, Weights};
+use crate::error::EngineError;
+use crate::events::{Events, IndexSplit, Scatter, add_row};
+use crate::neuron::Lif;
+use crate::simd::Simd;
+use crate::tensors::{Weights, expect_len};
 
 /// A token-wise linear layer ready for event-driven evaluation.
 #[derive(Clone, Debug)]
-pub struct EventLinear {
+pub(crate) struct EventLinear {
     in_features: usize,
     out_features: usize,
     tokens: usize,
@@ -28,7 +29,7 @@ pub struct EventLinear {
 
 impl EventLinear {
     /// Builds layer `name` from the model's `{name}.weight`, `{name}.bias` and, when `positional`,
-    /// `{name}.pos` tensors (DESIGN.md "Model format" names).
+    /// `{name}.pos` tensors.
     pub(crate) fn from_model(
         w: &Weights,
         name: &str,
@@ -51,7 +52,7 @@ impl EventLinear {
 
     /// Builds the layer from PyTorch-layout `weight` [out, in] and `bias` [out], for `tokens`
     /// tokens; `pos` ([tokens, out], optional) is a per-token constant current added to the bias.
-    pub fn new(
+    pub(crate) fn new(
         name: &str,
         tokens: usize,
         weight: &[f32],
@@ -100,38 +101,33 @@ impl EventLinear {
         })
     }
 
-    /// Input features per token.
-    pub fn in_features(&self) -> usize {
-        self.in_features
-    }
-
     /// Output features per token.
-    pub fn out_features(&self) -> usize {
+    pub(crate) fn out_features(&self) -> usize {
         self.out_features
     }
 
     /// Tokens.
-    pub fn tokens(&self) -> usize {
+    pub(crate) fn tokens(&self) -> usize {
         self.tokens
     }
 
     /// Elements of the output (tokens x out_features).
-    pub fn output_len(&self) -> usize {
+    pub(crate) fn output_len(&self) -> usize {
         self.rest.len()
     }
 
     /// Dense multiply-accumulates of one application: tokens x in x out.
-    pub fn dense_macs(&self) -> u64 {
+    pub(crate) fn dense_macs(&self) -> u64 {
         (self.tokens * self.in_features * self.out_features) as u64
     }
 
     /// Sets `current` (length [`EventLinear::output_len`]) to the resting current.
-    pub fn reset_current(&self, current: &mut [f32]) {
+    pub(crate) fn reset_current(&self, current: &mut [f32]) {
         current.copy_from_slice(&self.rest);
     }
 
     /// Adds `value * weight row` of every event into `current`; returns connections touched.
-    pub fn scatter(&self, events: &Events, current: &mut [f32]) -> u64 {
+    pub(crate) fn scatter(&self, events: &Events, current: &mut [f32]) -> u64 {
         if events.all_unit() {
             self.add_events::<true>(events.iter(), current, 0);
         } else {
@@ -159,9 +155,10 @@ impl EventLinear {
 }
 
 /// The buffers of [`EventLinear::fire_tokens`]: the currents and spike flags of one block of
-/// whole tokens, small enough to stay in the first-level cache.
+/// whole tokens, small enough to stay in the first-level cache, and the copy of the loop to run.
 #[derive(Clone, Debug)]
 pub(crate) struct TokenBlock {
+    simd: Simd,
     /// Tokens per block.
     tokens: usize,
     current: Vec<f32>,
@@ -173,11 +170,12 @@ impl TokenBlock {
     const OUTPUTS: usize = 2048;
 
     /// Buffers for `layer`'s tokens: as many whole tokens as fit [`TokenBlock::OUTPUTS`], at
-    /// least one.
-    pub(crate) fn new(layer: &EventLinear) -> TokenBlock {
+    /// least one; the steps run the copy `simd` selects.
+    pub(crate) fn new(layer: &EventLinear, simd: Simd) -> TokenBlock {
         let tokens = (TokenBlock::OUTPUTS / layer.out_features).clamp(1, layer.tokens);
         let len = tokens * layer.out_features;
         TokenBlock {
+            simd,
             tokens,
             current: vec![0.0; len],
             flags: vec![0; len],
@@ -195,7 +193,7 @@ pub(crate) struct TokenStep {
 }
 
 impl EventLinear {
-    avx2_copy! {
+    simd_copies! {
         /// One time step of this layer driving the LIF neurons `lif` with membranes `membrane` (one
         /// per output), a block of whole tokens at a time: a token's current is its resting current
         /// plus the weight rows of its input events in ascending input order (exactly
@@ -203,7 +201,8 @@ impl EventLinear {
         /// added after the synaptic sum, indexed like the outputs); its neurons then advance one
         /// step ([`Lif::advance`]) and their spikes are appended to `out` (indices ascending). The
         /// currents and flags of a block stay in the first-level cache between the sum, the LIF
-        /// update and the spike scan, and no layer-wide current is kept between steps.
+        /// update and the spike scan, and no layer-wide current is kept between steps. Runs the
+        /// copy `block` was made for.
         pub(crate) fn fire_tokens(
             &self,
             input: &Events,
@@ -212,10 +211,10 @@ impl EventLinear {
             membrane: &mut [f32],
             block: &mut TokenBlock,
             out: &mut Events,
-        ) -> TokenStep = fire_tokens_avx2 => fire_blocks
+        ) -> TokenStep = fire_tokens_avx2 => fire_blocks, by block.simd
     }
 
-    /// The loop of [`EventLinear::fire_tokens`], inlined into a baseline and an AVX2 copy.
+    /// The loop of [`EventLinear::fire_tokens`], inlined into each of its copies.
     #[inline(always)]
     fn fire_blocks(
         &self,
@@ -263,6 +262,15 @@ impl EventLinear {
     }
 }
 
+impl Scatter for EventLinear {
+    fn reset_current(&self, current: &mut [f32]) {
+        EventLinear::reset_current(self, current)
+    }
+    fn scatter(&self, events: &Events, current: &mut [f32]) -> u64 {
+        EventLinear::scatter(self, events, current)
+    }
+}
+
 /// `m` [rows][cols] -> [cols][rows], in square tiles so that both sides stay in cache (the head
 /// matrix is 512 x 5408).
 fn transpose(m: &[f32], rows: usize, cols: usize) -> Vec<f32> {
@@ -283,17 +291,6 @@ fn transpose(m: &[f32], rows: usize, cols: usize) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// [`EventLinear::fire_tokens`]'s signature.
-    type FireTokens = fn(
-        &EventLinear,
-        &Events,
-        Option<&Events>,
-        &Lif,
-        &mut [f32],
-        &mut TokenBlock,
-        &mut Events,
-    ) -> TokenStep;
 
     /// Events of `n` candidates: about one in `every`, values from `values` in turn.
     fn sparse(n: usize, every: usize, values: &[f32]) -> Events {
@@ -320,7 +317,14 @@ mod tests {
             current[i as usize] += x;
         }
         let mut out = Events::with_capacity(current.len());
-        lif.step(v, &current, &mut vec![0; current.len()], 0, &mut out);
+        lif.step(
+            Simd::Portable,
+            v,
+            &current,
+            &mut vec![0; current.len()],
+            0,
+            &mut out,
+        );
         out
     }
 
@@ -334,54 +338,50 @@ mod tests {
         let b: Vec<f32> = (0..fo).map(|i| (i % 5) as f32 * 0.2 - 0.3).collect();
         let pos: Vec<f32> = (0..tokens * fo).map(|i| (i % 9) as f32 * 0.05).collect();
         let layer = EventLinear::new("l", tokens, &w, &b, Some(&pos)).unwrap();
-        let mut block = TokenBlock::new(&layer);
-        assert!(block.tokens < tokens, "one block tests no block boundary");
-        for lif in [Lif::binary(2.0, 1.0), Lif::ternary(2.0, 1.0, -4.0)] {
-            let residual = sparse(tokens * fo, 11, &[1.0, 2.0]);
-            for (values, extra) in [(&[1.0][..], None), (&[1.0, -1.0, 2.0][..], Some(&residual))] {
-                let (mut v, mut want_v) =
-                    (vec![0.0; layer.output_len()], vec![0.0; layer.output_len()]);
-                let mut out = Events::with_capacity(layer.output_len());
-                // Several steps, so the membranes carry over.
-                for step in 0..4 {
-                    let input = sparse(tokens * fi, [1, 3, 4, 6][step], values);
-                    let want = scatter_then_fire(&layer, &input, extra, &lif, &mut want_v);
-                    // The loop itself (the baseline copy), then the fastest copy this CPU runs.
-                    let runs: [(bool, FireTokens); 2] = [
-                        (true, EventLinear::fire_blocks),
-                        (false, EventLinear::fire_tokens),
-                    ];
-                    for (portable, fire) in runs {
-                        let mut v_copy = v.clone();
-                        out.clear();
-                        let done = fire(
-                            &layer,
-                            &input,
-                            extra,
-                            &lif,
-                            &mut v_copy,
-                            &mut block,
-                            &mut out,
-                        );
-                        assert_eq!(
-                            (out.indices(), out.values()),
-                            (want.indices(), want.values())
-                        );
-                        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-                        assert_eq!(
-                            bits(&v_copy),
-                            bits(&want_v),
-                            "portable {portable}, step {step}"
-                        );
-                        assert_eq!(done.spikes, want.len() as u64);
-                        assert_eq!(done.synaptic_ops, (input.len() * fo) as u64);
-                        if !portable {
-                            v = v_copy;
-                        }
-                    }
-                    assert!(!want.is_empty(), "a silent step tests nothing");
+        for simd in Simd::available() {
+            let mut block = TokenBlock::new(&layer, simd);
+            assert!(block.tokens < tokens, "one block tests no block boundary");
+            for lif in [Lif::binary(2.0, 1.0), Lif::ternary(2.0, 1.0, -4.0)] {
+                let residual = sparse(tokens * fo, 11, &[1.0, 2.0]);
+                for (values, extra) in
+                    [(&[1.0][..], None), (&[1.0, -1.0, 2.0][..], Some(&residual))]
+                {
+                    let what = format!("{simd:?}, {lif:?}, values {values:?}");
+                    fire_against_oracle(&layer, &mut block, &lif, values, extra, &what);
                 }
             }
+        }
+    }
+
+    /// Four steps of `layer` (so the membranes carry over) in `block`'s copy beside
+    /// [`scatter_then_fire`], each with its own membranes: the same spikes, membranes bit for bit
+    /// and counts.
+    fn fire_against_oracle(
+        layer: &EventLinear,
+        block: &mut TokenBlock,
+        lif: &Lif,
+        values: &[f32],
+        extra: Option<&Events>,
+        what: &str,
+    ) {
+        let (tokens, fi, fo) = (layer.tokens, layer.in_features, layer.out_features);
+        let (mut v, mut want_v) = (vec![0.0; layer.output_len()], vec![0.0; layer.output_len()]);
+        let mut out = Events::with_capacity(layer.output_len());
+        for step in 0..4 {
+            let input = sparse(tokens * fi, [1, 3, 4, 6][step], values);
+            let want = scatter_then_fire(layer, &input, extra, lif, &mut want_v);
+            out.clear();
+            let done = layer.fire_tokens(&input, extra, lif, &mut v, block, &mut out);
+            assert_eq!(
+                (out.indices(), out.values()),
+                (want.indices(), want.values()),
+                "{what}, step {step}"
+            );
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&v), bits(&want_v), "{what}, step {step}");
+            assert_eq!(done.spikes, want.len() as u64);
+            assert_eq!(done.synaptic_ops, (input.len() * fo) as u64);
+            assert!(!want.is_empty(), "a silent step tests nothing");
         }
     }
 

@@ -1,11 +1,11 @@
 //! The engine: one model loaded for repeated per-frame inference, with input validation, the
-//! per-layer op ledger, the energy estimate and an optional spike trace for tests.
+//! per-frame totals of the op ledger, the energy estimate and an optional spike trace for tests.
 
-use super::EngineError;
-use super::ann::AnnNet;
-use super::events::Events;
-use super::ops::{Energy, LayerOps, OpCounts};
-use super::spiking::SpikingNet;
+use crate::ann::AnnNet;
+use crate::error::EngineError;
+use crate::ledger::{Energy, LayerOps, Layers, OpCounts, Trace};
+use crate::simd::Simd;
+use crate::spiking::SpikingNet;
 use spikedrive_model::{Model, Variant};
 
 /// Most actions a model may have (the Q-values live in a fixed-capacity vector).
@@ -53,58 +53,6 @@ fn as_sequence<S: serde::Serializer>(
     s.collect_seq(q.iter())
 }
 
-/// The per-layer ledger of one frame.
-pub(crate) struct Layers(pub(crate) Vec<LayerOps>);
-
-impl Layers {
-    /// Adds a layer with `neurons` neurons and `dense_macs` dense cost; returns its index.
-    pub(crate) fn register(&mut self, name: &str, neurons: usize, dense_macs: u64) -> usize {
-        self.0.push(LayerOps {
-            name: name.to_owned(),
-            counts: OpCounts::default(),
-            neurons: neurons as u64,
-            dense_macs,
-            firing_rate: 0.0,
-        });
-        self.0.len() - 1
-    }
-}
-
-impl std::ops::Index<usize> for Layers {
-    type Output = LayerOps;
-    fn index(&self, i: usize) -> &LayerOps {
-        &self.0[i]
-    }
-}
-
-impl std::ops::IndexMut<usize> for Layers {
-    fn index_mut(&mut self, i: usize) -> &mut LayerOps {
-        &mut self.0[i]
-    }
-}
-
-/// Every layer's output events at every step of the last frame (test and debugging aid; it
-/// allocates, so it is off unless [`Engine::set_trace`] turned it on).
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct Trace {
-    /// `steps[layer][t]`: (index, value) events of layer `layer` (same order as
-    /// [`Inference::layers`]) at step t; empty for layers without neurons.
-    pub steps: Vec<Vec<Vec<(u32, f32)>>>,
-}
-
-impl Trace {
-    pub(crate) fn record(&mut self, layer: usize, t: usize, events: &Events) {
-        if self.steps.len() <= layer {
-            self.steps.resize(layer + 1, Vec::new());
-        }
-        let per_step = &mut self.steps[layer];
-        if per_step.len() <= t {
-            per_step.resize(t + 1, Vec::new());
-        }
-        per_step[t] = events.iter().collect();
-    }
-}
-
 #[derive(Clone, Debug)]
 enum Net {
     Spiking(Box<SpikingNet>),
@@ -127,8 +75,19 @@ pub struct Engine {
 }
 
 impl Engine {
-    /// Builds the engine of `model` (any variant). Fails on shapes the engine cannot run.
+    /// Builds the engine of `model` (any variant), running the fastest vector instructions this
+    /// CPU has. Fails on shapes the engine cannot run.
     pub fn new(model: &Model) -> Result<Engine, EngineError> {
+        Engine::build(model, Simd::detect())
+    }
+
+    /// [`Engine::new`] with the target's baseline instructions only, whatever the CPU: the same
+    /// results bit for bit, so this is the reference the faster copies are tested against.
+    pub fn new_portable(model: &Model) -> Result<Engine, EngineError> {
+        Engine::build(model, Simd::Portable)
+    }
+
+    fn build(model: &Model, simd: Simd) -> Result<Engine, EngineError> {
         let g = model.geometry();
         if g.actions > MAX_ACTIONS {
             return Err(EngineError::Unsupported {
@@ -138,7 +97,7 @@ impl Engine {
         let sensors = &model.manifest().sensors;
         let mut layers = Layers(Vec::new());
         let (net, time_steps) = if model.variant().is_spiking() {
-            let net = SpikingNet::new(model, &mut layers)?;
+            let net = SpikingNet::new(model, &mut layers, simd)?;
             let t = net.time_steps();
             (Net::Spiking(Box::new(net)), t)
         } else {
@@ -301,15 +260,5 @@ mod tests {
         assert_eq!(argmax(&[]), 0);
         assert_eq!(argmax(&[1.0, 3.0, 3.0]), 1);
         assert_eq!(argmax(&[f32::NAN, -1.0]), 1);
-    }
-
-    #[test]
-    fn trace_records_by_layer_and_step() {
-        let mut trace = Trace::default();
-        let mut ev = Events::with_capacity(2);
-        ev.push(3, 1.0);
-        trace.record(2, 1, &ev);
-        assert_eq!(trace.steps.len(), 3);
-        assert_eq!(trace.steps[2], vec![vec![], vec![(3, 1.0)]]);
     }
 }

@@ -1,4 +1,4 @@
-//! Leaky integrate-and-fire neurons, binary and ternary (DESIGN.md "Spiking rules").
+//! Leaky integrate-and-fire neurons, binary and ternary (step 2 of the crate doc).
 //!
 //! One step of one neuron with input current `x` (already summed for this step):
 //! ```text
@@ -10,22 +10,23 @@
 //! threshold is -infinity. The step runs in two passes: a branch-free update over the whole layer
 //! that the compiler vectorises, then a scan of the spike flags that emits events.
 
-use super::events::Events;
+use crate::events::Events;
+use crate::simd::Simd;
 
 /// Parameters of one population of LIF neurons.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Lif {
+pub(crate) struct Lif {
     /// Leak factor 1 / tau_m.
-    pub beta: f32,
+    pub(crate) beta: f32,
     /// Positive threshold (> 0).
-    pub threshold: f32,
+    pub(crate) threshold: f32,
     /// Negative threshold (< 0); `f32::NEG_INFINITY` for binary neurons.
-    pub threshold_neg: f32,
+    pub(crate) threshold_neg: f32,
 }
 
 impl Lif {
     /// Binary neurons with time constant `tau_m` (>= 1) and threshold `threshold` (> 0).
-    pub fn binary(tau_m: f64, threshold: f64) -> Lif {
+    pub(crate) fn binary(tau_m: f64, threshold: f64) -> Lif {
         Lif {
             beta: (1.0 / tau_m) as f32,
             threshold: threshold as f32,
@@ -34,30 +35,28 @@ impl Lif {
     }
 
     /// Ternary neurons: as [`Lif::binary`] plus a negative threshold `threshold_neg` (< 0).
-    pub fn ternary(tau_m: f64, threshold: f64, threshold_neg: f64) -> Lif {
+    pub(crate) fn ternary(tau_m: f64, threshold: f64, threshold_neg: f64) -> Lif {
         Lif {
             threshold_neg: threshold_neg as f32,
             ..Lif::binary(tau_m, threshold)
         }
     }
 
-    /// Advances every neuron by one step with inputs `x` and writes its output (-1, 0, +1) to
-    /// `flags`. `v`, `x` and `flags` must have the same length.
-    pub fn update<X: Copy + Into<f32>>(&self, v: &mut [f32], x: &[X], flags: &mut [i8]) {
-        assert!(
-            v.len() == x.len() && v.len() == flags.len(),
-            "LIF buffers of different lengths"
-        );
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: this CPU has AVX2, the only feature the copy is compiled for.
-            return unsafe { self.update_avx2(v, x, flags) };
-        }
-        self.update_pass(v, x, flags);
+    simd_copies! {
+        /// Advances every neuron by one step with inputs `x` and writes its output (-1, 0, +1) to
+        /// `flags`, in the copy `simd` selects. `v`, `x` and `flags` must have the same length.
+        pub(crate) fn update[X: Copy + Into<f32>](
+            &self,
+            simd: Simd,
+            v: &mut [f32],
+            x: &[X],
+            flags: &mut [i8],
+        ) = update_avx2 => update_pass
     }
 
-    /// The loop of [`Lif::update`]; inlined into a baseline and an AVX2 copy (8 neurons per
-    /// instruction instead of 4; the same IEEE operations, so the same results).
+    /// The loop of [`Lif::update`], inlined into each of its copies and into the kernels' own
+    /// copies (8 neurons per instruction with AVX2 instead of 4; the same IEEE operations, so the
+    /// same results).
     #[inline(always)]
     pub(crate) fn update_pass<X: Copy + Into<f32>>(
         &self,
@@ -65,15 +64,13 @@ impl Lif {
         x: &[X],
         flags: &mut [i8],
     ) {
+        assert!(
+            v.len() == x.len() && v.len() == flags.len(),
+            "LIF buffers of different lengths"
+        );
         for ((v, &x), f) in v.iter_mut().zip(x).zip(flags.iter_mut()) {
             *f = self.advance(v, x.into());
         }
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn update_avx2<X: Copy + Into<f32>>(&self, v: &mut [f32], x: &[X], flags: &mut [i8]) {
-        self.update_pass(v, x, flags);
     }
 
     /// [`Lif::update`] of binary neurons writing the spikes into bit `step` (< 8) of `raster`
@@ -111,8 +108,9 @@ impl Lif {
 
     /// [`Lif::update`] followed by one event per spike, indexed `base + neuron`, appended to `out`.
     /// Returns the number of spikes.
-    pub fn step<X: Copy + Into<f32>>(
+    pub(crate) fn step<X: Copy + Into<f32>>(
         &self,
+        simd: Simd,
         v: &mut [f32],
         x: &[X],
         flags: &mut [i8],
@@ -120,7 +118,7 @@ impl Lif {
         out: &mut Events,
     ) -> u64 {
         let before = out.len();
-        self.update(v, x, flags);
+        self.update(simd, v, x, flags);
         out.push_flags(flags, base);
         (out.len() - before) as u64
     }
@@ -128,7 +126,7 @@ impl Lif {
     /// One step with zero input for every neuron of `v`, without spike checks: exactly the
     /// arithmetic of [`Lif::update`] with `x = 0`. Valid only where no neuron can reach a
     /// threshold by leaking, i.e. `theta_n < v < theta` holds for all of `v`.
-    pub fn leak(&self, v: &mut [f32]) {
+    pub(crate) fn leak(&self, v: &mut [f32]) {
         for v in v.iter_mut() {
             *v += (0.0 - *v) * self.beta;
         }
@@ -139,12 +137,8 @@ impl Lif {
 mod tests {
     use super::*;
 
-    #[cfg(target_arch = "x86_64")]
     #[test]
-    fn avx2_copies_equal_the_baseline_bit_for_bit() {
-        if !std::arch::is_x86_feature_detected!("avx2") {
-            return;
-        }
+    fn every_copy_equals_the_portable_one_bit_for_bit() {
         let lif = Lif::ternary(2.0, 1.0, -4.0);
         // Currents across both thresholds, -0.0 included; 37 neurons: a vector tail too.
         let x: Vec<f32> = (0..37)
@@ -152,16 +146,16 @@ mod tests {
             .chain([-0.0])
             .collect();
         let v0: Vec<f32> = (0..x.len()).map(|i| (i % 5) as f32 * 0.3 - 0.6).collect();
-        let (mut va, mut vb) = (v0.clone(), v0);
-        let (mut fa, mut fb) = (vec![0i8; x.len()], vec![0i8; x.len()]);
-        lif.update_pass(&mut va, &x, &mut fa);
-        // SAFETY: AVX2 checked above.
-        unsafe { lif.update_avx2(&mut vb, &x, &mut fb) };
-        assert_eq!(
-            (va.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), &fa),
-            (vb.iter().map(|v| v.to_bits()).collect(), &fb)
-        );
-        assert!(fa.contains(&1) && fa.contains(&-1));
+        let run = |simd| {
+            let (mut v, mut flags) = (v0.clone(), vec![0i8; x.len()]);
+            lif.update(simd, &mut v, &x, &mut flags);
+            (v.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), flags)
+        };
+        let portable = run(Simd::Portable);
+        assert!(portable.1.contains(&1) && portable.1.contains(&-1));
+        for simd in Simd::available() {
+            assert_eq!(run(simd), portable, "{simd:?}");
+        }
     }
 
     fn paper_binary() -> Lif {
@@ -173,7 +167,7 @@ mod tests {
     fn empty_layer_is_a_no_op() {
         let mut ev = Events::with_capacity(0);
         assert_eq!(
-            paper_binary().step::<f32>(&mut [], &[], &mut [], 0, &mut ev),
+            paper_binary().step::<f32>(Simd::Portable, &mut [], &[], &mut [], 0, &mut ev),
             0
         );
     }
@@ -185,7 +179,7 @@ mod tests {
         // 0 -> 0.75 -> 1.125 (spike, 0.125) -> 0.8125.
         let mut seen = Vec::new();
         for _ in 0..3 {
-            lif.update(&mut v, &[1.5f32], &mut f);
+            lif.update(Simd::Portable, &mut v, &[1.5f32], &mut f);
             seen.push((v[0], f[0]));
         }
         assert_eq!(seen, vec![(0.75, 0), (0.125, 1), (0.8125, 0)]);
@@ -196,7 +190,7 @@ mod tests {
         let lif = paper_binary();
         let (mut v, mut f) = ([0.0f32], [0i8]);
         for _ in 0..10 {
-            lif.update(&mut v, &[-100.0f32], &mut f);
+            lif.update(Simd::Portable, &mut v, &[-100.0f32], &mut f);
             assert_eq!(f[0], 0);
         }
     }
@@ -205,11 +199,11 @@ mod tests {
     fn ternary_lif_emits_both_signs_at_asymmetric_thresholds() {
         let lif = Lif::ternary(2.0, 1.0, -4.0);
         let (mut v, mut f) = ([0.0f32, 0.0], [0i8; 2]);
-        lif.update(&mut v, &[2.0f32, -8.0], &mut f);
+        lif.update(Simd::Portable, &mut v, &[2.0f32, -8.0], &mut f);
         assert_eq!(f, [1, -1]);
         assert_eq!(v, [0.0, 0.0]);
         // -6 alone gives -3: above -4, no spike.
-        lif.update(&mut v, &[0.0f32, -6.0], &mut f);
+        lif.update(Simd::Portable, &mut v, &[0.0f32, -6.0], &mut f);
         assert_eq!((f, v[1]), ([0, 0], -3.0));
     }
 
@@ -222,7 +216,7 @@ mod tests {
         x[3] = 4;
         x[9] = 2;
         let mut ev = Events::with_capacity(10);
-        assert_eq!(lif.step(&mut v, &x, &mut f, 50, &mut ev), 2);
+        assert_eq!(lif.step(Simd::Portable, &mut v, &x, &mut f, 50, &mut ev), 2);
         assert_eq!(ev.indices(), &[53, 59]);
     }
 
@@ -232,7 +226,7 @@ mod tests {
         let mut a = [0.9f32, -2.5, 0.3];
         let mut b = a;
         lif.leak(&mut a);
-        lif.update(&mut b, &[0.0f32; 3], &mut [0; 3]);
+        lif.update(Simd::Portable, &mut b, &[0.0f32; 3], &mut [0; 3]);
         assert_eq!(a, b);
     }
 }

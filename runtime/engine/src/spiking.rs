@@ -1,22 +1,32 @@
-//! The spiking network of every spiking variant, evaluated event by event (DESIGN.md "Spiking
-//! dataflow, one time step t"); the order of operations is documented in the module doc of
-//! [`crate::engine`].
+//! The spiking network of every spiking variant, evaluated event by event; the order of
+//! operations is documented in the crate doc.
 
-use super::attention::{AttentionShape, SpikingAttention};
-use super::conv::{CHUNK_STEPS, ChunkScratch, ConvShape, EventConv, Kernel};
-use super::decoder::PopulationDecoder;
-use super::encoder::{Encoding, InputEncoder, MembershipBank, MembershipKind};
-use super::events::{Events, raster_spikes};
-use super::linear::{EventLinear, TokenBlock};
-use super::network::{Layers, Trace};
-use super::neuron::Lif;
-use super::{EngineError, Weights};
+use crate::attention::{AttentionShape, SpikingAttention};
+use crate::conv::raster::{CHUNK_STEPS, ChunkScratch};
+use crate::conv::{ConvShape, EventConv};
+use crate::decoder::PopulationDecoder;
+use crate::encoder::{Encoding, InputEncoder, MembershipBank, MembershipKind};
+use crate::error::EngineError;
+use crate::events::{Events, raster_spikes};
+use crate::ledger::{Layers, Trace};
+use crate::linear::{EventLinear, TokenBlock};
+use crate::neuron::Lif;
+use crate::simd::Simd;
+use crate::tensors::Weights;
 use spikedrive_model::{EncoderKind, Model, Trunk};
+
+/// The parameters of a layer's LIF neurons and the copy of its kernel to run.
+#[derive(Clone, Copy)]
+struct Neurons {
+    lif: Lif,
+    simd: Simd,
+}
 
 /// The attention's output population (O): its input current, written by the attention, its
 /// membranes and its output events.
 #[derive(Clone, Debug)]
 struct Population {
+    simd: Simd,
     lif: Lif,
     layer: usize,
     current: Vec<f32>,
@@ -26,8 +36,9 @@ struct Population {
 }
 
 impl Population {
-    fn new(lif: Lif, neurons: usize, layer: usize) -> Population {
+    fn new(Neurons { lif, simd }: Neurons, neurons: usize, layer: usize) -> Population {
         Population {
+            simd,
             lif,
             layer,
             current: vec![0.0; neurons],
@@ -41,6 +52,7 @@ impl Population {
     fn fire(&mut self, layers: &mut Layers, trace: Option<&mut Trace>, t: usize) {
         self.out.clear();
         let spikes = self.lif.step(
+            self.simd,
             &mut self.membrane,
             &self.current,
             &mut self.flags,
@@ -141,7 +153,7 @@ struct ConvLayer {
 
 /// One modality: encoder and conv stack. The trunk depends on nothing after it, so it runs a
 /// chunk of up to [`CHUNK_STEPS`] steps layer by layer (each neuron still sees its steps in
-/// order, so results equal the step-by-step order of the module doc of [`crate::engine`]).
+/// order, so results equal the step-by-step order of the crate doc).
 #[derive(Clone, Debug)]
 struct TrunkNet {
     encoder: InputEncoder,
@@ -288,8 +300,13 @@ pub(crate) struct SpikingNet {
 }
 
 impl SpikingNet {
-    /// Builds the network of a spiking `model`, registering its layers in `layers`.
-    pub(crate) fn new(model: &Model, layers: &mut Layers) -> Result<SpikingNet, EngineError> {
+    /// Builds the network of a spiking `model`, registering its layers in `layers`; its kernels
+    /// run the copies `simd` selects.
+    pub(crate) fn new(
+        model: &Model,
+        layers: &mut Layers,
+        simd: Simd,
+    ) -> Result<SpikingNet, EngineError> {
         let w = Weights(model);
         let g = model.geometry();
         let neuron = model
@@ -314,11 +331,17 @@ impl SpikingNet {
                 reason: format!("{time_steps} time steps (at most 254)"),
             });
         }
-        let binary = Lif::binary(neuron.tau_m, neuron.threshold);
-        let ternary = Lif::ternary(neuron.tau_m, neuron.threshold, neuron.threshold_neg);
+        let binary = Neurons {
+            lif: Lif::binary(neuron.tau_m, neuron.threshold),
+            simd,
+        };
+        let ternary = Neurons {
+            lif: Lif::ternary(neuron.tau_m, neuron.threshold, neuron.threshold_neg),
+            simd,
+        };
         let (d, nq, nk) = (g.embed, g.lidar.tokens, g.bev.tokens);
-        let bev = build_trunk(model, &w, "bev", &g.bev, 0, binary, layers)?;
-        let lidar = build_trunk(model, &w, "lidar", &g.lidar, 1, binary, layers)?;
+        let bev = build_trunk(model, &w, &g.bev, 0, binary, layers)?;
+        let lidar = build_trunk(model, &w, &g.lidar, 1, binary, layers)?;
         let embed_bev = linear(&w, "embed.bev", nk, binary, layers, true)?;
         let embed_lidar = linear(&w, "embed.lidar", nq, binary, layers, true)?;
         let q = linear(&w, "attn.q", nq, ternary, layers, false)?;
@@ -330,8 +353,13 @@ impl SpikingNet {
             queries: nq,
             keys: nk,
         };
-        let attention =
-            SpikingAttention::new(shape, binary.beta, neuron.threshold, neuron.attention_scale);
+        let attention = SpikingAttention::new(
+            shape,
+            simd,
+            binary.lif.beta,
+            neuron.threshold,
+            neuron.attention_scale,
+        );
         let score_layer = layers.register("attn.score", shape.score_neurons(), shape.dense_macs());
         let o = Population::new(
             binary,
@@ -547,15 +575,16 @@ fn merge_counts(a: &Events, b: &Events, out: &mut Events) {
     }
 }
 
+/// The trunk of `stream` (0: BEV, 1: pseudo-image) with its convs' neurons.
 fn build_trunk(
     model: &Model,
     w: &Weights,
-    prefix: &'static str,
     trunk: &Trunk,
     stream: u64,
-    lif: Lif,
+    Neurons { lif, simd }: Neurons,
     layers: &mut Layers,
 ) -> Result<TrunkNet, EngineError> {
+    let prefix = if stream == 0 { "bev" } else { "lidar" };
     let first = trunk
         .convs
         .first()
@@ -594,7 +623,7 @@ fn build_trunk(
             layer,
             membrane: vec![0.0; neurons],
             raster: vec![0; neurons],
-            scratch: kernel.chunk_scratch(Kernel::detect()),
+            scratch: kernel.chunk_scratch(simd),
             kernel,
         });
     }
@@ -648,7 +677,7 @@ fn linear(
     w: &Weights,
     name: &str,
     tokens: usize,
-    lif: Lif,
+    Neurons { lif, simd }: Neurons,
     layers: &mut Layers,
     positional: bool,
 ) -> Result<Synaptic, EngineError> {
@@ -658,7 +687,7 @@ fn linear(
         lif,
         layer: layers.register(name, neurons, kernel.dense_macs()),
         membrane: vec![0.0; neurons],
-        block: TokenBlock::new(&kernel),
+        block: TokenBlock::new(&kernel, simd),
         out: Events::with_capacity(neurons),
         kernel,
     })

@@ -1,11 +1,12 @@
 //! Engine tests against the dense reference (`engine_dense/`): identical spikes at every layer and
-//! Q-values within 1e-5 on random models and frames (property tests), closed-form synaptic-op counts
-//! for known inputs, input validation and determinism.
+//! Q-values within 1e-5 on random models and frames (property tests), the portable build of the
+//! engine equal to the one with this CPU's vector instructions bit for bit, closed-form
+//! synaptic-op counts for known inputs, input validation and determinism.
 
 mod engine_dense;
 
 use proptest::prelude::*;
-use spikedrive_engine::{Engine, EngineError, FrameInput, Inference};
+use spikedrive_engine::{Engine, EngineError, FrameInput, Inference, Trace};
 use spikedrive_model::{Model, Preset, Variant};
 
 const SPIKING: [Variant; 5] = [
@@ -63,20 +64,41 @@ fn layer<'a>(inf: &'a Inference, name: &str) -> (usize, &'a spikedrive_engine::L
         .unwrap_or_else(|| panic!("no layer {name}"))
 }
 
-/// Runs engine and oracle on one frame and checks every layer's spikes and the Q-values.
+/// One traced frame of `model` in `engine`: the result and every layer's spikes.
+fn traced(mut engine: Engine, bev: &[u8], pseudo: &[f32], seed: u64) -> (Inference, Trace) {
+    engine.set_trace(true);
+    let inf = engine
+        .infer(&FrameInput { bev, pseudo, seed })
+        .unwrap()
+        .clone();
+    (inf, engine.trace().unwrap().clone())
+}
+
+/// The same frame through [`Engine::new`] and [`Engine::new_portable`]: the same spikes at every
+/// layer and step, counts and Q-values bit for bit. Returns the first.
+fn check_portable(
+    model: &Model,
+    bev: &[u8],
+    pseudo: &[f32],
+    seed: u64,
+) -> Result<(Inference, Trace), TestCaseError> {
+    let fast = traced(Engine::new(model).unwrap(), bev, pseudo, seed);
+    let portable = traced(Engine::new_portable(model).unwrap(), bev, pseudo, seed);
+    let bits = |q: &[f32]| q.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+    prop_assert_eq!(bits(&fast.0.q), bits(&portable.0.q));
+    prop_assert!(fast == portable, "portable engine differs");
+    Ok(fast)
+}
+
+/// Runs engine (both builds, [`check_portable`]) and oracle on one frame and checks every layer's
+/// spikes and the Q-values.
 fn check_against_dense(
     model: &Model,
     bev: &[u8],
     pseudo: &[f32],
     seed: u64,
 ) -> Result<(), TestCaseError> {
-    let mut engine = Engine::new(model).unwrap();
-    engine.set_trace(true);
-    let inf = engine
-        .infer(&FrameInput { bev, pseudo, seed })
-        .unwrap()
-        .clone();
-    let trace = engine.trace().unwrap();
+    let (inf, trace) = check_portable(model, bev, pseudo, seed)?;
     let mut dense = engine_dense::DenseNet::new(model, true);
     let expected = dense.run(bev, pseudo, seed);
     prop_assert!(!expected.spikes.is_empty());
@@ -213,6 +235,22 @@ fn attention_path_is_exercised() {
         );
     }
     check_against_dense(&model, &bev, &pseudo, 1).unwrap();
+}
+
+/// The paper preset's layer widths (the vector kernels' register widths and fixed input
+/// widths) through both builds of the engine, for every spiking variant and the `ann` one.
+#[test]
+fn portable_engine_equals_the_detected_one_at_the_paper_preset() {
+    let preset = Preset::by_name("paper").unwrap();
+    for (variant, seed) in Variant::ALL.into_iter().zip(60..) {
+        let model = Model::random_with_gain(variant, &preset, seed, 3.0).unwrap();
+        let (bev, pseudo) = frame(&Engine::new(&model).unwrap(), seed, 60);
+        let (inf, _) = check_portable(&model, &bev, &pseudo, seed).unwrap();
+        assert!(
+            inf.total.spikes > 0 || variant == Variant::Ann,
+            "{variant}: silent frame"
+        );
+    }
 }
 
 /// Each value after the first repeats its predecessor with probability 1/2 (deterministic in

@@ -24,36 +24,13 @@
 //! adds 5 masked rows per collected byte, not 8. Output widths 4, 8, 16 and 32 have these
 //! register-resident copies; other widths run step by step through the event scatter of
 //! [`EventConv::scatter`]. On x86-64 a second copy is compiled for AVX2 (an 8-channel row in one
-//! register) and chosen at load when the CPU has it ([`Kernel::detect`]); the baseline copy stays
-//! for every other CPU and in the tests.
+//! register), run when the engine's [`Simd`] choice says so; the portable copy runs on every
+//! other CPU and in the tests beside it.
 
 use super::EventConv;
 use crate::events::Events;
 use crate::neuron::Lif;
-
-/// Which compiled copy of the raster kernels runs, chosen once at load.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(crate) enum Kernel {
-    /// The target's baseline instructions (SSE2 on x86-64, NEON on aarch64).
-    Portable,
-    /// x86-64 with AVX2, BMI1 and POPCNT.
-    #[cfg(target_arch = "x86_64")]
-    Avx2,
-}
-
-impl Kernel {
-    /// The fastest copy this CPU runs.
-    pub(crate) fn detect() -> Kernel {
-        #[cfg(target_arch = "x86_64")]
-        if is_x86_feature_detected!("avx2")
-            && is_x86_feature_detected!("bmi1")
-            && is_x86_feature_detected!("popcnt")
-        {
-            return Kernel::Avx2;
-        }
-        Kernel::Portable
-    }
-}
+use crate::simd::Simd;
 
 /// Most steps of one chunk: the bits of a raster byte.
 pub(crate) const CHUNK_STEPS: usize = 8;
@@ -61,7 +38,7 @@ pub(crate) const CHUNK_STEPS: usize = 8;
 /// The kernel copy one layer runs and its scratch, allocated at load.
 #[derive(Clone, Debug)]
 pub(crate) struct ChunkScratch {
-    kernel: Kernel,
+    simd: Simd,
     /// The input raster's nonzero bytes of this chunk.
     nonzero: NonzeroIndex,
     /// Per-step path (widths without a register copy): one step's input events and current.
@@ -110,9 +87,10 @@ impl NonzeroIndex {
         }
     }
 
-    /// `as_chunks` with the width a constant: measured 3 % fewer instructions per frame than the
-    /// same loop over `chunks_exact(ci)` with `ci` constant-propagated (which keeps the slice
-    /// length checks), so the scaffold of [`NonzeroIndex::build_any`] is written twice.
+    /// `as_chunks` with the width a constant: unlike a loop over `chunks_exact(ci)` with `ci`
+    /// constant-propagated, no slice length checks remain per position, which is worth writing
+    /// the scaffold of [`NonzeroIndex::build_any`] twice (the instruction counts are in
+    /// docs/bench/engine-ab.txt).
     #[inline(always)]
     fn build_fixed<const CI: usize>(&mut self, input: &[u8], taps: &[u32], full: u8) -> u64 {
         let positions = input.as_chunks::<CI>().0;
@@ -276,7 +254,7 @@ impl BuildCounts {
     }
 }
 
-/// The body of a kernel entry point, compiled once per [`Kernel`] by inlining into each: one copy
+/// The body of [`EventConv::fire_chunk`], compiled into each of its copies: one copy
 /// of [`EventConv::fire_rows`] per register width and chunk length (the step count fixes how many
 /// step rows the currents hold, so silent lanes of a short chunk cost nothing).
 macro_rules! chunk_entry {
@@ -320,8 +298,8 @@ macro_rules! by_steps {
 }
 
 impl EventConv {
-    /// Scratch for [`EventConv::fire_chunk`] on this layer, running `kernel`.
-    pub(crate) fn chunk_scratch(&self, kernel: Kernel) -> ChunkScratch {
+    /// Scratch for [`EventConv::fire_chunk`] on this layer, running the copy `simd` selects.
+    pub(crate) fn chunk_scratch(&self, simd: Simd) -> ChunkScratch {
         let per_step = !matches!(self.shape.out_channels, 4 | 8 | 16 | 32);
         let (events, outputs, indexed) = if per_step {
             (self.shape.input_len(), self.output_len(), 0)
@@ -329,20 +307,35 @@ impl EventConv {
             (0, 0, self.shape.input_len())
         };
         ChunkScratch {
-            kernel,
+            simd,
             nonzero: NonzeroIndex::new(indexed, indexed / self.shape.in_channels),
             events: Events::with_capacity(events),
             current: vec![0.0; outputs],
         }
     }
 
-    /// Runs `steps` (1..=8) steps of this layer's binary LIF neurons `lif` on the input raster
-    /// `input` (one byte per input element, bit j = spike at step j; bits at and above `steps`
-    /// clear): `membrane` (one per output element) carries over from the previous chunk, and
-    /// `out` receives the output raster (bit j = spike at step j, higher bits clear). Returns the
-    /// synaptic ops: the fan-out of every input spike. Results equal `steps` rounds of
-    /// [`EventConv::scatter`] of that step's events followed by [`Lif::update`].
-    pub(crate) fn fire_chunk(
+    simd_copies! {
+        /// Runs `steps` (1..=8) steps of this layer's binary LIF neurons `lif` on the input raster
+        /// `input` (one byte per input element, bit j = spike at step j; bits at and above `steps`
+        /// clear): `membrane` (one per output element) carries over from the previous chunk, and
+        /// `out` receives the output raster (bit j = spike at step j, higher bits clear). Returns
+        /// the synaptic ops: the fan-out of every input spike. Results equal `steps` rounds of
+        /// [`EventConv::scatter`] of that step's events followed by [`Lif::update`]. Runs the copy
+        /// `scratch` was made for.
+        pub(crate) fn fire_chunk(
+            &self,
+            input: &[u8],
+            steps: usize,
+            lif: &Lif,
+            membrane: &mut [f32],
+            out: &mut [u8],
+            scratch: &mut ChunkScratch,
+        ) -> u64 = fire_chunk_avx2 => chunk_pass, by scratch.simd
+    }
+
+    /// The loop of [`EventConv::fire_chunk`], inlined into each of its copies.
+    #[inline(always)]
+    fn chunk_pass(
         &self,
         input: &[u8],
         steps: usize,
@@ -358,29 +351,6 @@ impl EventConv {
                 && out.len() == self.output_len(),
             "chunk buffers do not fit the layer"
         );
-        match scratch.kernel {
-            Kernel::Portable => chunk_entry!(self, steps, (input, lif, membrane, out, scratch)),
-            #[cfg(target_arch = "x86_64")]
-            // SAFETY: `Kernel::Avx2` is only chosen by `Kernel::detect` on a CPU with AVX2, BMI1
-            // and POPCNT, the features `fire_chunk_avx2` is compiled for.
-            Kernel::Avx2 => unsafe {
-                self.fire_chunk_avx2(input, steps, lif, membrane, out, scratch)
-            },
-        }
-    }
-
-    /// [`EventConv::fire_chunk`] compiled for AVX2.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,bmi1,popcnt")]
-    fn fire_chunk_avx2(
-        &self,
-        input: &[u8],
-        steps: usize,
-        lif: &Lif,
-        membrane: &mut [f32],
-        out: &mut [u8],
-        scratch: &mut ChunkScratch,
-    ) -> u64 {
         chunk_entry!(self, steps, (input, lif, membrane, out, scratch))
     }
 
@@ -552,9 +522,8 @@ impl EventConv {
 /// step; if it also starts the chunk from the same membranes, bit for bit, it ends with the same
 /// membranes and spikes, which are copied instead of computed. Sensor frames are mostly
 /// background (empty pseudo-image cells, plain road), and a layer's outputs over uniform fields
-/// are themselves uniform: on the engine benchmark's simulator frames 96 % and 80 % of the
-/// positions of the pseudo-image and BEV first convs share, 50-90 % of the later convs' (counted
-/// once, with a temporary counter, on 2026-12-16). The op counts are those of the event-driven
+/// are themselves uniform, so most positions of the first convs share on simulator frames (the
+/// shares are in docs/bench/engine-ab.txt). The op counts are those of the event-driven
 /// definition all the same (every input spike's fan-out, [`NonzeroIndex::build`]): sharing is
 /// this CPU's shortcut, not a change to what the network computes.
 struct SharedField<const CO: usize> {
@@ -611,15 +580,6 @@ mod tests {
     use super::*;
     use crate::conv::ConvShape;
 
-    /// Every kernel this CPU runs.
-    fn kernels() -> Vec<Kernel> {
-        let mut all = vec![Kernel::Portable];
-        if Kernel::detect() != Kernel::Portable {
-            all.push(Kernel::detect());
-        }
-        all
-    }
-
     fn pseudo(n: usize, seed: u32) -> Vec<f32> {
         (0..n)
             .map(|i| ((i as u32).wrapping_mul(2_654_435_761) ^ seed) % 1000)
@@ -668,7 +628,7 @@ mod tests {
             ev.push_raster_step(input, t as u32, 0);
             conv.reset_current(&mut current);
             touched += conv.scatter(&ev, &mut current);
-            lif.update(v, &current, &mut flags);
+            lif.update(Simd::Portable, v, &current, &mut flags);
             for (o, &f) in out.iter_mut().zip(&flags) {
                 *o |= u8::from(f > 0) << t;
             }
@@ -689,8 +649,8 @@ mod tests {
         ] {
             let conv = conv(co, ci, k, s, input, 3);
             let shape = conv.shape;
-            for kernel in kernels() {
-                let mut run = AgainstOracle::new(&conv, kernel);
+            for simd in Simd::available() {
+                let mut run = AgainstOracle::new(&conv, simd);
                 // Chunks of several lengths (each has its own kernel copy), so the membranes carry
                 // over; the seed-0 one is constant-only.
                 for (steps, seed) in [(5, 11), (8, 0), (1, 13), (3, 17), (7, 19), (2, 23)] {
@@ -700,7 +660,7 @@ mod tests {
                             .iter_mut()
                             .for_each(|b| *b = if *b == 0 { 0 } else { 0xFF });
                     }
-                    let what = format!("width {co}, {kernel:?}, {steps} steps");
+                    let what = format!("width {co}, {simd:?}, {steps} steps");
                     let out = run.chunk(&conv, &lif, &input, steps, &what);
                     assert!(
                         out.iter().any(|&b| b != 0),
@@ -711,7 +671,7 @@ mod tests {
         }
     }
 
-    /// One kernel copy run chunk after chunk beside the oracle, each with its own membranes.
+    /// One copy of the kernel run chunk after chunk beside the oracle, each with its own membranes.
     struct AgainstOracle {
         scratch: ChunkScratch,
         v: Vec<f32>,
@@ -719,9 +679,9 @@ mod tests {
     }
 
     impl AgainstOracle {
-        fn new(conv: &EventConv, kernel: Kernel) -> AgainstOracle {
+        fn new(conv: &EventConv, simd: Simd) -> AgainstOracle {
             AgainstOracle {
-                scratch: conv.chunk_scratch(kernel),
+                scratch: conv.chunk_scratch(simd),
                 v: vec![0.0; conv.output_len()],
                 want_v: vec![0.0; conv.output_len()],
             }
@@ -783,8 +743,8 @@ mod tests {
         ] {
             let conv = conv(co, ci, k, s, input, 7);
             let shape = conv.shape;
-            for kernel in kernels() {
-                let mut run = AgainstOracle::new(&conv, kernel);
+            for simd in Simd::available() {
+                let mut run = AgainstOracle::new(&conv, simd);
                 for (steps, seed, background_byte) in
                     [(5, 3, 0x1F), (8, 5, 0x5A), (3, 7, 0), (6, 9, 0x21)]
                 {
@@ -793,7 +753,7 @@ mod tests {
                     reference[0] = full;
                     reference[ci - 1] = background_byte & full;
                     let input = background(&shape, &reference, steps, seed, island);
-                    let what = format!("width {co}, {kernel:?}, {steps} steps");
+                    let what = format!("width {co}, {simd:?}, {steps} steps");
                     run.chunk(&conv, &lif, &input, steps, &what);
                     let uniform = conv
                         .field_origins()
@@ -820,7 +780,7 @@ mod tests {
         };
         let conv = EventConv::new("c", shape, &[9.0; 72], &[3.0, 0.0, 3.0, 0.0]).unwrap();
         let lif = Lif::binary(2.0, 1.0);
-        for kernel in kernels() {
+        for simd in Simd::available() {
             let mut v = vec![0.0; conv.output_len()];
             let mut out = vec![0xAA; conv.output_len()];
             let input = vec![0u8; shape.input_len()];
@@ -830,7 +790,7 @@ mod tests {
                 &lif,
                 &mut v,
                 &mut out,
-                &mut conv.chunk_scratch(kernel),
+                &mut conv.chunk_scratch(simd),
             );
             assert_eq!(touched, 0);
             // Bias 3: v = 1.5, fires and keeps 0.5; bias 0 stays silent at 0.

@@ -55,7 +55,7 @@ fn gelu(x: f32) -> f32 {
 }
 
 /// Q-values of the `ann` model for one frame.
-pub fn forward(m: &Model, bev: &[u8], pseudo: &[f32]) -> Vec<f32> {
+pub(crate) fn forward(m: &Model, bev: &[u8], pseudo: &[f32]) -> Vec<f32> {
     let g = m.geometry();
     let enc = &m.manifest().encoder;
     let mut maps = Vec::new();

@@ -10,7 +10,7 @@ use std::collections::BTreeMap;
 
 use spikedrive_model::{ConvShape, EncoderKind, Model, Variant};
 
-pub mod ann;
+pub(crate) mod ann;
 
 /// One dense convolution: weights [in][kh][kw][out].
 struct Conv {
@@ -194,17 +194,17 @@ type Neurons = (Vec<f32>, Vec<f32>, Vec<f32>);
 type Decoder = (usize, Vec<f32>, Vec<f32>, Vec<f32>, f32);
 
 /// What one frame produced.
-pub struct DenseResult {
+pub(crate) struct DenseResult {
     /// Q-values.
-    pub q: Vec<f32>,
+    pub(crate) q: Vec<f32>,
     /// Spikes per layer name per step, dense (empty unless recording).
-    pub spikes: BTreeMap<String, Vec<Vec<f32>>>,
+    pub(crate) spikes: BTreeMap<String, Vec<Vec<f32>>>,
     /// Coincidences Q x K of the score layer, summed over steps.
-    pub score_coincidences: u64,
+    pub(crate) score_coincidences: u64,
 }
 
 /// The dense network of a spiking model.
-pub struct DenseNet {
+pub(crate) struct DenseNet {
     variant: Variant,
     t_steps: usize,
     beta: f32,
@@ -242,7 +242,7 @@ const LINEARS: [&str; 10] = [
 
 impl DenseNet {
     /// The dense form of a spiking `model`; `record` keeps every layer's spikes.
-    pub fn new(model: &Model, record: bool) -> DenseNet {
+    pub(crate) fn new(model: &Model, record: bool) -> DenseNet {
         let m = model.manifest();
         let g = model.geometry();
         let n = m.neuron.as_ref().expect("spiking model");
@@ -331,7 +331,7 @@ impl DenseNet {
     }
 
     /// Runs one frame.
-    pub fn run(&mut self, bev: &[u8], pseudo: &[f32], seed: u64) -> DenseResult {
+    pub(crate) fn run(&mut self, bev: &[u8], pseudo: &[f32], seed: u64) -> DenseResult {
         for (p, &b) in self.bev.pixels.iter_mut().zip(bev) {
             *p = f32::from(b) * self.bev_scale;
         }

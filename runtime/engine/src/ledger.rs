@@ -1,6 +1,6 @@
-//! Op accounting: per-layer and per-frame counts of events, synaptic accumulates, MACs, neuron
-//! updates and spikes, and the energy estimate with the 45 nm constants next to the dense-ANN cost
-//! of the same network (anchors note §2).
+//! The ledger every layer books into: per-layer and per-frame counts of events, synaptic
+//! accumulates, MACs, neuron updates and spikes ([`Layers`]), the energy estimate with the 45 nm
+//! constants next to the dense-ANN cost of the same network, and the optional spike [`Trace`].
 //!
 //! Definitions. `input_events`: nonzero inputs that reached the layer, summed over steps.
 //! `synaptic_ops`: accumulates driven by spikes: the events' fan-out (exact at conv borders and
@@ -8,24 +8,25 @@
 //! carrying the doubled weight (a shift, not a multiply) and costs one accumulate per connection.
 //! `macs`: real multiply-accumulates (membership degrees, the analog first layer, the decoder MLP,
 //! every layer of `ann`). `neuron_updates`: membrane updates of the event-driven evaluation (every
-//! neuron of a layer each step; score neurons per visited row, see [`super::attention`]). All of
+//! neuron of a layer each step; score neurons per visited row, see `attention`). All of
 //! these follow the definitions, not this CPU's shortcuts: a conv position that copies the outcome
 //! of an identical receptive field still counts its spikes' fan-out. `spikes`: events emitted
 //! (ternary -1 and +1 alike). `neurons`: the layer's neurons; firing rate = spikes / (neurons x T).
 //! `dense_macs`: the MACs of this layer in the same network run once as a dense ANN.
 
+use crate::events::Events;
 use serde::Serialize;
 
 /// 45 nm, 0.9 V energies in picojoules (Horowitz, "Computing's energy problem", ISSCC 2014).
-pub mod energy {
+mod energy {
     /// fp32 add (accumulate).
-    pub const FP32_AC_PJ: f64 = 0.9;
+    pub(super) const FP32_AC_PJ: f64 = 0.9;
     /// fp32 multiply + add.
-    pub const FP32_MAC_PJ: f64 = 4.6;
+    pub(super) const FP32_MAC_PJ: f64 = 4.6;
     /// int8 add.
-    pub const INT8_AC_PJ: f64 = 0.03;
+    pub(super) const INT8_AC_PJ: f64 = 0.03;
     /// int8 multiply + add.
-    pub const INT8_MAC_PJ: f64 = 0.23;
+    pub(super) const INT8_MAC_PJ: f64 = 0.23;
 }
 
 /// Counts of one layer (or of a whole frame) over all time steps of a frame.
@@ -84,7 +85,7 @@ pub struct Energy {
 
 impl Energy {
     /// The estimate for `counts` against `dense_macs`. It ignores memory traffic and neuron
-    /// updates, as the SOP x pJ convention does (see the caveats in the anchors note §2).
+    /// updates, as the SOP x pJ convention does.
     pub fn estimate(counts: &OpCounts, dense_macs: u64) -> Energy {
         use energy::*;
         let (ac, mac, dense) = (
@@ -98,6 +99,58 @@ impl Energy {
             int8_pj: ac * INT8_AC_PJ + mac * INT8_MAC_PJ,
             ann_int8_pj: dense * INT8_MAC_PJ,
         }
+    }
+}
+
+/// The per-layer ledger of one frame.
+pub(crate) struct Layers(pub(crate) Vec<LayerOps>);
+
+impl Layers {
+    /// Adds a layer with `neurons` neurons and `dense_macs` dense cost; returns its index.
+    pub(crate) fn register(&mut self, name: &str, neurons: usize, dense_macs: u64) -> usize {
+        self.0.push(LayerOps {
+            name: name.to_owned(),
+            counts: OpCounts::default(),
+            neurons: neurons as u64,
+            dense_macs,
+            firing_rate: 0.0,
+        });
+        self.0.len() - 1
+    }
+}
+
+impl std::ops::Index<usize> for Layers {
+    type Output = LayerOps;
+    fn index(&self, i: usize) -> &LayerOps {
+        &self.0[i]
+    }
+}
+
+impl std::ops::IndexMut<usize> for Layers {
+    fn index_mut(&mut self, i: usize) -> &mut LayerOps {
+        &mut self.0[i]
+    }
+}
+
+/// Every layer's output events at every step of the last frame (test and debugging aid; it
+/// allocates, so it is off unless [`Engine::set_trace`](crate::Engine::set_trace) turned it on).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Trace {
+    /// `steps[layer][t]`: (index, value) events of layer `layer` (same order as
+    /// [`Inference::layers`](crate::Inference::layers)) at step t; empty for layers without neurons.
+    pub steps: Vec<Vec<Vec<(u32, f32)>>>,
+}
+
+impl Trace {
+    pub(crate) fn record(&mut self, layer: usize, t: usize, events: &Events) {
+        if self.steps.len() <= layer {
+            self.steps.resize(layer + 1, Vec::new());
+        }
+        let per_step = &mut self.steps[layer];
+        if per_step.len() <= t {
+            per_step.resize(t + 1, Vec::new());
+        }
+        per_step[t] = events.iter().collect();
     }
 }
 
@@ -144,5 +197,15 @@ mod tests {
                 spikes: 10
             }
         );
+    }
+
+    #[test]
+    fn trace_records_by_layer_and_step() {
+        let mut trace = Trace::default();
+        let mut ev = Events::with_capacity(2);
+        ev.push(3, 1.0);
+        trace.record(2, 1, &ev);
+        assert_eq!(trace.steps.len(), 3);
+        assert_eq!(trace.steps[2], vec![vec![], vec![(3, 1.0)]]);
     }
 }
