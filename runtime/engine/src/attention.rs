@@ -1,5 +1,5 @@
 //! Ternary spiking cross-attention (TTSA): integer scores of ternary spikes, score neurons, and
-//! the coincidence counts of attention x V (steps 4 and 5 of the crate doc).
+//! the coincidence counts of attention x V (docs/architecture.md §3, one time step).
 //!
 //! Per step, with Q [queries][D] and K [keys][D] ternary, V [keys][D] binary, D = heads x dh, head
 //! h owning features h*dh .. (h+1)*dh:
@@ -24,8 +24,8 @@
 //! (one column of K per query event, then one LIF step of every neuron) and defers leaks per
 //! row. A key costs the sparse kernel a scattered membrane access and the dense one a few vector
 //! lanes, so the dense kernel wins on busy rows: each frame runs the kernel that suits the
-//! coincidences per visited row of the frame before ([`DENSE_ROW_COINCIDENCES`]); on the engine
-//! benchmark's frames rows hold 7.5 at 7.7 % firing and 88 at 18.5 %.
+//! coincidences per visited row of the frame before ([`DENSE_ROW_COINCIDENCES`]; the counts per row
+//! of sparse and busy frames are in docs/bench/README.md).
 //!
 //! Note: for tau_m > 1 a membrane that starts at 0 stays a convex combination of 0 and its past
 //! inputs, hence strictly below the largest score dh until it first fires: a score neuron can only
@@ -33,8 +33,8 @@
 //! dh = 4, theta = 1 and the default s_att = 0.25 the folded threshold is 4 and **A is always 0**
 //! for any practical T (the paper's T is 5), so the attention branch is silent.
 //!
-//! Counting (spike x spike): score synaptic ops are the coincidences, the nonzero
-//! products Q * K; attention x V ops are the coincident A * V pairs. Neuron updates count the
+//! Counting (docs/architecture.md §5, spike x spike): score synaptic ops are the coincidences, the
+//! nonzero products Q * K; attention x V ops are the coincident A * V pairs. Neuron updates count the
 //! row-granular event-driven work, whichever kernel ran: every neuron of a visited row, deferred
 //! leaks included (a row that never gets input in a frame costs nothing).
 
@@ -87,10 +87,10 @@ pub(crate) struct AttentionStep {
     pub(crate) value_ops: u64,
 }
 
-/// Coincidences per visited row above which a frame runs the dense row kernel (module doc). On the
-/// engine benchmark's frames the dense kernel made frames 5-13 % slower at 7.5 per row (7.7 %
-/// firing) and about 1.8x faster at 88 (18.5 %); 12 lies between, near the low end, where the
-/// estimated costs per key (a scattered membrane access against a few vector lanes) cross.
+/// Coincidences per visited row above which a frame runs the dense row kernel (module doc): between
+/// the counts of sparse and busy frames, near the low end, where the estimated costs per key (a
+/// scattered membrane access against a few vector lanes) cross. The measurements it rests on are in
+/// docs/bench/README.md.
 pub(crate) const DENSE_ROW_COINCIDENCES: u64 = 12;
 
 /// The attention kernel with its per-frame state, allocated at load.

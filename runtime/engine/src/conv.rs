@@ -1,6 +1,6 @@
 //! Event-driven convolution: for each input event, scatter-add the contiguous weight vectors of
-//! its valid kernel taps into the output currents (accumulate-only: the weights are added, scaled
-//! only by the event's value).
+//! its valid kernel taps into the output currents (accumulate-only; the counting is that of
+//! docs/architecture.md §5).
 //!
 //! Layouts. Input and output maps are position-major with channels fastest: element (x, y, c) of
 //! a map with second-axis size `w` and `ch` channels is at `(x * w + y) * ch + c` (x is the first

@@ -1,5 +1,5 @@
-//! Output stage: the Q-values from the output layer's values summed over T (the crate doc's
-//! last paragraph).
+//! Output stage: the Q-values from the output layer's values summed over T (paper §IV-B;
+//! docs/architecture.md §3).
 //!
 //! Weighted-sum variants: `Q = lambda` (lambda = sum over t of `W_out G_t + b_out`). Population
 //! variants: lambda has `M` values per action (action-major); every action shares one MLP

@@ -9,9 +9,9 @@
 //! - **Membership** (`fuzzy`, `fuzzy-nodec`, `gauss`): each element p of input channel ch is
 //!   expanded into N channels `ch * N + i` with degree `mu_i(p)` (computed once per frame), and
 //!   each expanded element is an IF neuron: `v <- v + mu; if v >= th { spike; v <- v - th }`, v = 0
-//!   at frame start, th = the manifest's `encoder.if_threshold` (1.0). Triangular (a, b, c),
-//!   paper eq. (4): 0 for p <= a, `(p - a) / (b - a)` for a < p <= b, `(c - p) / (c - b)` for
-//!   b < p <= c, 0 for p > c. Gaussian (m, sigma, _):
+//!   at frame start, th = the manifest's `encoder.if_threshold` (1.0, docs/architecture.md §3).
+//!   Triangular (a, b, c), paper §IV-A: 0 for p <= a, `(p - a) / (b - a)` for
+//!   a < p <= b, `(c - p) / (c - b)` for b < p <= c, 0 for p > c. Gaussian (m, sigma, _):
 //!   `exp(-((p - m) * (p - m)) / (2 * sigma * sigma))`. All in f32, in that order of operations.
 //! - **Analog** (`analog-in`): the pixel values themselves, as graded events.
 //!
@@ -385,7 +385,7 @@ fn copy_back<T: Copy>(buf: &mut [T], from: usize, to: usize, n: usize) {
     }
 }
 
-/// `steps` steps of one IF neuron with subtractive reset (module doc) and input
+/// `steps` steps of one IF neuron with subtractive reset (docs/architecture.md §3) and input
 /// `x`; returns its spikes, bit t = step t.
 #[inline(always)]
 fn integrate_and_fire(v: &mut f32, x: f32, threshold: f32, steps: usize) -> u8 {

@@ -1,6 +1,9 @@
-//! The ledger every layer books into: per-layer and per-frame counts of events, synaptic
-//! accumulates, MACs, neuron updates and spikes ([`Layers`]), the energy estimate with the 45 nm
-//! constants next to the dense-ANN cost of the same network, and the optional spike [`Trace`].
+//! Op accounting: per-layer and per-frame counts of events, synaptic accumulates, MACs, neuron
+//! updates and spikes, and the energy estimate with the 45 nm constants next to the dense-ANN cost
+//! of the same network (docs/architecture.md §5).
+//!
+//! The ledger every layer books into: [`Layers`], the counts of one frame, and the optional spike
+//! [`Trace`].
 //!
 //! Definitions. `input_events`: nonzero inputs that reached the layer, summed over steps.
 //! `synaptic_ops`: accumulates driven by spikes: the events' fan-out (exact at conv borders and
@@ -85,7 +88,7 @@ pub struct Energy {
 
 impl Energy {
     /// The estimate for `counts` against `dense_macs`. It ignores memory traffic and neuron
-    /// updates, as the SOP x pJ convention does.
+    /// updates, as the SOP x pJ convention does (see the caveats in docs/architecture.md §5).
     pub fn estimate(counts: &OpCounts, dense_macs: u64) -> Energy {
         use energy::*;
         let (ac, mac, dense) = (

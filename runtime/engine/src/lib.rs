@@ -4,8 +4,7 @@
 //! contiguous scatter and allocates every per-frame buffer; [`Engine::infer`] then runs one frame
 //! ([`FrameInput`]) without allocating and returns the Q-values, the greedy action and per-layer
 //! [`OpCounts`] with an [`Energy`] estimate. Results depend only on the model, the frame and its
-//! seed. The dense forms of these computations exist only as test oracles
-//! (`runtime/engine/tests/engine_dense/`).
+//! seed. The dense forms of these computations exist only as test oracles (`runtime/engine/tests/`).
 //!
 //! # Semantics (the training crate implements exactly this)
 //!

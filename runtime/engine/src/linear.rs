@@ -29,7 +29,7 @@ pub(crate) struct EventLinear {
 
 impl EventLinear {
     /// Builds layer `name` from the model's `{name}.weight`, `{name}.bias` and, when `positional`,
-    /// `{name}.pos` tensors.
+    /// `{name}.pos` tensors (the tensor names of `runtime/model/FORMAT.md`).
     pub(crate) fn from_model(
         w: &Weights,
         name: &str,

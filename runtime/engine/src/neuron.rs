@@ -1,4 +1,4 @@
-//! Leaky integrate-and-fire neurons, binary and ternary (step 2 of the crate doc).
+//! Leaky integrate-and-fire neurons, binary and ternary (docs/architecture.md §3, spiking rules).
 //!
 //! One step of one neuron with input current `x` (already summed for this step):
 //! ```text
@@ -159,7 +159,7 @@ mod tests {
     }
 
     fn paper_binary() -> Lif {
-        // paper §V-B: tau_m = 2, thresholds (1.0, -4).
+        // paper §VI-C: tau_m = 2, thresholds (1.0, -4).
         Lif::binary(2.0, 1.0)
     }
 

@@ -1,5 +1,5 @@
-//! The spiking network of every spiking variant, evaluated event by event; the order of
-//! operations is documented in the crate doc.
+//! The spiking network of every spiking variant, evaluated event by event (docs/architecture.md
+//! §3, one time step); the order of operations is documented in the crate doc ([`crate`]).
 
 use crate::attention::{AttentionShape, SpikingAttention};
 use crate::conv::raster::{CHUNK_STEPS, ChunkScratch};

@@ -87,10 +87,10 @@ impl NonzeroIndex {
         }
     }
 
-    /// `as_chunks` with the width a constant: unlike a loop over `chunks_exact(ci)` with `ci`
-    /// constant-propagated, no slice length checks remain per position, which is worth writing
-    /// the scaffold of [`NonzeroIndex::build_any`] twice (the instruction counts are in
-    /// docs/bench/engine-ab.txt).
+    /// `as_chunks` with the width a constant, which drops the slice length checks that the same
+    /// loop over `chunks_exact(ci)` keeps even with `ci` constant-propagated (the instruction
+    /// counts are in docs/bench/README.md), so the scaffold of [`NonzeroIndex::build_any`] is
+    /// written twice.
     #[inline(always)]
     fn build_fixed<const CI: usize>(&mut self, input: &[u8], taps: &[u32], full: u8) -> u64 {
         let positions = input.as_chunks::<CI>().0;
@@ -522,10 +522,11 @@ impl EventConv {
 /// step; if it also starts the chunk from the same membranes, bit for bit, it ends with the same
 /// membranes and spikes, which are copied instead of computed. Sensor frames are mostly
 /// background (empty pseudo-image cells, plain road), and a layer's outputs over uniform fields
-/// are themselves uniform, so most positions of the first convs share on simulator frames (the
-/// shares are in docs/bench/engine-ab.txt). The op counts are those of the event-driven
-/// definition all the same (every input spike's fan-out, [`NonzeroIndex::build`]): sharing is
-/// this CPU's shortcut, not a change to what the network computes.
+/// are themselves uniform, so on simulator frames most positions of the first convs share, and
+/// many of the later convs' (the shares are in docs/bench/README.md). The op counts are those of
+/// the event-driven definition all the same (every input spike's fan-out,
+/// [`NonzeroIndex::build`]): sharing is this CPU's shortcut, not a change to what the network
+/// computes.
 struct SharedField<const CO: usize> {
     start: [f32; CO],
     end: [f32; CO],
