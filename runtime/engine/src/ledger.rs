@@ -2,20 +2,20 @@
 //! updates and spikes, and the energy estimate with the 45 nm constants next to the dense-ANN cost
 //! of the same network (docs/architecture.md §5).
 //!
-//! The ledger every layer books into: [`Layers`], the counts of one frame, and the optional spike
-//! [`Trace`].
-//!
 //! Definitions. `input_events`: nonzero inputs that reached the layer, summed over steps.
 //! `synaptic_ops`: accumulates driven by spikes: the events' fan-out (exact at conv borders and
 //! with stride), or for spike x spike products the coincidences. A residual count of 2 is one event
 //! carrying the doubled weight (a shift, not a multiply) and costs one accumulate per connection.
 //! `macs`: real multiply-accumulates (membership degrees, the analog first layer, the decoder MLP,
 //! every layer of `ann`). `neuron_updates`: membrane updates of the event-driven evaluation (every
-//! neuron of a layer each step; score neurons per visited row, see `attention`). All of
+//! neuron of a layer each step; score neurons per visited row, see [`super::attention`]). All of
 //! these follow the definitions, not this CPU's shortcuts: a conv position that copies the outcome
 //! of an identical receptive field still counts its spikes' fan-out. `spikes`: events emitted
 //! (ternary -1 and +1 alike). `neurons`: the layer's neurons; firing rate = spikes / (neurons x T).
 //! `dense_macs`: the MACs of this layer in the same network run once as a dense ANN.
+//!
+//! The ledger every layer books into: [`Layers`], the counts of one frame, and the optional spike
+//! [`Trace`].
 
 use crate::events::Events;
 use serde::Serialize;
