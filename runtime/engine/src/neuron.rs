@@ -51,12 +51,22 @@ impl Lif {
             v: &mut [f32],
             x: &[X],
             flags: &mut [i8],
-        ) = update_avx2 => update_pass
+        ) = update_avx2 => update_checked
     }
 
-    /// The loop of [`Lif::update`], inlined into each of its copies and into the kernels' own
-    /// copies (8 neurons per instruction with AVX2 instead of 4; the same IEEE operations, so the
-    /// same results).
+    /// The length check and loop of [`Lif::update`], inlined into each of its copies.
+    #[inline(always)]
+    fn update_checked<X: Copy + Into<f32>>(&self, v: &mut [f32], x: &[X], flags: &mut [i8]) {
+        assert!(
+            v.len() == x.len() && v.len() == flags.len(),
+            "LIF buffers of different lengths"
+        );
+        self.update_pass(v, x, flags);
+    }
+
+    /// The loop of [`Lif::update`] without its length check, inlined into the copies of the
+    /// kernels that run it on buffers of one length (8 neurons per instruction with AVX2 instead
+    /// of 4; the same IEEE operations, so the same results).
     #[inline(always)]
     pub(crate) fn update_pass<X: Copy + Into<f32>>(
         &self,
@@ -64,10 +74,6 @@ impl Lif {
         x: &[X],
         flags: &mut [i8],
     ) {
-        assert!(
-            v.len() == x.len() && v.len() == flags.len(),
-            "LIF buffers of different lengths"
-        );
         for ((v, &x), f) in v.iter_mut().zip(x).zip(flags.iter_mut()) {
             *f = self.advance(v, x.into());
         }
