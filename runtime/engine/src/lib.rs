@@ -34,16 +34,17 @@
 //! conv: (ky, kx, c) order; for a linear layer: input feature order), which the dense oracles
 //! reproduce bit for bit. After T steps: weighted-sum variants `Q = lambda`; population variants
 //! `Q_a = decoder(lambda_a)` (`decoder`). The `ann` variant is documented in its module.
-
+//!
 //! # Modules
 //!
-//! Kernels: `encoder`, `conv` (per-step scatter) and `conv::raster` (a chunk of steps with
-//! its LIF neurons), `linear`, `attention`, `neuron`, `decoder`; their shared pieces:
-//! `events` (event lists, the `Scatter` trait), `tensors` (lookup and length checks),
-//! `simd` (the one choice of vector copies). Networks: `spiking`, `ann`, assembled by
-//! `network` (the [`Engine`]); every layer books its counts and spikes into `ledger`. Imports
-//! only run down this list's dependency order (kernels never import networks), so no two files
-//! import each other.
+//! Kernels: `encoder`, `conv` (per-step scatter) and `conv::raster` (a chunk of steps with its
+//! LIF neurons), `linear`, `attention`, `neuron`, `decoder`. Their shared pieces: `events` (event
+//! lists, the `Scatter` trait), `tensors` (lookup and length checks), `simd` (the one choice of
+//! vector copies), `error`. Networks: `spiking` and `ann`, assembled by `network` (the
+//! [`Engine`]); every layer books its counts and spikes into `ledger`. Imports run one way
+//! (networks import kernels and the ledger, kernels import `neuron` and the shared pieces, nothing
+//! imports a network), so no two files import each other (`tools/module_graph.py
+//! runtime/engine/src` checks it).
 
 #[macro_use]
 mod simd;

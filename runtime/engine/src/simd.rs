@@ -1,6 +1,7 @@
 //! The one choice of vector instructions: a [`Simd`] value picked when the engine is built
-//! ([`Simd::detect`], or [`Simd::Portable`] to force the baseline) and stored in every kernel that
-//! has a vector copy, and [`simd_copies!`], which compiles such a kernel's loop once per choice.
+//! ([`Simd::detect`], or [`Simd::Portable`] to force the baseline) and kept by every layer whose
+//! kernel has a vector copy, and [`simd_copies!`], which compiles such a kernel's loop once per
+//! choice.
 //!
 //! Every copy runs the same IEEE operations in the same order, so all copies return the same
 //! results bit for bit; the tests run each kernel with every choice this CPU offers
