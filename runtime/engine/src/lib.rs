@@ -8,7 +8,7 @@
 //!
 //! # Semantics (the training crate implements exactly this)
 //!
-//! Layouts: a picture or feature map is [first][second][channels] (channels fastest; the first
+//! Layouts: a picture or feature map is `[first][second][channels]` (channels fastest; the first
 //! axis is along the road and is the conv "height"); tokens are conv output positions in row-major
 //! order of (first, second); `flatten(F)` is token-major. Inputs: BEV byte `b` -> `b as f32 *
 //! bev_input_scale` (1/255 as f32); pseudo-image value `v` -> `v * lidar_input_scale`, which must

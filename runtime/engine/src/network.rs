@@ -14,10 +14,10 @@ pub const MAX_ACTIONS: usize = 16;
 /// One frame's sensor input.
 #[derive(Clone, Copy, Debug)]
 pub struct FrameInput<'a> {
-    /// BEV picture, [first][second][channels], bytes 0..=255 (scaled by the manifest's
+    /// BEV picture, `[first][second][channels]`, bytes 0..=255 (scaled by the manifest's
     /// `bev_input_scale`, 1/255).
     pub bev: &'a [u8],
-    /// LiDAR pseudo-image, [first][second][channels], values in [0, 1] after the manifest's
+    /// LiDAR pseudo-image, `[first][second][channels]`, values in [0, 1] after the manifest's
     /// `lidar_input_scale`.
     pub pseudo: &'a [f32],
     /// Seed of the rate encoder's draws for this frame (ignored by the other encoders).
