@@ -13,19 +13,23 @@
 //! of an identical receptive field still counts its spikes' fan-out. `spikes`: events emitted
 //! (ternary -1 and +1 alike). `neurons`: the layer's neurons; firing rate = spikes / (neurons x T).
 //! `dense_macs`: the MACs of this layer in the same network run once as a dense ANN.
+//!
+//! The ledger every layer books into: [`Layers`], the counts of one frame, and the optional spike
+//! [`Trace`].
 
+use crate::events::Events;
 use serde::Serialize;
 
 /// 45 nm, 0.9 V energies in picojoules (Horowitz, "Computing's energy problem", ISSCC 2014).
-pub mod energy {
+mod energy {
     /// fp32 add (accumulate).
-    pub const FP32_AC_PJ: f64 = 0.9;
+    pub(super) const FP32_AC_PJ: f64 = 0.9;
     /// fp32 multiply + add.
-    pub const FP32_MAC_PJ: f64 = 4.6;
+    pub(super) const FP32_MAC_PJ: f64 = 4.6;
     /// int8 add.
-    pub const INT8_AC_PJ: f64 = 0.03;
+    pub(super) const INT8_AC_PJ: f64 = 0.03;
     /// int8 multiply + add.
-    pub const INT8_MAC_PJ: f64 = 0.23;
+    pub(super) const INT8_MAC_PJ: f64 = 0.23;
 }
 
 /// Counts of one layer (or of a whole frame) over all time steps of a frame.
@@ -101,6 +105,58 @@ impl Energy {
     }
 }
 
+/// The per-layer ledger of one frame.
+pub(crate) struct Layers(pub(crate) Vec<LayerOps>);
+
+impl Layers {
+    /// Adds a layer with `neurons` neurons and `dense_macs` dense cost; returns its index.
+    pub(crate) fn register(&mut self, name: &str, neurons: usize, dense_macs: u64) -> usize {
+        self.0.push(LayerOps {
+            name: name.to_owned(),
+            counts: OpCounts::default(),
+            neurons: neurons as u64,
+            dense_macs,
+            firing_rate: 0.0,
+        });
+        self.0.len() - 1
+    }
+}
+
+impl std::ops::Index<usize> for Layers {
+    type Output = LayerOps;
+    fn index(&self, i: usize) -> &LayerOps {
+        &self.0[i]
+    }
+}
+
+impl std::ops::IndexMut<usize> for Layers {
+    fn index_mut(&mut self, i: usize) -> &mut LayerOps {
+        &mut self.0[i]
+    }
+}
+
+/// Every layer's output events at every step of the last frame (test and debugging aid; it
+/// allocates, so it is off unless [`Engine::set_trace`](crate::Engine::set_trace) turned it on).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Trace {
+    /// `steps[layer][t]`: (index, value) events of layer `layer` (same order as
+    /// [`Inference::layers`](crate::Inference::layers)) at step t; empty for layers without neurons.
+    pub steps: Vec<Vec<Vec<(u32, f32)>>>,
+}
+
+impl Trace {
+    pub(crate) fn record(&mut self, layer: usize, t: usize, events: &Events) {
+        if self.steps.len() <= layer {
+            self.steps.resize(layer + 1, Vec::new());
+        }
+        let per_step = &mut self.steps[layer];
+        if per_step.len() <= t {
+            per_step.resize(t + 1, Vec::new());
+        }
+        per_step[t] = events.iter().collect();
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -144,5 +200,15 @@ mod tests {
                 spikes: 10
             }
         );
+    }
+
+    #[test]
+    fn trace_records_by_layer_and_step() {
+        let mut trace = Trace::default();
+        let mut ev = Events::with_capacity(2);
+        ev.push(3, 1.0);
+        trace.record(2, 1, &ev);
+        assert_eq!(trace.steps.len(), 3);
+        assert_eq!(trace.steps[2], vec![vec![], vec![(3, 1.0)]]);
     }
 }
