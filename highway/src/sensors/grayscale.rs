@@ -14,8 +14,8 @@ use std::f64::consts::PI;
 
 use serde::{Deserialize, Serialize};
 
+use super::input::{SensorError, check_len, invalid_config, scene_ego};
 use super::sprite::{Canvas, Sprite, blit_rotated, pix};
-use super::{SensorError, check_len, invalid_config, scene_ego};
 use crate::road::{LANE_LENGTH, LANE_WIDTH, Road};
 use crate::vehicle::{Vehicle, VehicleKind};
 

@@ -14,7 +14,7 @@ use std::f64::consts::PI;
 
 use serde::{Deserialize, Serialize};
 
-use super::{SensorError, check_len, invalid_config, scene_ego, velocity};
+use super::input::{SensorError, check_len, invalid_config, scene_ego, velocity};
 use crate::road::{LANE_WIDTH, Road};
 use crate::vehicle::{LENGTH, Vehicle};
 

@@ -26,7 +26,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{LidarConfig, LidarSensor, SensorError, check_len, invalid_config};
+use super::input::{SensorError, check_len, invalid_config};
+use super::lidar::{LidarConfig, LidarSensor};
 use crate::vehicle::{LENGTH, Vehicle, WIDTH};
 
 const SENSOR: &str = "pseudo-image";

@@ -124,16 +124,16 @@ pub enum ModelError {
         /// What is wrong, naming the channel and function.
         reason: String,
     },
-    /// [`super::Model::tensor`] was asked for a name the model does not have.
+    /// [`crate::Model::tensor`] was asked for a name the model does not have.
     #[error("this model has no tensor `{0}`")]
     UnknownTensor(String),
     /// The preset a model was to be built from is invalid.
     #[error(transparent)]
     Preset(#[from] PresetError),
-    /// [`super::Model::random_with_gain`] was given a gain that is not positive and finite.
+    /// [`crate::Model::random_with_gain`] was given a gain that is not positive and finite.
     #[error("initialisation gain must be positive and finite, got {0}")]
     InvalidGain(f32),
-    /// [`super::Model::save`] will not replace this path.
+    /// [`crate::Model::save`] will not replace this path.
     #[error("refusing to replace {}: {reason}", path.display())]
     Replace {
         /// The target folder.

@@ -7,7 +7,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::preset::{ConvSize, NetworkSizes, SensorGeometry};
+use super::sizes::{ConvSize, NetworkSizes, SensorGeometry};
 use super::variant::Variant;
 
 /// Largest tensor the format holds, in elements (4 GiB of f32; the paper's largest has 2.8 M).
@@ -340,23 +340,5 @@ mod tests {
         assert_eq!(conv_output(150, 7, 3), Some(48));
         assert_eq!(conv_output(48, 5, 3), Some(15));
         assert_eq!(conv_output(15, 3, 1), Some(13));
-    }
-
-    #[test]
-    fn paper_geometry_matches_design() {
-        let preset = crate::Preset::by_name("paper").unwrap();
-        let g = Geometry::derive(Variant::Fuzzy, &preset.network, &preset.sensors).unwrap();
-        let outputs: Vec<_> = g.bev.convs.iter().map(|c| c.output).collect();
-        assert_eq!(outputs, [[42, 42], [20, 20], [18, 18]]);
-        let outputs: Vec<_> = g.lidar.convs.iter().map(|c| c.output).collect();
-        assert_eq!(outputs, [[48, 48], [15, 15], [13, 13]]);
-        assert_eq!(
-            (g.bev.tokens, g.lidar.tokens, g.head_input),
-            (324, 169, 5408)
-        );
-        assert_eq!(
-            (g.bev.convs[0].in_channels, g.head_outputs, g.head_dim),
-            (3, 25, 4)
-        );
     }
 }

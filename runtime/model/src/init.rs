@@ -28,9 +28,9 @@ use serde_json::json;
 use super::error::ModelError;
 use super::graph::{TensorSpec, tensor_specs};
 use super::manifest::{Manifest, Provenance};
+use super::model::{Model, Tensor};
 use super::preset::Preset;
 use super::variant::{EncoderKind, Variant};
-use super::{Model, Tensor};
 
 /// Kaiming's gain for ReLU layers (He et al. 2015).
 const RELU_GAIN: f32 = std::f32::consts::SQRT_2;

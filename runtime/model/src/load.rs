@@ -13,8 +13,8 @@ use sha2::{Digest, Sha256};
 
 use super::error::ModelError;
 use super::manifest::Manifest;
+use super::model::{MANIFEST_FILE, Model, TENSORS_FILE, Tensor};
 use super::variant::EncoderKind;
-use super::{MANIFEST_FILE, Model, TENSORS_FILE, Tensor};
 
 impl Model {
     /// Loads and validates the model folder `dir` (`manifest.json` + `model.safetensors`).

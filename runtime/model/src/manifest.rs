@@ -11,9 +11,8 @@ use serde_json::Value;
 
 use super::error::ModelError;
 use super::graph::{DecoderParams, Geometry, TensorSpec, tensor_specs};
-use super::preset::{
-    NetworkSizes, NeuronParams, Preset, PresetError, SensorGeometry, validate_parts,
-};
+use super::preset::{Preset, PresetError, validate_parts};
+use super::sizes::{NetworkSizes, NeuronParams, SensorGeometry};
 use super::variant::{EncoderKind, Variant};
 
 /// The format version this build reads and writes. Bump it on any change a reader of version

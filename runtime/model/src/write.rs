@@ -13,9 +13,9 @@ use safetensors::tensor::TensorView;
 use super::error::ModelError;
 use super::load::{check_tensors, sha256_hex};
 use super::manifest::{Manifest, Provenance};
+use super::model::{MANIFEST_FILE, Model, TENSORS_FILE, Tensor};
 use super::preset::Preset;
 use super::variant::Variant;
-use super::{MANIFEST_FILE, Model, TENSORS_FILE, Tensor};
 
 impl Model {
     /// A model of `variant` at `preset`'s sizes holding `tensors`, which must be exactly
