@@ -1,12 +1,14 @@
-//! Training throughput at the `cpu` and `paper` presets (fuzzy variant): environment steps per second
-//! (simulate + render the sensors + one greedy forward pass, as the DQN loop does per step) and
-//! gradient steps per second (batch of the preset, online + target forward, backward, Adam).
-//! `cargo bench -p spikedrive-train --bench throughput [-- PRESET...] [--env-steps N] [--grad-steps N]`.
+//! Training throughput per preset and variant: environment steps per second (simulate + render the
+//! sensors + one greedy forward pass, as the DQN loop does per step) and gradient steps per second
+//! (batch of the preset, online + target forward, backward, Adam).
+//! `cargo bench -p spikedrive-train --bench throughput [-- PRESET...] [--variants V,V,...]
+//! [--env-steps N] [--grad-steps N]`; presets default to `cpu paper`, variants to all six.
 
+use std::str::FromStr;
 use std::time::Instant;
 
 use spikedrive_highway::{Action, Env};
-use spikedrive_runtime::model::Variant;
+use spikedrive_runtime::model::{Preset, Variant};
 use spikedrive_train::config::{TrainConfig, resolve_preset};
 use spikedrive_train::dqn::Dqn;
 use spikedrive_train::export::initial_model;
@@ -28,11 +30,20 @@ fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let env_steps = flag(&args, "--env-steps", 200);
     let grad_steps = flag(&args, "--grad-steps", 20);
+    let variants: Vec<Variant> = match args.iter().position(|a| a == "--variants") {
+        Some(i) => args
+            .get(i + 1)
+            .expect("--variants needs a comma-separated list")
+            .split(',')
+            .map(|v| Variant::from_str(v).unwrap_or_else(|e| panic!("--variants: {e}")))
+            .collect(),
+        None => Variant::ALL.to_vec(),
+    };
     let mut presets: Vec<&str> = vec![];
     let mut i = 0;
     while i < args.len() {
         match args[i].as_str() {
-            "--env-steps" | "--grad-steps" => i += 2,
+            "--env-steps" | "--grad-steps" | "--variants" => i += 2,
             a if a.starts_with("--") => i += 1, // `cargo bench` passes `--bench`
             a => {
                 presets.push(a);
@@ -52,76 +63,85 @@ fn main() {
     for name in presets {
         let preset = resolve_preset(name, &[]).expect("preset");
         let hp = TrainConfig::from_preset(&preset).expect("[train]");
-        let init = initial_model(Variant::Fuzzy, &preset, 0, hp.init_gain).expect("init");
-        let mut dqn = Dqn::new(
-            NetSpec::new(&preset, Variant::Fuzzy),
-            &init,
-            Device::Cpu,
-            &hp,
-        )
-        .expect("dqn");
-        let mut observer = Observer::new(&preset.sensors).expect("sensors");
-        let mut env = Env::new(env_config(&preset)).expect("env");
-        let mut replay = Replay::new(
-            hp.replay.min(4096),
-            observer.bev_len(),
-            observer.pseudo_len(),
-        );
-        let (mut bev, mut pseudo) = (
-            vec![0; observer.bev_len()],
-            vec![0.0; observer.pseudo_len()],
-        );
-        let mut pseudo_q = vec![0; observer.pseudo_len()];
-        let mut rng = Rng::new(1);
-        env.reset(Some(1));
+        for &variant in &variants {
+            let (env_rate, grad_rate) = measure(&preset, &hp, variant, env_steps, grad_steps);
+            println!(
+                "{name:>6} {:>11}: {env_rate:8.2} env steps/s ({env_steps} steps), {grad_rate:8.3} gradient steps/s ({grad_steps} steps, batch {})",
+                variant.name(),
+                hp.batch
+            );
+        }
+    }
+}
+
+/// (env steps/s, gradient steps/s) of `variant` at `preset`.
+fn measure(
+    preset: &Preset,
+    hp: &TrainConfig,
+    variant: Variant,
+    env_steps: u64,
+    grad_steps: u64,
+) -> (f64, f64) {
+    let init = initial_model(variant, preset, 0, hp.init_gain).expect("init");
+    let mut dqn = Dqn::new(NetSpec::new(preset, variant), &init, Device::Cpu, hp).expect("dqn");
+    let mut observer = Observer::new(&preset.sensors).expect("sensors");
+    let mut env = Env::new(env_config(preset)).expect("env");
+    let mut replay = Replay::new(
+        hp.replay.min(4096),
+        observer.bev_len(),
+        observer.pseudo_len(),
+    );
+    let (mut bev, mut pseudo) = (
+        vec![0; observer.bev_len()],
+        vec![0.0; observer.pseudo_len()],
+    );
+    let mut pseudo_q = vec![0; observer.pseudo_len()];
+    let mut rng = Rng::new(1);
+    env.reset(Some(1));
+    observer
+        .observe_quantised(&env, &mut bev, &mut pseudo, &mut pseudo_q)
+        .expect("observe");
+    replay.push_start(&bev, &pseudo_q).expect("replay");
+    let t0 = Instant::now();
+    for _ in 0..env_steps {
+        let greedy = dqn.greedy(&bev, &pseudo, &[rng.next_u64()])[0];
+        let action = if rng.uniform() < 0.5 {
+            rng.below(5) as usize
+        } else {
+            greedy as usize
+        };
+        let out = env.step(Action::ALL[action]);
         observer
             .observe_quantised(&env, &mut bev, &mut pseudo, &mut pseudo_q)
             .expect("observe");
-        replay.push_start(&bev, &pseudo_q).expect("replay");
-        let t0 = Instant::now();
-        for _ in 0..env_steps {
-            let greedy = dqn.greedy(&bev, &pseudo, &[rng.next_u64()])[0];
-            let action = if rng.uniform() < 0.5 {
-                rng.below(5) as usize
-            } else {
-                greedy as usize
-            };
-            let out = env.step(Action::ALL[action]);
+        replay
+            .push_step(
+                action as u8,
+                out.reward as f32,
+                out.terminated,
+                &bev,
+                &pseudo_q,
+            )
+            .expect("replay");
+        if out.terminated || out.truncated {
+            replay.end_episode();
+            env.reset(Some(rng.next_u64() % 100_000));
             observer
                 .observe_quantised(&env, &mut bev, &mut pseudo, &mut pseudo_q)
                 .expect("observe");
-            replay
-                .push_step(
-                    action as u8,
-                    out.reward as f32,
-                    out.terminated,
-                    &bev,
-                    &pseudo_q,
-                )
-                .expect("replay");
-            if out.terminated || out.truncated {
-                replay.end_episode();
-                env.reset(Some(rng.next_u64() % 100_000));
-                observer
-                    .observe_quantised(&env, &mut bev, &mut pseudo, &mut pseudo_q)
-                    .expect("observe");
-                replay.push_start(&bev, &pseudo_q).expect("replay");
-            }
+            replay.push_start(&bev, &pseudo_q).expect("replay");
         }
-        let env_rate = env_steps as f64 / t0.elapsed().as_secs_f64();
-        let mut batch = Batch::default();
-        let t1 = Instant::now();
-        for _ in 0..grad_steps {
-            replay
-                .sample(&mut rng, hp.batch, &mut batch)
-                .expect("sample");
-            let seeds: Vec<u64> = (0..2 * hp.batch).map(|_| rng.next_u64()).collect();
-            dqn.train_step(&batch, &seeds);
-        }
-        let grad_rate = grad_steps as f64 / t1.elapsed().as_secs_f64();
-        println!(
-            "{name:>6}: {env_rate:8.2} env steps/s ({env_steps} steps), {grad_rate:8.3} gradient steps/s ({grad_steps} steps, batch {})",
-            hp.batch
-        );
     }
+    let env_rate = env_steps as f64 / t0.elapsed().as_secs_f64();
+    let mut batch = Batch::default();
+    let t1 = Instant::now();
+    for _ in 0..grad_steps {
+        replay
+            .sample(&mut rng, hp.batch, &mut batch)
+            .expect("sample");
+        let seeds: Vec<u64> = (0..2 * hp.batch).map(|_| rng.next_u64()).collect();
+        dqn.train_step(&batch, &seeds);
+    }
+    let grad_rate = grad_steps as f64 / t1.elapsed().as_secs_f64();
+    (env_rate, grad_rate)
 }
