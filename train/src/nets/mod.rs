@@ -5,6 +5,7 @@
 //! neuron and membership-function primitives in [`surrogate`].
 
 pub mod ann;
+mod scan;
 pub mod spiking;
 pub mod surrogate;
 

@@ -2,15 +2,20 @@
 //! binary and ternary LIF neurons, the IF encoder neuron, and the triangular / Gaussian membership
 //! functions of the fuzzy encoder. Every function works on a leading time axis `[T, ...]` and computes
 //! exactly the per-step maths of the runtime engine (DESIGN.md "Spiking rules"):
-//! `v <- v + (x - v) * (1 / tau_m)` (the reciprocal, as the engine computes it), fire at `v >= +thr` (and, ternary, at `v <= thr_neg`), subtractive reset,
-//! membranes start at 0 for every frame.
+//! `v <- v + (x - v) * (1 / tau_m)` (the reciprocal, as the engine computes it), fire at `v >= +thr`
+//! (and, ternary, at `v <= thr_neg`), subtractive reset, membranes start at 0 for every frame.
+//!
+//! The neurons' recurrences run off the graph ([`super::scan`]); the graph holds only the linear
+//! map of the surrogate derivative, `spikes + gain * d` where `d` is zero in value and carries the
+//! input's gradient (`d = z` for a spike or the IF encoder, whose derivative is diagonal; `d_t = z_t
+//! + carry_{t-1} d_{t-1}` for a LIF, with `z = x - x.detach()`). The forward values are exactly the
+//! spikes and the gradients those of the chain rule through every op of the recurrence: membrane,
+//! leak, spike surrogate and reset.
 
-use std::f64::consts::PI;
 use tch::Tensor;
 
-/// Slope of the arctangent surrogate: spikingjelly's `ATan` default (alpha = 2), the surrogate the
-/// paper names (paper §V-A "arctangent surrogate gradients").
-pub const ATAN_ALPHA: f64 = 2.0;
+pub use super::scan::ATAN_ALPHA;
+use super::scan::{self, Heaviside, IntegrateFire, Leaky, Real, Scan};
 
 /// Neuron constants shared by every LIF of a network (paper §V-A: tau_m 2, thresholds (1.0, -4)).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -24,71 +29,89 @@ pub struct LifParams {
 }
 
 /// `H(x) = [x >= 0]` in the forward pass; the gradient is that of `atan(pi/2 alpha x)/pi + 1/2`, i.e.
-/// `alpha/2 / (1 + (pi/2 alpha x)^2)`. The forward value is exactly 0.0 or 1.0.
-///
-/// The surrogate enters as `(x - x.detach()) * g` with the derivative `g` computed off the graph:
-/// the first factor is exactly zero, so the forward value is the Heaviside step's, and its gradient
-/// is `g`. That costs a few multiplies and adds where building `atan` into the graph costs a
-/// transcendental forward and its derivative backward (the profile's largest item). Off the graph
-/// (target network, acting, evaluation: no input requires a gradient) only the step is computed.
+/// `alpha/2 / (1 + (pi/2 alpha x)^2)`. The forward value is exactly 0.0 or 1.0. Off the graph
+/// (no gradient required) only the step is computed.
 pub fn spike(x: &Tensor) -> Tensor {
-    let hard = x.ge(0.0).to_kind(x.kind());
-    if !x.requires_grad() {
-        return hard;
-    }
-    let k = PI / 2.0 * ATAN_ALPHA;
-    let g = tch::no_grad(|| {
-        let kx = x.detach() * k;
-        ((&kx * &kx) + 1.0).reciprocal() * (ATAN_ALPHA / 2.0)
-    });
-    hard + (x - x.detach()) * g
+    let s = scan::by_kind(
+        x,
+        || run::<f32>(x, 1, true, Heaviside),
+        || run::<f64>(x, 1, true, Heaviside),
+    );
+    diagonal(x, s).squeeze_dim(0)
 }
 
 /// Binary LIF over the time axis: `x` is `[T, ...]` input current; returns the spikes `[T, ...]` in
 /// {0, 1}. `scale` multiplies the input before integration (the attention score scale s_att; 1.0
 /// elsewhere).
 pub fn lif(x: &Tensor, p: &LifParams, scale: f64) -> Tensor {
-    let inputs = per_step(x);
-    let mut v = inputs[0].zeros_like();
-    let mut out = Vec::with_capacity(inputs.len());
-    for xt in &inputs {
-        let xt = scaled(xt, scale);
-        v = &v + (xt - &v) * (1.0 / p.tau_m);
-        let s = spike(&(&v - p.threshold));
-        v = &v - &s * p.threshold;
-        out.push(s);
-    }
-    Tensor::stack(&out, 0)
+    leaky(x, p, scale, false)
 }
 
 /// Ternary LIF over the time axis (one membrane): +1 at `v >= threshold` (`v -= threshold`), -1 at
 /// `v <= threshold_neg` (`v -= threshold_neg`); returns spikes in {-1, 0, 1}.
 pub fn ternary_lif(x: &Tensor, p: &LifParams) -> Tensor {
-    let inputs = per_step(x);
-    let mut v = inputs[0].zeros_like();
-    let mut out = Vec::with_capacity(inputs.len());
-    for xt in &inputs {
-        v = &v + (xt - &v) * (1.0 / p.tau_m);
-        let pos = spike(&(&v - p.threshold));
-        let neg = spike(&(-&v + p.threshold_neg));
-        v = &v - &pos * p.threshold + &neg * (-p.threshold_neg);
-        out.push(pos - neg);
-    }
-    Tensor::stack(&out, 0)
+    leaky(x, p, 1.0, true)
 }
 
 /// Integrate-and-fire encoder neuron driven by the same current every step (no leak): `v += x`, fire
 /// 1.0 at `v >= 1`, `v -= 1`. `x` has no time axis; returns `[steps, ...]`.
 pub fn if_encode(x: &Tensor, steps: i64) -> Tensor {
-    let mut v = x.zeros_like();
-    let mut out = Vec::with_capacity(steps as usize);
-    for _ in 0..steps {
-        v = &v + x;
-        let s = spike(&(&v - 1.0));
-        v = &v - &s;
-        out.push(s);
+    let s = scan::by_kind(
+        x,
+        || run::<f32>(x, steps, true, IntegrateFire),
+        || run::<f64>(x, steps, true, IntegrateFire),
+    );
+    diagonal(x, s)
+}
+
+/// [`scan::scan`] with the gradient flag of `x`.
+fn run<R: Real>(x: &Tensor, steps: i64, constant: bool, neuron: impl scan::Neuron<R>) -> Scan {
+    scan::scan(x, steps, constant, x.requires_grad(), neuron)
+}
+
+fn leaky(x: &Tensor, p: &LifParams, scale: f64, ternary: bool) -> Tensor {
+    fn neuron<R: Real, const TERNARY: bool>(p: &LifParams, scale: f64) -> Leaky<R, TERNARY> {
+        Leaky {
+            beta: R::of(1.0 / p.tau_m),
+            scale: R::of(scale),
+            threshold: R::of(p.threshold),
+            threshold_neg: R::of(p.threshold_neg),
+        }
     }
-    Tensor::stack(&out, 0)
+    fn typed<R: Real>(x: &Tensor, p: &LifParams, scale: f64, ternary: bool) -> Scan {
+        let steps = x.size()[0];
+        match ternary {
+            true => run(x, steps, false, neuron::<R, true>(p, scale)),
+            false => run(x, steps, false, neuron::<R, false>(p, scale)),
+        }
+    }
+    let s = scan::by_kind(
+        x,
+        || typed::<f32>(x, p, scale, ternary),
+        || typed::<f64>(x, p, scale, ternary),
+    );
+    let Some((gain, carry)) = s.coefficients else {
+        return s.spikes;
+    };
+    let z = (x - x.detach()).unbind(0);
+    let carry = carry.unbind(0);
+    let mut d: Vec<Tensor> = Vec::with_capacity(z.len());
+    for (t, zt) in z.iter().enumerate() {
+        d.push(match t {
+            0 => zt.shallow_clone(),
+            _ => zt.addcmul(&carry[t - 1], &d[t - 1]),
+        });
+    }
+    s.spikes.addcmul(&gain, &Tensor::stack(&d, 0))
+}
+
+/// `spikes + gain * (x - x.detach())` for a population whose tangent is diagonal in its (time-free)
+/// input `x`; the spikes alone off the graph.
+fn diagonal(x: &Tensor, s: Scan) -> Tensor {
+    match s.coefficients {
+        None => s.spikes,
+        Some((gain, _)) => s.spikes.addcmul(&gain, &(x - x.detach()).unsqueeze(0)),
+    }
 }
 
 /// Triangular membership degrees. `p` is `[B, C, X, Y]` in [0, 1]; `mf` is `[C, N, 3]` holding
@@ -130,21 +153,6 @@ pub fn floor_sigma(mf: &mut Tensor, floor: f64) {
     });
 }
 
-/// The steps of `[T, ...]` as T views. One `unbind` rather than T `select`s: the backward of a
-/// `select` writes its gradient into a zero tensor of the whole `[T, ...]` input, so T of them cost T
-/// full-size fills and adds where `unbind`'s backward is a single `stack`.
-fn per_step(x: &Tensor) -> Vec<Tensor> {
-    x.unbind(0)
-}
-
-fn scaled(x: &Tensor, scale: f64) -> Tensor {
-    if scale == 1.0 {
-        x.shallow_clone()
-    } else {
-        x * scale
-    }
-}
-
 /// Splits `[C, N, 3]` into three `[1, C, N, 1, 1]` columns that broadcast against `[B, C, 1, X, Y]`.
 fn mf_columns(mf: &Tensor) -> (Tensor, Tensor, Tensor) {
     let col = |i: i64| mf.select(2, i).unsqueeze(0).unsqueeze(-1).unsqueeze(-1);
@@ -173,6 +181,135 @@ mod tests {
 
     fn values(t: &Tensor) -> Vec<f64> {
         Vec::<f64>::try_from(t.flatten(0, -1)).unwrap()
+    }
+
+    /// The per-op autograd formulation of the neurons: each step's membrane update, spike and reset
+    /// as graph nodes, the surrogate as `atan` itself. The oracle for the scans' values and gradients.
+    mod reference {
+        use super::*;
+        use std::f64::consts::PI;
+
+        pub fn spike(x: &Tensor) -> Tensor {
+            let hard = x.ge(0.0).to_kind(x.kind());
+            let smooth = (x * (PI / 2.0 * ATAN_ALPHA)).atan() / PI + 0.5;
+            hard + (&smooth - smooth.detach())
+        }
+
+        pub fn leaky(x: &Tensor, p: &LifParams, scale: f64, ternary: bool) -> Tensor {
+            let mut v = x.get(0).zeros_like();
+            let mut out = vec![];
+            for xt in x.unbind(0) {
+                let xt = if scale == 1.0 { xt } else { xt * scale };
+                v = &v + (xt - &v) * (1.0 / p.tau_m);
+                let pos = spike(&(&v - p.threshold));
+                if ternary {
+                    let neg = spike(&(-&v + p.threshold_neg));
+                    v = &v - &pos * p.threshold + &neg * (-p.threshold_neg);
+                    out.push(pos - neg);
+                } else {
+                    v = &v - &pos * p.threshold;
+                    out.push(pos);
+                }
+            }
+            Tensor::stack(&out, 0)
+        }
+
+        pub fn if_encode(x: &Tensor, steps: i64) -> Tensor {
+            let mut v = x.zeros_like();
+            let mut out = vec![];
+            for _ in 0..steps {
+                v = &v + x;
+                let s = spike(&(&v - 1.0));
+                v = &v - &s;
+                out.push(s);
+            }
+            Tensor::stack(&out, 0)
+        }
+    }
+
+    /// Uniform values in [lo, hi) of `kind`, seeded.
+    fn uniform(shape: &[i64], lo: f64, hi: f64, kind: Kind, seed: u64) -> Tensor {
+        let mut rng = crate::rng::Rng::new(seed);
+        let n = shape.iter().product::<i64>() as usize;
+        let v: Vec<f64> = (0..n).map(|_| lo + (hi - lo) * rng.uniform()).collect();
+        Tensor::from_slice(&v).reshape(shape).to_kind(kind)
+    }
+
+    #[test]
+    fn scans_give_exactly_the_reference_spikes() {
+        for kind in [Kind::Float, Kind::Double] {
+            let x = uniform(&[5, 3000], -10.0, 10.0, kind, 1);
+            for (scale, ternary) in [(1.0, false), (0.5, false), (1.0, true)] {
+                let got = lif_or_ternary(&x, scale, ternary);
+                let want = reference::leaky(&x, &P, scale, ternary);
+                assert!(got.equal(&want), "{kind:?} scale {scale} ternary {ternary}");
+            }
+            let mu = uniform(&[3000], 0.0, 1.0, kind, 2);
+            assert!(
+                if_encode(&mu, 5).equal(&reference::if_encode(&mu, 5)),
+                "{kind:?} IF"
+            );
+        }
+    }
+
+    fn lif_or_ternary(x: &Tensor, scale: f64, ternary: bool) -> Tensor {
+        if ternary {
+            ternary_lif(x, &P)
+        } else {
+            lif(x, &P, scale)
+        }
+    }
+
+    /// A tiny spiking net in f64 of every neuron kind: IF encoder -> linear -> LIF -> linear ->
+    /// ternary LIF -> linear -> scaled LIF; returns a weighted sum of its spikes and the gradients
+    /// w.r.t. the input and the three weights.
+    fn tiny_net(
+        neurons: (
+            &dyn Fn(&Tensor, i64) -> Tensor,
+            &dyn Fn(&Tensor, f64, bool) -> Tensor,
+        ),
+    ) -> (f64, Vec<Tensor>) {
+        let (encode, leaky) = neurons;
+        let leaf = |t: Tensor| t.set_requires_grad(true);
+        let p = leaf(uniform(&[4, 6], 0.0, 1.0, Kind::Double, 3));
+        let w1 = leaf(uniform(&[6, 9], -0.6, 1.4, Kind::Double, 4));
+        let w2 = leaf(uniform(&[9, 8], -2.0, 2.0, Kind::Double, 5));
+        let w3 = leaf(uniform(&[8, 7], -1.0, 3.0, Kind::Double, 6));
+        let e = encode(&p, 5);
+        let h1 = leaky(&e.matmul(&w1), 1.0, false);
+        let h2 = leaky(&h1.matmul(&w2), 1.0, true);
+        let h3 = leaky(&h2.matmul(&w3), 0.5, false);
+        let r1 = uniform(&[5, 4, 8], -1.0, 1.0, Kind::Double, 7);
+        let r2 = uniform(&[5, 4, 7], -1.0, 1.0, Kind::Double, 8);
+        let loss = (h2 * r1).sum(Kind::Double) + (h3 * r2).sum(Kind::Double);
+        loss.backward();
+        let active = |t: &Tensor| t.abs().sum(Kind::Double).double_value(&[]);
+        assert!(
+            active(&e) > 0.0 && active(&h1) > 0.0,
+            "the tiny net is silent"
+        );
+        (
+            loss.double_value(&[]),
+            [p, w1, w2, w3].iter().map(|t| t.grad()).collect(),
+        )
+    }
+
+    #[test]
+    fn scans_give_the_reference_gradients_through_a_tiny_net() {
+        let (loss, grads) = tiny_net((&if_encode, &lif_or_ternary));
+        let (want_loss, want) = tiny_net((&reference::if_encode, &|x, s, t| {
+            reference::leaky(x, &P, s, t)
+        }));
+        assert_eq!(loss, want_loss);
+        for (i, (g, w)) in grads.iter().zip(&want).enumerate() {
+            let scale = w.abs().max().double_value(&[]);
+            let err = (g - w).abs().max().double_value(&[]);
+            assert!(scale > 1e-3, "gradient {i} vanishes ({scale})");
+            assert!(
+                err <= 1e-12 * scale.max(1.0),
+                "gradient {i}: max error {err} of {scale}"
+            );
+        }
     }
 
     #[test]
