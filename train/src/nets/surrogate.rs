@@ -7,10 +7,10 @@
 //!
 //! The neurons' recurrences run off the graph ([`super::scan`]); the graph holds only the linear
 //! map of the surrogate derivative, `spikes + gain * d` where `d` is zero in value and carries the
-//! input's gradient (`d = z` for a spike or the IF encoder, whose derivative is diagonal; `d_t = z_t
-//! + carry_{t-1} d_{t-1}` for a LIF, with `z = x - x.detach()`). The forward values are exactly the
-//! spikes and the gradients those of the chain rule through every op of the recurrence: membrane,
-//! leak, spike surrogate and reset.
+//! input's gradient (with `z = x - x.detach()`: `d = z` for a spike or the IF encoder, whose
+//! derivative is diagonal; `d_t = z_t + carry_{t-1} d_{t-1}` for a LIF). The forward values are
+//! exactly the spikes and the gradients those of the chain rule through every op of the recurrence:
+//! membrane, leak, spike surrogate and reset.
 
 use tch::Tensor;
 
@@ -260,16 +260,14 @@ mod tests {
         }
     }
 
+    /// An IF encoder (membership degrees, steps) and a LIF (input, scale, ternary) under test.
+    type EncodeFn<'a> = &'a dyn Fn(&Tensor, i64) -> Tensor;
+    type LeakyFn<'a> = &'a dyn Fn(&Tensor, f64, bool) -> Tensor;
+
     /// A tiny spiking net in f64 of every neuron kind: IF encoder -> linear -> LIF -> linear ->
     /// ternary LIF -> linear -> scaled LIF; returns a weighted sum of its spikes and the gradients
     /// w.r.t. the input and the three weights.
-    fn tiny_net(
-        neurons: (
-            &dyn Fn(&Tensor, i64) -> Tensor,
-            &dyn Fn(&Tensor, f64, bool) -> Tensor,
-        ),
-    ) -> (f64, Vec<Tensor>) {
-        let (encode, leaky) = neurons;
+    fn tiny_net(encode: EncodeFn, leaky: LeakyFn) -> (f64, Vec<Tensor>) {
         let leaf = |t: Tensor| t.set_requires_grad(true);
         let p = leaf(uniform(&[4, 6], 0.0, 1.0, Kind::Double, 3));
         let w1 = leaf(uniform(&[6, 9], -0.6, 1.4, Kind::Double, 4));
@@ -296,10 +294,10 @@ mod tests {
 
     #[test]
     fn scans_give_the_reference_gradients_through_a_tiny_net() {
-        let (loss, grads) = tiny_net((&if_encode, &lif_or_ternary));
-        let (want_loss, want) = tiny_net((&reference::if_encode, &|x, s, t| {
+        let (loss, grads) = tiny_net(&if_encode, &lif_or_ternary);
+        let (want_loss, want) = tiny_net(&reference::if_encode, &|x, s, t| {
             reference::leaky(x, &P, s, t)
-        }));
+        });
         assert_eq!(loss, want_loss);
         for (i, (g, w)) in grads.iter().zip(&want).enumerate() {
             let scale = w.abs().max().double_value(&[]);
