@@ -77,7 +77,7 @@ pub(crate) trait Neuron<R: Real>: Copy {
 }
 
 /// The spikes of a population over T steps and, for a gradient, its coefficients (module docs),
-/// each `[T, ...]` on the input's device.
+/// each `[T, ...]` on the CPU.
 pub(crate) struct Scan {
     /// Spikes.
     pub(crate) spikes: Tensor,
@@ -85,8 +85,8 @@ pub(crate) struct Scan {
     pub(crate) coefficients: Option<(Tensor, Tensor)>,
 }
 
-/// Runs `neuron` over `steps` steps of `x`: `x` is `[T, ...]`, or (`constant`) one input `[...]`
-/// given at every step. Coefficients are computed where `grad` is set.
+/// Runs `neuron` over `steps` steps of `x` (a CPU tensor): `x` is `[T, ...]`, or (`constant`) one
+/// input `[...]` given at every step. Coefficients are computed where `grad` is set.
 pub(crate) fn scan<R: Real>(
     x: &Tensor,
     steps: i64,
@@ -94,8 +94,7 @@ pub(crate) fn scan<R: Real>(
     grad: bool,
     neuron: impl Neuron<R>,
 ) -> Scan {
-    let device = x.device();
-    let input = x.detach().to_device(Device::Cpu).contiguous();
+    let input = x.detach().contiguous();
     let mut shape = input.size();
     if constant {
         shape.insert(0, steps);
@@ -116,19 +115,16 @@ pub(crate) fn scan<R: Real>(
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: this CPU has AVX2, the only feature the copy is compiled for.
             unsafe { run_avx2(neuron, x, steps, &mut out) };
-            return finish(spikes, coefficients, device);
+            return Scan {
+                spikes,
+                coefficients,
+            };
         }
         run(neuron, x, steps, &mut out);
     }
-    finish(spikes, coefficients, device)
-}
-
-/// The scan's buffers moved to `device`.
-fn finish(spikes: Tensor, coefficients: Option<(Tensor, Tensor)>, device: Device) -> Scan {
-    let back = |t: Tensor| t.to_device(device);
     Scan {
-        spikes: back(spikes),
-        coefficients: coefficients.map(|(g, c)| (back(g), back(c))),
+        spikes,
+        coefficients,
     }
 }
 

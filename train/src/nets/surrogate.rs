@@ -10,7 +10,8 @@
 //! input's gradient (with `z = x - x.detach()`: `d = z` for a spike or the IF encoder, whose
 //! derivative is diagonal; `d_t = z_t + carry_{t-1} d_{t-1}` for a LIF). The forward values are
 //! exactly the spikes and the gradients those of the chain rule through every op of the recurrence:
-//! membrane, leak, spike surrogate and reset.
+//! membrane, leak, spike surrogate and reset. Tensors on another device (CUDA) take the per-op
+//! formulation ([`per_op`]), which computes the same spikes and gradients on the device.
 
 use tch::Tensor;
 
@@ -32,6 +33,9 @@ pub struct LifParams {
 /// `alpha/2 / (1 + (pi/2 alpha x)^2)`. The forward value is exactly 0.0 or 1.0. Off the graph
 /// (no gradient required) only the step is computed.
 pub fn spike(x: &Tensor) -> Tensor {
+    if !on_host(x) {
+        return per_op::spike(x);
+    }
     let s = scan::by_kind(
         x,
         || run::<f32>(x, 1, true, Heaviside),
@@ -56,6 +60,9 @@ pub fn ternary_lif(x: &Tensor, p: &LifParams) -> Tensor {
 /// Integrate-and-fire encoder neuron driven by the same current every step (no leak): `v += x`, fire
 /// 1.0 at `v >= 1`, `v -= 1`. `x` has no time axis; returns `[steps, ...]`.
 pub fn if_encode(x: &Tensor, steps: i64) -> Tensor {
+    if !on_host(x) {
+        return per_op::if_encode(x, steps);
+    }
     let s = scan::by_kind(
         x,
         || run::<f32>(x, steps, true, IntegrateFire),
@@ -69,7 +76,16 @@ fn run<R: Real>(x: &Tensor, steps: i64, constant: bool, neuron: impl scan::Neuro
     scan::scan(x, steps, constant, x.requires_grad(), neuron)
 }
 
+/// Whether `x` is in host memory, where the scans run; elsewhere (CUDA) the per-op formulation keeps
+/// the work on the device.
+fn on_host(x: &Tensor) -> bool {
+    x.device() == tch::Device::Cpu
+}
+
 fn leaky(x: &Tensor, p: &LifParams, scale: f64, ternary: bool) -> Tensor {
+    if !on_host(x) {
+        return per_op::leaky(x, p, scale, ternary);
+    }
     fn neuron<R: Real, const TERNARY: bool>(p: &LifParams, scale: f64) -> Leaky<R, TERNARY> {
         Leaky {
             beta: R::of(1.0 / p.tau_m),
@@ -164,6 +180,54 @@ fn flatten_mf(x: &Tensor) -> Tensor {
     x.reshape([s[0], s[1] * s[2], s[3], s[4]])
 }
 
+/// The per-op autograd formulation of the neurons: each step's membrane update, spike and reset as
+/// graph nodes, the surrogate as `atan` itself. It runs where the tensors are not on the CPU (the
+/// scans work on host memory), and the unit tests check the scans against it.
+mod per_op {
+    use std::f64::consts::PI;
+
+    use tch::Tensor;
+
+    use super::{ATAN_ALPHA, LifParams};
+
+    pub fn spike(x: &Tensor) -> Tensor {
+        let hard = x.ge(0.0).to_kind(x.kind());
+        let smooth = (x * (PI / 2.0 * ATAN_ALPHA)).atan() / PI + 0.5;
+        hard + (&smooth - smooth.detach())
+    }
+
+    pub fn leaky(x: &Tensor, p: &LifParams, scale: f64, ternary: bool) -> Tensor {
+        let mut v = x.get(0).zeros_like();
+        let mut out = vec![];
+        for xt in x.unbind(0) {
+            let xt = if scale == 1.0 { xt } else { xt * scale };
+            v = &v + (xt - &v) * (1.0 / p.tau_m);
+            let pos = spike(&(&v - p.threshold));
+            if ternary {
+                let neg = spike(&(-&v + p.threshold_neg));
+                v = &v - &pos * p.threshold + &neg * (-p.threshold_neg);
+                out.push(pos - neg);
+            } else {
+                v = &v - &pos * p.threshold;
+                out.push(pos);
+            }
+        }
+        Tensor::stack(&out, 0)
+    }
+
+    pub fn if_encode(x: &Tensor, steps: i64) -> Tensor {
+        let mut v = x.zeros_like();
+        let mut out = vec![];
+        for _ in 0..steps {
+            v = &v + x;
+            let s = spike(&(&v - 1.0));
+            v = &v - &s;
+            out.push(s);
+        }
+        Tensor::stack(&out, 0)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -183,50 +247,6 @@ mod tests {
         Vec::<f64>::try_from(t.flatten(0, -1)).unwrap()
     }
 
-    /// The per-op autograd formulation of the neurons: each step's membrane update, spike and reset
-    /// as graph nodes, the surrogate as `atan` itself. The oracle for the scans' values and gradients.
-    mod reference {
-        use super::*;
-        use std::f64::consts::PI;
-
-        pub fn spike(x: &Tensor) -> Tensor {
-            let hard = x.ge(0.0).to_kind(x.kind());
-            let smooth = (x * (PI / 2.0 * ATAN_ALPHA)).atan() / PI + 0.5;
-            hard + (&smooth - smooth.detach())
-        }
-
-        pub fn leaky(x: &Tensor, p: &LifParams, scale: f64, ternary: bool) -> Tensor {
-            let mut v = x.get(0).zeros_like();
-            let mut out = vec![];
-            for xt in x.unbind(0) {
-                let xt = if scale == 1.0 { xt } else { xt * scale };
-                v = &v + (xt - &v) * (1.0 / p.tau_m);
-                let pos = spike(&(&v - p.threshold));
-                if ternary {
-                    let neg = spike(&(-&v + p.threshold_neg));
-                    v = &v - &pos * p.threshold + &neg * (-p.threshold_neg);
-                    out.push(pos - neg);
-                } else {
-                    v = &v - &pos * p.threshold;
-                    out.push(pos);
-                }
-            }
-            Tensor::stack(&out, 0)
-        }
-
-        pub fn if_encode(x: &Tensor, steps: i64) -> Tensor {
-            let mut v = x.zeros_like();
-            let mut out = vec![];
-            for _ in 0..steps {
-                v = &v + x;
-                let s = spike(&(&v - 1.0));
-                v = &v - &s;
-                out.push(s);
-            }
-            Tensor::stack(&out, 0)
-        }
-    }
-
     /// Uniform values in [lo, hi) of `kind`, seeded.
     fn uniform(shape: &[i64], lo: f64, hi: f64, kind: Kind, seed: u64) -> Tensor {
         let mut rng = crate::rng::Rng::new(seed);
@@ -241,12 +261,12 @@ mod tests {
             let x = uniform(&[5, 3000], -10.0, 10.0, kind, 1);
             for (scale, ternary) in [(1.0, false), (0.5, false), (1.0, true)] {
                 let got = lif_or_ternary(&x, scale, ternary);
-                let want = reference::leaky(&x, &P, scale, ternary);
+                let want = per_op::leaky(&x, &P, scale, ternary);
                 assert!(got.equal(&want), "{kind:?} scale {scale} ternary {ternary}");
             }
             let mu = uniform(&[3000], 0.0, 1.0, kind, 2);
             assert!(
-                if_encode(&mu, 5).equal(&reference::if_encode(&mu, 5)),
+                if_encode(&mu, 5).equal(&per_op::if_encode(&mu, 5)),
                 "{kind:?} IF"
             );
         }
@@ -295,9 +315,7 @@ mod tests {
     #[test]
     fn scans_give_the_reference_gradients_through_a_tiny_net() {
         let (loss, grads) = tiny_net(&if_encode, &lif_or_ternary);
-        let (want_loss, want) = tiny_net(&reference::if_encode, &|x, s, t| {
-            reference::leaky(x, &P, s, t)
-        });
+        let (want_loss, want) = tiny_net(&per_op::if_encode, &|x, s, t| per_op::leaky(x, &P, s, t));
         assert_eq!(loss, want_loss);
         for (i, (g, w)) in grads.iter().zip(&want).enumerate() {
             let scale = w.abs().max().double_value(&[]);
