@@ -6,6 +6,7 @@
 //! [`surrogate`].
 
 pub mod ann;
+mod scan;
 pub mod spiking;
 pub mod surrogate;
 
