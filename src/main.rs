@@ -1,6 +1,7 @@
 //! `spikedrive`: one binary, one subcommand per job. Each subcommand lives in `cli/<name>.rs` and only
 //! wires arguments to the library crates.
 
+mod analysis;
 mod cli;
 mod publisher;
 
@@ -35,12 +36,17 @@ enum Command {
     Train(cli::train::Args),
     /// Evaluate an exported model through the runtime on held-out seeds (mean return, speed, crashes).
     Eval(cli::eval::Args),
-    /// Compare trained models by variant on the same held-out seeds: table, JSON, CSV and SVG.
+    /// The variant study from run folders: intervals over seeds, tests, curves, actions, claims.
     ///
-    /// Evaluates every model folder through the runtime on the same held-out highway-v0 seeds,
-    /// groups the models by the variant in their manifests and reports, per variant, the mean and
-    /// standard error across models (one per training seed) of the mean return and the crash
-    /// rate. Example: spikedrive compare runs/*-s*/best --seed 100 --episodes 50 --svg compare.svg
+    /// Evaluates every model present (RUN/last, RUN/best, or model folders) through the runtime on
+    /// the same held-out highway-v0 seeds and reads every run's eval.jsonl. Per variant and
+    /// checkpoint (last, selected): mean and 95 % Student t interval over training seeds of return,
+    /// crash rate and mean speed; Welch and exact permutation tests of fuzzy vs rate, fuzzy vs ann,
+    /// rate vs ann and each ablation vs fuzzy; seed-averaged learning curves with 95 % bands; action
+    /// histograms; the paper's claims beside ours. Text, --json, --csv, --out DIR (CSV, SVG + PNG)
+    /// and --results docs/results.md. Example: spikedrive compare runs/*-s* --out docs/results
+    /// --results docs/results.md; without the models: spikedrive compare docs/runs/*-cpu-s*
+    /// --reuse docs/runs/compare.json --out docs/results --results docs/results.md
     Compare(cli::compare::Args),
 }
 

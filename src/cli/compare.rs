@@ -1,24 +1,31 @@
-//! `spikedrive compare`: the paper's variant comparison from trained models. Every model is
-//! evaluated through the runtime ([`super::eval::evaluate`]) on the same held-out seeds; models
-//! are grouped by the variant their manifest names, and each variant gets the mean and standard
-//! error, across its models (training seeds), of the per-model mean return and crash rate. A text
-//! table for people, `--json` / `--csv` for tools and `--svg` for a picture.
+//! `spikedrive compare`: the variant study from run folders (and model folders). Every model
+//! present (`RUN/last`, `RUN/best`, or a model folder given directly) is evaluated through the
+//! runtime ([`super::eval::evaluate`]) on the same held-out seeds, counting returns, speeds,
+//! crashes and actions; models that are absent can be taken from an earlier `compare --json`
+//! output (`--reuse`). Every run's `eval.jsonl` adds the training-time evaluations and the learning
+//! curves. The analysis itself lives in [`crate::analysis`]: per variant the mean and 95 % interval
+//! over training seeds, Welch and exact permutation tests of the paper's comparisons, learning
+//! curves, action histograms and the paper's claims. Output: a text summary, `--json`, `--csv`,
+//! `--out DIR` (CSV files and SVG + PNG pictures) and `--results FILE` (docs/results.md).
 
-use std::fmt::Write as _;
-use std::path::PathBuf;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
-use serde::Serialize;
+use anyhow::{Context, Result, bail};
+use indicatif::{ProgressBar, ProgressStyle};
 
 use super::atomic::write_atomic;
 use super::eval::{evaluate, mean};
-use super::report::esc;
+use crate::analysis::output::{self, Provenance};
+use crate::analysis::runs::{Checkpoint, HeldOut, Reused, Run, folder_name};
+use crate::analysis::study::{Analysis, Source, Subject, analyse};
 
 /// Arguments of `spikedrive compare`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Model folders (manifest.json + model.safetensors), e.g. runs/fuzzy-s0/best; give one per
-    /// training seed of each variant.
+    /// Run folders (run.json, eval.jsonl, and the models last/ and best/ where present) or model
+    /// folders (manifest.json + model.safetensors; RUN/best counts as RUN's selected checkpoint,
+    /// RUN/last as its last one, a model outside a run folder as a selected one).
     #[arg(required = true, value_name = "DIR")]
     models: Vec<PathBuf>,
 
@@ -31,293 +38,275 @@ pub struct Args {
     #[arg(long, default_value_t = 100)]
     seed: u64,
 
-    /// Print one JSON object instead of the table.
+    /// Take the held-out evaluation of models that are not present (RUN/best, RUN/last) from
+    /// this earlier `compare --json` output, matched by run folder name and checkpoint.
+    #[arg(long, value_name = "FILE")]
+    reuse: Option<PathBuf>,
+
+    /// Evaluate no model: only the runs' metric files (and --reuse).
+    #[arg(long)]
+    metrics_only: bool,
+
+    /// Print the whole analysis as one JSON object instead of the text summary.
     #[arg(long)]
     json: bool,
 
-    /// Also write one CSV row per model to this file.
+    /// Also write one CSV row per evaluated model to this file.
     #[arg(long, value_name = "FILE")]
     csv: Option<PathBuf>,
 
-    /// Also write a bar chart (SVG) of the mean returns per variant to this file.
+    /// Also write the variants' picture of the first table (return, crash rate, speed with
+    /// intervals and a dot per run) to this SVG file and beside it as PNG.
     #[arg(long, value_name = "FILE")]
     svg: Option<PathBuf>,
+
+    /// Write analysis.json, CSV files (models, variants, tests, curves, actions) and every
+    /// picture as SVG and PNG into this folder.
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+
+    /// Write the Markdown results page (e.g. docs/results.md) to this file; its pictures and data
+    /// are those of --out, which must lie beside it or below its folder.
+    #[arg(long, value_name = "FILE", requires = "out")]
+    results: Option<PathBuf>,
 }
 
-/// One evaluated model.
-#[derive(Serialize)]
-struct ModelRow {
-    model: PathBuf,
-    variant: &'static str,
-    mean_return: f64,
-    crash_rate: f64,
-    mean_speed: f64,
+/// What one argument names.
+enum Input {
+    /// A run folder: metrics and both checkpoints.
+    Run(PathBuf),
+    /// One checkpoint of a run folder.
+    RunModel(PathBuf, Checkpoint),
+    /// A model outside any run folder.
+    Model(PathBuf),
 }
 
-/// One variant's models, summarised.
-#[derive(Serialize)]
-struct VariantRow {
-    variant: &'static str,
-    models: usize,
-    mean_return: f64,
-    /// Standard error of the mean across models; absent for a single model.
-    return_se: Option<f64>,
-    crash_rate: f64,
-    crash_rate_se: Option<f64>,
-    /// The per-model mean returns, in argument order.
-    returns: Vec<f64>,
-}
-
-/// Mean and standard error (sample standard deviation / sqrt(n); `None` below two values).
-fn mean_se(v: &[f64]) -> (f64, Option<f64>) {
-    let m = mean(v);
-    let n = v.len() as f64;
-    let se = (v.len() > 1).then(|| {
-        let var = v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (n - 1.0);
-        (var / n).sqrt()
-    });
-    (m, se)
-}
-
-/// Groups rows by variant in order of first appearance.
-fn summarise(rows: &[ModelRow]) -> Vec<VariantRow> {
-    let mut order: Vec<&'static str> = Vec::new();
-    for r in rows {
-        if !order.contains(&r.variant) {
-            order.push(r.variant);
+/// Sorts an argument into a run folder, a run's checkpoint or a lone model.
+fn classify(dir: &Path) -> Result<Input> {
+    if dir.join("run.json").is_file() {
+        return Ok(Input::Run(dir.to_owned()));
+    }
+    if !dir.join("manifest.json").is_file() {
+        bail!(
+            "{} holds neither a run (run.json) nor a model (manifest.json)",
+            dir.display()
+        );
+    }
+    let checkpoint = folder_name(dir)
+        .ok()
+        .and_then(|n| Checkpoint::of_folder(&n));
+    match (dir.parent(), checkpoint) {
+        (Some(run), Some(c)) if run.join("run.json").is_file() => {
+            Ok(Input::RunModel(run.to_owned(), c))
         }
+        _ => Ok(Input::Model(dir.to_owned())),
     }
-    order
-        .into_iter()
-        .map(|variant| {
-            let of = |f: fn(&ModelRow) -> f64| -> Vec<f64> {
-                rows.iter()
-                    .filter(|r| r.variant == variant)
-                    .map(f)
-                    .collect()
-            };
-            let returns = of(|r| r.mean_return);
-            let (mean_return, return_se) = mean_se(&returns);
-            let (crash_rate, crash_rate_se) = mean_se(&of(|r| r.crash_rate));
-            VariantRow {
-                variant,
-                models: returns.len(),
-                mean_return,
-                return_se,
-                crash_rate,
-                crash_rate_se,
-                returns,
-            }
-        })
-        .collect()
 }
 
-fn pm(se: Option<f64>) -> String {
-    se.map_or_else(|| "(1 model)".to_owned(), |se| format!("+- {se:.2}"))
+/// A subject and the model folders to evaluate for it.
+struct Planned {
+    subject: Subject,
+    models: Vec<(Checkpoint, PathBuf)>,
 }
 
-fn table(variants: &[VariantRow], episodes: u64, seed: u64) -> String {
-    let mut s = format!(
-        "{episodes} episodes per model on seeds {seed}..{}\n{:<14} {:>6} {:>8} {:>10} {:>11} {:>10}\n",
-        seed + episodes - 1,
-        "variant",
-        "models",
-        "return",
-        "",
-        "crash rate",
-        ""
-    );
-    for v in variants {
-        let _ = writeln!(
-            s,
-            "{:<14} {:>6} {:>8.2} {:>10} {:>11.2} {:>10}",
-            v.variant,
-            v.models,
-            v.mean_return,
-            pm(v.return_se),
-            v.crash_rate,
-            pm(v.crash_rate_se)
-        );
-    }
-    s
-}
-
-fn csv(rows: &[ModelRow]) -> String {
-    let mut s = "model,variant,mean_return,crash_rate,mean_speed\n".to_owned();
-    for r in rows {
-        let _ = writeln!(
-            s,
-            "{},{},{},{},{}",
-            r.model.display(),
-            r.variant,
-            r.mean_return,
-            r.crash_rate,
-            r.mean_speed
-        );
-    }
-    s
-}
-
-/// Horizontal bars of the mean return per variant with +- one standard error, and a dot per model.
-fn svg(variants: &[VariantRow], episodes: u64, seed: u64) -> String {
-    const ROW: f64 = 34.0;
-    const LEFT: f64 = 130.0;
-    const WIDTH: f64 = 420.0;
-    const TOP: f64 = 48.0;
-    let top = variants
-        .iter()
-        .flat_map(|v| {
-            v.returns
-                .iter()
-                .copied()
-                .chain([v.mean_return + v.return_se.unwrap_or(0.0)])
-        })
-        .fold(1.0f64, f64::max);
-    // Axis end: the next multiple of 5 above every value.
-    let end = (top / 5.0).ceil() * 5.0;
-    let x = |v: f64| LEFT + v.max(0.0) / end * WIDTH;
-    let height = TOP + ROW * variants.len() as f64 + 40.0;
-    let mut s = format!(
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{}" height="{height}" font-family="sans-serif" font-size="12">
-<text x="10" y="18" font-size="14">Mean return per variant, {episodes} episodes per model on seeds {seed}..{}</text>
-<text x="10" y="34">bar: mean over models (count in brackets), whisker: +- standard error, dots: models</text>
-"#,
-        LEFT + WIDTH + 60.0,
-        seed + episodes - 1
-    );
-    for (i, v) in variants.iter().enumerate() {
-        let y = TOP + ROW * i as f64;
-        let _ = writeln!(
-            s,
-            r##"<text x="{}" y="{}" text-anchor="end">{} ({})</text><rect x="{LEFT}" y="{y}" width="{:.1}" height="{}" fill="#8fb3d9"/>"##,
-            LEFT - 8.0,
-            y + ROW * 0.5 + 4.0,
-            esc(v.variant),
-            v.models,
-            x(v.mean_return) - LEFT,
-            ROW * 0.6
-        );
-        if let Some(se) = v.return_se {
-            let yc = y + ROW * 0.3;
-            let _ = writeln!(
-                s,
-                r#"<line x1="{:.1}" x2="{:.1}" y1="{yc}" y2="{yc}" stroke="black"/>"#,
-                x(v.mean_return - se),
-                x(v.mean_return + se)
-            );
-        }
-        for &r in &v.returns {
-            let _ = writeln!(
-                s,
-                r#"<circle cx="{:.1}" cy="{}" r="3" fill="black"/>"#,
-                x(r),
-                y + ROW * 0.3
-            );
-        }
-    }
-    let axis = TOP + ROW * variants.len() as f64;
-    let _ = writeln!(
-        s,
-        r#"<line x1="{LEFT}" x2="{}" y1="{axis}" y2="{axis}" stroke="black"/>"#,
-        LEFT + WIDTH
-    );
-    for k in 0..=(end / 5.0) as u32 {
-        let v = 5.0 * f64::from(k);
-        let _ = writeln!(
-            s,
-            r#"<text x="{:.1}" y="{}" text-anchor="middle">{v}</text>"#,
-            x(v),
-            axis + 16.0
-        );
-    }
-    s.push_str("</svg>\n");
-    s
-}
-
-/// Runs `spikedrive compare`.
-pub fn run(args: Args) -> Result<()> {
-    let mut rows = Vec::with_capacity(args.models.len());
+/// Resolves the arguments into subjects (one per run folder, in first-mention order).
+fn plan(args: &Args) -> Result<Vec<Planned>> {
+    let mut planned: Vec<Planned> = Vec::new();
+    let mut by_run: BTreeMap<PathBuf, usize> = BTreeMap::new();
     for dir in &args.models {
-        let eval = evaluate(dir, args.seed, args.episodes)
-            .with_context(|| format!("evaluating {}", dir.display()))?;
-        rows.push(ModelRow {
-            model: dir.clone(),
-            variant: eval.variant.name(),
-            mean_return: eval.mean_return(),
-            crash_rate: eval.crash_rate(),
-            mean_speed: mean(&eval.speeds),
-        });
+        let (run_dir, checkpoints) = match classify(dir)? {
+            Input::Run(d) => (d, Checkpoint::ALL.to_vec()),
+            Input::RunModel(d, c) => (d, vec![c]),
+            Input::Model(m) => {
+                let model = spikedrive_runtime::model::Model::load(&m)
+                    .with_context(|| format!("loading {}", m.display()))?;
+                planned.push(Planned {
+                    subject: Subject {
+                        name: m.display().to_string(),
+                        variant: model.variant().name().to_owned(),
+                        run: None,
+                        heldout: BTreeMap::new(),
+                    },
+                    models: vec![(Checkpoint::Selected, m)],
+                });
+                continue;
+            }
+        };
+        let key = run_dir.canonicalize().unwrap_or_else(|_| run_dir.clone());
+        let index = match by_run.get(&key) {
+            Some(&i) => i,
+            None => {
+                let run = Run::load(&run_dir)?;
+                by_run.insert(key, planned.len());
+                planned.push(Planned {
+                    subject: Subject {
+                        name: run.name.clone(),
+                        variant: run.spec.variant.clone(),
+                        run: Some(run),
+                        heldout: BTreeMap::new(),
+                    },
+                    models: vec![],
+                });
+                planned.len() - 1
+            }
+        };
+        let p = &mut planned[index];
+        for c in checkpoints {
+            let model = run_dir.join(c.folder());
+            let present = model.join("manifest.json").is_file();
+            if present && !p.models.iter().any(|(have, _)| *have == c) {
+                p.models.push((c, model));
+            }
+        }
     }
-    let variants = summarise(&rows);
+    Ok(planned)
+}
+
+/// One model's held-out episodes through the runtime.
+fn held_out(dir: &Path, first_seed: u64, episodes: u64) -> Result<HeldOut> {
+    let eval = evaluate(dir, first_seed, episodes)
+        .with_context(|| format!("evaluating {}", dir.display()))?;
+    Ok(HeldOut {
+        model: dir.to_owned(),
+        variant: eval.variant.name().to_owned(),
+        mean_return: eval.mean_return(),
+        crash_rate: eval.crash_rate(),
+        mean_speed: mean(&eval.speeds),
+        returns: eval.returns,
+        speeds: eval.speeds,
+        actions: eval.actions,
+    })
+}
+
+/// Evaluates the planned models (or takes them from `reused`); the subjects with their held-out
+/// evaluations, and every evaluation in order.
+fn evaluate_all(
+    planned: Vec<Planned>,
+    args: &Args,
+    reused: Option<&Reused>,
+) -> Result<(Vec<Subject>, Vec<HeldOut>)> {
+    let total = if args.metrics_only {
+        0
+    } else {
+        planned.iter().map(|p| p.models.len() as u64).sum()
+    };
+    let bar = ProgressBar::new(total).with_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} models  {wide_msg}")
+            .expect("valid template"),
+    );
+    let mut subjects = Vec::with_capacity(planned.len());
+    let mut models = Vec::new();
+    for Planned {
+        mut subject,
+        models: dirs,
+    } in planned
+    {
+        if !args.metrics_only {
+            for (checkpoint, dir) in dirs {
+                bar.set_message(dir.display().to_string());
+                let h = held_out(&dir, args.seed, args.episodes)?;
+                subject.heldout.insert(checkpoint, h);
+                bar.inc(1);
+            }
+        }
+        if let (Some(reused), Some(_)) = (reused, &subject.run) {
+            for c in Checkpoint::ALL {
+                if let (false, Some(h)) = (
+                    subject.heldout.contains_key(&c),
+                    reused.find(&subject.name, c),
+                ) {
+                    subject.heldout.insert(c, h.clone());
+                }
+            }
+        }
+        models.extend(subject.heldout.values().cloned());
+        subjects.push(subject);
+    }
+    bar.finish_and_clear();
+    Ok((subjects, models))
+}
+
+/// The command line as typed, for the results page.
+fn command_line() -> String {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    format!("spikedrive {}", args.join(" "))
+}
+
+/// `to` relative to `from_dir` when `to` lies inside it (for links in the results page).
+fn relative(to: &Path, from_dir: &Path) -> Result<String> {
+    let rel = to.strip_prefix(from_dir).with_context(|| {
+        format!(
+            "--out {} must lie inside the folder of --results ({})",
+            to.display(),
+            from_dir.display()
+        )
+    })?;
+    Ok(rel.display().to_string())
+}
+
+fn write_outputs(
+    args: &Args,
+    analysis: &Analysis,
+    subjects: &[Subject],
+    models: &[HeldOut],
+) -> Result<()> {
+    let json = serde_json::json!({
+        "episodes": args.episodes, "first_seed": args.seed, "models": models, "analysis": analysis,
+    });
     if let Some(path) = &args.csv {
-        write_atomic(path, csv(&rows).as_bytes())?;
+        write_atomic(path, output::models_csv(models).as_bytes())?;
     }
     if let Some(path) = &args.svg {
-        write_atomic(path, svg(&variants, args.episodes, args.seed).as_bytes())?;
+        let Some(first) = analysis.tables.first() else {
+            bail!("--svg: no table to draw (no run or model has figures)");
+        };
+        output::write_figure(&crate::analysis::figures::variants(first), path)?;
+    }
+    if let Some(dir) = &args.out {
+        output::write_all(dir, analysis, &json, models)?;
+    }
+    if let (Some(page), Some(dir)) = (&args.results, &args.out) {
+        let page_dir = page.parent().unwrap_or(Path::new(""));
+        let figures = relative(dir, page_dir)?;
+        let text = output::markdown(
+            analysis,
+            subjects,
+            &Provenance {
+                command: &command_line(),
+                commit: &super::commit(),
+                figures: &figures,
+            },
+        );
+        write_atomic(page, text.as_bytes())?;
     }
     if args.json {
-        let out = serde_json::json!({
-            "episodes": args.episodes, "first_seed": args.seed, "models": rows, "variants": variants,
-        });
-        println!("{out}");
+        println!("{json}");
     } else {
-        print!("{}", table(&variants, args.episodes, args.seed));
+        print!("{}", output::text(analysis));
     }
     Ok(())
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn row(variant: &'static str, ret: f64, crash: f64) -> ModelRow {
-        ModelRow {
-            model: PathBuf::from(format!("{variant}-{ret}")),
-            variant,
-            mean_return: ret,
-            crash_rate: crash,
-            mean_speed: 25.0,
-        }
-    }
-
-    #[test]
-    fn variants_are_grouped_in_first_appearance_order_with_standard_errors() {
-        let rows = [
-            row("rate", 20.0, 0.5),
-            row("fuzzy", 26.0, 0.2),
-            row("rate", 24.0, 0.3),
-            row("fuzzy", 28.0, 0.4),
-            row("ann", 30.0, 0.1),
-        ];
-        let v = summarise(&rows);
-        assert_eq!(
-            v.iter().map(|v| v.variant).collect::<Vec<_>>(),
-            ["rate", "fuzzy", "ann"]
-        );
-        assert_eq!((v[0].models, v[0].mean_return), (2, 22.0));
-        // Sample sd of (20, 24) is 2 sqrt(2); / sqrt(2) = 2.
-        assert!((v[0].return_se.unwrap() - 2.0).abs() < 1e-12);
-        assert!((v[1].crash_rate - 0.3).abs() < 1e-12);
-        assert_eq!(v[1].returns, [26.0, 28.0]);
-        assert_eq!(v[2].return_se, None);
-        let t = table(&v, 50, 100);
-        assert!(
-            t.contains("seeds 100..149") && t.contains("(1 model)"),
-            "{t}"
+/// Runs `spikedrive compare`.
+pub fn run(args: Args) -> Result<()> {
+    let reused = args
+        .reuse
+        .as_deref()
+        .map(|p| Reused::load(p, args.seed, args.episodes))
+        .transpose()?;
+    let planned = plan(&args)?;
+    let (subjects, models) = evaluate_all(planned, &args, reused.as_ref())?;
+    let seeds = format!(
+        "{} episodes per model on seeds {}..{}",
+        args.episodes,
+        args.seed,
+        args.seed + args.episodes - 1
+    );
+    let analysis = analyse(&subjects, &seeds);
+    if analysis.tables.iter().all(|t| t.source != Source::HeldOut) && !args.metrics_only {
+        eprintln!(
+            "note: no model was present or reused; the tables use the training-time evaluations only"
         );
     }
-
-    #[test]
-    fn svg_has_a_bar_per_variant_and_a_dot_per_model() {
-        let rows = [
-            row("rate", 20.0, 0.5),
-            row("rate", 24.0, 0.3),
-            row("a<b", 30.0, 0.1),
-        ];
-        let s = svg(&summarise(&rows), 50, 100);
-        assert_eq!(s.matches("<rect").count(), 2);
-        assert_eq!(s.matches("<circle").count(), 3);
-        assert!(s.contains("a&lt;b") && s.ends_with("</svg>\n"));
-        assert_eq!(csv(&rows).lines().count(), 4);
-    }
+    write_outputs(&args, &analysis, &subjects, &models)
 }

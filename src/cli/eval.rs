@@ -95,6 +95,8 @@ pub struct Evaluation {
     pub returns: Vec<f64>,
     pub speeds: Vec<f64>,
     pub lengths: Vec<u64>,
+    /// Per episode: how often each action (in `Action::ALL` order) was taken.
+    pub actions: Vec<[u64; Action::ALL.len()]>,
     /// Episodes that ended in a collision.
     pub crashes: u64,
 }
@@ -133,12 +135,14 @@ pub fn evaluate(dir: &Path, first_seed: u64, episodes: u64) -> Result<Evaluation
         returns: vec![],
         speeds: vec![],
         lengths: vec![],
+        actions: vec![],
         crashes: 0,
     };
     let mut frame = 0u64;
     for seed in first_seed..first_seed + episodes {
         env.reset(Some(seed));
         let (mut ret, mut speed, mut len) = (0.0, 0.0, 0u64);
+        let mut counts = [0u64; Action::ALL.len()];
         loop {
             sensors.observe(&env)?;
             let input = FrameInput {
@@ -149,6 +153,7 @@ pub fn evaluate(dir: &Path, first_seed: u64, episodes: u64) -> Result<Evaluation
             let action = engine.infer(&input)?.action;
             frame += 1;
             let out = env.step(Action::ALL[action]);
+            counts[action] += 1;
             ret += out.reward;
             speed += out.info.speed;
             len += 1;
@@ -160,6 +165,7 @@ pub fn evaluate(dir: &Path, first_seed: u64, episodes: u64) -> Result<Evaluation
         eval.returns.push(ret);
         eval.speeds.push(speed / len as f64);
         eval.lengths.push(len);
+        eval.actions.push(counts);
     }
     Ok(eval)
 }

@@ -1,14 +1,14 @@
 //! `spikedrive report`: drives the model in the closed loop (daemon + publisher, recording the frames),
 //! then runs the recorded frames through a fresh engine for per-layer op counts and writes
-//! `report.json` (for tools) and `report.svg` (for people): latency percentiles, deadline misses, mean
+//! `report.json` (for tools) and `report.svg` + `report.png` (for people): latency percentiles, deadline misses, mean
 //! per-layer synaptic ops / MACs / spikes / firing rates, and the 45 nm energy estimate next to the same
 //! network run densely as an ANN.
 
-use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use serde::Serialize;
+use spikedrive_plot::{BarGroup, Bars, Figure, GREY, Panel, PanelKind, palette};
 use spikedrive_runtime::engine::{Energy, Engine, FrameInput, OpCounts};
 use spikedrive_runtime::ipc::daemon::DaemonSummary;
 use spikedrive_runtime::ipc::frame::SensorFrame;
@@ -25,7 +25,7 @@ pub struct Args {
     /// Model folder (default: the shipped model, embedded in the binary).
     #[arg(long)]
     pub model: Option<PathBuf>,
-    /// Folder for report.json, report.svg and the recorded drive (created if missing).
+    /// Folder for report.json, report.svg, report.png and the recorded drive (created if missing).
     #[arg(long, default_value = "report")]
     pub out: PathBuf,
     #[command(flatten)]
@@ -128,50 +128,17 @@ fn count_layers(
     Ok((n, rows, total, dense))
 }
 
-/// Escapes text for SVG.
-pub(crate) fn esc(s: &str) -> String {
-    s.replace('&', "&amp;")
-        .replace('<', "&lt;")
-        .replace('>', "&gt;")
-}
-
-/// The picture: a text header (latency, misses, energy) and per-layer bars on a log scale of ops per
+/// The picture: text lines (latency, misses, energy) over per-layer bars on a log scale of ops per
 /// frame: synaptic ops (event-driven), MACs, and the dense-ANN MACs of the same layer.
-pub fn svg(report: &Report) -> String {
-    const ROW: f64 = 22.0;
-    const LEFT: f64 = 170.0;
-    const WIDTH: f64 = 560.0;
-    let top = 150.0;
-    let height = top + ROW * report.layers.len() as f64 + 40.0;
-    let max = report
-        .layers
-        .iter()
-        .map(|l| l.dense_macs as f64)
-        .fold(1.0, f64::max)
-        .max(1.0);
-    let scale = |v: f64| {
-        if v < 1.0 {
-            0.0
-        } else {
-            WIDTH * (v.log10() / max.log10().max(1.0))
-        }
-    };
-    let mut s = String::new();
-    let _ = write!(
-        s,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{height}" font-family="monospace" font-size="12">"#,
-        w = LEFT + WIDTH + 40.0
-    );
-    s.push_str(r#"<rect width="100%" height="100%" fill="white"/>"#);
+pub fn figure(report: &Report) -> Figure {
     let d = report.drive;
-    let lines = [
-        format!("spikedrive report: {} ({})", report.model, report.variant),
+    let notes = vec![
         format!(
             "frames {}  decisions {}  rejected {}  skipped {}  deadline misses {}",
             d.frames, d.decisions, d.rejected, d.skipped, d.deadline_misses
         ),
         format!(
-            "frame->decision p50 {:.0} us  p99 {:.0} us  max {:.0} us   inference p50 {:.0} us  p99 {:.0} us",
+            "frame->decision p50 {:.0} us  p99 {:.0} us  max {:.0} us;  inference p50 {:.0} us  p99 {:.0} us",
             d.latency_us.p50,
             d.latency_us.p99,
             d.latency_us.max,
@@ -189,57 +156,33 @@ pub fn svg(report: &Report) -> String {
             report.ann_to_snn_energy_ratio
         ),
     ];
-    for (i, line) in lines.iter().enumerate() {
-        let _ = write!(
-            s,
-            r#"<text x="10" y="{}">{}</text>"#,
-            20.0 + 18.0 * i as f64,
-            esc(line)
-        );
+    let group = |label: &str, colour, value: fn(&LayerRow) -> f64| BarGroup {
+        label: label.into(),
+        colour,
+        values: report.layers.iter().map(value).collect(),
+        intervals: vec![],
+        dots: vec![],
+    };
+    let bars = Bars {
+        categories: report.layers.iter().map(|l| l.name.clone()).collect(),
+        log: true,
+        groups: vec![
+            group("synaptic ops", palette(0), |l| l.synaptic_ops),
+            group("MACs", palette(1), |l| l.macs),
+            group("dense ANN MACs", GREY, |l| l.dense_macs as f64),
+        ],
+    };
+    Figure {
+        title: format!("spikedrive report: {} ({})", report.model, report.variant),
+        notes,
+        width: 900,
+        panels: vec![Panel {
+            height: 60 + 30 * report.layers.len() as u32,
+            x_label: "mean per frame (log scale)".into(),
+            y_label: "layer".into(),
+            kind: PanelKind::Bars(bars),
+        }],
     }
-    let legend = [
-        ("#1f77b4", "synaptic ops"),
-        ("#ff7f0e", "MACs"),
-        ("#bbbbbb", "dense ANN MACs"),
-    ];
-    for (i, (color, label)) in legend.iter().enumerate() {
-        let x = LEFT + 170.0 * i as f64;
-        let _ = write!(
-            s,
-            r#"<rect x="{x}" y="118" width="12" height="12" fill="{color}"/>"#
-        );
-        let _ = write!(
-            s,
-            r#"<text x="{}" y="129">{label} (log scale)</text>"#,
-            x + 16.0
-        );
-    }
-    for (i, l) in report.layers.iter().enumerate() {
-        let y = top + ROW * i as f64;
-        let _ = write!(
-            s,
-            r#"<text x="10" y="{}">{}</text>"#,
-            y + 14.0,
-            esc(&l.name)
-        );
-        for (k, (v, color)) in [
-            (l.dense_macs as f64, "#bbbbbb"),
-            (l.synaptic_ops, "#1f77b4"),
-            (l.macs, "#ff7f0e"),
-        ]
-        .iter()
-        .enumerate()
-        {
-            let _ = write!(
-                s,
-                r#"<rect x="{LEFT}" y="{}" width="{:.1}" height="6" fill="{color}"/>"#,
-                y + 2.0 + 6.0 * k as f64,
-                scale(*v)
-            );
-        }
-    }
-    s.push_str("</svg>\n");
-    s
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -280,7 +223,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let json = serde_json::to_string_pretty(&report)?;
     write_atomic(&args.out.join("report.json"), json.as_bytes())?;
-    write_atomic(&args.out.join("report.svg"), svg(&report).as_bytes())?;
+    for (extension, bytes) in figure(&report).render()? {
+        write_atomic(&args.out.join("report").with_extension(extension), &bytes)?;
+    }
     if args.drive.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {
@@ -290,18 +235,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             report.synaptic_ops_per_frame,
             report.macs_per_frame,
             report.ann_to_snn_energy_ratio,
-            args.out.join("report.{json,svg}").display()
+            args.out.join("report.{json,svg,png}").display()
         );
     }
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn svg_escapes_names_and_closes() {
-        assert_eq!(esc("a<b>&c"), "a&lt;b&gt;&amp;c");
-    }
 }

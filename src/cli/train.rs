@@ -77,22 +77,9 @@ pub fn run(args: Args) -> Result<()> {
     } else {
         let dir = args.run.as_ref().context("--run DIR is required")?;
         let preset = resolve_preset(&args.preset, &args.overrides)?;
-        let spec = RunSpec::new(args.variant, args.seed, &preset, commit());
+        let spec = RunSpec::new(args.variant, args.seed, &preset, super::commit());
         run::start(dir, spec, &opts).with_context(|| format!("training into {}", dir.display()))?
     };
     println!("{}", serde_json::to_string_pretty(&summary)?);
     Ok(())
-}
-
-/// `git describe --always --dirty` of the working directory, or "unknown" outside a git checkout.
-fn commit() -> String {
-    std::process::Command::new("git")
-        .args(["describe", "--always", "--dirty"])
-        .output()
-        .ok()
-        .filter(|o| o.status.success())
-        .map_or_else(
-            || "unknown".to_owned(),
-            |o| String::from_utf8_lossy(&o.stdout).trim().to_owned(),
-        )
 }

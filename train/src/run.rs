@@ -5,7 +5,8 @@
 //!   and target networks and Adam's moments (safetensors), and the replay buffer; replaced atomically
 //!   (written as `checkpoint.tmp/`, then renamed) after every evaluation;
 //! - `eval.jsonl` and `eval.csv` (one row per evaluation) and `train.jsonl` (one row per episode);
-//! - `curve.svg`: the evaluations against the always-IDLE and random policies (see [`crate::curve`]);
+//! - `curve.svg`, `curve.png`: the evaluations against the always-IDLE and random policies (see
+//!   [`crate::curve`]);
 //! - `last/` and `best/`: the latest and the best-evaluated networks in the runtime's model format.
 //!
 //! Resuming loads the checkpoint, drops metric rows written after it, and restores the simulator
@@ -69,6 +70,9 @@ pub enum RunError {
     /// The runtime's model code failed.
     #[error(transparent)]
     Model(#[from] spikedrive_runtime::model::ModelError),
+    /// The learning-curve picture could not be drawn.
+    #[error("learning curve picture: {0}")]
+    Picture(#[from] spikedrive_plot::PlotError),
     /// libtorch failed.
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),
@@ -219,7 +223,8 @@ const RUN_FILE: &str = "run.json";
 const CHECKPOINT: &str = "checkpoint";
 const EVAL_JSONL: &str = "eval.jsonl";
 const EVAL_CSV: &str = "eval.csv";
-const CURVE_SVG: &str = "curve.svg";
+/// `curve.svg` and `curve.png`.
+const CURVE: &str = "curve";
 const TRAIN_JSONL: &str = "train.jsonl";
 const CSV_HEADER: &str = "step,gradient_steps,epsilon,mean_return,mean_speed,crash_rate,mean_length,env_steps_per_s,grad_steps_per_s";
 
@@ -481,7 +486,7 @@ impl<'a> Trainer<'a> {
         Ok(())
     }
 
-    /// Rewrites `curve.svg` from every row of `eval.jsonl`.
+    /// Rewrites `curve.svg` and `curve.png` from every row of `eval.jsonl`.
     fn write_curve(&self) -> Result<(), RunError> {
         let points: Vec<Point> = read_evals(&self.dir)?
             .iter()
@@ -499,8 +504,11 @@ impl<'a> Trainer<'a> {
             self.hp.eval_seed,
             self.hp.eval_seed + self.hp.eval_episodes - 1
         );
-        let picture = curve::svg(&title, self.hp.steps, &points, &self.baselines);
-        write_atomic(&self.dir.join(CURVE_SVG), picture.as_bytes())
+        let picture = curve::figure(&title, self.hp.steps, &points, &self.baselines);
+        for (extension, bytes) in picture.render()? {
+            write_atomic(&self.dir.join(CURVE).with_extension(extension), &bytes)?;
+        }
+        Ok(())
     }
 
     fn evaluate_and_checkpoint(&mut self) -> Result<(), RunError> {

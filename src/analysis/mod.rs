@@ -1,0 +1,11 @@
+//! The study's analysis behind `spikedrive compare`: what it reads ([`runs`]), the statistics
+//! ([`stats`]), the per-variant tables, tests, curves and action histograms ([`study`]), the
+//! paper's claims beside ours ([`claims`]), the pictures ([`figures`]) and the written output
+//! ([`output`]: text, CSV, the Markdown results page).
+
+pub mod claims;
+pub mod figures;
+pub mod output;
+pub mod runs;
+pub mod stats;
+pub mod study;
