@@ -1,6 +1,7 @@
-//! End-to-end test of `spikedrive compare` on tiny random models: grouping by the manifests'
-//! variants, agreement with `spikedrive eval` on the same seeds, the CSV and SVG files, and a clear
-//! error for a folder that holds no model.
+//! End-to-end tests of `spikedrive compare` on tiny random models and the committed runs' metric
+//! files: grouping by variant, agreement with `spikedrive eval` on the same seeds, the training-time
+//! tables and learning curves, the CSV, SVG and PNG files, the results page, reuse of an earlier
+//! output, and a clear error for a folder that holds neither a run nor a model.
 
 mod common;
 
@@ -33,6 +34,16 @@ fn json_of(out: &std::process::Output) -> Value {
     serde_json::from_slice(&out.stdout).unwrap()
 }
 
+/// The held-out table of the selected checkpoints.
+fn held_out_selected(report: &Value) -> &Value {
+    report["analysis"]["tables"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["source"] == "held-out" && t["checkpoint"] == "selected")
+        .expect("a held-out table")
+}
+
 #[test]
 fn compare_groups_models_by_variant_and_agrees_with_eval() {
     let s = Scratch::new("compare");
@@ -52,17 +63,30 @@ fn compare_groups_models_by_variant_and_agrees_with_eval() {
         .output()
         .unwrap();
     let report = json_of(&out);
-    let variants = report["variants"].as_array().unwrap();
-    let names: Vec<&str> = variants
+    let table = held_out_selected(&report);
+    let rows = table["rows"].as_array().unwrap();
+    let names: Vec<&str> = rows
         .iter()
         .map(|v| v["variant"].as_str().unwrap())
         .collect();
-    assert_eq!(names, ["fuzzy", "rate"]);
-    assert_eq!(variants[0]["models"], 2);
-    assert!(variants[0]["return_se"].is_f64());
-    assert!(variants[1]["return_se"].is_null());
+    assert_eq!(names, ["rate", "fuzzy"], "paper order");
+    let fuzzy = &rows[1]["metrics"][0];
+    assert_eq!(fuzzy["metric"], "return");
+    assert_eq!(fuzzy["estimate"]["n"], 2);
+    assert!(fuzzy["estimate"]["ci95"].is_array());
+    assert!(rows[0]["metrics"][0]["estimate"]["ci95"].is_null());
+    let test = &table["tests"][0];
+    assert_eq!(
+        (&test["a"], &test["b"], &test["metric"]),
+        (
+            &Value::from("fuzzy"),
+            &Value::from("rate"),
+            &Value::from("return")
+        )
+    );
+    assert_eq!(test["permutation"]["relabelings"], 3);
 
-    // Each model's figures are those `spikedrive eval` gives on the same seeds.
+    // Each model's figures are those `spikedrive eval` gives on the same seeds; actions are counted.
     for (row, dir) in report["models"].as_array().unwrap().iter().zip(&models) {
         let eval = json_of(
             &bin()
@@ -81,21 +105,143 @@ fn compare_groups_models_by_variant_and_agrees_with_eval() {
         );
         assert_eq!(row["mean_return"], eval["mean_return"], "{}", dir.display());
         assert_eq!(row["crash_rate"], eval["crash_rate"]);
+        assert_eq!(row["returns"], eval["returns"]);
+        let decisions: u64 = row["actions"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .flat_map(|e| e.as_array().unwrap().iter().map(|c| c.as_u64().unwrap()))
+            .sum();
+        assert_eq!(
+            decisions as f64,
+            2.0 * eval["mean_length"].as_f64().unwrap()
+        );
     }
-    let fuzzy: Vec<f64> = report["models"]
+    let fuzzy_returns: Vec<f64> = report["models"]
         .as_array()
         .unwrap()
         .iter()
         .filter(|m| m["variant"] == "fuzzy")
         .map(|m| m["mean_return"].as_f64().unwrap())
         .collect();
-    let mean = variants[0]["mean_return"].as_f64().unwrap();
-    assert!((mean - (fuzzy[0] + fuzzy[1]) / 2.0).abs() < 1e-9);
+    let mean = fuzzy["estimate"]["mean"].as_f64().unwrap();
+    assert!((mean - (fuzzy_returns[0] + fuzzy_returns[1]) / 2.0).abs() < 1e-9);
 
     assert_eq!(std::fs::read_to_string(&csv).unwrap().lines().count(), 4);
     let picture = std::fs::read_to_string(&svg).unwrap();
-    assert_eq!(picture.matches("<rect").count(), 2);
-    assert!(picture.ends_with("</svg>\n"));
+    assert!(picture.contains("fuzzy (2)") && picture.trim_end().ends_with("</svg>"));
+    let png = std::fs::read(svg.with_extension("png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+}
+
+/// A run folder made of a committed run's metric files and, optionally, a tiny model as `best/`.
+fn run_folder(s: &Scratch, committed: &str, best: Option<PathBuf>) -> PathBuf {
+    let dir = s.dir.join(committed);
+    std::fs::create_dir_all(&dir).unwrap();
+    let source = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("docs/runs")
+        .join(committed);
+    for f in ["run.json", "eval.jsonl"] {
+        std::fs::copy(source.join(f), dir.join(f)).unwrap();
+    }
+    if let Some(model) = best {
+        std::fs::rename(model, dir.join("best")).unwrap();
+    }
+    dir
+}
+
+#[test]
+fn run_folders_give_curves_tables_files_and_the_results_page() {
+    let s = Scratch::new("compare-runs");
+    let runs = [
+        run_folder(&s, "fuzzy-cpu-s2", Some(model(&s, Variant::Fuzzy, 1))),
+        run_folder(&s, "fuzzy-cpu-s3", None),
+        run_folder(&s, "rate-cpu-s2", Some(model(&s, Variant::Rate, 2))),
+        run_folder(&s, "rate-cpu-s3", None),
+    ];
+    let (out_dir, page) = (s.dir.join("results"), s.dir.join("results.md"));
+    let out = bin()
+        .arg("compare")
+        .args(&runs)
+        .args(["--episodes", "1", "--seed", "100", "--json", "--out"])
+        .arg(&out_dir)
+        .arg("--results")
+        .arg(&page)
+        .output()
+        .unwrap();
+    let report = json_of(&out);
+    let a = &report["analysis"];
+    // Training-time tables from eval.jsonl for both checkpoints; the held-out one from best/.
+    let tables = a["tables"].as_array().unwrap();
+    assert_eq!(
+        tables.len(),
+        3,
+        "held-out selected, training last and selected"
+    );
+    let training_selected = &tables[2];
+    assert_eq!(
+        (
+            &training_selected["source"],
+            &training_selected["checkpoint"]
+        ),
+        (&Value::from("training"), &Value::from("selected"))
+    );
+    // fuzzy-cpu-s2 selected step 12500 (26.78, docs/training.md); fuzzy-cpu-s3 from its file.
+    let fuzzy = &training_selected["rows"][1];
+    assert_eq!(fuzzy["variant"], "fuzzy");
+    assert!((fuzzy["metrics"][0]["values"][0].as_f64().unwrap() - 26.7804).abs() < 1e-4);
+    // Six evaluation steps per curve, two runs at each.
+    let curve = &a["curves"][0];
+    assert_eq!(curve["points"].as_array().unwrap().len(), 6);
+    assert_eq!(curve["points"][0]["estimate"]["n"], 2);
+    assert_eq!(
+        a["actions"].as_array().unwrap().len(),
+        2,
+        "rate and fuzzy at the selected checkpoint"
+    );
+    for name in [
+        "analysis.json",
+        "models.csv",
+        "variants.csv",
+        "tests.csv",
+        "curves.csv",
+        "actions.csv",
+        "curve-return.svg",
+        "curve-return.png",
+        "curve-crash_rate.png",
+        "curve-mean_speed.svg",
+        "variants-training-last.png",
+        "variants-held-out-selected.svg",
+        "actions-selected.png",
+    ] {
+        assert!(out_dir.join(name).is_file(), "{name}");
+    }
+    let md = std::fs::read_to_string(&page).unwrap();
+    for needle in [
+        "## The paper's claims beside ours",
+        "](results/curve-return.svg)",
+        "`spikedrive train --run runs/fuzzy-cpu-s2 --variant fuzzy --preset cpu --seed 2`",
+        "| `fuzzy-cpu-s2` | `fuzzy` | 2 | `cpu` | `27c9e39-dirty` | 15000 | 12500 | 38.9 |",
+        "spikedrive compare",
+    ] {
+        assert!(md.contains(needle), "{needle}:\n{md}");
+    }
+
+    // The same analysis again from the JSON, without models: held-out figures are reused.
+    let json_file = out_dir.join("analysis.json");
+    for r in &runs {
+        let _ = std::fs::remove_dir_all(r.join("best"));
+    }
+    let again = json_of(
+        &bin()
+            .arg("compare")
+            .args(&runs)
+            .args(["--episodes", "1", "--seed", "100", "--json", "--reuse"])
+            .arg(&json_file)
+            .output()
+            .unwrap(),
+    );
+    assert_eq!(again["analysis"], report["analysis"]);
 }
 
 #[test]

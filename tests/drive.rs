@@ -100,4 +100,6 @@ fn report_writes_json_and_svg() {
     let svg = std::fs::read_to_string(out.join("report.svg")).unwrap();
     assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"));
     assert!(svg.contains("bev.conv1"));
+    let png = std::fs::read(out.join("report.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
 }
