@@ -13,8 +13,8 @@ const PAPER_RATE_GAP: f64 = 0.125;
 /// Index of SLOWER in `Action::ALL`.
 const SLOWER: usize = 4;
 
-/// The claims, judged on the table they are best judged on.
-pub fn claims(tables: &[Table], actions: &[ActionRow]) -> Vec<Claim> {
+/// The claims, judged on the table they are best judged on, and that table in words.
+pub fn claims(tables: &[Table], actions: &[ActionRow]) -> (String, Vec<Claim>) {
     let Some(table) = tables
         .iter()
         .find(|t| t.source == Source::HeldOut && t.checkpoint == Checkpoint::Selected)
@@ -24,7 +24,7 @@ pub fn claims(tables: &[Table], actions: &[ActionRow]) -> Vec<Claim> {
                 .find(|t| t.source == Source::Training && t.checkpoint == Checkpoint::Selected)
         })
     else {
-        return vec![];
+        return (String::new(), vec![]);
     };
     let basis = format!(
         "{} checkpoints, {}",
@@ -41,10 +41,7 @@ pub fn claims(tables: &[Table], actions: &[ActionRow]) -> Vec<Claim> {
     out.push(rate_extreme(table, Metric::MeanSpeed, "drives slowest"));
     out.push(rate_extreme(table, Metric::CrashRate, "crashes least"));
     out.push(rate_slower(actions));
-    for c in &mut out {
-        c.ours = format!("{} [{basis}]", c.ours);
-    }
-    out
+    (basis, out)
 }
 
 fn missing(paper: &str, what: &str) -> Claim {

@@ -115,7 +115,7 @@ pub fn text(a: &Analysis) -> String {
         );
     }
     if !a.claims.is_empty() {
-        let _ = writeln!(s, "\nthe paper's claims:");
+        let _ = writeln!(s, "\nthe paper's claims, judged on the {}:", a.claims_basis);
     }
     for c in &a.claims {
         let _ = writeln!(s, "  {}: {}\n      {}", c.paper, c.verdict.text(), c.ours);
@@ -363,8 +363,10 @@ fn claims_section(s: &mut String, a: &Analysis) {
     let _ = writeln!(
         s,
         "## The paper's claims beside ours\n\n\
-         Paper Sec. V against these runs; the setup differs (see \"Setup\" below).\n\n\
-         | paper (Sec. V) | here | verdict |\n|---|---|---|"
+         Paper Sec. V against these runs, judged on the {}; the setup differs (see \"Setup\" \
+         below).\n\n\
+         | paper (Sec. V) | here | verdict |\n|---|---|---|",
+        a.claims_basis
     );
     for c in &a.claims {
         let _ = writeln!(s, "| {} | {} | **{}** |", c.paper, c.ours, c.verdict.text());

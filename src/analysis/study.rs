@@ -299,6 +299,8 @@ pub struct Analysis {
     pub curves: Vec<Curve>,
     /// Action histograms per variant and checkpoint, where the held-out evaluation counted them.
     pub actions: Vec<ActionRow>,
+    /// The evaluation the claims are judged on, in words.
+    pub claims_basis: String,
     /// The paper's claims beside ours.
     pub claims: Vec<Claim>,
 }
@@ -336,12 +338,13 @@ pub fn analyse(subjects: &[Subject], heldout_seeds: &str) -> Analysis {
     }
     let curves = curves(subjects, &variants);
     let actions = actions(subjects, &variants);
-    let claims = super::claims::claims(&tables, &actions);
+    let (claims_basis, claims) = super::claims::claims(&tables, &actions);
     Analysis {
         variants,
         tables,
         curves,
         actions,
+        claims_basis,
         claims,
     }
 }
