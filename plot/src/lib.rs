@@ -189,7 +189,9 @@ pub struct BarGroup {
 
 const FONT: &str = "sans-serif";
 const TITLE_SIZE: u32 = 18;
-const TEXT_SIZE: u32 = 13;
+/// Not below 14: at 13 px and less plotters' bitmap text loses the upper part of glyphs such as `j`
+/// and `J` (each glyph is rasterized into a square of the font size).
+const TEXT_SIZE: u32 = 14;
 const LINE_GAP: u32 = 6;
 const MARGIN: u32 = 10;
 const SWATCH: u32 = 24;
@@ -330,12 +332,18 @@ impl Figure {
         };
         let (charts, legend) = body.split_horizontally(self.width.saturating_sub(legend_width));
         draw_legend(&legend, &entries)?;
+        // One label area width for all panels, so that their plots line up.
+        let y_area = self
+            .panels
+            .iter()
+            .map(|p| y_area(root, p))
+            .try_fold(0, |acc, w| w.map(|w| acc.max(w)))?;
         let mut area = charts;
         for panel in &self.panels {
             let (this, rest) = area.split_vertically(panel.height);
             match &panel.kind {
-                PanelKind::Lines(lines) => draw_lines(&this, panel, lines)?,
-                PanelKind::Bars(bars) => draw_bars(&this, panel, bars)?,
+                PanelKind::Lines(lines) => draw_lines(&this, panel, lines, y_area)?,
+                PanelKind::Bars(bars) => draw_bars(&this, panel, bars, y_area)?,
             }
             area = rest;
         }
@@ -436,11 +444,10 @@ impl Ranged for Axis {
     }
 }
 
-fn draw_lines<DB: DrawingBackend>(
-    area: &DrawingArea<DB, Shift>,
-    panel: &Panel,
-    lines: &Lines,
-) -> Result<(), DrawErr<DB>> {
+/// The x and y ranges and ticks of a line panel.
+type Scales = (((f64, f64), Vec<f64>), ((f64, f64), Vec<f64>));
+
+fn line_scales(lines: &Lines) -> Scales {
     let finite = |v: &f64| v.is_finite();
     let xs = lines
         .series
@@ -455,12 +462,37 @@ fn draw_lines<DB: DrawingBackend>(
             s.points.iter().map(|p| p.1).chain(band)
         })
         .filter(finite);
-    let (x_range, x_ticks) = scale(lines.x_range, xs);
-    let (y_range, y_ticks) = scale(lines.y_range, ys);
+    (scale(lines.x_range, xs), scale(lines.y_range, ys))
+}
+
+/// The width of the left label area a panel needs (its widest tick label or category name).
+fn y_area<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    panel: &Panel,
+) -> Result<u32, DrawErr<DB>> {
+    let font: TextStyle = (FONT, TEXT_SIZE).into();
+    let labels: Vec<String> = match &panel.kind {
+        PanelKind::Lines(lines) => line_scales(lines).1.1.into_iter().map(tick_label).collect(),
+        PanelKind::Bars(bars) => bars.categories.clone(),
+    };
+    let widest = labels
+        .iter()
+        .map(|l| area.estimate_text_size(l, &font))
+        .try_fold(0, |acc, r| r.map(|(w, _)| acc.max(w)))?;
+    Ok(widest + 2 * TEXT_SIZE + 4 * LINE_GAP)
+}
+
+fn draw_lines<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    panel: &Panel,
+    lines: &Lines,
+    y_area: u32,
+) -> Result<(), DrawErr<DB>> {
+    let ((x_range, x_ticks), (y_range, y_ticks)) = line_scales(lines);
     let mut chart = ChartBuilder::on(area)
         .margin(MARGIN)
         .x_label_area_size(2 * TEXT_SIZE + 3 * LINE_GAP)
-        .y_label_area_size(3 * TEXT_SIZE + 4 * LINE_GAP + label_width(area, &y_ticks)?)
+        .y_label_area_size(y_area)
         .build_cartesian_2d(axis(x_range, x_ticks), axis(y_range, y_ticks))?;
     chart
         .configure_mesh()
@@ -520,6 +552,7 @@ fn draw_bars<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     panel: &Panel,
     bars: &Bars,
+    y_area: u32,
 ) -> Result<(), DrawErr<DB>> {
     let t = |v: f64| match (bars.log, v.is_finite()) {
         (_, false) => f64::NAN,
@@ -541,16 +574,12 @@ fn draw_bars<DB: DrawingBackend>(
     };
     let n = bars.categories.len();
     let names: Vec<&str> = bars.categories.iter().map(String::as_str).collect();
-    let name_width = names
-        .iter()
-        .map(|s| area.estimate_text_size(s, &(FONT, TEXT_SIZE).into()))
-        .try_fold(0, |acc, r| r.map(|(w, _)| acc.max(w)))?;
     // Row i (top to bottom) is centred on y = n - 1 - i.
     let rows: Vec<f64> = (0..n).map(|i| i as f64).collect();
     let mut chart = ChartBuilder::on(area)
         .margin(MARGIN)
         .x_label_area_size(2 * TEXT_SIZE + 3 * LINE_GAP)
-        .y_label_area_size(name_width + TEXT_SIZE + 3 * LINE_GAP)
+        .y_label_area_size(y_area)
         .build_cartesian_2d(axis(x_range, x_ticks), axis((-0.5, n as f64 - 0.5), rows))?;
     let log = bars.log;
     chart
@@ -606,18 +635,6 @@ fn draw_bars<DB: DrawingBackend>(
         }
     }
     Ok(())
-}
-
-/// The widest of the tick labels.
-fn label_width<DB: DrawingBackend>(
-    area: &DrawingArea<DB, Shift>,
-    ticks: &[f64],
-) -> Result<u32, DrawErr<DB>> {
-    let font: TextStyle = (FONT, TEXT_SIZE).into();
-    ticks
-        .iter()
-        .map(|&v| area.estimate_text_size(&tick_label(v), &font))
-        .try_fold(0, |acc, r| r.map(|(w, _)| acc.max(w)))
 }
 
 /// An axis range (the given one, or the data's widened to tick multiples and to 0) and its ticks.

@@ -12,7 +12,7 @@ use spikedrive_runtime::model::Preset;
 use super::figures;
 use super::runs::{Checkpoint, HeldOut};
 use super::stats::Estimate;
-use super::study::{ALPHA, Analysis, Metric, PairTest, Source, Subject, Table};
+use super::study::{ALPHA, Analysis, Metric, PairTest, Source, Subject, Table, VariantRow};
 use crate::cli::atomic::write_atomic;
 
 /// `mean [lo, hi]`, or the mean alone for one run.
@@ -28,6 +28,11 @@ fn decimals(metric: Metric) -> usize {
         Metric::CrashRate => 3,
         Metric::Return | Metric::MeanSpeed => 2,
     }
+}
+
+/// A variant row's return, crash rate and speed as `mean [lo, hi]`.
+fn cells(r: &VariantRow) -> [String; 3] {
+    Metric::ALL.map(|m| est(&r.metric(m).estimate, decimals(m)))
 }
 
 /// A table's heading in words.
@@ -74,10 +79,7 @@ pub fn text(a: &Analysis) -> String {
             "variant", "runs", "return [95% CI]", "crash rate [95% CI]", "speed [95% CI]"
         );
         for r in &t.rows {
-            let cells: Vec<String> = Metric::ALL
-                .iter()
-                .map(|&m| est(&r.metric(m).estimate, decimals(m)))
-                .collect();
+            let cells = cells(r);
             let _ = writeln!(
                 s,
                 "  {:<13} {:>4}  {:<26} {:<26} {:<26}",
@@ -384,10 +386,7 @@ fn table_section(s: &mut String, t: &Table, figures: &str) {
         heading(t)
     );
     for r in &t.rows {
-        let cells: Vec<String> = Metric::ALL
-            .iter()
-            .map(|&m| est(&r.metric(m).estimate, decimals(m)))
-            .collect();
+        let cells = cells(r);
         let _ = writeln!(
             s,
             "| `{}` | {} | {} | {} | {} |",
