@@ -168,6 +168,8 @@ pub struct Bars {
     pub categories: Vec<String>,
     /// A log10 value axis (values below 1 draw as empty bars).
     pub log: bool,
+    /// A fixed value axis (linear axes only; e.g. 0..1 for shares), or `None` for the data's.
+    pub range: Option<(f64, f64)>,
     /// One bar per category each.
     pub groups: Vec<BarGroup>,
 }
@@ -570,8 +572,10 @@ fn draw_bars<DB: DrawingBackend>(
         let top = top.ceil();
         ((0.0, top), (0..=top as u32).map(f64::from).collect())
     } else {
-        scale(None, values.filter(|v| v.is_finite()))
+        scale(bars.range, values.filter(|v| v.is_finite()))
     };
+    // Whiskers and dots outside a fixed range end at its edge.
+    let t = |v: f64| t(v).clamp(x_range.0, x_range.1);
     let n = bars.categories.len();
     let names: Vec<&str> = bars.categories.iter().map(String::as_str).collect();
     // Row i (top to bottom) is centred on y = n - 1 - i.
@@ -742,6 +746,7 @@ mod tests {
             PanelKind::Bars(Bars {
                 categories: vec!["a".into(), "b".into()],
                 log: true,
+                range: None,
                 groups: vec![BarGroup {
                     label: "ops".into(),
                     colour: palette(1),

@@ -4,7 +4,7 @@
 //! test and the exact permutation test both give p < 0.05.
 
 use super::runs::Checkpoint;
-use super::stats::mean;
+use super::stats::{mean, p_text};
 use super::study::{ABLATIONS, ActionRow, Claim, Metric, PairTest, Source, Table, Verdict};
 
 /// The paper's reward gap of the rate-coded MM-DSQN below the MM-DQN.
@@ -56,11 +56,20 @@ fn missing(paper: &str, what: &str) -> Claim {
 fn ps(t: &PairTest) -> String {
     let welch = t.welch.map_or_else(
         || "Welch n/a".to_owned(),
-        |w| format!("Welch t = {:.2}, df = {:.1}, p = {:.3}", w.t, w.df, w.p),
+        |w| {
+            format!(
+                "Welch t = {:.2}, df = {:.1}, p = {}",
+                w.t,
+                w.df,
+                p_text(w.p)
+            )
+        },
     );
     format!(
-        "{welch}; permutation p = {:.3} (n = {} vs {})",
-        t.permutation.p, t.n_a, t.n_b
+        "{welch}; permutation p = {} (n = {} vs {})",
+        p_text(t.permutation.p),
+        t.n_a,
+        t.n_b
     )
 }
 

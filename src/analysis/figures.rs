@@ -29,7 +29,7 @@ fn runs(n: usize) -> String {
 }
 
 /// Return, crash rate and mean speed per variant of `table`: bar = mean over runs, whisker = 95 %
-/// interval, dots = runs.
+/// interval (cut at 0 and 1 for the crash rate), dots = runs.
 pub fn variants(table: &Table) -> Figure {
     let categories: Vec<String> = table
         .rows
@@ -47,6 +47,7 @@ pub fn variants(table: &Table) -> Figure {
                 kind: PanelKind::Bars(Bars {
                     categories: categories.clone(),
                     log: false,
+                    range: (metric == Metric::CrashRate).then_some((0.0, 1.0)),
                     groups: vec![BarGroup {
                         label: "mean over runs, 95 % interval, runs".into(),
                         colour: palette(0),
@@ -117,7 +118,7 @@ pub fn curve(analysis: &Analysis, metric: Metric, seeds: &str) -> Figure {
 }
 
 /// Per action the share of decisions per variant at `checkpoint`: bar = mean share over runs,
-/// whisker = 95 % interval, dots = runs.
+/// whisker = 95 % interval (cut at 0 and 1), dots = runs.
 pub fn actions(analysis: &Analysis, rows: &[&ActionRow], checkpoint: Checkpoint) -> Figure {
     let groups = rows
         .iter()
@@ -143,6 +144,7 @@ pub fn actions(analysis: &Analysis, rows: &[&ActionRow], checkpoint: Checkpoint)
             kind: PanelKind::Bars(Bars {
                 categories: Action::ALL.iter().map(|a| a.name().to_owned()).collect(),
                 log: false,
+                range: Some((0.0, 1.0)),
                 groups,
             }),
         }],

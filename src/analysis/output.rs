@@ -11,7 +11,7 @@ use spikedrive_runtime::model::Preset;
 
 use super::figures;
 use super::runs::{Checkpoint, HeldOut};
-use super::stats::Estimate;
+use super::stats::{Estimate, p_text};
 use super::study::{ALPHA, Analysis, Metric, PairTest, Source, Subject, Table, VariantRow};
 use crate::cli::atomic::write_atomic;
 
@@ -33,6 +33,13 @@ fn decimals(metric: Metric) -> usize {
 /// A variant row's return, crash rate and speed as `mean [lo, hi]`.
 fn cells(r: &VariantRow) -> [String; 3] {
     Metric::ALL.map(|m| est(&r.metric(m).estimate, decimals(m)))
+}
+
+fn capitalised(text: &str) -> String {
+    let mut chars = text.chars();
+    chars
+        .next()
+        .map_or_else(String::new, |c| c.to_uppercase().chain(chars).collect())
 }
 
 /// A table's heading in words.
@@ -59,8 +66,8 @@ fn test_cells(t: &PairTest) -> [String; 4] {
         },
     );
     let perm = format!(
-        "{:.3} ({}{})",
-        t.permutation.p,
+        "{} ({}{})",
+        p_text(t.permutation.p),
         t.permutation.relabelings,
         if t.permutation.exact { "" } else { " sampled" }
     );
@@ -383,7 +390,7 @@ fn table_section(s: &mut String, t: &Table, figures: &str) {
     let _ = writeln!(
         s,
         "## {}\n\n| variant | runs | return | crash rate | mean speed [m/s] |\n|---|---|---|---|---|",
-        heading(t)
+        capitalised(&heading(t))
     );
     for r in &t.rows {
         let cells = cells(r);
@@ -535,9 +542,9 @@ fn setup_section(s: &mut String, subjects: &[Subject]) {
     presets.dedup();
     let _ = writeln!(
         s,
-        "\n## Setup\n\nThe paper trains at 128x128 BEV and 150x150 pseudo-image for its full budget \
-         (the `paper` preset, models/presets/paper.toml, with the `[train]` defaults of \
-         docs/training.md \"Presets and the [train] table\"). These runs used:\n"
+        "\n## Setup\n\nThe paper's setup is the `paper` preset (models/presets/paper.toml) with the \
+         `[train]` defaults of docs/training.md \"Presets and the [train] table\" (paper Sec. V-A, \
+         V-B). These runs used:\n"
     );
     let paper = Preset::by_name("paper").ok();
     for (name, toml) in presets {

@@ -5,6 +5,15 @@
 
 use serde::Serialize;
 
+/// A p value in text: three decimals, or two significant digits below 0.001.
+pub fn p_text(p: f64) -> String {
+    if p < 1e-3 {
+        format!("{p:.1e}")
+    } else {
+        format!("{p:.3}")
+    }
+}
+
 /// Mean of a non-empty slice.
 pub fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len() as f64
@@ -414,6 +423,12 @@ mod tests {
     const GOLDEN_WELCH_UNEQUAL_CI: (f64, f64) = (-0.34240138310467816, 4.062401383104677);
     /// 8 of the 56 relabelings of 5 + 3 values.
     const GOLDEN_PERM_UNEQUAL: f64 = 8.0 / 56.0;
+
+    #[test]
+    fn p_values_read() {
+        assert_eq!(p_text(0.15569), "0.156");
+        assert_eq!(p_text(3.6e-5), "3.6e-5");
+    }
 
     #[test]
     fn binomials() {

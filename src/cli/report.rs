@@ -166,6 +166,7 @@ pub fn figure(report: &Report) -> Figure {
     let bars = Bars {
         categories: report.layers.iter().map(|l| l.name.clone()).collect(),
         log: true,
+        range: None,
         groups: vec![
             group("synaptic ops", palette(0), |l| l.synaptic_ops),
             group("MACs", palette(1), |l| l.macs),
