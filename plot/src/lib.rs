@@ -10,6 +10,7 @@
 //! the packages `fonts-dejavu-core` to run and `libfontconfig1-dev` to build): it supplies the
 //! glyphs of the PNG and the text metrics used for the layout of both formats.
 
+use plotters::chart::MeshStyle;
 use plotters::coord::Shift;
 use plotters::coord::ranged1d::{DefaultFormatting, KeyPointHint};
 use plotters::coord::types::RangedCoordf64;
@@ -484,6 +485,38 @@ fn y_area<DB: DrawingBackend>(
     Ok(widest + 2 * TEXT_SIZE + 4 * LINE_GAP)
 }
 
+type Chart<'a, DB> = ChartContext<'a, DB, Cartesian2d<Axis, Axis>>;
+
+/// A chart on `area` with the shared margins and a left label area `y_area` wide.
+fn chart<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    x: Axis,
+    y: Axis,
+    y_area: u32,
+) -> Result<Chart<'_, DB>, DrawErr<DB>> {
+    ChartBuilder::on(area)
+        .margin(MARGIN)
+        .x_label_area_size(2 * TEXT_SIZE + 3 * LINE_GAP)
+        .y_label_area_size(y_area)
+        .build_cartesian_2d(x, y)
+}
+
+/// The shared mesh style: axis descriptions, fonts, light grid lines at the ticks only.
+fn mesh<'a, 'b, DB: DrawingBackend>(
+    chart: &'a mut Chart<'b, DB>,
+    panel: &'a Panel,
+) -> MeshStyle<'b, 'a, Axis, Axis, DB> {
+    let mut style = chart.configure_mesh();
+    style
+        .x_desc(panel.x_label.as_str())
+        .y_desc(panel.y_label.as_str())
+        .label_style((FONT, TEXT_SIZE))
+        .axis_desc_style((FONT, TEXT_SIZE))
+        .light_line_style(WHITE)
+        .bold_line_style(RGBColor(225, 225, 225));
+    style
+}
+
 fn draw_lines<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     panel: &Panel,
@@ -491,21 +524,10 @@ fn draw_lines<DB: DrawingBackend>(
     y_area: u32,
 ) -> Result<(), DrawErr<DB>> {
     let ((x_range, x_ticks), (y_range, y_ticks)) = line_scales(lines);
-    let mut chart = ChartBuilder::on(area)
-        .margin(MARGIN)
-        .x_label_area_size(2 * TEXT_SIZE + 3 * LINE_GAP)
-        .y_label_area_size(y_area)
-        .build_cartesian_2d(axis(x_range, x_ticks), axis(y_range, y_ticks))?;
-    chart
-        .configure_mesh()
-        .x_desc(panel.x_label.as_str())
-        .y_desc(panel.y_label.as_str())
-        .label_style((FONT, TEXT_SIZE))
-        .axis_desc_style((FONT, TEXT_SIZE))
+    let mut chart = chart(area, axis(x_range, x_ticks), axis(y_range, y_ticks), y_area)?;
+    mesh(&mut chart, panel)
         .x_label_formatter(&|v| tick_label(*v))
         .y_label_formatter(&|v| tick_label(*v))
-        .light_line_style(WHITE)
-        .bold_line_style(RGBColor(225, 225, 225))
         .draw()?;
     let clamp = |(x, y): (f64, f64)| (x, y.clamp(y_range.0, y_range.1));
     for s in &lines.series {
@@ -580,18 +602,14 @@ fn draw_bars<DB: DrawingBackend>(
     let names: Vec<&str> = bars.categories.iter().map(String::as_str).collect();
     // Row i (top to bottom) is centred on y = n - 1 - i.
     let rows: Vec<f64> = (0..n).map(|i| i as f64).collect();
-    let mut chart = ChartBuilder::on(area)
-        .margin(MARGIN)
-        .x_label_area_size(2 * TEXT_SIZE + 3 * LINE_GAP)
-        .y_label_area_size(y_area)
-        .build_cartesian_2d(axis(x_range, x_ticks), axis((-0.5, n as f64 - 0.5), rows))?;
     let log = bars.log;
-    chart
-        .configure_mesh()
-        .x_desc(panel.x_label.as_str())
-        .y_desc(panel.y_label.as_str())
-        .label_style((FONT, TEXT_SIZE))
-        .axis_desc_style((FONT, TEXT_SIZE))
+    let mut chart = chart(
+        area,
+        axis(x_range, x_ticks),
+        axis((-0.5, n as f64 - 0.5), rows),
+        y_area,
+    )?;
+    mesh(&mut chart, panel)
         .x_label_formatter(&|v| {
             if log {
                 tick_label(10f64.powf(*v))
@@ -604,8 +622,6 @@ fn draw_bars<DB: DrawingBackend>(
             names.get(i as usize).copied().unwrap_or("").to_owned()
         })
         .disable_y_mesh()
-        .light_line_style(WHITE)
-        .bold_line_style(RGBColor(225, 225, 225))
         .draw()?;
     let g_count = bars.groups.len().max(1) as f64;
     let thickness = 0.8 / g_count;
