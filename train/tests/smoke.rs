@@ -92,6 +92,10 @@ fn train_checkpoint_resume_export_and_drive() {
         4,
         "header + one row per evaluation:\n{csv}"
     );
+    // The learning curve, as SVG and PNG.
+    let svg = fs::read_to_string(split.join("curve.svg")).unwrap();
+    assert!(svg.contains("always IDLE"), "{svg}");
+    assert_eq!(&fs::read(split.join("curve.png")).unwrap()[1..4], b"PNG");
 
     for name in ["last", "best"] {
         let model = Model::load(&split.join(name)).unwrap();
