@@ -258,3 +258,46 @@ fn a_folder_without_a_model_is_a_clear_error() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("no-such-run"), "{err}");
 }
+
+#[test]
+fn the_committed_results_are_reproduced_from_the_committed_runs() {
+    // docs/results.md's command, into a scratch folder: the same analysis as docs/results/.
+    let s = Scratch::new("compare-committed");
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let mut runs: Vec<PathBuf> = std::fs::read_dir(root.join("docs/runs"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.join("run.json").is_file())
+        .collect();
+    runs.sort();
+    let out = bin()
+        .arg("compare")
+        .args(&runs)
+        .arg("--reuse")
+        .arg(root.join("docs/runs/compare.json"))
+        .arg("--out")
+        .arg(&s.dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let read = |p: PathBuf| -> Value {
+        serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+    };
+    let (fresh, committed) = (
+        read(s.dir.join("analysis.json")),
+        read(root.join("docs/results/analysis.json")),
+    );
+    assert_eq!(fresh["analysis"], committed["analysis"]);
+    assert_eq!(fresh["models"], committed["models"]);
+    for csv in ["variants.csv", "tests.csv", "curves.csv"] {
+        assert_eq!(
+            std::fs::read_to_string(s.dir.join(csv)).unwrap(),
+            std::fs::read_to_string(root.join("docs/results").join(csv)).unwrap(),
+            "{csv}"
+        );
+    }
+}
