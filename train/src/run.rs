@@ -8,7 +8,8 @@
 //! - `heldout.jsonl`: one row per evaluation on the held-out seeds (`heldout_seed`, `heldout_episodes`)
 //!   with every episode's seed, return, mean speed, crash, length and action counts; its means are
 //!   also columns of `eval.jsonl` and `eval.csv`, but `best/` is chosen on the test seeds alone;
-//! - `curve.svg`: the evaluations against the always-IDLE and random policies (see [`crate::curve`]);
+//! - `curve.svg`, `curve.png`: the evaluations against the always-IDLE and random policies (see
+//!   [`crate::curve`]);
 //! - `last/` and `best/`: the latest and the best-evaluated networks in the runtime's model format.
 //!
 //! Resuming loads the checkpoint, drops metric rows written after it, and restores the simulator
@@ -78,6 +79,9 @@ pub enum RunError {
     /// The runtime's model code failed.
     #[error(transparent)]
     Model(#[from] spikedrive_model::ModelError),
+    /// The learning-curve picture could not be drawn.
+    #[error("learning curve picture: {0}")]
+    Picture(#[from] spikedrive_plot::PlotError),
     /// libtorch failed.
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),
@@ -258,7 +262,8 @@ const CHECKPOINT: &str = "checkpoint";
 const EVAL_JSONL: &str = "eval.jsonl";
 const EVAL_CSV: &str = "eval.csv";
 const HELDOUT_JSONL: &str = "heldout.jsonl";
-const CURVE_SVG: &str = "curve.svg";
+/// `curve.svg` and `curve.png`.
+const CURVE: &str = "curve";
 const TRAIN_JSONL: &str = "train.jsonl";
 const CSV_HEADER: &str = "step,gradient_steps,epsilon,mean_return,mean_speed,crash_rate,mean_length,env_steps_per_s,grad_steps_per_s,heldout_mean_return,heldout_mean_speed,heldout_crash_rate";
 
@@ -520,7 +525,7 @@ impl<'a> Trainer<'a> {
         Ok(())
     }
 
-    /// Rewrites `curve.svg` from every row of `eval.jsonl`.
+    /// Rewrites `curve.svg` and `curve.png` from every row of `eval.jsonl`.
     fn write_curve(&self) -> Result<(), RunError> {
         let points: Vec<Point> = read_evals(&self.dir)?
             .iter()
@@ -538,8 +543,11 @@ impl<'a> Trainer<'a> {
             self.hp.eval_seed,
             self.hp.eval_seed + self.hp.eval_episodes - 1
         );
-        let picture = curve::svg(&title, self.hp.steps, &points, &self.baselines);
-        write_atomic(&self.dir.join(CURVE_SVG), picture.as_bytes())
+        let picture = curve::figure(&title, self.hp.steps, &points, &self.baselines);
+        for (extension, bytes) in picture.render()? {
+            write_atomic(&self.dir.join(CURVE).with_extension(extension), &bytes)?;
+        }
+        Ok(())
     }
 
     fn evaluate_and_checkpoint(&mut self) -> Result<(), RunError> {
