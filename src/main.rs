@@ -42,6 +42,8 @@ enum Command {
     /// standard error across models (one per training seed) of the mean return and the crash
     /// rate. Example: spikedrive compare runs/*-s*/best --seed 100 --episodes 50 --svg compare.svg
     Compare(cli::compare::Args),
+    /// A study of training runs from one TOML file: plan, run here (N at a time), status, Slurm array.
+    Sweep(cli::sweep::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -57,5 +59,6 @@ fn main() -> anyhow::Result<()> {
         Command::Train(args) => cli::train::run(args),
         Command::Eval(args) => cli::eval::run(args),
         Command::Compare(args) => cli::compare::run(args),
+        Command::Sweep(args) => cli::sweep::run(args),
     }
 }

@@ -18,8 +18,8 @@ use super::report::esc;
 #[derive(clap::Args, Debug)]
 pub struct Args {
     /// Model folders (manifest.json + model.safetensors), e.g. runs/fuzzy-s0/best; give one per
-    /// training seed of each variant.
-    #[arg(required = true, value_name = "DIR")]
+    /// training seed of each variant. A sweep file (.toml) stands for the best/ models of all its runs.
+    #[arg(required = true, value_name = "DIR|SWEEP")]
     models: Vec<PathBuf>,
 
     /// Test episodes per model, on seeds --seed, --seed + 1, ...
@@ -236,8 +236,9 @@ fn svg(variants: &[VariantRow], episodes: u64, seed: u64) -> String {
 
 /// Runs `spikedrive compare`.
 pub fn run(args: Args) -> Result<()> {
-    let mut rows = Vec::with_capacity(args.models.len());
-    for dir in &args.models {
+    let models = super::sweep::expand_models(&args.models)?;
+    let mut rows = Vec::with_capacity(models.len());
+    for dir in &models {
         let eval = evaluate(dir, args.seed, args.episodes)
             .with_context(|| format!("evaluating {}", dir.display()))?;
         rows.push(ModelRow {

@@ -10,5 +10,10 @@ pub mod init_model;
 pub mod publish;
 pub mod report;
 pub mod sim;
+pub mod sweep;
 #[cfg(feature = "train")]
 pub mod train;
+
+/// Exit status of `spikedrive train` when a signal stopped the run with a checkpoint before its
+/// budget (EX_TEMPFAIL): resuming continues it; sweeps and Slurm tasks requeue on it.
+pub const EXIT_INTERRUPTED: i32 = 75;

@@ -16,6 +16,8 @@ use spikedrive_train::run::{self, RunOptions, RunSpec, parse_device};
 A run folder gets run.json, eval.jsonl/eval.csv (one row per evaluation), train.jsonl (one row per \
 episode), checkpoint/ (replaced atomically after every evaluation) and the runtime models last/ and \
 best/. `--resume RUN` continues a run from its last checkpoint exactly as if it had not stopped.\n\n\
+SIGINT, SIGTERM and SIGUSR1 make it finish the current step, checkpoint and exit with status 75 \
+(interrupted, resumable; a batch job requeues itself on it).\n\n\
 Every preset value can be overridden: --set train.steps=20000 --set train.lr=3e-4 \
 --set spiking.time_steps=3 (keys as in models/presets/*.toml; [train] keys in docs/training.md)."
 )]
@@ -61,6 +63,10 @@ pub struct Args {
     /// Checkpoint and stop after this many environment steps in this invocation.
     #[arg(long, value_name = "STEPS")]
     stop_after: Option<u64>,
+
+    /// libtorch threads (default: one per core but one, which the simulator uses).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+    threads: Option<u64>,
 }
 
 /// Runs `spikedrive train`.
@@ -70,6 +76,7 @@ pub fn run(args: Args) -> Result<()> {
         progress: !args.no_progress,
         stop_after: args.stop_after,
         handle_signals: true,
+        threads: args.threads.map(|n| n as usize),
     };
     let summary = if let Some(dir) = &args.resume {
         run::resume(dir, &args.overrides, &opts)
@@ -81,6 +88,9 @@ pub fn run(args: Args) -> Result<()> {
         run::start(dir, spec, &opts).with_context(|| format!("training into {}", dir.display()))?
     };
     println!("{}", serde_json::to_string_pretty(&summary)?);
+    if summary.interrupted {
+        std::process::exit(super::EXIT_INTERRUPTED);
+    }
     Ok(())
 }
 

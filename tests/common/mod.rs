@@ -4,6 +4,7 @@
 #![allow(dead_code)] // each test binary uses a different subset
 
 mod process;
+pub mod sweep;
 
 use std::path::{Path, PathBuf};
 use std::process::Child;

@@ -6,7 +6,10 @@
 //!   (written as `checkpoint.tmp/`, then renamed) after every evaluation;
 //! - `eval.jsonl` and `eval.csv` (one row per evaluation) and `train.jsonl` (one row per episode);
 //! - `curve.svg`: the evaluations against the always-IDLE and random policies (see [`crate::curve`]);
-//! - `last/` and `best/`: the latest and the best-evaluated networks in the runtime's model format.
+//! - `last/` and `best/`: the latest and the best-evaluated networks in the runtime's model format;
+//! - `status.json` ([`RunStatus`]): running, interrupted, finished or failed, the steps done, the latest
+//!   and best evaluation, and the process; rewritten atomically at the start, after every checkpoint and
+//!   at the end, for tools that watch runs (`spikedrive sweep status`) without reading a checkpoint.
 //!
 //! Resuming loads the checkpoint, drops metric rows written after it, and restores the simulator
 //! exactly by resetting the current episode's seed and replaying its recorded actions, so a resumed
@@ -158,8 +161,10 @@ pub struct RunOptions {
     /// Stop (with a checkpoint) after this many environment steps in this process, for tests of
     /// interruption; `None` runs to the configured budget.
     pub stop_after: Option<u64>,
-    /// On SIGINT/SIGTERM, finish the current step, checkpoint and return (see `signal`).
+    /// On SIGINT/SIGTERM/SIGUSR1, finish the current step, checkpoint and return (see `signal`).
     pub handle_signals: bool,
+    /// libtorch threads; `None`: one per core the simulator does not use.
+    pub threads: Option<usize>,
 }
 
 /// Where a run ended.
@@ -175,6 +180,43 @@ pub struct Summary {
     pub last: Option<EvalRecord>,
     /// Best evaluation (by mean return).
     pub best: Option<EvalRecord>,
+    /// A signal stopped the run (with a checkpoint) before its budget; resuming continues it.
+    pub interrupted: bool,
+}
+
+/// Where a run stands (`status.json`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RunState {
+    /// A process is training it (see `pid` and `host`).
+    Running,
+    /// Stopped with a checkpoint before its budget (a signal or `stop_after`); resumable.
+    Interrupted,
+    /// Trained to its budget.
+    Finished,
+    /// Stopped by an error (see `error`); the last checkpoint, if any, is intact.
+    Failed,
+}
+
+/// `status.json` of a run folder.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RunStatus {
+    /// The state.
+    pub state: RunState,
+    /// Environment steps done (at the latest checkpoint unless running).
+    pub step: u64,
+    /// The budget in environment steps (0 when the run failed before its configuration was read).
+    pub steps: u64,
+    /// Process id of the trainer that wrote this.
+    pub pid: u32,
+    /// Host name of the machine it ran on.
+    pub host: String,
+    /// Latest evaluation.
+    pub last: Option<EvalRecord>,
+    /// Best evaluation (by mean return).
+    pub best: Option<EvalRecord>,
+    /// What went wrong, for a failed run.
+    pub error: Option<String>,
 }
 
 /// One evaluation row of `eval.jsonl`.
@@ -221,6 +263,7 @@ const EVAL_JSONL: &str = "eval.jsonl";
 const EVAL_CSV: &str = "eval.csv";
 const CURVE_SVG: &str = "curve.svg";
 const TRAIN_JSONL: &str = "train.jsonl";
+const STATUS_FILE: &str = "status.json";
 const CSV_HEADER: &str = "step,gradient_steps,epsilon,mean_return,mean_speed,crash_rate,mean_length,env_steps_per_s,grad_steps_per_s";
 
 /// Starts a new run in `dir` (which must not hold a run yet) and trains it to its budget.
@@ -234,7 +277,7 @@ pub fn start(dir: &Path, spec: RunSpec, opts: &RunOptions) -> Result<Summary, Ru
     mkdir(dir)?;
     let text = serde_json::to_vec_pretty(&spec).expect("RunSpec serialises");
     write_atomic(&dir.join(RUN_FILE), &text)?;
-    Trainer::new(dir, spec, opts, None)?.run()
+    train(dir, spec, opts, None)
 }
 
 /// Continues the run in `dir` from its last checkpoint (from the start if it has none yet).
@@ -254,7 +297,53 @@ pub fn resume(dir: &Path, overrides: &[String], opts: &RunOptions) -> Result<Sum
         )?;
     }
     let ckpt = find_checkpoint(dir);
-    Trainer::new(dir, spec, opts, ckpt)?.run()
+    train(dir, spec, opts, ckpt)
+}
+
+/// Trains the run in `dir` from `ckpt` (or from the start), recording in `status.json` that it runs
+/// (before the set-up, which takes a while) and, on an error, that it failed.
+fn train(
+    dir: &Path,
+    spec: RunSpec,
+    opts: &RunOptions,
+    ckpt: Option<PathBuf>,
+) -> Result<Summary, RunError> {
+    mark(dir, RunState::Running, None)?;
+    let result = Trainer::new(dir, spec, opts, ckpt).and_then(Trainer::run);
+    if let Err(e) = &result {
+        // Best effort: the error being recorded is the one reported.
+        let _ = mark(dir, RunState::Failed, Some(e.to_string()));
+    }
+    result
+}
+
+/// Rewrites `status.json` of the run in `dir` with `state`, this process and `error`, keeping the
+/// counters and evaluations it held.
+fn mark(dir: &Path, state: RunState, error: Option<String>) -> Result<(), RunError> {
+    let previous = fs::read(dir.join(STATUS_FILE))
+        .ok()
+        .and_then(|b| serde_json::from_slice::<RunStatus>(&b).ok());
+    let (step, steps, last, best) = previous.map_or((0, 0, None, None), |p| (p.step, p.steps, p.last, p.best));
+    write_status(
+        dir,
+        &RunStatus {
+            state,
+            step,
+            steps,
+            pid: std::process::id(),
+            host: hostname(),
+            last,
+            best,
+            error,
+        },
+    )
+}
+
+fn write_status(dir: &Path, status: &RunStatus) -> Result<(), RunError> {
+    write_atomic(
+        &dir.join(STATUS_FILE),
+        &serde_json::to_vec_pretty(status).expect("RunStatus serialises"),
+    )
 }
 
 /// The preset a run records.
@@ -309,7 +398,7 @@ impl<'a> Trainer<'a> {
             )
             .into());
         }
-        set_threads();
+        set_threads(opts.threads);
         let net = NetSpec::new(&preset, spec.variant);
         let init = initial_model(spec.variant, &preset, spec.seed, hp.init_gain)?;
         let mut dqn = Dqn::new(net, &init, opts.device, &hp)?;
@@ -371,17 +460,19 @@ impl<'a> Trainer<'a> {
         if self.opts.handle_signals {
             crate::signal::install();
         }
+        self.write_status(RunState::Running)?;
+        let mut interrupted = false;
         while self.state.step < stop {
             self.env_step()?;
             let step = self.state.step;
-            let interrupted = self.opts.handle_signals && crate::signal::stop_requested();
+            interrupted = self.opts.handle_signals && crate::signal::stop_requested();
             if step.is_multiple_of(self.hp.eval_every) || step == self.hp.steps {
                 self.evaluate_and_checkpoint()?;
             } else if step == stop || interrupted {
                 self.checkpoint()?;
             }
             if interrupted {
-                self.bar.println(format!(
+                self.say(format!(
                     "stopped by a signal at step {step}; checkpoint written"
                 ));
                 break;
@@ -390,13 +481,40 @@ impl<'a> Trainer<'a> {
         self.bar.finish_and_clear();
         // Also for a finished run resumed without new steps: its picture follows this build.
         self.write_curve()?;
+        let done = self.state.step >= self.hp.steps;
+        self.write_status(if done {
+            RunState::Finished
+        } else {
+            RunState::Interrupted
+        })?;
         Ok(Summary {
             steps: self.state.step,
             gradient_steps: self.dqn.gradient_steps(),
             episodes: self.state.episode.index,
             last: self.state.last.clone(),
             best: self.state.best.clone(),
+            interrupted: interrupted && !done,
         })
+    }
+
+    /// Prints a line on stderr above the progress bar, also when the bar is hidden (`--no-progress`,
+    /// or stderr not a terminal as under a batch system).
+    fn say(&self, line: String) {
+        self.bar.suspend(|| eprintln!("{line}"));
+    }
+
+    fn write_status(&self, state: RunState) -> Result<(), RunError> {
+        let status = RunStatus {
+            state,
+            step: self.state.step,
+            steps: self.hp.steps,
+            pid: std::process::id(),
+            host: hostname(),
+            last: self.state.last.clone(),
+            best: self.state.best.clone(),
+            error: None,
+        };
+        write_status(&self.dir, &status)
     }
 
     /// One decision, its transition, possibly a gradient step and a target copy, episode bookkeeping.
@@ -534,7 +652,7 @@ impl<'a> Trainer<'a> {
             self.export("best", &record)?;
             self.state.best = Some(record.clone());
         }
-        self.bar.println(format!(
+        self.say(format!(
             "step {}  return {:.2}  speed {:.1} m/s  crashes {:.0}%  ({:.1} env steps/s, {:.1} grad steps/s)",
             record.step,
             record.result.mean_return,
@@ -611,7 +729,8 @@ impl<'a> Trainer<'a> {
             .map_err(|e| io(&replay_path, e))?;
         let state = serde_json::to_vec(&self.state).expect("State serialises");
         write_atomic(&tmp.join("state.json"), &state)?;
-        replace_dir(&tmp, &self.dir.join(CHECKPOINT))
+        replace_dir(&tmp, &self.dir.join(CHECKPOINT))?;
+        self.write_status(RunState::Running)
     }
 }
 
@@ -620,10 +739,16 @@ fn episode_seed(seed: u64, index: u64) -> u64 {
     TRAIN_SEED_BASE + seed.wrapping_mul(1 << 24).wrapping_add(index) % (u64::MAX - TRAIN_SEED_BASE)
 }
 
-/// libtorch gets one thread per core the simulator does not use (DESIGN.md "Training").
-fn set_threads() {
+/// libtorch gets `threads`, by default one thread per core the simulator does not use.
+fn set_threads(threads: Option<usize>) {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    tch::set_num_threads(cores.saturating_sub(1).max(1) as i32);
+    let n = threads.unwrap_or(cores.saturating_sub(1)).max(1);
+    tch::set_num_threads(i32::try_from(n).unwrap_or(i32::MAX));
+}
+
+/// This machine's host name, as `status.json` records it (empty if the OS does not tell).
+pub fn hostname() -> String {
+    fs::read_to_string("/proc/sys/kernel/hostname").map_or_else(|_| String::new(), |h| h.trim().to_owned())
 }
 
 fn progress_bar(show: bool, total: u64, at: u64) -> indicatif::ProgressBar {

@@ -1,9 +1,12 @@
 //! End-to-end smoke test of a training run on the tiny preset: train a few hundred steps with
-//! checkpoints, stop part-way, resume, finish; the resumed run's evaluations equal an uninterrupted
-//! run's; the exported models load in the runtime, which drives an episode with them.
+//! checkpoints, stop part-way (after a step count, and by SIGTERM and SIGUSR1 sent to a training
+//! process), resume, finish; the resumed runs' evaluations equal an uninterrupted run's; the exported
+//! models load in the runtime, which drives an episode with them.
 
 use std::fs;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
 
 use serde_json::Value;
 use spikedrive_highway::{Action, Env};
@@ -11,7 +14,12 @@ use spikedrive_runtime::engine::{Engine, FrameInput};
 use spikedrive_runtime::model::{Model, Variant};
 use spikedrive_train::config::resolve_preset;
 use spikedrive_train::observe::Observer;
-use spikedrive_train::run::{self, Device, RunOptions, RunSpec, env_config};
+use spikedrive_train::run::{self, Device, RunOptions, RunSpec, RunState, RunStatus, env_config};
+
+/// Set in a copy of this test binary that trains one run with signal handling (see [`signalled`]).
+const CHILD_RUN: &str = "SPIKEDRIVE_SMOKE_CHILD_RUN";
+/// Exit status of that copy when a signal stopped its run.
+const CHILD_INTERRUPTED: i32 = 75;
 
 const STEPS: u64 = 300;
 
@@ -40,7 +48,47 @@ fn opts(stop_after: Option<u64>) -> RunOptions {
         progress: false,
         stop_after,
         handle_signals: false,
+        threads: None,
     }
+}
+
+/// The copy's work: trains a new run into the folder named by [`CHILD_RUN`], stopping on a signal.
+fn child(dir: &Path) -> ! {
+    let opts = RunOptions {
+        handle_signals: true,
+        ..opts(None)
+    };
+    let summary = run::start(dir, spec(), &opts).unwrap();
+    std::process::exit(if summary.interrupted { CHILD_INTERRUPTED } else { 0 })
+}
+
+fn status(dir: &Path) -> Option<RunStatus> {
+    serde_json::from_slice(&fs::read(dir.join("status.json")).ok()?).ok()
+}
+
+/// Trains a run into `dir` in a copy of this test binary and sends it `signal` once the run's first
+/// checkpoint (step 100 of 300) is written; the copy must checkpoint and exit within seconds.
+fn signalled(dir: &Path, signal: libc::c_int) {
+    let mut child = Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", "train_checkpoint_resume_export_and_drive", "--nocapture"])
+        .env(CHILD_RUN, dir)
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    while status(dir).is_none_or(|s| s.step < 100) {
+        assert!(start.elapsed() < Duration::from_secs(120), "no checkpoint at step 100");
+        assert!(child.try_wait().unwrap().is_none(), "the training copy ended early");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    // SAFETY: sending a signal to a child process this test started and has not reaped.
+    assert_eq!(unsafe { libc::kill(child.id() as libc::pid_t, signal) }, 0);
+    let sent = Instant::now();
+    let code = child.wait().unwrap().code();
+    assert!(sent.elapsed() < Duration::from_secs(10), "exit took {:?}", sent.elapsed());
+    assert_eq!(code, Some(CHILD_INTERRUPTED), "signal {signal}: the run was not interrupted");
+    let s = status(dir).unwrap();
+    assert_eq!(s.state, RunState::Interrupted);
+    assert!((100..STEPS).contains(&s.step), "stopped at {}", s.step);
 }
 
 /// Evaluation rows without the wall-clock throughput fields.
@@ -60,6 +108,9 @@ fn evals(dir: &Path) -> Vec<Value> {
 
 #[test]
 fn train_checkpoint_resume_export_and_drive() {
+    if let Some(dir) = std::env::var_os(CHILD_RUN) {
+        child(&PathBuf::from(dir));
+    }
     let tmp = std::env::temp_dir().join(format!("spikedrive-smoke-{}", std::process::id()));
     let (whole, split) = (tmp.join("whole"), tmp.join("split"));
     let _ = fs::remove_dir_all(&tmp);
@@ -86,6 +137,15 @@ fn train_checkpoint_resume_export_and_drive() {
         "resumed run must continue exactly"
     );
     assert_eq!(evals(&whole).len(), 3);
+    // Stopped by the signals a batch system sends (preemption, the warning before the time limit).
+    for (name, signal) in [("sigterm", libc::SIGTERM), ("sigusr1", libc::SIGUSR1)] {
+        let dir = tmp.join(name);
+        signalled(&dir, signal);
+        let rest = run::resume(&dir, &[], &opts(None)).unwrap();
+        assert!(!rest.interrupted);
+        assert_eq!(evals(&dir), evals(&whole), "{name}: resumed run must continue exactly");
+        assert_eq!(status(&dir).unwrap().state, RunState::Finished);
+    }
     let csv = fs::read_to_string(split.join("eval.csv")).unwrap();
     assert_eq!(
         csv.lines().count(),
