@@ -13,7 +13,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use common::{Scratch, bin, sweep};
+use common::sweep::{self, EVAL_EVERY, STEPS};
+use common::{Scratch, bin};
 use serde_json::Value;
 
 /// Bound of each wait on the cluster (the whole array takes well under a minute when healthy).
@@ -27,7 +28,8 @@ struct Cluster {
 
 impl Cluster {
     fn start() -> Cluster {
-        let dir = std::env::temp_dir().join(format!("spikedrive-slurm-test-{}", std::process::id()));
+        let dir =
+            std::env::temp_dir().join(format!("spikedrive-slurm-test-{}", std::process::id()));
         let out = Command::new(script("setup-slurm.sh"))
             .env("SPIKEDRIVE_SLURM_DIR", &dir)
             .output()
@@ -75,7 +77,8 @@ impl Drop for Cluster {
     fn drop(&mut self) {
         if std::thread::panicking() {
             for log in ["slurmctld.log", "slurmd.log"] {
-                let text = std::fs::read_to_string(self.dir.join("log").join(log)).unwrap_or_default();
+                let text =
+                    std::fs::read_to_string(self.dir.join("log").join(log)).unwrap_or_default();
                 let tail: Vec<&str> = text.lines().rev().take(30).collect();
                 eprintln!("--- last lines of {log} ---");
                 for line in tail.iter().rev() {
@@ -84,7 +87,10 @@ impl Drop for Cluster {
             }
         }
         // Cancel what is left so no job outlives the daemons.
-        let _ = self.client("scancel").args(["--full", "--user", "root"]).status();
+        let _ = self
+            .client("scancel")
+            .args(["--full", "--user", "root"])
+            .status();
         let stopped = Command::new(script("stop-slurm.sh"))
             .env("SPIKEDRIVE_SLURM_DIR", &self.dir)
             .status();
@@ -95,7 +101,9 @@ impl Drop for Cluster {
 }
 
 fn script(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts").join(name)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("scripts")
+        .join(name)
 }
 
 fn wait_for(what: &str, mut done: impl FnMut() -> bool) {
@@ -106,14 +114,16 @@ fn wait_for(what: &str, mut done: impl FnMut() -> bool) {
     }
 }
 
-/// Waits until run `name` is running past its first checkpoint (step 100 of 400), read from its
-/// `status.json` (the trainer's own record, which `sweep status` reads too).
+/// Waits until run `name` is running past its first checkpoint, read from its `status.json` (the
+/// trainer's own record, which `sweep status` reads too).
 fn wait_mid_run(runs: &Path, name: &str) {
-    wait_for(&format!("{name} to pass step 100"), || {
+    wait_for(&format!("{name} to pass its first checkpoint"), || {
         std::fs::read(runs.join(name).join("status.json"))
             .ok()
             .and_then(|b| serde_json::from_slice::<Value>(&b).ok())
-            .is_some_and(|v| v["state"] == "running" && v["step"].as_u64().is_some_and(|s| s >= 100))
+            .is_some_and(|v| {
+                v["state"] == "running" && v["step"].as_u64().is_some_and(|s| s >= EVAL_EVERY)
+            })
     });
 }
 
@@ -124,19 +134,41 @@ fn sweep_job_array_survives_preemption_on_a_real_slurm() {
     let file = sweep::write(&s.dir, "array");
     let out = bin()
         .env("SLURM_CONF", &cluster.conf)
-        .args(["sweep", "slurm", "--cpus-per-task", "1", "--time", "10:00", "--submit"])
+        .args([
+            "sweep",
+            "slurm",
+            "--cpus-per-task",
+            "1",
+            "--time",
+            "10:00",
+            "--submit",
+        ])
         .arg(&file)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let job = String::from_utf8_lossy(&out.stdout).trim().to_owned();
-    assert!(job.parse::<u64>().is_ok(), "sweep slurm --submit printed {job:?}");
+    assert!(
+        job.parse::<u64>().is_ok(),
+        "sweep slurm --submit printed {job:?}"
+    );
 
     // Task 0: the warning before the time limit, to the batch shell as `--signal=B:USR1@...` sends it;
-    // the script passes it on and requeues the task. Task 1: preempted by Slurm itself.
+    // the script passes it on and requeues the task. scancel returns once the signal is delivered,
+    // and when Slurm answers "try again later" (the task is being requeued) it retries, so that the
+    // requeued task may be signalled again: the test does not wait for it, the run must come out
+    // exact all the same. Task 1: preempted by Slurm itself.
     let runs = s.dir.join("array");
     wait_mid_run(&runs, "fuzzy-tiny-s0");
-    cluster.ok("scancel", &["--batch", "--signal=USR1", &format!("{job}_0")]);
+    let mut warning = cluster
+        .client("scancel")
+        .args(["--batch", "--signal=USR1", &format!("{job}_0")])
+        .spawn()
+        .unwrap();
     wait_mid_run(&runs, "fuzzy-tiny-s1");
     cluster.ok("scontrol", &["requeue", &format!("{job}_1")]);
 
@@ -144,11 +176,19 @@ fn sweep_job_array_survives_preemption_on_a_real_slurm() {
     let reference = s.dir.join("reference");
     let pairs = [("fuzzy", 0), ("fuzzy", 1)];
     for (variant, seed) in pairs {
-        sweep::reference(&reference.join(format!("{variant}-tiny-s{seed}")), variant, seed);
+        sweep::reference(
+            &reference.join(format!("{variant}-tiny-s{seed}")),
+            variant,
+            seed,
+        );
     }
     wait_for("the job array to end", || {
         cluster.ok("squeue", &["-h", "-j", &job]).trim().is_empty()
     });
+    assert!(
+        warning.wait().unwrap().success(),
+        "scancel --signal=USR1 failed"
+    );
 
     let status = sweep::status(&file);
     assert_eq!(status["counts"]["finished"], 4, "{status:#}");
@@ -165,5 +205,6 @@ fn sweep_job_array_survives_preemption_on_a_real_slurm() {
             "{name}: the preempted run must equal the uninterrupted one"
         );
     }
-    assert_eq!(sweep::evals(&runs.join("rate-tiny-s1")).len(), 4);
+    let rows = sweep::evals(&runs.join("rate-tiny-s1"));
+    assert_eq!(rows.len() as u64, STEPS / EVAL_EVERY);
 }

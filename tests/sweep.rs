@@ -6,40 +6,81 @@
 
 mod common;
 
-use common::sweep::{self, OVERRIDES, STEPS};
+use common::sweep::{self, EVAL_EVERY, OVERRIDES, STEPS};
 use common::{Scratch, bin};
 
 #[test]
 fn local_sweep_runs_two_at_a_time_resumes_and_reports_finished() {
     let s = Scratch::new("sweep-local");
     let file = sweep::write(&s.dir, "local");
-    let plan = sweep::json(&bin().args(["sweep", "plan", "--json"]).arg(&file).output().unwrap());
+    let plan = sweep::json(
+        &bin()
+            .args(["sweep", "plan", "--json"])
+            .arg(&file)
+            .output()
+            .unwrap(),
+    );
     let runs = plan["runs"].as_array().unwrap();
     let names: Vec<&str> = runs.iter().map(|r| r["name"].as_str().unwrap()).collect();
-    assert_eq!(names, ["fuzzy-tiny-s0", "fuzzy-tiny-s1", "rate-tiny-s0", "rate-tiny-s1"]);
-    assert_eq!(runs[0]["overrides"].as_array().unwrap().len(), OVERRIDES.len());
+    assert_eq!(
+        names,
+        [
+            "fuzzy-tiny-s0",
+            "fuzzy-tiny-s1",
+            "rate-tiny-s0",
+            "rate-tiny-s1"
+        ]
+    );
+    assert_eq!(
+        runs[0]["overrides"].as_array().unwrap().len(),
+        OVERRIDES.len()
+    );
     let first = s.dir.join("local/fuzzy-tiny-s0");
     let early = bin().arg("compare").arg(&file).output().unwrap();
     let err = String::from_utf8_lossy(&early.stderr);
-    assert!(!early.status.success() && err.contains("fuzzy-tiny-s0 has no best/ model yet (pending"), "{err}");
+    assert!(
+        !early.status.success() && err.contains("fuzzy-tiny-s0 has no best/ model yet (pending"),
+        "{err}"
+    );
 
-    // The first run, started and stopped after 150 steps: interrupted, resumable.
+    // The first run, started and stopped between its first two checkpoints: interrupted, resumable.
     let mut partial = bin();
     partial.arg("train").arg("--run").arg(&first);
-    partial.args(["--variant", "fuzzy", "--preset", "tiny", "--seed", "0", "--no-progress"]);
+    partial.args([
+        "--variant",
+        "fuzzy",
+        "--preset",
+        "tiny",
+        "--seed",
+        "0",
+        "--no-progress",
+    ]);
     for o in OVERRIDES {
         partial.args(["--set", o]);
     }
-    sweep::json(&partial.args(["--stop-after", "150"]).output().unwrap());
+    let part = EVAL_EVERY * 3 / 2;
+    sweep::json(
+        &partial
+            .args(["--stop-after", &part.to_string()])
+            .output()
+            .unwrap(),
+    );
     let before = sweep::status(&file);
     assert_eq!(before["counts"]["interrupted"], 1, "{before}");
     assert_eq!(before["counts"]["pending"], 3, "{before}");
-    assert_eq!(before["runs"][0]["step"], 150);
+    assert_eq!(before["runs"][0]["step"], part);
 
-    let out = bin().args(["sweep", "run", "--jobs", "2"]).arg(&file).output().unwrap();
+    let out = bin()
+        .args(["sweep", "run", "--jobs", "2"])
+        .arg(&file)
+        .output()
+        .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
-    assert!(err.contains("0 finished") && err.contains("4 to train"), "{err}");
+    assert!(
+        err.contains("0 finished") && err.contains("4 to train"),
+        "{err}"
+    );
 
     let after = sweep::status(&file);
     assert_eq!(after["counts"]["finished"], 4, "{after}");
@@ -50,17 +91,33 @@ fn local_sweep_runs_two_at_a_time_resumes_and_reports_finished() {
         assert!(run["best"]["mean_return"].is_f64(), "{run}");
     }
     // The resumed run kept its first evaluation and added the rest, each step once.
-    let steps: Vec<u64> = sweep::evals(&first).iter().map(|r| r["step"].as_u64().unwrap()).collect();
-    assert_eq!(steps, [100, 200, 300, 400]);
+    let steps: Vec<u64> = sweep::evals(&first)
+        .iter()
+        .map(|r| r["step"].as_u64().unwrap())
+        .collect();
+    let every: Vec<u64> = (1..=STEPS / EVAL_EVERY).map(|i| i * EVAL_EVERY).collect();
+    assert_eq!(steps, every);
     let log = std::fs::read_to_string(first.join("train.log")).unwrap();
-    assert!(log.contains("\"steps\": 400"), "{log}");
+    assert!(log.contains(&format!("\"steps\": {STEPS}")), "{log}");
 
-    let again = bin().args(["sweep", "run", "--jobs", "2"]).arg(&file).output().unwrap();
+    let again = bin()
+        .args(["sweep", "run", "--jobs", "2"])
+        .arg(&file)
+        .output()
+        .unwrap();
     let err = String::from_utf8_lossy(&again.stderr);
-    assert!(again.status.success() && err.contains("4 finished") && err.contains("0 to train"), "{err}");
+    assert!(
+        again.status.success() && err.contains("4 finished") && err.contains("0 to train"),
+        "{err}"
+    );
 
     let cmp = sweep::json(
-        &bin().arg("compare").arg(&file).args(["--episodes", "1", "--json"]).output().unwrap(),
+        &bin()
+            .arg("compare")
+            .arg(&file)
+            .args(["--episodes", "1", "--json"])
+            .output()
+            .unwrap(),
     );
     assert_eq!(cmp["models"].as_array().unwrap().len(), 4, "{cmp}");
     assert_eq!(cmp["variants"][0]["models"], 2, "{cmp}");

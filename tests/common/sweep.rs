@@ -1,5 +1,5 @@
 //! The sweep the sweep tests train (tests/sweep.rs here, tests/slurm.rs on a real Slurm): the tiny
-//! preset, 2 variants x 2 seeds, a few hundred steps with an evaluation every 100.
+//! preset, 2 variants x 2 seeds, 200 steps with an evaluation (and checkpoint) every 50.
 
 use std::path::{Path, PathBuf};
 use std::process::Output;
@@ -9,19 +9,21 @@ use serde_json::Value;
 use super::bin;
 
 /// Training budget of every run.
-pub const STEPS: u64 = 400;
+pub const STEPS: u64 = 200;
+/// Steps between evaluations (each followed by a checkpoint).
+pub const EVAL_EVERY: u64 = 50;
 
 /// The overrides of every run: highway-v0's 1 Hz, a BEV the sensor renders, tiny budgets.
 pub const OVERRIDES: [&str; 10] = [
     "policy_frequency=1",
     "sensors.bev.scaling=1",
-    "train.steps=400",
-    "train.learning_starts=50",
+    "train.steps=200",
+    "train.learning_starts=20",
     "train.batch=8",
     "train.replay=200",
-    "train.target_update=40",
-    "train.epsilon_steps=200",
-    "train.eval_every=100",
+    "train.target_update=20",
+    "train.epsilon_steps=100",
+    "train.eval_every=50",
     "train.eval_episodes=2",
 ];
 
@@ -51,7 +53,13 @@ pub fn json(out: &Output) -> Value {
 
 /// `spikedrive sweep status FILE --json`.
 pub fn status(file: &Path) -> Value {
-    json(&bin().args(["sweep", "status", "--json"]).arg(file).output().unwrap())
+    json(
+        &bin()
+            .args(["sweep", "status", "--json"])
+            .arg(file)
+            .output()
+            .unwrap(),
+    )
 }
 
 /// A run's evaluation rows without the wall-clock throughput.
@@ -72,9 +80,20 @@ pub fn evals(run: &Path) -> Vec<Value> {
 pub fn reference(dir: &Path, variant: &str, seed: u64) {
     let mut cmd = bin();
     cmd.arg("train").arg("--run").arg(dir);
-    cmd.args(["--variant", variant, "--preset", "tiny", "--seed", &seed.to_string()]);
+    cmd.args([
+        "--variant",
+        variant,
+        "--preset",
+        "tiny",
+        "--seed",
+        &seed.to_string(),
+    ]);
     for o in OVERRIDES {
         cmd.args(["--set", o]);
     }
-    json(&cmd.args(["--no-progress", "--threads", "1"]).output().unwrap());
+    json(
+        &cmd.args(["--no-progress", "--threads", "1"])
+            .output()
+            .unwrap(),
+    );
 }

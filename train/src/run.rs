@@ -323,7 +323,8 @@ fn mark(dir: &Path, state: RunState, error: Option<String>) -> Result<(), RunErr
     let previous = fs::read(dir.join(STATUS_FILE))
         .ok()
         .and_then(|b| serde_json::from_slice::<RunStatus>(&b).ok());
-    let (step, steps, last, best) = previous.map_or((0, 0, None, None), |p| (p.step, p.steps, p.last, p.best));
+    let (step, steps, last, best) =
+        previous.map_or((0, 0, None, None), |p| (p.step, p.steps, p.last, p.best));
     write_status(
         dir,
         &RunStatus {
@@ -748,7 +749,8 @@ fn set_threads(threads: Option<usize>) {
 
 /// This machine's host name, as `status.json` records it (empty if the OS does not tell).
 pub fn hostname() -> String {
-    fs::read_to_string("/proc/sys/kernel/hostname").map_or_else(|_| String::new(), |h| h.trim().to_owned())
+    fs::read_to_string("/proc/sys/kernel/hostname")
+        .map_or_else(|_| String::new(), |h| h.trim().to_owned())
 }
 
 fn progress_bar(show: bool, total: u64, at: u64) -> indicatif::ProgressBar {

@@ -59,7 +59,11 @@ fn child(dir: &Path) -> ! {
         ..opts(None)
     };
     let summary = run::start(dir, spec(), &opts).unwrap();
-    std::process::exit(if summary.interrupted { CHILD_INTERRUPTED } else { 0 })
+    std::process::exit(if summary.interrupted {
+        CHILD_INTERRUPTED
+    } else {
+        0
+    })
 }
 
 fn status(dir: &Path) -> Option<RunStatus> {
@@ -70,22 +74,40 @@ fn status(dir: &Path) -> Option<RunStatus> {
 /// checkpoint (step 100 of 300) is written; the copy must checkpoint and exit within seconds.
 fn signalled(dir: &Path, signal: libc::c_int) {
     let mut child = Command::new(std::env::current_exe().unwrap())
-        .args(["--exact", "train_checkpoint_resume_export_and_drive", "--nocapture"])
+        .args([
+            "--exact",
+            "train_checkpoint_resume_export_and_drive",
+            "--nocapture",
+        ])
         .env(CHILD_RUN, dir)
         .spawn()
         .unwrap();
     let start = Instant::now();
     while status(dir).is_none_or(|s| s.step < 100) {
-        assert!(start.elapsed() < Duration::from_secs(120), "no checkpoint at step 100");
-        assert!(child.try_wait().unwrap().is_none(), "the training copy ended early");
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "no checkpoint at step 100"
+        );
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the training copy ended early"
+        );
         std::thread::sleep(Duration::from_millis(5));
     }
     // SAFETY: sending a signal to a child process this test started and has not reaped.
     assert_eq!(unsafe { libc::kill(child.id() as libc::pid_t, signal) }, 0);
     let sent = Instant::now();
     let code = child.wait().unwrap().code();
-    assert!(sent.elapsed() < Duration::from_secs(10), "exit took {:?}", sent.elapsed());
-    assert_eq!(code, Some(CHILD_INTERRUPTED), "signal {signal}: the run was not interrupted");
+    assert!(
+        sent.elapsed() < Duration::from_secs(10),
+        "exit took {:?}",
+        sent.elapsed()
+    );
+    assert_eq!(
+        code,
+        Some(CHILD_INTERRUPTED),
+        "signal {signal}: the run was not interrupted"
+    );
     let s = status(dir).unwrap();
     assert_eq!(s.state, RunState::Interrupted);
     assert!((100..STEPS).contains(&s.step), "stopped at {}", s.step);
@@ -143,7 +165,11 @@ fn train_checkpoint_resume_export_and_drive() {
         signalled(&dir, signal);
         let rest = run::resume(&dir, &[], &opts(None)).unwrap();
         assert!(!rest.interrupted);
-        assert_eq!(evals(&dir), evals(&whole), "{name}: resumed run must continue exactly");
+        assert_eq!(
+            evals(&dir),
+            evals(&whole),
+            "{name}: resumed run must continue exactly"
+        );
         assert_eq!(status(&dir).unwrap().state, RunState::Finished);
     }
     let csv = fs::read_to_string(split.join("eval.csv")).unwrap();

@@ -70,8 +70,7 @@ pub fn task(sweep: &Sweep, index: usize, threads: Option<u64>, device: &str) -> 
         println!("run {} is finished ({} steps)", run.name, st.step);
         return Ok(());
     }
-    std::fs::create_dir_all(&run.dir)
-        .with_context(|| format!("creating {}", run.dir.display()))?;
+    std::fs::create_dir_all(&run.dir).with_context(|| format!("creating {}", run.dir.display()))?;
     let bin = this_binary()?;
     let launch = Launch {
         bin: &bin,

@@ -59,7 +59,9 @@ pub fn run(sweep: &Sweep, jobs: usize, device: &str) -> Result<()> {
     spikedrive_train::signal::install();
     let bars = MultiProgress::new();
     let overall = bars.add(ProgressBar::new(sweep.runs.len() as u64));
-    overall.set_style(style("{elapsed_precise} [{bar:30}] {pos}/{len} runs finished {msg}"));
+    overall.set_style(style(
+        "{elapsed_precise} [{bar:30}] {pos}/{len} runs finished {msg}",
+    ));
     overall.set_position(done as u64);
     let outcome = drive(&launch, todo, jobs, &bars, &overall)?;
     overall.finish_and_clear();
@@ -118,7 +120,12 @@ fn style(template: &str) -> ProgressStyle {
 }
 
 /// Starts the trainer of `run` (`--resume` if `started`), output appended to `<run>/train.log`.
-fn start<'a>(launch: &Launch, run: &'a Run, started: bool, bars: &MultiProgress) -> Result<Active<'a>> {
+fn start<'a>(
+    launch: &Launch,
+    run: &'a Run,
+    started: bool,
+    bars: &MultiProgress,
+) -> Result<Active<'a>> {
     std::fs::create_dir_all(&run.dir).with_context(|| format!("creating {}", run.dir.display()))?;
     let log_path = log(run);
     let log = OpenOptions::new()
@@ -154,12 +161,21 @@ fn show(a: &Active) {
         a.bar.set_position(st.step);
     }
     if let Some(e) = &st.last {
-        a.bar.set_message(format!("last eval return {:.2} at {}", e.mean_return, e.step));
+        a.bar.set_message(format!(
+            "last eval return {:.2} at {}",
+            e.mean_return, e.step
+        ));
     }
 }
 
 /// Sorts an ended trainer by its exit status and says so above the bars.
-fn classify(run: &Run, exit: ExitStatus, outcome: &mut Outcome, overall: &ProgressBar, bars: &MultiProgress) {
+fn classify(
+    run: &Run,
+    exit: ExitStatus,
+    outcome: &mut Outcome,
+    overall: &ProgressBar,
+    bars: &MultiProgress,
+) {
     let line = if exit.success() {
         outcome.finished += 1;
         overall.inc(1);
@@ -183,10 +199,16 @@ fn report(sweep: &Sweep, o: &Outcome) -> Result<()> {
         o.failed.len()
     );
     if !o.failed.is_empty() {
-        bail!("runs failed: {} (their train.log says why)", o.failed.join(", "));
+        bail!(
+            "runs failed: {} (their train.log says why)",
+            o.failed.join(", ")
+        );
     }
     if !o.interrupted.is_empty() {
-        eprintln!("interrupted runs resume with the same command: {}", o.interrupted.join(", "));
+        eprintln!(
+            "interrupted runs resume with the same command: {}",
+            o.interrupted.join(", ")
+        );
         std::process::exit(EXIT_INTERRUPTED);
     }
     Ok(())

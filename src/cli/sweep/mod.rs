@@ -203,10 +203,9 @@ fn status(sweep: &Sweep, json: bool) -> Result<()> {
         )
     };
     for r in &runs {
-        let steps = r.steps.map_or_else(
-            || r.step.to_string(),
-            |n| format!("{}/{n}", r.step),
-        );
+        let steps = r
+            .steps
+            .map_or_else(|| r.step.to_string(), |n| format!("{}/{n}", r.step));
         let _ = writeln!(
             s,
             "{:<32} {:<12} {steps:>15}  {:>22}  {:>22}",

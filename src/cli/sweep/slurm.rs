@@ -199,7 +199,16 @@ mod tests {
 
     #[test]
     fn script_is_an_array_with_requeue_signal_and_options() {
-        let a = args(&["--partition", "gpu", "--time", "1:00:00", "--gpus", "1", "--cpus-per-task", "4"]);
+        let a = args(&[
+            "--partition",
+            "gpu",
+            "--time",
+            "1:00:00",
+            "--gpus",
+            "1",
+            "--cpus-per-task",
+            "4",
+        ]);
         let s = script(&sweep(), &a, Path::new("/bin/spike drive"));
         for line in [
             "#SBATCH --job-name=st\n",
@@ -220,11 +229,16 @@ mod tests {
         assert!(!plain.contains("--partition") && !plain.contains("--gpus"));
         assert!(plain.contains("--device cpu"));
         // bash parses it.
-        let path = std::env::temp_dir().join(format!("spikedrive-sbatch-{}.sh", std::process::id()));
+        let path =
+            std::env::temp_dir().join(format!("spikedrive-sbatch-{}.sh", std::process::id()));
         std::fs::write(&path, &s).unwrap();
         let check = Command::new("bash").arg("-n").arg(&path).output().unwrap();
         std::fs::remove_file(&path).unwrap();
-        assert!(check.status.success(), "{}", String::from_utf8_lossy(&check.stderr));
+        assert!(
+            check.status.success(),
+            "{}",
+            String::from_utf8_lossy(&check.stderr)
+        );
     }
 
     #[test]

@@ -73,8 +73,8 @@ impl Sweep {
     pub fn load(path: &Path) -> Result<Sweep> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("reading sweep file {}", path.display()))?;
-        let file = std::path::absolute(path)
-            .with_context(|| format!("resolving {}", path.display()))?;
+        let file =
+            std::path::absolute(path).with_context(|| format!("resolving {}", path.display()))?;
         Sweep::parse(&text, &file).with_context(|| format!("sweep file {}", path.display()))
     }
 
@@ -152,8 +152,14 @@ fn preset(text: &str, base: &Path) -> Result<(String, String)> {
     }
     let path = base.join(text);
     Preset::load(&path).with_context(|| format!("preset file {}", path.display()))?;
-    let stem = path.file_stem().map(|s| s.to_string_lossy()).unwrap_or_default();
-    let tag: String = stem.chars().map(|c| if name_char(c) { c } else { '_' }).collect();
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy())
+        .unwrap_or_default();
+    let tag: String = stem
+        .chars()
+        .map(|c| if name_char(c) { c } else { '_' })
+        .collect();
     Ok((path.to_string_lossy().into_owned(), tag))
 }
 
@@ -174,7 +180,8 @@ fn grid_points(grid: &toml::Table, set: &[String]) -> Result<Vec<Vec<(String, St
     let mut points = vec![vec![]];
     for (key, values) in grid {
         ensure!(
-            !set.iter().any(|o| o.split('=').next().map(str::trim) == Some(key.as_str())),
+            !set.iter()
+                .any(|o| o.split('=').next().map(str::trim) == Some(key.as_str())),
             "grid key `{key}` is also in `set`"
         );
         let Some(values) = values.as_array().filter(|v| !v.is_empty()) else {
@@ -225,7 +232,12 @@ output = "runs"
         let names: Vec<&str> = s.runs.iter().map(|r| r.name.as_str()).collect();
         assert_eq!(
             names,
-            ["fuzzy-tiny-s3", "fuzzy-tiny-s1", "rate-tiny-s3", "rate-tiny-s1"]
+            [
+                "fuzzy-tiny-s3",
+                "fuzzy-tiny-s1",
+                "rate-tiny-s3",
+                "rate-tiny-s1"
+            ]
         );
         assert_eq!(s.output, Path::new("/studies/runs"));
         assert_eq!(s.runs[1].dir, Path::new("/studies/runs/fuzzy-tiny-s1"));
@@ -251,20 +263,29 @@ output = "runs"
     #[test]
     fn bad_sweeps_are_rejected_with_the_reason() {
         let cases = [
-            (BASE.replace("\"fuzzy\", \"rate\"", "\"fuzzy\", \"fuzy\""), "fuzy"),
-            (BASE.replace("\"fuzzy\", \"rate\"", "\"rate\", \"rate\""), "twice"),
+            (
+                BASE.replace("\"fuzzy\", \"rate\"", "\"fuzzy\", \"fuzy\""),
+                "fuzy",
+            ),
+            (
+                BASE.replace("\"fuzzy\", \"rate\"", "\"rate\", \"rate\""),
+                "twice",
+            ),
             (BASE.replace("[3, 1]", "[3, 3]"), "repeats"),
             (BASE.replace("[3, 1]", "[]"), "at least one"),
             (BASE.replace("\"tiny\"", "\"huge\""), "huge"),
             (BASE.replace("name = \"s\"", "name = \"a b\""), "letters"),
             (BASE.replace("train.steps=100", "train.steps"), "KEY=VALUE"),
             (format!("{BASE}seed = 1\n"), "unknown field"),
-            (format!("{BASE}[grid]\n\"train.lr\" = []\n"), "non-empty array"),
-            (format!("{BASE}[grid]\n\"train.steps\" = [5]\n"), "also in `set`"),
             (
-                format!("{BASE}[grid]\n\"a.x\" = [1, \"1\"]\n"),
-                "collide",
+                format!("{BASE}[grid]\n\"train.lr\" = []\n"),
+                "non-empty array",
             ),
+            (
+                format!("{BASE}[grid]\n\"train.steps\" = [5]\n"),
+                "also in `set`",
+            ),
+            (format!("{BASE}[grid]\n\"a.x\" = [1, \"1\"]\n"), "collide"),
         ];
         for (text, why) in cases {
             let e = format!("{:#}", parse(&text).unwrap_err());

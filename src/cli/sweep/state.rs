@@ -121,9 +121,8 @@ pub fn read(run: &Run) -> Result<RunStatus> {
     let Some(file) = read_json::<StatusFile>(&run.dir.join("status.json"))? else {
         return Ok(status);
     };
-    let dead = file.state == State::Running
-        && file.host == spikedrive_host()
-        && !trainer_alive(file.pid);
+    let dead =
+        file.state == State::Running && file.host == spikedrive_host() && !trainer_alive(file.pid);
     status.state = if dead { State::Interrupted } else { file.state };
     status.step = file.step;
     status.steps = (file.steps > 0).then_some(file.steps);
@@ -163,8 +162,12 @@ mod tests {
     use crate::cli::sweep::spec::Sweep;
 
     fn run_in(dir: &Path) -> Run {
-        let text = "name = \"s\"\npreset = \"tiny\"\nvariants = [\"rate\"]\nseeds = [2]\noutput = \"o\"\n";
-        let mut run = Sweep::parse(text, &dir.join("s.toml")).unwrap().runs.remove(0);
+        let text =
+            "name = \"s\"\npreset = \"tiny\"\nvariants = [\"rate\"]\nseeds = [2]\noutput = \"o\"\n";
+        let mut run = Sweep::parse(text, &dir.join("s.toml"))
+            .unwrap()
+            .runs
+            .remove(0);
         run.dir = dir.to_owned();
         run
     }
@@ -179,7 +182,8 @@ mod tests {
 
     #[test]
     fn states_follow_the_files_and_a_dead_trainer_means_interrupted() {
-        let dir = std::env::temp_dir().join(format!("spikedrive-sweep-state-{}", std::process::id()));
+        let dir =
+            std::env::temp_dir().join(format!("spikedrive-sweep-state-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
         let run = run_in(&dir);
@@ -192,10 +196,17 @@ mod tests {
         // pid 1 is not a spikedrive process: the recorded trainer is gone.
         std::fs::write(dir.join("status.json"), status_json("running", 1, &host)).unwrap();
         let s = read(&run).unwrap();
-        assert_eq!((s.state, s.step, s.steps), (State::Interrupted, 40, Some(100)));
+        assert_eq!(
+            (s.state, s.step, s.steps),
+            (State::Interrupted, 40, Some(100))
+        );
         assert_eq!(s.last.unwrap().mean_return, 3.5);
         // On another host it cannot be checked and is taken as running.
-        std::fs::write(dir.join("status.json"), status_json("running", 1, "elsewhere")).unwrap();
+        std::fs::write(
+            dir.join("status.json"),
+            status_json("running", 1, "elsewhere"),
+        )
+        .unwrap();
         assert_eq!(read(&run).unwrap().state, State::Running);
         std::fs::write(dir.join("status.json"), status_json("finished", 1, &host)).unwrap();
         assert_eq!(read(&run).unwrap().state, State::Finished);
