@@ -40,7 +40,8 @@ pub struct Args {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    /// List the runs the sweep file defines (index, name, variant, seed, overrides, folder).
+    /// List the runs the sweep file defines: index (the Slurm array task), name, variant, seed,
+    /// overrides (--json adds each run folder).
     Plan {
         /// The sweep file.
         file: PathBuf,
