@@ -47,6 +47,8 @@ enum Command {
     /// --results docs/results.md; without the models: spikedrive compare docs/runs/*-cpu-s*
     /// --reuse docs/runs/compare.json --out docs/results --results docs/results.md
     Compare(cli::compare::Args),
+    /// A study of training runs from one TOML file: plan, run here (N at a time), status, Slurm array.
+    Sweep(cli::sweep::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -62,5 +64,6 @@ fn main() -> anyhow::Result<()> {
         Command::Train(args) => cli::train::run(args),
         Command::Eval(args) => cli::eval::run(args),
         Command::Compare(args) => cli::compare::run(args),
+        Command::Sweep(args) => cli::sweep::run(args),
     }
 }

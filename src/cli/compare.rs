@@ -25,8 +25,9 @@ use spikedrive_files::write_file;
 pub(crate) struct Args {
     /// Run folders (run.json, eval.jsonl, and the models last/ and best/ where present) or model
     /// folders (manifest.json + model.safetensors; RUN/best counts as RUN's selected checkpoint,
-    /// RUN/last as its last one, a model outside a run folder as a selected one).
-    #[arg(required = true, value_name = "DIR")]
+    /// RUN/last as its last one, a model outside a run folder as a selected one). A sweep file (.toml)
+    /// stands for the folders of all its runs.
+    #[arg(required = true, value_name = "DIR|SWEEP")]
     models: Vec<PathBuf>,
 
     /// Test episodes per model, on seeds --seed, --seed + 1, ...
@@ -113,7 +114,7 @@ struct Planned {
 fn plan(args: &Args) -> Result<Vec<Planned>> {
     let mut planned: Vec<Planned> = Vec::new();
     let mut by_run: BTreeMap<PathBuf, usize> = BTreeMap::new();
-    for dir in &args.models {
+    for dir in &super::sweep::expand_runs(&args.models)? {
         let (run_dir, checkpoints) = match classify(dir)? {
             Input::Run(d) => (d, Checkpoint::ALL.to_vec()),
             Input::RunModel(d, c) => (d, vec![c]),

@@ -9,6 +9,7 @@ pub(crate) mod init_model;
 pub(crate) mod publish;
 pub(crate) mod report;
 pub(crate) mod sim;
+pub(crate) mod sweep;
 #[cfg(feature = "train")]
 pub(crate) mod train;
 
@@ -24,3 +25,7 @@ pub(crate) fn commit() -> String {
             |o| String::from_utf8_lossy(&o.stdout).trim().to_owned(),
         )
 }
+
+/// Exit status of `spikedrive train` when a signal stopped the run with a checkpoint before its
+/// budget (EX_TEMPFAIL): resuming continues it; sweeps and Slurm tasks requeue on it.
+pub(crate) const EXIT_INTERRUPTED: i32 = 75;

@@ -17,6 +17,8 @@ A run folder gets run.json, eval.jsonl/eval.csv (one row per evaluation), heldou
 evaluation, every episode on the held-out seeds that selection never sees), train.jsonl (one row per \
 episode), checkpoint/ (replaced atomically after every evaluation) and the runtime models last/ and \
 best/. `--resume RUN` continues a run from its last checkpoint exactly as if it had not stopped.\n\n\
+SIGINT, SIGTERM and SIGUSR1 make it finish the current step, checkpoint and exit with status 75 \
+(interrupted, resumable; a batch job requeues itself on it).\n\n\
 Every preset value can be overridden: --set train.steps=20000 --set train.lr=3e-4 \
 --set spiking.time_steps=3 (keys as in models/presets/*.toml; [train] keys in docs/training.md)."
 )]
@@ -62,6 +64,10 @@ pub(crate) struct Args {
     /// Checkpoint and stop after this many environment steps in this invocation.
     #[arg(long, value_name = "STEPS")]
     stop_after: Option<u64>,
+
+    /// libtorch threads (default: one per core but one, which the simulator uses).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+    threads: Option<u64>,
 }
 
 /// Runs `spikedrive train`.
@@ -71,6 +77,7 @@ pub(crate) fn run(args: Args) -> Result<()> {
         progress: !args.no_progress,
         stop_after: args.stop_after,
         handle_signals: true,
+        threads: args.threads.map(|n| n as usize),
     };
     let summary = if let Some(dir) = &args.resume {
         run::resume(dir, &args.overrides, &opts)
@@ -82,5 +89,8 @@ pub(crate) fn run(args: Args) -> Result<()> {
         run::start(dir, spec, &opts).with_context(|| format!("training into {}", dir.display()))?
     };
     println!("{}", serde_json::to_string_pretty(&summary)?);
+    if summary.interrupted {
+        std::process::exit(super::EXIT_INTERRUPTED);
+    }
     Ok(())
 }

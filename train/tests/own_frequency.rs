@@ -42,6 +42,7 @@ fn tiny_preset_trains_at_its_own_policy_frequency() {
         progress: false,
         stop_after: None,
         handle_signals: false,
+        threads: None,
     };
     let summary = run::start(&dir, spec, &opts).unwrap();
     assert_eq!(summary.steps, 60);
