@@ -4,7 +4,7 @@ fails if two files import each other, directly or through others.
 
 An import is a `crate::`, `super::` or (from the crate root) child-module path in code, with use
 trees (`crate::a::{b, c::d}`) expanded; comments are skipped, test modules count (`super::` in a
-file's own `mod tests` means the file itself). A `mod` declaration is not an import, so a parent
+file's inline modules, such as its `mod tests`, means the file itself). A `mod` declaration is not an import, so a parent
 file that only declares its child and a child that uses its parent's items form no circle.
 
 Usage: tools/module_graph.py CRATE_SRC_DIR (e.g. runtime/engine/src); exit status 1 on a circle.
@@ -68,12 +68,25 @@ def use_tree(prefix, text, i):
     return paths
 
 
+def inline_modules(text):
+    """(start, end) of every inline `mod name { ... }` block: there `super::` is the file itself."""
+    spans = []
+    for m in re.finditer(r"\bmod\s+\w+\s*\{", text):
+        depth, j = 0, m.end() - 1
+        while j < len(text):
+            depth += {"{": 1, "}": -1}.get(text[j], 0)
+            if depth == 0:
+                break
+            j += 1
+        spans.append((m.start(), j))
+    return spans
+
+
 def imports(name, path, mods):
     """The modules (files) that the file of module `name` imports from, itself excluded."""
     text = code(path)
     here = name.split("::")
-    tests_at = text.find("mod tests {")
-    tests_at = len(text) if tests_at < 0 else tests_at
+    spans = inline_modules(text)
     found = set()
     pattern = r"(?<![\w$])(crate|super|use\s+(?!crate\b|super\b|self\b|std\b)\w+)::"
     for m in re.finditer(pattern, text):
@@ -81,7 +94,8 @@ def imports(name, path, mods):
         if word == "crate":
             base = ["crate"]
         elif word == "super":
-            base = here if m.start() > tests_at else here[:-1]
+            inside = any(a < m.start() < b for a, b in spans)
+            base = here if inside else here[:-1]
         else:
             base = here + [word.split()[-1]]
             if "::".join(base) not in mods:

@@ -320,8 +320,9 @@ fn variant_order(subjects: &[Subject]) -> Vec<String> {
     order
 }
 
-/// Analyses `subjects`; `heldout_seeds` describes the held-out episodes in words.
-pub(crate) fn analyse(subjects: &[Subject], heldout_seeds: &str) -> Analysis {
+/// The tables, tests, curves and action histograms of `subjects`, with no claims judged yet
+/// ([`super::analyse`] adds them); `heldout_seeds` describes the held-out episodes in words.
+pub(crate) fn tabulate(subjects: &[Subject], heldout_seeds: &str) -> Analysis {
     let variants = variant_order(subjects);
     let mut tables = Vec::new();
     for source in [Source::HeldOut, Source::Training] {
@@ -338,14 +339,13 @@ pub(crate) fn analyse(subjects: &[Subject], heldout_seeds: &str) -> Analysis {
     }
     let curves = curves(subjects, &variants);
     let actions = actions(subjects, &variants);
-    let (claims_basis, claims) = super::claims::claims(&tables, &actions);
     Analysis {
         variants,
         tables,
         curves,
         actions,
-        claims_basis,
-        claims,
+        claims_basis: String::new(),
+        claims: Vec::new(),
     }
 }
 
@@ -590,7 +590,7 @@ pub(crate) mod tests {
             subject("f2", "fuzzy", [14.0, 18.0], Some((19.0, [1, 2, 3, 4, 0]))),
             subject("r2", "rate", [9.0, 10.0], None),
         ];
-        let a = analyse(&s, "held-out");
+        let a = tabulate(&s, "held-out");
         assert_eq!(a.variants, ["rate", "fuzzy"]);
         // Held-out selected, training last, training selected (no held-out `last`).
         let kinds: Vec<(Source, Checkpoint)> =

@@ -15,9 +15,10 @@ use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use super::eval::{evaluate, mean};
+use crate::analysis::analyse;
 use crate::analysis::output::{self, Provenance};
 use crate::analysis::runs::{Checkpoint, HeldOut, Reused, Run, folder_name};
-use crate::analysis::study::{Analysis, Source, Subject, analyse};
+use crate::analysis::study::{Analysis, Source, Subject};
 use spikedrive_files::write_file;
 
 /// Arguments of `spikedrive compare`.

@@ -7,8 +7,8 @@ use serde::{Deserialize, Serialize};
 use spikedrive_highway::{Action, Env, HighwayConfig};
 
 use crate::dqn::Dqn;
+use crate::error::RunError;
 use crate::observe::Observer;
-use crate::run::RunError;
 
 /// Results of one evaluation.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

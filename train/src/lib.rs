@@ -8,6 +8,7 @@
 pub mod config;
 pub mod curve;
 pub mod dqn;
+pub mod error;
 pub mod eval;
 pub mod export;
 pub mod nets;
