@@ -185,10 +185,11 @@ fn sweep_job_array_survives_preemption_on_a_real_slurm() {
     wait_for("the job array to end", || {
         cluster.ok("squeue", &["-h", "-j", &job]).trim().is_empty()
     });
-    assert!(
-        warning.wait().unwrap().success(),
-        "scancel --signal=USR1 failed"
-    );
+    // scancel retries while Slurm answers "try again later" and gives up with a failure once the
+    // task has ended, which on a quick machine can happen first: its exit status says nothing about
+    // the run. The task's log below shows whether it was stopped and requeued.
+    let _ = warning.kill();
+    let _ = warning.wait();
 
     let status = sweep::status(&file);
     assert_eq!(status["counts"]["finished"], 4, "{status:#}");
