@@ -119,6 +119,34 @@ fn local_sweep_runs_two_at_a_time_resumes_and_reports_finished() {
             .output()
             .unwrap(),
     );
-    assert_eq!(cmp["models"].as_array().unwrap().len(), 4, "{cmp}");
-    assert_eq!(cmp["variants"][0]["models"], 2, "{cmp}");
+    // Every run of the sweep, each with its last/ and best/ model evaluated.
+    let models = cmp["models"].as_array().unwrap();
+    assert_eq!(models.len(), 8, "{cmp}");
+    for run in [
+        "fuzzy-tiny-s0",
+        "fuzzy-tiny-s1",
+        "rate-tiny-s0",
+        "rate-tiny-s1",
+    ] {
+        for checkpoint in ["last", "best"] {
+            let suffix = format!("{run}/{checkpoint}");
+            assert!(
+                models
+                    .iter()
+                    .any(|m| m["model"].as_str().unwrap().ends_with(&suffix)),
+                "{suffix} missing: {cmp}"
+            );
+        }
+    }
+    let tables = cmp["analysis"]["tables"].as_array().unwrap();
+    assert!(
+        tables
+            .iter()
+            .all(|t| t["rows"].as_array().unwrap().iter().all(|r| r["runs"]
+                .as_array()
+                .unwrap()
+                .len()
+                == 2)),
+        "two runs per variant: {cmp}"
+    );
 }

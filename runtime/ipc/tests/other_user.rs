@@ -31,13 +31,20 @@ fn joining_another_users_channel_names_the_owner() {
     let names = ServiceNames::new(&prefix).unwrap();
     let node = services::create_node("other-user-owner").unwrap();
     let _frames = services::frame_receiver(&node, &names).unwrap();
-    let out = Command::new(std::env::current_exe().unwrap())
+    // A copy of this binary in the temporary folder, which every user can reach (the build folder
+    // may sit below one that only root may enter).
+    let copy = std::env::temp_dir().join(format!("spikedrive-other-user-{}", std::process::id()));
+    std::fs::copy(std::env::current_exe().unwrap(), &copy).unwrap();
+    std::fs::set_permissions(&copy, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
+    let out = Command::new(&copy)
         .args(["--exact", TEST, "--nocapture", "--test-threads=1"])
         .env(CHILD_PREFIX, &prefix)
+        .current_dir(std::env::temp_dir())
         .uid(NOBODY)
         .gid(NOBODY)
         .output()
-        .expect("the test binary runs as nobody (its folders must be traversable)");
+        .expect("the copy of the test binary runs as nobody");
+    std::fs::remove_file(&copy).unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
     // The harness prints the test's name on the same line before the child's own output.
     let line = stdout
