@@ -114,6 +114,13 @@ fn wait_for(what: &str, mut done: impl FnMut() -> bool) {
     }
 }
 
+/// The state run `name` recorded in its `status.json`, if it wrote one.
+fn run_state(runs: &Path, name: &str) -> Option<String> {
+    let bytes = std::fs::read(runs.join(name).join("status.json")).ok()?;
+    let v: Value = serde_json::from_slice(&bytes).ok()?;
+    v["state"].as_str().map(str::to_owned)
+}
+
 /// Waits until run `name` is running past its first checkpoint, read from its `status.json` (the
 /// trainer's own record, which `sweep status` reads too).
 fn wait_mid_run(runs: &Path, name: &str) {
@@ -158,10 +165,10 @@ fn sweep_job_array_survives_preemption_on_a_real_slurm() {
     );
 
     // Task 0: the warning before the time limit, to the batch shell as `--signal=B:USR1@...` sends it;
-    // the script passes it on and requeues the task. scancel returns once the signal is delivered,
-    // and when Slurm answers "try again later" (the task is being requeued) it retries, so that the
-    // requeued task may be signalled again: the test does not wait for it, the run must come out
-    // exact all the same. Task 1: preempted by Slurm itself.
+    // the script passes it on and requeues the task. scancel keeps retrying while Slurm answers "try
+    // again later" (the task is being requeued) and would signal the requeued task again as it starts,
+    // before its script can trap the signal (a real warning comes only near the time limit): so it is
+    // stopped as soon as the run shows it was interrupted. Task 1: preempted by Slurm itself.
     let runs = s.dir.join("array");
     wait_mid_run(&runs, "fuzzy-tiny-s0");
     let mut warning = cluster
@@ -169,6 +176,11 @@ fn sweep_job_array_survives_preemption_on_a_real_slurm() {
         .args(["--batch", "--signal=USR1", &format!("{job}_0")])
         .spawn()
         .unwrap();
+    wait_for("fuzzy-tiny-s0 to be interrupted by the warning", || {
+        run_state(&runs, "fuzzy-tiny-s0").is_some_and(|state| state != "running")
+    });
+    let _ = warning.kill();
+    let _ = warning.wait();
     wait_mid_run(&runs, "fuzzy-tiny-s1");
     cluster.ok("scontrol", &["requeue", &format!("{job}_1")]);
 
@@ -185,11 +197,6 @@ fn sweep_job_array_survives_preemption_on_a_real_slurm() {
     wait_for("the job array to end", || {
         cluster.ok("squeue", &["-h", "-j", &job]).trim().is_empty()
     });
-    // scancel retries while Slurm answers "try again later" and gives up with a failure once the
-    // task has ended, which on a quick machine can happen first: its exit status says nothing about
-    // the run. The task's log below shows whether it was stopped and requeued.
-    let _ = warning.kill();
-    let _ = warning.wait();
 
     let status = sweep::status(&file);
     assert_eq!(status["counts"]["finished"], 4, "{status:#}");
