@@ -213,6 +213,32 @@ fn tag(key: &str, value: &str) -> String {
 mod tests {
     use super::*;
 
+    #[test]
+    fn the_shipped_study_is_every_variant_times_five_seeds_outside_git() {
+        let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/sweeps/cpu-study.toml");
+        let sweep = Sweep::load(&file).unwrap();
+        assert_eq!(sweep.runs.len(), Variant::ALL.len() * 5);
+        for variant in Variant::ALL {
+            let seeds: Vec<u64> = sweep
+                .runs
+                .iter()
+                .filter(|r| r.variant == variant)
+                .map(|r| r.seed)
+                .collect();
+            assert_eq!(seeds, [0, 1, 2, 3, 4], "{variant:?}");
+        }
+        for run in &sweep.runs {
+            assert_eq!(run.preset, "cpu");
+            // runs/ at the repository root, which git ignores.
+            assert!(
+                run.dir
+                    .ends_with(Path::new("runs/cpu-study").join(&run.name)),
+                "{}",
+                run.dir.display()
+            );
+        }
+    }
+
     fn parse(text: &str) -> Result<Sweep> {
         Sweep::parse(text, Path::new("/studies/s.toml"))
     }
