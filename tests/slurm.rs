@@ -114,23 +114,19 @@ fn wait_for(what: &str, mut done: impl FnMut() -> bool) {
     }
 }
 
-/// The state run `name` recorded in its `status.json`, if it wrote one.
-fn run_state(runs: &Path, name: &str) -> Option<String> {
+/// What run `name` recorded in its `status.json` (the trainer's own record, which `sweep status`
+/// reads too), if it wrote one.
+fn run_status(runs: &Path, name: &str) -> Option<Value> {
     let bytes = std::fs::read(runs.join(name).join("status.json")).ok()?;
-    let v: Value = serde_json::from_slice(&bytes).ok()?;
-    v["state"].as_str().map(str::to_owned)
+    serde_json::from_slice(&bytes).ok()
 }
 
-/// Waits until run `name` is running past its first checkpoint, read from its `status.json` (the
-/// trainer's own record, which `sweep status` reads too).
+/// Waits until run `name` is running past its first checkpoint.
 fn wait_mid_run(runs: &Path, name: &str) {
     wait_for(&format!("{name} to pass its first checkpoint"), || {
-        std::fs::read(runs.join(name).join("status.json"))
-            .ok()
-            .and_then(|b| serde_json::from_slice::<Value>(&b).ok())
-            .is_some_and(|v| {
-                v["state"] == "running" && v["step"].as_u64().is_some_and(|s| s >= EVAL_EVERY)
-            })
+        run_status(runs, name).is_some_and(|v| {
+            v["state"] == "running" && v["step"].as_u64().is_some_and(|s| s >= EVAL_EVERY)
+        })
     });
 }
 
@@ -177,7 +173,7 @@ fn sweep_job_array_survives_preemption_on_a_real_slurm() {
         .spawn()
         .unwrap();
     wait_for("fuzzy-tiny-s0 to be interrupted by the warning", || {
-        run_state(&runs, "fuzzy-tiny-s0").is_some_and(|state| state != "running")
+        run_status(&runs, "fuzzy-tiny-s0").is_some_and(|v| v["state"] != "running")
     });
     let _ = warning.kill();
     let _ = warning.wait();

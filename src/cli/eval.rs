@@ -11,8 +11,7 @@ use spikedrive_highway::{Action, Env};
 use spikedrive_model::{Model, Variant};
 use spikedrive_scene::{SensorRig, highway_config};
 
-/// highway-v0's number of actions.
-const ACTIONS: usize = Action::ALL.len();
+use crate::analysis::runs::ACTIONS;
 
 /// Arguments of `spikedrive eval`.
 #[derive(clap::Args, Debug)]
