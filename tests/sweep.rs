@@ -1,7 +1,8 @@
 //! The local sweep executor end to end on the tiny preset: `sweep plan` lists the 2 x 2 runs, one run
 //! is started and stopped part-way by hand, `sweep run --jobs 2` trains the others and resumes it,
 //! `sweep status` reports every run finished with its evaluations, a second `sweep run` trains
-//! nothing, and `compare` takes the sweep file for its runs' models.
+//! nothing, `compare` takes the sweep file for its runs' models, and `sweep collect` copies what the
+//! analysis needs (metrics, selected model) so that `compare` on the copies gives the same figures.
 #![cfg(feature = "train")]
 
 mod common;
@@ -64,6 +65,12 @@ fn local_sweep_runs_two_at_a_time_resumes_and_reports_finished() {
             .args(["--stop-after", &part.to_string()])
             .output()
             .unwrap(),
+    );
+    let none = collect(&file, &s.dir.join("early"));
+    assert!(
+        none.contains("collected 0 finished runs")
+            && none.contains("left out fuzzy-tiny-s0: interrupted"),
+        "{none}"
     );
     let before = sweep::status(&file);
     assert_eq!(before["counts"]["interrupted"], 1, "{before}");
@@ -149,4 +156,68 @@ fn local_sweep_runs_two_at_a_time_resumes_and_reports_finished() {
                 == 2)),
         "two runs per variant: {cmp}"
     );
+
+    collected_runs_give_the_same_analysis(&s, &file, &cmp);
+}
+
+/// `sweep collect FILE --into DIR`'s output (asserting success).
+fn collect(file: &std::path::Path, into: &std::path::Path) -> String {
+    let out = bin()
+        .args(["sweep", "collect"])
+        .arg(file)
+        .arg("--into")
+        .arg(into)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    text
+}
+
+/// The collected copies hold the metrics and best/ only; `compare` on them, with the last
+/// checkpoints reused from the first comparison's JSON, reproduces its analysis exactly.
+fn collected_runs_give_the_same_analysis(
+    s: &Scratch,
+    file: &std::path::Path,
+    cmp: &serde_json::Value,
+) {
+    let into = s.dir.join("collected");
+    let text = collect(file, &into);
+    assert!(text.contains("collected 4 finished runs"), "{text}");
+    let run = into.join("fuzzy-tiny-s0");
+    for f in [
+        "run.json",
+        "status.json",
+        "eval.jsonl",
+        "heldout.jsonl",
+        "best/manifest.json",
+        "best/model.safetensors",
+    ] {
+        assert!(run.join(f).is_file(), "{f} not collected");
+    }
+    assert!(!run.join("checkpoint").exists() && !run.join("last").exists());
+    let reuse = s.dir.join("first-compare.json");
+    std::fs::write(&reuse, cmp.to_string()).unwrap();
+    let again = sweep::json(
+        &bin()
+            .arg("compare")
+            .args(
+                [
+                    "fuzzy-tiny-s0",
+                    "fuzzy-tiny-s1",
+                    "rate-tiny-s0",
+                    "rate-tiny-s1",
+                ]
+                .map(|r| into.join(r)),
+            )
+            .args(["--episodes", "1", "--json", "--reuse"])
+            .arg(&reuse)
+            .output()
+            .unwrap(),
+    );
+    assert_eq!(again["analysis"], cmp["analysis"]);
 }

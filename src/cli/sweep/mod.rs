@@ -5,6 +5,7 @@
 //! from its last checkpoint. Planning, status and the Slurm script need no libtorch; running needs a
 //! binary built with `--features train`.
 
+mod collect;
 mod launch;
 #[cfg(feature = "train")]
 mod local;
@@ -71,6 +72,16 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Copy every finished run's metric files and selected model (best/) into DIR/<run>/, a folder
+    /// meant for git: no checkpoint (replay memory) and no last model. Unfinished runs are listed and
+    /// left out; a run collected again replaces its earlier copy whole.
+    Collect {
+        /// The sweep file.
+        file: PathBuf,
+        /// Where the runs' copies go (e.g. docs/runs/<sweep name>).
+        #[arg(long, value_name = "DIR")]
+        into: PathBuf,
+    },
     /// Write an sbatch script running the sweep as a job array (one task per run, requeued after
     /// preemption or the time limit, resuming its run) and, with --submit, submit it.
     Slurm(slurm::Args),
@@ -97,6 +108,7 @@ pub(crate) fn run(args: Args) -> Result<()> {
         Command::Plan { file, json } => plan(&Sweep::load(&file)?, json),
         Command::Run { file, jobs, device } => run_here(&Sweep::load(&file)?, jobs, &device),
         Command::Status { file, json } => status(&Sweep::load(&file)?, json),
+        Command::Collect { file, into } => collect_runs(&Sweep::load(&file)?, &into),
         Command::Slurm(args) => slurm::run(args),
         Command::Task {
             file,
@@ -115,6 +127,22 @@ fn run_here(sweep: &Sweep, jobs: u64, device: &str) -> Result<()> {
 #[cfg(not(feature = "train"))]
 fn run_here(_: &Sweep, _: u64, _: &str) -> Result<()> {
     bail!("`sweep run` trains: it needs a binary built with `--features train`")
+}
+
+fn collect_runs(sweep: &Sweep, into: &Path) -> Result<()> {
+    let done = collect::collect(sweep, into)?;
+    let bytes: u64 = done.runs.iter().map(|(_, b)| b).sum();
+    println!(
+        "sweep {}: collected {} finished runs into {} ({:.1} MB)",
+        sweep.name,
+        done.runs.len(),
+        into.display(),
+        bytes as f64 / 1e6
+    );
+    for (name, st) in &done.skipped {
+        println!("  left out {name}: {}", st.name());
+    }
+    Ok(())
 }
 
 fn plan(sweep: &Sweep, json: bool) -> Result<()> {
