@@ -151,15 +151,16 @@ fn status_line(s: &Status) -> String {
         c.latency.quantile(0.5) as f64 / 1000.0,
         c.latency.quantile(0.99) as f64 / 1000.0,
         c.sops_per_frame(),
-        c.deadline_misses,
+        c.counts.deadline_misses,
     )
 }
 
 /// Prints a drive summary for people.
 pub(crate) fn print_summary(s: &DriveSummary) {
+    let c = &s.counts;
     println!(
         "drive: {} frames, {} decisions, {} rejected, {} skipped, {} deadline misses, {} late actions",
-        s.frames, s.decisions, s.rejected, s.skipped, s.deadline_misses, s.late_actions
+        c.frames, c.decisions, c.rejected, c.skipped, c.deadline_misses, c.late_actions
     );
     let l = &s.latency_us;
     println!(

@@ -135,7 +135,11 @@ pub(crate) fn figure(report: &Report) -> Figure {
     let notes = vec![
         format!(
             "frames {}  decisions {}  rejected {}  skipped {}  deadline misses {}",
-            d.frames, d.decisions, d.rejected, d.skipped, d.deadline_misses
+            d.counts.frames,
+            d.counts.decisions,
+            d.counts.rejected,
+            d.counts.skipped,
+            d.counts.deadline_misses
         ),
         format!(
             "frame->decision p50 {:.0} us  p99 {:.0} us  max {:.0} us;  inference p50 {:.0} us  p99 {:.0} us",

@@ -6,4 +6,6 @@ pub mod publisher;
 pub mod recording;
 pub mod sim;
 
-pub use publisher::{Counters, DriveSummary, Publisher, PublisherConfig, Source, Status};
+pub use publisher::{
+    Counters, DriveSummary, FrameCounts, Publisher, PublisherConfig, Source, Status,
+};

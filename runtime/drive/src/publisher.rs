@@ -67,20 +67,9 @@ pub struct PublisherConfig {
 /// The drive's counters, as `drive --json` prints them.
 #[derive(Debug, Clone, Serialize)]
 pub struct DriveSummary {
-    /// Frames published.
-    pub frames: u64,
-    /// Decisions with status OK received.
-    pub decisions: u64,
-    /// Frames the daemon rejected (Rejected or EngineError decisions).
-    pub rejected: u64,
-    /// Frames the daemon skipped because a newer one was waiting, as its decisions report.
-    pub skipped: u64,
-    /// Frames whose decision arrived more than one frame period after the frame's capture (so it was not
-    /// there when the next frame was due), or never; measured on CLOCK_MONOTONIC, which both processes
-    /// share.
-    pub deadline_misses: u64,
-    /// Policy boundaries that had to use an older decision (or IDLE) because the current one was late.
-    pub late_actions: u64,
+    /// Frames published and what became of them.
+    #[serde(flatten)]
+    pub counts: FrameCounts,
     /// Capture to decision received by the publisher [µs].
     pub latency_us: LatencySummary,
     /// Mean synaptic ops per OK decision.
@@ -133,23 +122,32 @@ struct Slot {
     deadline_ns: u64,
 }
 
-/// Running counters of a drive.
-#[derive(Clone, Default)]
-pub struct Counters {
+/// What became of a drive's frames, counted by the publisher.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct FrameCounts {
     /// Frames published.
     pub frames: u64,
     /// Decisions with status OK received for this stream's frames.
     pub decisions: u64,
     /// Frames the daemon answered with a Rejected or EngineError decision.
     pub rejected: u64,
-    /// Frames the daemon dropped unprocessed, summed from its decisions' `skipped_before`.
+    /// Frames the daemon dropped unprocessed because a newer one was waiting, summed from its
+    /// decisions' `skipped_before`.
     pub skipped: u64,
-    /// Frames whose decision arrived after its deadline (capture plus one frame period), plus
-    /// frames that left the window of recent frames unanswered.
+    /// Frames whose decision arrived after its deadline (capture plus one frame period, on
+    /// CLOCK_MONOTONIC, which both processes share), plus frames that left the window of recent
+    /// frames unanswered.
     pub deadline_misses: u64,
-    /// Policy boundaries that had to use an older decision, or none, because the current one was
-    /// late.
+    /// Policy boundaries that had to use an older decision, or none (IDLE), because the current one
+    /// was late.
     pub late_actions: u64,
+}
+
+/// Running counters of a drive.
+#[derive(Clone, Default)]
+pub struct Counters {
+    /// Frames published and what became of them.
+    pub counts: FrameCounts,
     /// Capture-to-decision-received latency of the OK decisions [ns].
     pub latency: Histogram,
     /// Synaptic ops summed over the OK decisions.
@@ -167,10 +165,10 @@ pub struct Counters {
 impl Counters {
     /// Mean synaptic ops per OK decision so far.
     pub fn sops_per_frame(&self) -> f64 {
-        if self.decisions == 0 {
+        if self.counts.decisions == 0 {
             0.0
         } else {
-            self.sops as f64 / self.decisions as f64
+            self.sops as f64 / self.counts.decisions as f64
         }
     }
 }
@@ -336,7 +334,7 @@ impl Publisher {
                     current: Some(answered.frame_id) == newest_published,
                 })
             });
-            self.counters.late_actions += u64::from(advance.late_boundaries);
+            self.counters.counts.late_actions += u64::from(advance.late_boundaries);
             if let Some(r) = advance.episode_return {
                 self.counters.episodes += 1;
                 self.counters.returns += r;
@@ -375,8 +373,8 @@ impl Publisher {
             .send()
             .context("cannot send a frame")?;
         frames.notify()?;
-        self.counters.frames += 1;
-        self.counters.memory.on_frame(self.counters.frames);
+        self.counters.counts.frames += 1;
+        self.counters.memory.on_frame(self.counters.counts.frames);
         Ok(Some(published))
     }
 
@@ -419,12 +417,12 @@ impl Publisher {
         let episode = slot.episode;
         let c = &mut self.counters;
         if now > slot.deadline_ns {
-            c.deadline_misses += 1;
+            c.counts.deadline_misses += 1;
         }
-        c.skipped += d.skipped_before;
+        c.counts.skipped += d.skipped_before;
         match d.decoded_status() {
             Some(DecisionStatus::Ok) => {
-                c.decisions += 1;
+                c.counts.decisions += 1;
                 c.sops += u128::from(d.ops.synaptic_ops);
                 c.latency.record(now.saturating_sub(d.capture_ns));
                 if let Ok(action) = Action::try_from(d.action as usize)
@@ -437,7 +435,7 @@ impl Publisher {
                     });
                 }
             }
-            _ => c.rejected += 1,
+            _ => c.counts.rejected += 1,
         }
     }
 
@@ -448,7 +446,7 @@ impl Publisher {
     /// A frame that leaves the window (or the drive ends) without a decision missed its deadline.
     fn count_if_unanswered(&mut self, slot: Slot) {
         if slot.used && !slot.answered {
-            self.counters.deadline_misses += 1;
+            self.counters.counts.deadline_misses += 1;
         }
     }
 
@@ -487,12 +485,7 @@ impl Publisher {
         let recorded = self.recorder.map(Recorder::finish).transpose()?;
         let c = &self.counters;
         Ok(DriveSummary {
-            frames: c.frames,
-            decisions: c.decisions,
-            rejected: c.rejected,
-            skipped: c.skipped,
-            deadline_misses: c.deadline_misses,
-            late_actions: c.late_actions,
+            counts: c.counts,
             latency_us: c.latency.summary_us(),
             sops_per_frame: c.sops_per_frame(),
             episodes: c.episodes,
@@ -578,7 +571,7 @@ mod tests {
             p.book(&answer(&p, id, capture), arrival);
         }
         let c = &p.counters;
-        assert_eq!((c.decisions, c.deadline_misses), (2, 1));
+        assert_eq!((c.counts.decisions, c.counts.deadline_misses), (2, 1));
         assert_eq!(c.latency.max(), PERIOD + 1);
     }
 
@@ -587,11 +580,17 @@ mod tests {
         let mut p = publisher();
         p.expect_decision(0, 0, 1);
         p.expect_decision(WINDOW as u64, 0, 2);
-        assert_eq!(p.counters.deadline_misses, 1, "frame 0 left the window");
+        assert_eq!(
+            p.counters.counts.deadline_misses, 1,
+            "frame 0 left the window"
+        );
         p.expect_decision(WINDOW as u64 + 1, 0, 3);
         p.book(&answer(&p, WINDOW as u64 + 1, 3), 4);
         let summary = p.finish().unwrap();
-        assert_eq!((summary.deadline_misses, summary.decisions), (2, 1));
+        assert_eq!(
+            (summary.counts.deadline_misses, summary.counts.decisions),
+            (2, 1)
+        );
     }
 
     #[test]
@@ -606,7 +605,11 @@ mod tests {
         p.book(&answer(&p, 3, 10), 30);
         let c = &p.counters;
         assert_eq!(
-            (c.decisions, c.deadline_misses, c.latency.count()),
+            (
+                c.counts.decisions,
+                c.counts.deadline_misses,
+                c.latency.count()
+            ),
             (1, 0, 1)
         );
     }
