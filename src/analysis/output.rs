@@ -30,9 +30,16 @@ fn decimals(metric: Metric) -> usize {
     }
 }
 
-/// A variant row's return, crash rate and speed as `mean [lo, hi]`.
-fn cells(r: &VariantRow) -> [String; 3] {
-    Metric::ALL.map(|m| est(&r.metric(m).estimate, decimals(m)))
+/// A variant row's cells: variant, runs, then return, crash rate and speed as `mean [lo, hi]`.
+fn cells(r: &VariantRow) -> [String; 5] {
+    let [ret, crash, speed] = Metric::ALL.map(|m| est(&r.metric(m).estimate, decimals(m)));
+    [
+        r.variant.clone(),
+        r.runs.len().to_string(),
+        ret,
+        crash,
+        speed,
+    ]
 }
 
 fn capitalised(text: &str) -> String {
@@ -86,16 +93,8 @@ pub(crate) fn text(a: &Analysis) -> String {
             "variant", "runs", "return [95% CI]", "crash rate [95% CI]", "speed [95% CI]"
         );
         for r in &t.rows {
-            let cells = cells(r);
-            let _ = writeln!(
-                s,
-                "  {:<13} {:>4}  {:<26} {:<26} {:<26}",
-                r.variant,
-                r.runs.len(),
-                cells[0],
-                cells[1],
-                cells[2]
-            );
+            let [v, n, ret, crash, speed] = cells(r);
+            let _ = writeln!(s, "  {v:<13} {n:>4}  {ret:<26} {crash:<26} {speed:<26}");
         }
         for test in t.tests.iter().filter(|x| x.metric == Metric::Return) {
             let [welch, df, perm, sig] = test_cells(test);
@@ -393,16 +392,8 @@ fn table_section(s: &mut String, t: &Table, figures: &str) {
         capitalised(&heading(t))
     );
     for r in &t.rows {
-        let cells = cells(r);
-        let _ = writeln!(
-            s,
-            "| `{}` | {} | {} | {} | {} |",
-            r.variant,
-            r.runs.len(),
-            cells[0],
-            cells[1],
-            cells[2]
-        );
+        let [v, n, ret, crash, speed] = cells(r);
+        let _ = writeln!(s, "| `{v}` | {n} | {ret} | {crash} | {speed} |");
     }
     if !t.tests.is_empty() {
         let _ = writeln!(
