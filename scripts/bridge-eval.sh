@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# Evaluates one model in the real HighwayEnv (Python highway-env 1.12.1) through the inference daemon on
+# held-out seeds, beside the native simulator's `spikedrive eval` of the same model and seeds (the batch
+# comparison of docs/bridge.md). Writes OUT.json (every episode of both simulators, the agreement per
+# seed) and OUT.txt (the per-seed table), each atomically once the run is complete.
+#   usage: scripts/bridge-eval.sh MODEL OUT [FIRST_SEED [EPISODES]]     (defaults: 100, 50)
+# SPIKEDRIVE_BIN names the binary to use (default: target/release/spikedrive, built if absent).
+set -euo pipefail
+[ $# -ge 2 ] || { sed -n 2,7p "$0"; exit 2; }
+model=$1 out=$2 seed=${3:-100} episodes=${4:-50}
+root=$(cd "$(dirname "$0")/.." && pwd)
+py=$("$root/scripts/setup-python.sh")
+bin=${SPIKEDRIVE_BIN:-$root/target/release/spikedrive}
+[ -x "$bin" ] || (cd "$root" && cargo build --release --quiet)
+[ -f "$model/manifest.json" ] || { echo "bridge-eval: $model holds no model (manifest.json)" >&2; exit 2; }
+mkdir -p "$(dirname "$out")"
+prefix="bridge-eval-$$"
+"$bin" daemon --model "$model" --service-prefix "$prefix" --quiet &
+daemon=$!
+trap 'kill "$daemon" 2>/dev/null || true; wait "$daemon" 2>/dev/null || true; rm -f "$out.json.tmp" "$out.txt.tmp"' EXIT
+"$py" "$root/tools/highway_bridge.py" --model "$model" --service-prefix "$prefix" \
+    --seed "$seed" --episodes "$episodes" --native "$bin" >"$out.json.tmp" 2>"$out.txt.tmp"
+sync "$out.json.tmp" "$out.txt.tmp"
+mv "$out.json.tmp" "$out.json"
+mv "$out.txt.tmp" "$out.txt"
+sync "$(dirname "$out")"
+tail -n 4 "$out.txt"
