@@ -281,3 +281,49 @@ fn shipped_model_drives_the_same_episodes_in_highway_env_and_natively() {
     // The bridge's own comparison says the same.
     assert_eq!(u(&b, "identical"), episodes, "{}", b["agreement"]);
 }
+
+/// `scripts/bridge-eval.sh` (docs/bridge.md, the study's selected models): one episode of the shipped
+/// model in HighwayEnv beside `spikedrive eval`, both output files written in place, no temporary
+/// left behind.
+#[test]
+fn bridge_eval_script_writes_the_comparison_of_both_simulators() {
+    if python("bridge_eval_script_writes_the_comparison_of_both_simulators").is_none() {
+        return;
+    }
+    let s = Scratch::new("bridge-eval-script");
+    let out = s.dir.join("shipped-seed-101");
+    let run = Command::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/scripts/bridge-eval.sh"
+    ))
+    .arg(SHIPPED)
+    .arg(&out)
+    .args(["101", "1"])
+    .env("SPIKEDRIVE_BIN", env!("CARGO_BIN_EXE_spikedrive"))
+    .env("IOX2_LOG_LEVEL", "Error")
+    .output()
+    .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let json: Value =
+        serde_json::from_slice(&std::fs::read(out.with_extension("json")).unwrap()).unwrap();
+    assert_eq!(json["identical"], 1, "{json}");
+    assert_eq!(json["episodes"][0]["seed"], 101);
+    assert_eq!(json["mean_return"], json["mean_return_native"]);
+    assert_eq!(
+        json["mean_return"],
+        native_eval(Path::new(SHIPPED), 101, 1)["returns"][0]
+    );
+    let table = std::fs::read_to_string(out.with_extension("txt")).unwrap();
+    assert!(table.contains("identical 1/1"), "{table}");
+    let mut names: Vec<String> = std::fs::read_dir(&s.dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("shipped"))
+        .collect();
+    names.sort();
+    assert_eq!(names, ["shipped-seed-101.json", "shipped-seed-101.txt"]);
+}
