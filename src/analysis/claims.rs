@@ -52,6 +52,23 @@ fn missing(paper: &str, what: &str) -> Claim {
     }
 }
 
+/// A comparison of two variants that `table` cannot test: names the variants without runs, or
+/// says that both have too few for the test.
+fn untested(paper: &str, table: &Table, a: &str, b: &str) -> Claim {
+    let absent: Vec<&str> = [a, b]
+        .into_iter()
+        .filter(|v| table.row(v).is_none())
+        .collect();
+    if absent.is_empty() {
+        return Claim {
+            paper: paper.to_owned(),
+            ours: format!("too few runs of {a} and {b} for a test"),
+            verdict: Verdict::NotMeasured,
+        };
+    }
+    missing(paper, &absent.join(" and "))
+}
+
 /// p values of a test in words.
 fn ps(t: &PairTest) -> String {
     let welch = t.welch.map_or_else(
@@ -87,7 +104,7 @@ fn directional(t: &PairTest, sign: f64) -> Verdict {
 fn rate_gap(table: &Table) -> Claim {
     let paper = "rate-coded MM-DSQN about 12.5 % below MM-DQN in reward";
     let (Some(t), Some(ann)) = (table.test("rate", "ann", Metric::Return), table.row("ann")) else {
-        return missing(paper, "rate and ann");
+        return untested(paper, table, "rate", "ann");
     };
     let ann_mean = ann.metric(Metric::Return).estimate.mean;
     let gap = -t.diff / ann_mean;
@@ -119,7 +136,7 @@ fn rate_gap(table: &Table) -> Claim {
 fn fuzzy_matches_ann(table: &Table, metric: Metric) -> Claim {
     let paper = format!("fuzzy MM-DSQN matches MM-DQN in {}", metric.label());
     let Some(t) = table.test("fuzzy", "ann", metric) else {
-        return missing(&paper, "fuzzy and ann");
+        return untested(&paper, table, "fuzzy", "ann");
     };
     let verdict = if t.significant {
         Verdict::Differs
@@ -138,7 +155,7 @@ fn fuzzy_matches_ann(table: &Table, metric: Metric) -> Claim {
 fn below_fuzzy(table: &Table, ablation: &str) -> Claim {
     let paper = format!("ablation {ablation} below the full fuzzy network in reward");
     let Some(t) = table.test(ablation, "fuzzy", Metric::Return) else {
-        return missing(&paper, &format!("{ablation} and fuzzy"));
+        return untested(&paper, table, ablation, "fuzzy");
     };
     Claim {
         paper,
@@ -235,4 +252,37 @@ fn rate_slower(actions: &[ActionRow]) -> Claim {
         claim.ours
     );
     claim
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::analysis::study::tabulate;
+    use crate::analysis::study::tests::subject;
+
+    #[test]
+    fn a_claim_without_runs_names_only_the_variants_that_have_none() {
+        let s = [
+            subject("a1", "ann", [30.0, 31.0], Some((30.0, [1, 2, 3, 4, 0]))),
+            subject("a2", "ann", [29.0, 32.0], Some((31.0, [1, 2, 3, 4, 0]))),
+            subject("r1", "rate", [20.0, 21.0], Some((21.0, [0, 0, 0, 0, 10]))),
+        ];
+        let a = tabulate(&s, "held-out");
+        let (_, judged) = claims(&a.tables, &a.actions);
+        let ours = |paper: &str| {
+            let c = judged.iter().find(|c| c.paper.starts_with(paper)).unwrap();
+            (c.ours.clone(), matches!(c.verdict, Verdict::NotMeasured))
+        };
+        assert_eq!(
+            ours("fuzzy MM-DSQN matches MM-DQN in mean return"),
+            ("no runs of fuzzy".to_owned(), true)
+        );
+        assert_eq!(
+            ours("ablation gauss"),
+            ("no runs of gauss and fuzzy".to_owned(), true)
+        );
+        // Both present: measured (not significant at n = 1 against 2).
+        let (text, unmeasured) = ours("rate-coded MM-DSQN about 12.5 %");
+        assert!(!unmeasured && text.starts_with("rate "), "{text}");
+    }
 }
