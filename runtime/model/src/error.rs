@@ -33,7 +33,7 @@ pub enum ModelError {
         source: serde_json::Error,
     },
     /// The manifest's `format_version` is missing or not the one this build reads.
-    #[error("{}: unsupported format_version {found} (this build reads version {supported})", path.display())]
+    #[error("{}: unsupported format_version {found} (this build reads versions 1 to {supported})", path.display())]
     UnsupportedVersion {
         /// The manifest file.
         path: PathBuf,
@@ -80,8 +80,8 @@ pub enum ModelError {
         /// Names present that the variant does not have.
         unexpected: Vec<String>,
     },
-    /// A tensor is not f32.
-    #[error("{}: tensor `{tensor}` has dtype {found}, the format holds F32 only", path.display())]
+    /// A tensor's dtype is not the one the manifest lists for it.
+    #[error("{}: tensor `{tensor}` has dtype {found}, expected {expected}", path.display())]
     Dtype {
         /// The tensor file.
         path: PathBuf,
@@ -89,7 +89,23 @@ pub enum ModelError {
         tensor: String,
         /// Its dtype as safetensors names it.
         found: String,
+        /// The dtype the manifest lists (F32 for every tensor of an f32 model).
+        expected: String,
     },
+    /// A quantized model's fixed-point values break the scheme (weight beyond the bit width,
+    /// non-positive scale, threshold out of range, a current that could overflow).
+    #[error("{}: quantized tensor `{tensor}`: {reason}", path.display())]
+    Quantized {
+        /// The tensor file.
+        path: PathBuf,
+        /// The tensor or layer.
+        tensor: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// [`crate::Model::quantize`] cannot quantize this model at these settings.
+    #[error("cannot quantize: {0}")]
+    Quantize(String),
     /// A tensor's shape differs from its spec.
     #[error("{}: tensor `{tensor}` has shape {found:?}, expected {expected:?}", path.display())]
     Shape {

@@ -13,11 +13,27 @@ use super::variant::Variant;
 /// Largest tensor the format holds, in elements (4 GiB of f32; the paper's largest has 2.8 M).
 pub const MAX_TENSOR_ELEMENTS: usize = 1 << 30;
 
-/// Element type of a tensor. The format holds only 32-bit floats (little-endian).
+/// Element type of a tensor: f32 models hold only F32; quantized models (format version 2) also
+/// I8 weights and I32 fixed-point values.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Dtype {
     /// IEEE 754 binary32, little-endian.
     F32,
+    /// Two's-complement 8-bit integer.
+    I8,
+    /// Two's-complement 32-bit integer, little-endian.
+    I32,
+}
+
+impl Dtype {
+    /// The name safetensors gives this dtype.
+    pub fn name(self) -> &'static str {
+        match self {
+            Dtype::F32 => "F32",
+            Dtype::I8 => "I8",
+            Dtype::I32 => "I32",
+        }
+    }
 }
 
 /// Name, element type and shape of one tensor of a model.

@@ -12,8 +12,10 @@ use safetensors::{Dtype as StDtype, SafeTensorError, SafeTensors};
 use sha2::{Digest, Sha256};
 
 use super::error::ModelError;
+use super::graph::{Dtype, TensorSpec, tensor_specs};
 use super::manifest::Manifest;
 use super::model::{MANIFEST_FILE, Model, TENSORS_FILE, Tensor};
+use super::quant_tensors::{QuantTensor, QuantTensors, TensorData};
 use super::variant::EncoderKind;
 
 impl Model {
@@ -50,10 +52,54 @@ impl Model {
         tensors_path: &Path,
     ) -> Result<Model, ModelError> {
         let manifest = Manifest::from_json(manifest, manifest_path)?;
-        let tensors = decode(&manifest, tensors, tensors_path)?;
-        check_tensors(&manifest, &tensors, tensors_path)?;
-        Ok(Model { manifest, tensors })
+        let stored = decode(&manifest, tensors, tensors_path)?;
+        Model::assemble(manifest, stored, tensors_path)
     }
+
+    /// The model of `manifest` from its stored tensors (already checked against the manifest's
+    /// names and dtypes): an f32 model's tensors as they are, a quantized model's checked by
+    /// [`QuantTensors`] and viewed as f32; then the f32 checks.
+    pub(crate) fn assemble(
+        manifest: Manifest,
+        stored: BTreeMap<String, QuantTensor>,
+        path: &Path,
+    ) -> Result<Model, ModelError> {
+        let (tensors, quant) = match &manifest.quantization {
+            Some(params) => {
+                let q = QuantTensors::new(params.clone(), &manifest.tensors, stored, path)?;
+                (q.float_view(&float_specs(&manifest)), Some(Box::new(q)))
+            }
+            None => {
+                let tensors = stored
+                    .into_iter()
+                    .filter_map(|(name, t)| match t.data {
+                        TensorData::F32(data) => Some((
+                            name,
+                            Tensor {
+                                shape: t.shape,
+                                data,
+                            },
+                        )),
+                        // decode() admitted only the manifest's dtypes, all F32 here.
+                        _ => None,
+                    })
+                    .collect();
+                (tensors, None)
+            }
+        };
+        check_tensors(&manifest, &tensors, path)?;
+        Ok(Model {
+            manifest,
+            tensors,
+            quant,
+        })
+    }
+}
+
+/// The f32 tensors of the manifest's variant: its tensor list, or for a quantized model the list
+/// its f32 view follows.
+fn float_specs(manifest: &Manifest) -> Vec<TensorSpec> {
+    tensor_specs(manifest.variant, &manifest.geometry)
 }
 
 /// SHA-256 of `bytes` as 64 lowercase hex digits.
@@ -64,12 +110,13 @@ pub(crate) fn sha256_hex(bytes: &[u8]) -> String {
         .collect()
 }
 
-/// Parses the safetensors bytes, checks checksum, names and dtypes, and copies every tensor out.
+/// Parses the safetensors bytes, checks checksum, names and dtypes (each the manifest's), and
+/// copies every tensor out.
 fn decode(
     manifest: &Manifest,
     bytes: &[u8],
     path: &Path,
-) -> Result<BTreeMap<String, Tensor>, ModelError> {
+) -> Result<BTreeMap<String, QuantTensor>, ModelError> {
     let file = SafeTensors::deserialize(bytes).map_err(|e| ModelError::Safetensors {
         path: path.to_owned(),
         reason: describe(&e),
@@ -83,42 +130,48 @@ fn decode(
             actual,
         });
     }
-    check_names(manifest, file.names().into_iter(), path)?;
+    check_names(&manifest.tensors, file.names().into_iter(), path)?;
     let mut tensors = BTreeMap::new();
     for (name, view) in file.iter() {
-        if view.dtype() != StDtype::F32 {
+        let expected = manifest
+            .tensors
+            .iter()
+            .find(|s| s.name == name)
+            .map_or(Dtype::F32, |s| s.dtype);
+        let found = match view.dtype() {
+            StDtype::F32 => Some(Dtype::F32),
+            StDtype::I8 => Some(Dtype::I8),
+            StDtype::I32 => Some(Dtype::I32),
+            _ => None,
+        };
+        if found != Some(expected) {
             return Err(ModelError::Dtype {
                 path: path.to_owned(),
                 tensor: name.to_owned(),
                 found: view.dtype().to_string(),
+                expected: expected.name().to_owned(),
             });
         }
-        // safetensors checked that the data length is the shape's product times 4 bytes.
-        let data = view
-            .data()
-            .chunks_exact(4)
-            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-            .collect();
-        tensors.insert(
-            name.to_owned(),
-            Tensor {
-                shape: view.shape().to_vec(),
-                data,
-            },
-        );
+        // safetensors checked that the data length is the shape's product times the dtype's size.
+        let tensor = QuantTensor {
+            shape: view.shape().to_vec(),
+            data: TensorData::from_le_bytes(expected, view.data()),
+        };
+        tensors.insert(name.to_owned(), tensor);
     }
     Ok(tensors)
 }
 
-/// Checks that `tensors` are exactly the manifest's, with its shapes, finite values and usable
-/// membership functions. `path` names the tensor file in errors.
+/// Checks that `tensors` are exactly the f32 tensors of the manifest's variant, with their shapes,
+/// finite values and usable membership functions. `path` names the tensor file in errors.
 pub(crate) fn check_tensors(
     manifest: &Manifest,
     tensors: &BTreeMap<String, Tensor>,
     path: &Path,
 ) -> Result<(), ModelError> {
-    check_names(manifest, tensors.keys().map(String::as_str), path)?;
-    for spec in &manifest.tensors {
+    let specs = float_specs(manifest);
+    check_names(&specs, tensors.keys().map(String::as_str), path)?;
+    for spec in &specs {
         let tensor = &tensors[&spec.name];
         if tensor.shape != spec.shape || tensor.data.len() != spec.shape.iter().product::<usize>() {
             let (expected, found) = (spec.shape.clone(), tensor.shape.clone());
@@ -155,14 +208,14 @@ pub(crate) fn check_tensors(
     Ok(())
 }
 
-/// Reports every name the manifest lists that `names` lacks, and every one it adds.
+/// Reports every name of `specs` that `names` lacks, and every one it adds.
 fn check_names<'a>(
-    manifest: &Manifest,
+    specs: &[TensorSpec],
     names: impl Iterator<Item = &'a str>,
     path: &Path,
 ) -> Result<(), ModelError> {
     let found: BTreeSet<&str> = names.collect();
-    let wanted: BTreeSet<&str> = manifest.tensors.iter().map(|s| s.name.as_str()).collect();
+    let wanted: BTreeSet<&str> = specs.iter().map(|s| s.name.as_str()).collect();
     let missing: Vec<String> = wanted.difference(&found).map(|s| (*s).to_owned()).collect();
     let unexpected: Vec<String> = found.difference(&wanted).map(|s| (*s).to_owned()).collect();
     if missing.is_empty() && unexpected.is_empty() {

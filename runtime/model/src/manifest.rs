@@ -12,12 +12,17 @@ use serde_json::Value;
 use super::error::ModelError;
 use super::graph::{DecoderParams, Geometry, TensorSpec, tensor_specs};
 use super::preset::{Preset, PresetError, validate_parts};
+use super::quant::{Quantization, quant_tensor_specs};
 use super::sizes::{NetworkSizes, NeuronParams, SensorGeometry};
 use super::variant::{EncoderKind, Variant};
 
-/// The format version this build reads and writes. Bump it on any change a reader of version
-/// `FORMAT_VERSION` would misread; readers reject every other version.
-pub const FORMAT_VERSION: u32 = 1;
+/// The newest format version, which this build reads and writes: version 2 added quantized models
+/// (the `quantization` object, I8 and I32 tensors). Bump it on any change a reader of version
+/// `FORMAT_VERSION` would misread; readers reject every version they do not know.
+pub const FORMAT_VERSION: u32 = 2;
+/// The version of f32 models: they are unchanged since version 1 and still written as version 1,
+/// so readers of version 1 read them.
+pub const FLOAT_FORMAT_VERSION: u32 = 1;
 
 /// BEV pixels are uint8 0..=255 (docs/highway-v0.md §10.1); encoders see them divided by 255.
 const BEV_INPUT_SCALE: f64 = 1.0 / 255.0;
@@ -33,7 +38,7 @@ pub type Provenance = serde_json::Map<String, Value>;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Manifest {
-    /// Always [`FORMAT_VERSION`] in a manifest this build accepts.
+    /// [`FLOAT_FORMAT_VERSION`] for f32 models, [`FORMAT_VERSION`] for quantized ones.
     pub format_version: u32,
     /// The network variant.
     pub variant: Variant,
@@ -53,6 +58,9 @@ pub struct Manifest {
     pub decoder: Option<DecoderParams>,
     /// The layer graph with every shape, derived from the sizes above.
     pub geometry: Geometry,
+    /// The fixed-point scheme of a quantized model (format version 2); absent for f32 models.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub quantization: Option<Quantization>,
     /// Where the weights came from.
     pub provenance: Provenance,
     /// Every tensor of `model.safetensors`, in [`tensor_specs`] order.
@@ -108,6 +116,7 @@ impl Manifest {
             &preset.sensors,
             &preset.network,
             neuron,
+            None,
         )
         .map(|m| Manifest { provenance, ..m })
         .map_err(|reason| {
@@ -129,6 +138,7 @@ impl Manifest {
         let value: Value = serde_json::from_slice(bytes).map_err(syntax)?;
         check_version(&value, path)?;
         let manifest: Manifest = serde_json::from_value(value).map_err(syntax)?;
+        manifest.check_version_content(path)?;
         manifest.check(path)?;
         Ok(manifest)
     }
@@ -158,6 +168,19 @@ impl Manifest {
                 self.variant
             )));
         }
+        let quantization = match &self.quantization {
+            Some(q) => Some(
+                Quantization::derive(
+                    self.variant,
+                    q.bits,
+                    q.granularity,
+                    self.neuron.as_ref(),
+                    self.encoder.if_threshold,
+                )
+                .map_err(inconsistent)?,
+            ),
+            None => None,
+        };
         let derived = Self::derive(
             self.variant,
             &self.preset,
@@ -165,6 +188,7 @@ impl Manifest {
             &self.sensors,
             &self.network,
             self.neuron.clone(),
+            quantization,
         )
         .map_err(inconsistent)?;
         let derived = Manifest {
@@ -190,6 +214,42 @@ impl Manifest {
         Ok(())
     }
 
+    /// The quantized form of this f32 manifest with the scheme `quantization` (derived by the
+    /// caller): format version 2, the quantized tensor list, the same provenance.
+    pub(crate) fn quantized(&self, quantization: Quantization) -> Result<Manifest, String> {
+        Self::derive(
+            self.variant,
+            &self.preset,
+            self.policy_frequency,
+            &self.sensors,
+            &self.network,
+            self.neuron.clone(),
+            Some(quantization),
+        )
+        .map(|m| Manifest {
+            provenance: self.provenance.clone(),
+            ..m
+        })
+    }
+
+    /// Version 2 is the quantized format and version 1 the f32 one: each needs (or must not have)
+    /// the `quantization` object.
+    fn check_version_content(&self, path: &Path) -> Result<(), ModelError> {
+        let reason = match (self.format_version, &self.quantization) {
+            (FORMAT_VERSION, None) => {
+                "format_version 2 is the quantized format, but there is no `quantization` object                  (f32 models are version 1)"
+            }
+            (FLOAT_FORMAT_VERSION, Some(_)) => {
+                "a `quantization` object needs format_version 2 (version 1 holds f32 models only)"
+            }
+            _ => return Ok(()),
+        };
+        Err(ModelError::Inconsistent {
+            path: path.to_owned(),
+            reason: reason.into(),
+        })
+    }
+
     fn derive(
         variant: Variant,
         preset: &str,
@@ -197,11 +257,15 @@ impl Manifest {
         sensors: &SensorGeometry,
         network: &NetworkSizes,
         neuron: Option<NeuronParams>,
+        quantization: Option<Quantization>,
     ) -> Result<Manifest, String> {
         let geometry = Geometry::derive(variant, network, sensors)?;
-        let tensors = tensor_specs(variant, &geometry);
+        let (format_version, tensors) = match quantization {
+            Some(_) => (FORMAT_VERSION, quant_tensor_specs(variant, &geometry)),
+            None => (FLOAT_FORMAT_VERSION, tensor_specs(variant, &geometry)),
+        };
         Ok(Manifest {
-            format_version: FORMAT_VERSION,
+            format_version,
             variant,
             preset: preset.to_owned(),
             policy_frequency,
@@ -212,16 +276,22 @@ impl Manifest {
             decoder: geometry.decoder,
             tensors,
             geometry,
+            quantization,
             provenance: Provenance::new(),
             safetensors_sha256: String::new(),
         })
     }
 }
 
-/// Rejects a manifest whose `format_version` is missing or not [`FORMAT_VERSION`].
+/// Rejects a manifest whose `format_version` is missing or neither [`FLOAT_FORMAT_VERSION`] nor
+/// [`FORMAT_VERSION`].
 fn check_version(value: &Value, path: &Path) -> Result<(), ModelError> {
     let found = value.get("format_version");
-    if found.and_then(Value::as_u64) == Some(u64::from(FORMAT_VERSION)) {
+    let known = [FLOAT_FORMAT_VERSION, FORMAT_VERSION].map(u64::from);
+    if found
+        .and_then(Value::as_u64)
+        .is_some_and(|v| known.contains(&v))
+    {
         return Ok(());
     }
     let found = found.map_or_else(|| "none".to_owned(), Value::to_string);

@@ -5,6 +5,7 @@ use std::collections::BTreeMap;
 use super::error::ModelError;
 use super::graph::Geometry;
 use super::manifest::Manifest;
+use super::quant_tensors::QuantTensors;
 use super::variant::Variant;
 
 /// File name of the manifest inside a model folder.
@@ -23,11 +24,14 @@ pub struct Tensor {
 
 /// A validated model: a manifest and exactly the tensors [`tensor_specs`] names for it, each with
 /// the listed shape and only finite values. Every constructor checks this, so holders can index
-/// tensors by their spec without further checks.
+/// tensors by their spec without further checks. A quantized model (format version 2) also holds
+/// its stored fixed-point tensors ([`Model::quantized`]); its f32 tensors are then their values
+/// times their units.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Model {
     pub(crate) manifest: Manifest,
     pub(crate) tensors: BTreeMap<String, Tensor>,
+    pub(crate) quant: Option<Box<QuantTensors>>,
 }
 
 impl Model {
@@ -58,6 +62,11 @@ impl Model {
         self.tensors
             .iter()
             .map(|(name, tensor)| (name.as_str(), tensor))
+    }
+
+    /// The stored fixed-point tensors and scheme of a quantized model; `None` for an f32 model.
+    pub fn quantized(&self) -> Option<&QuantTensors> {
+        self.quant.as_deref()
     }
 
     /// Total number of parameters (elements of all tensors).

@@ -11,6 +11,7 @@ use std::path::{Path, PathBuf};
 use safetensors::tensor::TensorView;
 
 use super::error::ModelError;
+use super::graph::Dtype;
 use super::load::{check_tensors, sha256_hex};
 use super::manifest::{Manifest, Provenance};
 use super::model::{MANIFEST_FILE, Model, TENSORS_FILE, Tensor};
@@ -32,6 +33,7 @@ impl Model {
         let mut model = Model {
             manifest: manifest.clone(),
             tensors,
+            quant: None,
         };
         manifest.safetensors_sha256 = sha256_hex(&model.safetensors_bytes()?);
         model.manifest = manifest;
@@ -69,27 +71,39 @@ impl Model {
         result
     }
 
-    fn safetensors_bytes(&self) -> Result<Vec<u8>, ModelError> {
-        let bytes: Vec<(&str, &[usize], Vec<u8>)> = self
-            .tensors
-            .iter()
-            .map(|(name, t)| {
-                (
-                    name.as_str(),
-                    t.shape.as_slice(),
-                    t.data.iter().flat_map(|v| v.to_le_bytes()).collect(),
-                )
-            })
-            .collect();
+    /// The tensor file: an f32 model's tensors, or a quantized model's stored ones with their
+    /// dtypes.
+    pub(crate) fn safetensors_bytes(&self) -> Result<Vec<u8>, ModelError> {
+        let bytes: Vec<(&str, &[usize], Dtype, Vec<u8>)> = match &self.quant {
+            Some(q) => q
+                .tensors()
+                .map(|(name, t)| {
+                    let (dtype, data) = t.data.to_le_bytes();
+                    (name, t.shape.as_slice(), dtype, data)
+                })
+                .collect(),
+            None => self
+                .tensors
+                .iter()
+                .map(|(name, t)| {
+                    let data = t.data.iter().flat_map(|v| v.to_le_bytes()).collect();
+                    (name.as_str(), t.shape.as_slice(), Dtype::F32, data)
+                })
+                .collect(),
+        };
         let st_error = |e: safetensors::SafeTensorError| ModelError::Safetensors {
             path: PathBuf::from(TENSORS_FILE),
             reason: e.to_string(),
         };
         let views = bytes
             .iter()
-            .map(|(name, shape, data)| {
-                TensorView::new(safetensors::Dtype::F32, shape.to_vec(), data)
-                    .map(|view| (*name, view))
+            .map(|(name, shape, dtype, data)| {
+                let dtype = match dtype {
+                    Dtype::F32 => safetensors::Dtype::F32,
+                    Dtype::I8 => safetensors::Dtype::I8,
+                    Dtype::I32 => safetensors::Dtype::I32,
+                };
+                TensorView::new(dtype, shape.to_vec(), data).map(|view| (*name, view))
             })
             .collect::<Result<Vec<_>, _>>()
             .map_err(st_error)?;

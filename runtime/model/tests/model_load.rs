@@ -199,13 +199,13 @@ fn missing_and_unexpected_tensors_are_both_listed() {
 fn unknown_format_version_is_reported_as_such() {
     let (_s, dir) = saved(Variant::Fuzzy);
     let mut manifest = read_manifest(&dir);
-    manifest["format_version"] = json!(2);
+    manifest["format_version"] = json!(3);
     // A future version may also change fields: the version must be reported, not the fields.
     manifest["a_field_from_the_future"] = json!(true);
     write_manifest(&dir, &manifest);
     let err = load_err(&dir);
     assert!(
-        matches!(&err, ModelError::UnsupportedVersion { found, supported: 1, .. } if found == "2"),
+        matches!(&err, ModelError::UnsupportedVersion { found, supported: 2, .. } if found == "3"),
         "{err}"
     );
 }
