@@ -142,10 +142,23 @@ pub struct Trace {
     /// `steps[layer][t]`: (index, value) events of layer `layer` (same order as
     /// [`Inference::layers`](crate::Inference::layers)) at step t; empty for layers without neurons.
     pub steps: Vec<Vec<Vec<(u32, f32)>>>,
+    /// A quantized model's integer head output lambda (`head.out` summed over the steps, in its
+    /// membrane units); empty for f32 models.
+    pub head_output: Vec<i64>,
 }
 
 impl Trace {
     pub(crate) fn record(&mut self, layer: usize, t: usize, events: &Events) {
+        self.record_pairs(layer, t, events.iter());
+    }
+
+    /// Records the (index, value) events of `layer` at step `t`.
+    pub(crate) fn record_pairs(
+        &mut self,
+        layer: usize,
+        t: usize,
+        events: impl Iterator<Item = (u32, f32)>,
+    ) {
         if self.steps.len() <= layer {
             self.steps.resize(layer + 1, Vec::new());
         }
@@ -153,7 +166,7 @@ impl Trace {
         if per_step.len() <= t {
             per_step.resize(t + 1, Vec::new());
         }
-        per_step[t] = events.iter().collect();
+        per_step[t] = events.collect();
     }
 }
 

@@ -59,6 +59,7 @@ mod ledger;
 mod linear;
 mod network;
 mod neuron;
+mod quant;
 mod spiking;
 mod tensors;
 

@@ -4,6 +4,7 @@
 use crate::ann::AnnNet;
 use crate::error::EngineError;
 use crate::ledger::{Energy, LayerOps, Layers, OpCounts, Trace};
+use crate::quant::QuantNet;
 use crate::simd::Simd;
 use crate::spiking::SpikingNet;
 use spikedrive_model::{Model, Variant};
@@ -57,6 +58,8 @@ fn as_sequence<S: serde::Serializer>(
 enum Net {
     Spiking(Box<SpikingNet>),
     Ann(Box<AnnNet>),
+    /// A quantized model's integer network.
+    Quant(Box<QuantNet>),
 }
 
 /// A model ready for inference: weights re-laid out and all per-frame state allocated at load, so
@@ -96,7 +99,11 @@ impl Engine {
         }
         let sensors = &model.manifest().sensors;
         let mut layers = Layers(Vec::new());
-        let (net, time_steps) = if model.variant().is_spiking() {
+        let (net, time_steps) = if model.quantized().is_some() {
+            let net = QuantNet::new(model, &mut layers)?;
+            let t = net.time_steps();
+            (Net::Quant(Box::new(net)), t)
+        } else if model.variant().is_spiking() {
             let net = SpikingNet::new(model, &mut layers, simd)?;
             let t = net.time_steps();
             (Net::Spiking(Box::new(net)), t)
@@ -210,6 +217,13 @@ impl Engine {
                 scale(bev, pseudo);
                 net.run(&mut self.inference.q, &mut layers);
             }
+            Net::Quant(net) => net.run(
+                frame.bev,
+                frame.pseudo,
+                &mut self.inference.q,
+                &mut layers,
+                self.trace.as_mut(),
+            ),
         }
         self.inference.layers = layers.0;
         self.finish_frame();

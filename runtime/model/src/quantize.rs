@@ -187,3 +187,18 @@ fn saturate(v: f64) -> i32 {
     let limit = CURRENT_LIMIT as f64;
     v.round().clamp(-limit, limit) as i32
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn values_round_half_away_from_zero_and_saturate_at_2_pow_30() {
+        assert_eq!(saturate(2.5), 3);
+        assert_eq!(saturate(-2.5), -3);
+        assert_eq!(saturate(-0.4), 0);
+        assert_eq!(saturate(1e12), 1 << 30);
+        assert_eq!(saturate(-1e12), -(1 << 30));
+        assert_eq!(saturate(f64::from(i32::MAX)), 1 << 30);
+    }
+}

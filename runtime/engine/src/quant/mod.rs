@@ -1,0 +1,540 @@
+//! The network of a quantized model (format version 2; `runtime/model/FORMAT.md`, "Quantized
+//! models"; docs/quantization.md): the order of operations of every spiking variant (crate doc),
+//! in integers from the encoder's pixels to the head's output. Only the two ends touch floats:
+//! the pseudo-image's f32 values are converted to fixed point once per frame, and the head's
+//! integer output lambda (summed over T in i64) is turned into f32 by its scale for the f32
+//! decoder (or directly into the Q-values of `fuzzy-nodec`).
+//!
+//! Layers are registered under the f32 network's names and in its order, and count their work
+//! by the same definitions (`crate::ledger`), so the two ledgers compare layer by layer.
+
+mod attention;
+mod encoder;
+mod layer;
+
+use attention::{IntAttention, Shape};
+use encoder::IntEncoder;
+use layer::{IntConv, IntLinear, IntNeurons, Spikes, merge_counts};
+
+use crate::decoder::PopulationDecoder;
+use crate::error::EngineError;
+use crate::ledger::{Layers, Trace};
+use spikedrive_model::{Model, QuantTensors, Quantization, Trunk};
+
+/// A synaptic layer (conv or linear) with its neurons and ledger index.
+#[derive(Clone, Debug)]
+struct Synaptic<K> {
+    kernel: K,
+    neurons: IntNeurons,
+    layer: usize,
+}
+
+/// One modality: encoder and conv stack.
+#[derive(Clone, Debug)]
+struct IntTrunk {
+    encoder: IntEncoder,
+    encoder_layer: usize,
+    convs: Vec<Synaptic<IntConv>>,
+}
+
+/// The integer network with its preallocated per-frame state.
+#[derive(Clone, Debug)]
+pub(crate) struct QuantNet {
+    time_steps: usize,
+    /// The model's membrane shift (fraction bits below one weight unit).
+    shift: u32,
+    /// BEV byte -> pixel in units of 2^-16.
+    bev_table: [i32; 256],
+    /// Pseudo-image value -> units of 2^-16: lidar_input_scale * 2^16.
+    pseudo_unit: f64,
+    bev: IntTrunk,
+    lidar: IntTrunk,
+    embed_bev: Synaptic<IntLinear>,
+    embed_lidar: Synaptic<IntLinear>,
+    q: Synaptic<IntLinear>,
+    k: Synaptic<IntLinear>,
+    v: Synaptic<IntLinear>,
+    attention: IntAttention,
+    score_layer: usize,
+    score_trace: Spikes,
+    o: IntNeurons,
+    o_layer: usize,
+    proj: Synaptic<IntLinear>,
+    residual: Spikes,
+    residual_unit: Vec<i32>,
+    ffn1: Synaptic<IntLinear>,
+    ffn2: Synaptic<IntLinear>,
+    head: Synaptic<IntLinear>,
+    out: IntLinear,
+    out_bias: Vec<i32>,
+    out_sum: Vec<i32>,
+    out_layer: usize,
+    /// The head's output summed over the frame's steps, membrane units of `head.out`.
+    lambda: Vec<i64>,
+    /// Per output row: scale / 2^shift, the real value of one unit of lambda.
+    lambda_unit: Vec<f64>,
+    lambda_f32: Vec<f32>,
+    decoder: Option<(PopulationDecoder, usize)>,
+}
+
+/// Reads a quantized model's tensors and builds its layers.
+struct Builder<'a> {
+    model: &'a Model,
+    store: &'a QuantTensors,
+    params: &'a Quantization,
+}
+
+impl Builder<'_> {
+    fn i32(&self, name: &str) -> Result<&[i32], EngineError> {
+        Ok(self.store.i32(name)?)
+    }
+
+    fn neurons(&self, layer: &str, rest: Vec<i32>) -> Result<IntNeurons, EngineError> {
+        let threshold = self.i32(&format!("{layer}.threshold"))?;
+        let negative = self.store.i32(&format!("{layer}.threshold_neg")).ok();
+        Ok(IntNeurons::new(
+            self.params.leak,
+            self.params.membrane_shift,
+            rest,
+            threshold,
+            negative,
+        ))
+    }
+
+    /// The token-wise linear layer `name` over `tokens` tokens (with its positional term if
+    /// `positional`).
+    fn linear(
+        &self,
+        name: &str,
+        tokens: usize,
+        positional: bool,
+        layers: &mut Layers,
+    ) -> Result<Synaptic<IntLinear>, EngineError> {
+        let bias = self.i32(&format!("{name}.bias"))?;
+        let kernel = IntLinear::new(self.store.i8(&format!("{name}.weight"))?, bias.len());
+        let m = kernel.outputs();
+        let mut rest: Vec<i32> = (0..tokens * m).map(|i| bias[i % m]).collect();
+        if positional {
+            for (r, &p) in rest.iter_mut().zip(self.i32(&format!("{name}.pos"))?) {
+                *r += p;
+            }
+        }
+        let dense = (tokens * kernel.inputs() * m) as u64;
+        Ok(Synaptic {
+            neurons: self.neurons(name, rest)?,
+            layer: layers.register(name, tokens * m, dense),
+            kernel,
+        })
+    }
+
+    fn trunk(
+        &self,
+        trunk: &Trunk,
+        prefix: &str,
+        pixels: usize,
+        layers: &mut Layers,
+    ) -> Result<IntTrunk, EngineError> {
+        let count = self.model.geometry().mf_count.unwrap_or(1);
+        let encoder = IntEncoder::new(
+            pixels,
+            trunk.sensor_channels,
+            count,
+            self.i32(&format!("enc.{prefix}.mf"))?,
+            self.params.if_threshold,
+        );
+        let encoder_layer = layers.register(&format!("enc.{prefix}"), encoder.neurons(), 0);
+        let mut convs = Vec::with_capacity(trunk.convs.len());
+        for shape in &trunk.convs {
+            let kernel = IntConv::new(shape, self.store.i8(&format!("{}.weight", shape.name))?);
+            let bias = self.i32(&format!("{}.bias", shape.name))?;
+            let n = kernel.output_len();
+            let rest = (0..n).map(|i| bias[i % bias.len()]).collect();
+            let k2 = shape.kernel * shape.kernel;
+            let dense = (n * shape.in_channels * k2) as u64;
+            convs.push(Synaptic {
+                neurons: self.neurons(&shape.name, rest)?,
+                layer: layers.register(&shape.name, n, dense),
+                kernel,
+            });
+        }
+        Ok(IntTrunk {
+            encoder,
+            encoder_layer,
+            convs,
+        })
+    }
+}
+
+impl QuantNet {
+    /// Builds the integer network of a quantized `model`, registering its layers in `layers`.
+    pub(crate) fn new(model: &Model, layers: &mut Layers) -> Result<QuantNet, EngineError> {
+        let unsupported = |reason: String| EngineError::Unsupported { reason };
+        let store = model
+            .quantized()
+            .ok_or_else(|| unsupported("not a quantized model".into()))?;
+        let params = store.params();
+        let m = model.manifest();
+        let neuron = m
+            .neuron
+            .as_ref()
+            .ok_or_else(|| unsupported("quantized model without neuron parameters".into()))?;
+        if neuron.time_steps > usize::from(u8::MAX) - 1 {
+            return Err(unsupported(format!(
+                "{} time steps (at most 254)",
+                neuron.time_steps
+            )));
+        }
+        let b = Builder {
+            model,
+            store,
+            params,
+        };
+        let g = model.geometry();
+        let pixels = |size: [usize; 2], channels: usize| size[0] * size[1] * channels;
+        let bev = b.trunk(
+            &g.bev,
+            "bev",
+            pixels(m.sensors.bev.size, m.sensors.bev.channels),
+            layers,
+        )?;
+        let lidar = b.trunk(
+            &g.lidar,
+            "lidar",
+            pixels(m.sensors.pseudo.size, m.sensors.pseudo.channels),
+            layers,
+        )?;
+        let (d, nq, nk) = (g.embed, g.lidar.tokens, g.bev.tokens);
+        let embed_bev = b.linear("embed.bev", nk, true, layers)?;
+        let embed_lidar = b.linear("embed.lidar", nq, true, layers)?;
+        let q = b.linear("attn.q", nq, false, layers)?;
+        let k = b.linear("attn.k", nk, false, layers)?;
+        let v = b.linear("attn.v", nk, false, layers)?;
+        let shape = Shape {
+            heads: g.heads,
+            head_dim: g.head_dim,
+            queries: nq,
+            keys: nk,
+        };
+        let attention = IntAttention::new(
+            shape,
+            params.leak,
+            params.membrane_shift,
+            params.score_threshold,
+        );
+        let score_layer = layers.register("attn.score", shape.score_neurons(), shape.dense_macs());
+        let o = IntNeurons::new(
+            params.leak,
+            params.membrane_shift,
+            vec![0; nq * d],
+            &[params.value_threshold],
+            None,
+        );
+        let o_layer = layers.register("attn.av", nq * d, shape.dense_macs());
+        let proj = b.linear("attn.o", nq, false, layers)?;
+        let ffn1 = b.linear("ffn.1", nq, false, layers)?;
+        let ffn2 = b.linear("ffn.2", nq, false, layers)?;
+        let head = b.linear("head.hidden", 1, false, layers)?;
+        let out_bias = b.i32("head.out.bias")?.to_vec();
+        let out = IntLinear::new(store.i8("head.out.weight")?, out_bias.len());
+        let out_layer = layers.register("head.out", 0, (out.inputs() * out.outputs()) as u64);
+        let unit = f64::from(1u32 << params.membrane_shift);
+        let lambda_unit = store
+            .f32("head.out.scale")?
+            .iter()
+            .map(|&s| f64::from(s) / unit)
+            .collect();
+        let decoder = match g.decoder {
+            Some(p) => {
+                let w = |name: &str| model.tensor(name).map(|t| t.data.as_slice());
+                let dec = PopulationDecoder::new(
+                    p.population,
+                    w("decoder.1.weight")?,
+                    w("decoder.1.bias")?,
+                    w("decoder.2.weight")?,
+                    w("decoder.2.bias")?,
+                )?;
+                let layer = layers.register("decoder", 0, dec.macs(g.actions));
+                Some((dec, layer))
+            }
+            None => None,
+        };
+        let input_unit = f64::from(1u32 << params.input_fraction_bits);
+        let bev_scale = m.encoder.bev_input_scale * input_unit;
+        let rows = out_bias.len();
+        Ok(QuantNet {
+            time_steps: neuron.time_steps,
+            shift: params.membrane_shift,
+            bev_table: std::array::from_fn(|b| (b as f64 * bev_scale).round() as i32),
+            pseudo_unit: m.encoder.lidar_input_scale * input_unit,
+            bev,
+            lidar,
+            embed_bev,
+            embed_lidar,
+            q,
+            k,
+            v,
+            attention,
+            score_layer,
+            score_trace: Spikes::default(),
+            o,
+            o_layer,
+            proj,
+            residual: Spikes::with_capacity(nq * d),
+            residual_unit: b.i32("ffn.2.residual")?.to_vec(),
+            ffn1,
+            ffn2,
+            head,
+            out,
+            out_bias,
+            out_sum: vec![0; rows],
+            out_layer,
+            lambda: vec![0; rows],
+            lambda_unit,
+            lambda_f32: vec![0.0; rows],
+            decoder,
+        })
+    }
+
+    /// Time steps per frame.
+    pub(crate) fn time_steps(&self) -> usize {
+        self.time_steps
+    }
+
+    /// Runs one frame (inputs already validated by the engine) and writes the Q-values into `q`.
+    /// The trace, if given, gets every layer's spikes and the integer head output.
+    pub(crate) fn run(
+        &mut self,
+        bev: &[u8],
+        pseudo: &[f32],
+        q: &mut [f32],
+        layers: &mut Layers,
+        mut trace: Option<&mut Trace>,
+    ) {
+        for (p, &b) in self.bev.encoder.pixels.iter_mut().zip(bev) {
+            *p = self.bev_table[usize::from(b)];
+        }
+        for (p, &v) in self.lidar.encoder.pixels.iter_mut().zip(pseudo) {
+            // v is in [0, 1] after scaling (checked by the engine): the result is in 0..=2^16.
+            *p = (f64::from(v) * self.pseudo_unit).round() as i32;
+        }
+        self.begin_frame(layers);
+        for t in 0..self.time_steps {
+            self.step(t, layers, trace.as_deref_mut());
+        }
+        for ((l, &n), unit) in self
+            .lambda_f32
+            .iter_mut()
+            .zip(&self.lambda)
+            .zip(&self.lambda_unit)
+        {
+            *l = (n as f64 * unit) as f32;
+        }
+        match &mut self.decoder {
+            Some((dec, layer)) => {
+                dec.decode(&self.lambda_f32, q);
+                layers[*layer].counts.macs += dec.macs(q.len());
+            }
+            None => q.copy_from_slice(&self.lambda_f32),
+        }
+        if let Some(trace) = trace {
+            trace.head_output.clone_from(&self.lambda);
+        }
+    }
+
+    fn begin_frame(&mut self, layers: &mut Layers) {
+        for trunk in [&mut self.bev, &mut self.lidar] {
+            layers[trunk.encoder_layer].counts.macs += trunk.encoder.begin_frame();
+            for conv in &mut trunk.convs {
+                conv.neurons.reset();
+            }
+        }
+        for layer in [
+            &mut self.embed_bev,
+            &mut self.embed_lidar,
+            &mut self.q,
+            &mut self.k,
+            &mut self.v,
+            &mut self.proj,
+            &mut self.ffn1,
+            &mut self.ffn2,
+            &mut self.head,
+        ] {
+            layer.neurons.reset();
+        }
+        self.o.reset();
+        self.attention.begin_frame();
+        self.lambda.fill(0);
+    }
+
+    /// Step t of the whole network.
+    fn step(&mut self, t: usize, layers: &mut Layers, mut trace: Option<&mut Trace>) {
+        let tr = &mut trace;
+        trunk_step(&mut self.bev, t, layers, tr.as_deref_mut());
+        trunk_step(&mut self.lidar, t, layers, tr.as_deref_mut());
+        linear_step(
+            &mut self.embed_bev,
+            tokens(&self.bev),
+            None,
+            t,
+            layers,
+            tr.as_deref_mut(),
+        );
+        let lidar_tokens = tokens(&self.lidar);
+        linear_step(
+            &mut self.embed_lidar,
+            lidar_tokens,
+            None,
+            t,
+            layers,
+            tr.as_deref_mut(),
+        );
+        let (e1, e2) = (&self.embed_bev.neurons.out, &self.embed_lidar.neurons.out);
+        for (layer, input) in [(&mut self.q, e2), (&mut self.k, e1), (&mut self.v, e1)] {
+            linear_step(layer, input, None, t, layers, tr.as_deref_mut());
+        }
+        self.attend(t, layers, tr.as_deref_mut());
+        linear_step(
+            &mut self.proj,
+            &self.o.out,
+            None,
+            t,
+            layers,
+            tr.as_deref_mut(),
+        );
+        merge_counts(
+            &self.proj.neurons.out,
+            &self.embed_lidar.neurons.out,
+            &mut self.residual,
+        );
+        linear_step(
+            &mut self.ffn1,
+            &self.residual,
+            None,
+            t,
+            layers,
+            tr.as_deref_mut(),
+        );
+        let residual = Some((&self.residual, self.residual_unit.as_slice()));
+        let ffn1_out = &self.ffn1.neurons.out;
+        linear_step(
+            &mut self.ffn2,
+            ffn1_out,
+            residual,
+            t,
+            layers,
+            tr.as_deref_mut(),
+        );
+        // The residual's additions count as synaptic ops of F.
+        layers[self.ffn2.layer].counts.synaptic_ops += self.residual.len() as u64;
+        linear_step(
+            &mut self.head,
+            &self.ffn2.neurons.out,
+            None,
+            t,
+            layers,
+            tr.as_deref_mut(),
+        );
+        self.readout(layers);
+    }
+
+    fn attend(&mut self, t: usize, layers: &mut Layers, trace: Option<&mut Trace>) {
+        let score_trace = trace.is_some().then_some(&mut self.score_trace);
+        let inputs = (
+            &self.q.neurons.out,
+            &self.k.neurons.out,
+            &self.v.neurons.out,
+        );
+        let step = self.attention.step(t, inputs, &mut self.o.sum, score_trace);
+        let counts = &mut layers[self.score_layer].counts;
+        counts.input_events += step.query_events;
+        counts.synaptic_ops += step.score_ops;
+        counts.neuron_updates += step.score_updates;
+        counts.spikes += step.score_spikes;
+        let av = &mut layers[self.o_layer].counts;
+        av.input_events += step.score_spikes;
+        av.synaptic_ops += step.value_ops;
+        let spikes = self.o.fire(None);
+        booked(layers, self.o_layer, self.o.len(), spikes);
+        if let Some(trace) = trace {
+            trace.record_pairs(self.score_layer, t, self.score_trace.pairs());
+            self.score_trace.clear();
+            trace.record_pairs(self.o_layer, t, self.o.out.pairs());
+        }
+    }
+
+    /// `y_t = W_out G_t + b_out` in membrane units, summed into lambda.
+    fn readout(&mut self, layers: &mut Layers) {
+        let input = &self.head.neurons.out;
+        let ops = self.out.scatter(input, &mut self.out_sum);
+        let counts = &mut layers[self.out_layer].counts;
+        counts.input_events += input.len() as u64;
+        counts.synaptic_ops += ops;
+        let shift = self.shift;
+        for ((l, s), &b) in self
+            .lambda
+            .iter_mut()
+            .zip(&mut self.out_sum)
+            .zip(&self.out_bias)
+        {
+            *l += i64::from((*s << shift) + b);
+            *s = 0;
+        }
+    }
+}
+
+/// The last conv's spikes of this step: the embedding's input.
+fn tokens(trunk: &IntTrunk) -> &Spikes {
+    &trunk.convs.last().expect("a trunk has convs").neurons.out
+}
+
+/// Books one step of a neuron layer: `neurons` updates and `spikes` spikes.
+fn booked(layers: &mut Layers, layer: usize, neurons: usize, spikes: u64) {
+    let counts = &mut layers[layer].counts;
+    counts.neuron_updates += neurons as u64;
+    counts.spikes += spikes;
+}
+
+/// Step t of one trunk: the encoder, then each conv on the spikes of the one before.
+fn trunk_step(trunk: &mut IntTrunk, t: usize, layers: &mut Layers, mut trace: Option<&mut Trace>) {
+    let spikes = trunk.encoder.step();
+    booked(layers, trunk.encoder_layer, trunk.encoder.neurons(), spikes);
+    if let Some(trace) = trace.as_deref_mut() {
+        trace.record_pairs(trunk.encoder_layer, t, trunk.encoder.out.pairs());
+    }
+    for i in 0..trunk.convs.len() {
+        let (done, rest) = trunk.convs.split_at_mut(i);
+        let input = done
+            .last()
+            .map_or(&trunk.encoder.out, |prev| &prev.neurons.out);
+        let conv = &mut rest[0];
+        let ops = conv.kernel.scatter(input, &mut conv.neurons.sum);
+        let counts = &mut layers[conv.layer].counts;
+        counts.input_events += input.len() as u64;
+        counts.synaptic_ops += ops;
+        let spikes = conv.neurons.fire(None);
+        booked(layers, conv.layer, conv.neurons.len(), spikes);
+        if let Some(trace) = trace.as_deref_mut() {
+            trace.record_pairs(conv.layer, t, conv.neurons.out.pairs());
+        }
+    }
+}
+
+/// One step of a token-wise linear layer on `input` (+ the residual `extra`).
+fn linear_step(
+    layer: &mut Synaptic<IntLinear>,
+    input: &Spikes,
+    extra: Option<(&Spikes, &[i32])>,
+    t: usize,
+    layers: &mut Layers,
+    trace: Option<&mut Trace>,
+) {
+    let ops = layer.kernel.scatter(input, &mut layer.neurons.sum);
+    let counts = &mut layers[layer.layer].counts;
+    counts.input_events += input.len() as u64;
+    counts.synaptic_ops += ops;
+    let spikes = layer.neurons.fire(extra);
+    booked(layers, layer.layer, layer.neurons.len(), spikes);
+    if let Some(trace) = trace {
+        trace.record_pairs(layer.layer, t, layer.neurons.out.pairs());
+    }
+}
