@@ -16,44 +16,22 @@
 
 #[path = "../runtime/engine/tests/engine_dense/mod.rs"]
 mod engine_dense;
+#[path = "common/mod.rs"]
+mod common;
 
 use std::hint::black_box;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
+use common::{Frame, percentile, simulator_frames, timed};
 use spikedrive_engine::{Engine, FrameInput, Inference};
-use spikedrive_highway::{Action, Env};
 use spikedrive_model::{Model, Preset, Variant};
-use spikedrive_scene::{SensorRig, highway_config};
 
 /// Initialisation gains tried, smallest first.
 const GAINS: [f32; 7] = [1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0];
 /// Lower end of the realistic range of firing rates (brief: 5-20%).
 const TARGET_RATE: f64 = 0.05;
-/// Frames between episode resets when collecting frames.
-const STEPS_PER_EPISODE: usize = 10;
 /// Timed passes over the frame set for the engine.
 const ENGINE_PASSES: usize = 5;
-
-/// CPU time of the calling thread: unlike wall time it does not count the time other processes
-/// held the core (the build machine is shared).
-fn thread_cpu_time() -> Duration {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_THREAD_CPUTIME_ID is always supported on Linux.
-    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32)
-}
-
-/// Wall-clock and thread-CPU time of `f`.
-fn timed<T>(f: impl FnOnce() -> T) -> (T, Duration, Duration) {
-    let (wall, cpu) = (Instant::now(), thread_cpu_time());
-    let out = f();
-    (out, wall.elapsed(), thread_cpu_time() - cpu)
-}
-
-type Frame = (Vec<u8>, Vec<f32>, u64);
 
 fn main() -> anyhow::Result<()> {
     let n: usize = std::env::var("SPIKEDRIVE_BENCH_FRAMES")
@@ -118,24 +96,6 @@ fn main() -> anyhow::Result<()> {
     Ok(())
 }
 
-/// `n` frames from seeded highway-v0 episodes under the IDLE action.
-fn simulator_frames(preset: &Preset, n: usize) -> anyhow::Result<Vec<Frame>> {
-    let mut env = Env::new(highway_config(preset.policy_frequency)?)?;
-    let rig = SensorRig::new(&preset.sensors)?;
-    let mut obs = rig.observation();
-    let mut frames = Vec::with_capacity(n);
-    for k in 0..n {
-        if k % STEPS_PER_EPISODE == 0 {
-            env.reset(Some(k as u64));
-        } else {
-            env.step(Action::Idle);
-        }
-        rig.observe(&env, &mut obs)?;
-        frames.push((obs.bev.clone(), obs.pseudo.clone(), k as u64));
-    }
-    Ok(frames)
-}
-
 /// Spikes / (neurons x T) over the conv, embedding, attention-projection, feed-forward and head
 /// LIF layers (encoders and score neurons excluded).
 fn network_rate(inf: &Inference) -> f64 {
@@ -167,10 +127,6 @@ fn calibrated_model(preset: &Preset, frames: &[Frame]) -> anyhow::Result<(f32, M
         }
     }
     unreachable!("the last gain always returns")
-}
-
-fn percentile(sorted: &[Duration], p: f64) -> Duration {
-    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
 }
 
 fn report(

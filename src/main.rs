@@ -22,6 +22,8 @@ enum Command {
     Infer(cli::infer::Args),
     /// Write a model folder with seeded random weights (before a trained model exists).
     InitModel(cli::init_model::Args),
+    /// Post-training quantization of a model to B-bit weights and integer neurons (4..=8 bits).
+    Quantize(cli::quantize::Args),
     /// Sensor publisher: simulator (or a replayed recording) -> zero-copy frames at 10 Hz; applies decisions.
     Publish(cli::publish::Args),
     /// On-board inference daemon: waits for frames, validates, infers, publishes decisions; summary at exit.
@@ -56,6 +58,7 @@ fn main() -> anyhow::Result<()> {
         Command::Sim(args) => cli::sim::run(args),
         Command::Infer(args) => cli::infer::run(args),
         Command::InitModel(args) => cli::init_model::run(args),
+        Command::Quantize(args) => cli::quantize::run(args),
         Command::Publish(args) => cli::publish::run(args),
         Command::Daemon(args) => cli::daemon::run(args),
         Command::Drive(args) => cli::drive::run(args),

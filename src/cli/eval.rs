@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use serde_json::json;
-use spikedrive_engine::{Engine, FrameInput};
+use spikedrive_engine::{Engine, FrameInput, Inference};
 use spikedrive_highway::{Action, Env};
 use spikedrive_model::{Model, Variant};
 use spikedrive_scene::{SensorRig, highway_config};
@@ -28,11 +28,15 @@ pub(crate) struct Args {
     #[arg(long, default_value_t = 0)]
     seed: u64,
 
-    /// Print one JSON object instead of text: the means, and per episode (in seed order) the return,
-    /// mean speed, length, crash, the count of each action (in `actions_order`) and the action of
-    /// every step.
+    /// Print one JSON object instead of text: the means, the firing rate of every layer over all
+    /// frames, and per episode (in seed order) the return, mean speed, length, crash, the count of
+    /// each action (in `actions_order`) and the action of every step.
     #[arg(long)]
     json: bool,
+
+    /// Also print the firing rate of every layer over all frames (spikes / (neurons x T x frames)).
+    #[arg(long)]
+    rates: bool,
 }
 
 /// The outcome of greedy test episodes of one model.
@@ -48,6 +52,8 @@ pub(crate) struct Evaluation {
     pub(crate) actions: Vec<Vec<u8>>,
     /// Episodes that ended in a collision.
     pub(crate) crashes: u64,
+    /// Per layer (dataflow order): name and firing rate over all frames.
+    pub(crate) firing_rates: Vec<(String, f64)>,
 }
 
 impl Evaluation {
@@ -96,7 +102,9 @@ pub(crate) fn evaluate(dir: &Path, first_seed: u64, episodes: u64) -> Result<Eva
         crashed: vec![],
         actions: vec![],
         crashes: 0,
+        firing_rates: vec![],
     };
+    let mut rates = LayerRates::default();
     let mut frame = 0u64;
     for seed in first_seed..first_seed + episodes {
         env.reset(Some(seed));
@@ -109,7 +117,9 @@ pub(crate) fn evaluate(dir: &Path, first_seed: u64, episodes: u64) -> Result<Eva
                 pseudo: &obs.pseudo,
                 seed: frame,
             };
-            let action = engine.infer(&input)?.action;
+            let inference = engine.infer(&input)?;
+            rates.add(inference);
+            let action = inference.action;
             actions.push(u8::try_from(action).context("action index beyond u8")?);
             frame += 1;
             let out = env.step(Action::ALL[action]);
@@ -127,7 +137,37 @@ pub(crate) fn evaluate(dir: &Path, first_seed: u64, episodes: u64) -> Result<Eva
         eval.speeds.push(speed / len as f64);
         eval.lengths.push(len);
     }
+    eval.firing_rates = rates.rates();
     Ok(eval)
+}
+
+/// Spikes and neuron-steps per layer summed over frames.
+#[derive(Default)]
+struct LayerRates {
+    layers: Vec<(String, u64, u64)>,
+}
+
+impl LayerRates {
+    fn add(&mut self, inference: &Inference) {
+        if self.layers.is_empty() {
+            self.layers = (inference.layers.iter())
+                .map(|l| (l.name.clone(), 0, 0))
+                .collect();
+        }
+        let t = inference.time_steps as u64;
+        for ((_, spikes, steps), layer) in self.layers.iter_mut().zip(&inference.layers) {
+            *spikes += layer.counts.spikes;
+            *steps += layer.neurons * t;
+        }
+    }
+
+    /// Firing rate per layer with neurons.
+    fn rates(&self) -> Vec<(String, f64)> {
+        (self.layers.iter())
+            .filter(|(_, _, steps)| *steps > 0)
+            .map(|(name, spikes, steps)| (name.clone(), *spikes as f64 / *steps as f64))
+            .collect()
+    }
 }
 
 /// Runs `spikedrive eval`.
@@ -141,6 +181,7 @@ pub(crate) fn run(args: Args) -> Result<()> {
         "actions_order": Action::ALL.map(Action::name), "returns": eval.returns,
         "speeds": eval.speeds, "lengths": eval.lengths, "crashed": eval.crashed,
         "action_counts": eval.action_counts(), "actions": eval.actions,
+        "firing_rates": eval.firing_rates.iter().map(|(n, r)| (n.clone(), json!(r))).collect::<serde_json::Map<_, _>>(),
     });
     if args.json {
         println!("{summary}");
@@ -156,6 +197,11 @@ pub(crate) fn run(args: Args) -> Result<()> {
             eval.crashes,
             args.episodes
         );
+        if args.rates {
+            for (name, rate) in &eval.firing_rates {
+                println!("  {name:<14} firing rate {:.4}", rate);
+            }
+        }
     }
     Ok(())
 }

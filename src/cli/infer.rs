@@ -122,16 +122,21 @@ fn random_frames(n: usize, (nb, np): (usize, usize), seed: u64) -> Vec<Frame> {
 
 fn print_frame(k: usize, inf: &Inference, time: Duration) {
     let q: Vec<String> = inf.q.iter().map(|v| format!("{v:.4}")).collect();
+    // A quantized model runs in integers: its estimate uses the int8 constants.
+    let (energy, arithmetic) = match inf.quantized_bits {
+        Some(_) => ((inf.energy.int8_pj, inf.energy.ann_int8_pj), "int8"),
+        None => ((inf.energy.fp32_pj, inf.energy.ann_fp32_pj), "fp32"),
+    };
     println!(
-        "frame {k}: action {} Q [{}]  syn ops {}  MACs {}  spikes {}  rate {:.2}%  energy {:.1} nJ (ANN {:.1} nJ)  {:.0} us",
+        "frame {k}: action {} Q [{}]  syn ops {}  MACs {}  spikes {}  rate {:.2}%  energy ({arithmetic}) {:.1} nJ (ANN {:.1} nJ)  {:.0} us",
         inf.action,
         q.join(", "),
         inf.total.synaptic_ops,
         inf.total.macs,
         inf.total.spikes,
         100.0 * inf.firing_rate,
-        inf.energy.fp32_pj / 1e3,
-        inf.energy.ann_fp32_pj / 1e3,
+        energy.0 / 1e3,
+        energy.1 / 1e3,
         time.as_secs_f64() * 1e6
     );
 }

@@ -7,6 +7,7 @@ pub(crate) mod eval;
 pub(crate) mod infer;
 pub(crate) mod init_model;
 pub(crate) mod publish;
+pub(crate) mod quantize;
 pub(crate) mod report;
 pub(crate) mod sim;
 pub(crate) mod sweep;

@@ -45,6 +45,9 @@ pub struct Inference {
     pub time_steps: usize,
     /// All spikes / (all neurons x T).
     pub firing_rate: f64,
+    /// The weight width of a quantized model, whose engine runs in integers (its energy is then
+    /// [`Energy::int8_pj`]); `None` for f32 models.
+    pub quantized_bits: Option<u8>,
 }
 
 fn as_sequence<S: serde::Serializer>(
@@ -100,7 +103,7 @@ impl Engine {
         let sensors = &model.manifest().sensors;
         let mut layers = Layers(Vec::new());
         let (net, time_steps) = if model.quantized().is_some() {
-            let net = QuantNet::new(model, &mut layers)?;
+            let net = QuantNet::new(model, &mut layers, simd)?;
             let t = net.time_steps();
             (Net::Quant(Box::new(net)), t)
         } else if model.variant().is_spiking() {
@@ -131,6 +134,7 @@ impl Engine {
                 energy: Energy::default(),
                 time_steps,
                 firing_rate: 0.0,
+                quantized_bits: model.quantized().map(|q| q.params().bits),
             },
             trace: None,
         })

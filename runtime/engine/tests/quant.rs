@@ -2,7 +2,8 @@
 //! identical spikes at every layer and step, identical integer head outputs and Q-values, on
 //! random models at 4, 6 and 8 bits with both scale granularities and random frames (property
 //! tests), on the shipped model, and with a general tau_m; op counts by the f32 engine's
-//! definitions and its layers, names and dense costs.
+//! definitions and its layers, names and dense costs; the portable build equal to the one with
+//! this CPU's vector instructions.
 
 mod quant_dense;
 
@@ -40,7 +41,13 @@ fn frame(engine: &Engine, seed: u64, zeros: u64) -> (Vec<u8>, Vec<f32>) {
 }
 
 fn traced(model: &Model, bev: &[u8], pseudo: &[f32]) -> (Inference, Trace) {
-    let mut engine = Engine::new(model).unwrap();
+    let fast = traced_on(Engine::new(model).unwrap(), bev, pseudo);
+    let portable = traced_on(Engine::new_portable(model).unwrap(), bev, pseudo);
+    assert!(fast == portable, "the portable engine differs");
+    fast
+}
+
+fn traced_on(mut engine: Engine, bev: &[u8], pseudo: &[f32]) -> (Inference, Trace) {
     engine.set_trace(true);
     let inference = engine
         .infer(&FrameInput {

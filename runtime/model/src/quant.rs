@@ -27,8 +27,9 @@ pub const MEMBRANE_SHIFT: u32 = 8;
 pub const INPUT_FRACTION_BITS: u32 = 16;
 /// Fraction bits of the general leak multiplier ([`Leak::Multiplier`]).
 pub const LEAK_FRACTION_BITS: u32 = 16;
-/// Bound on every threshold and on the worst-case current of every layer: with it no sum, leak or
-/// reset leaves i32 (the loader rejects a model that could exceed it).
+/// Bound on every threshold (at most this) and on the worst-case current of every layer (below
+/// this): then membranes stay below it too, and no sum, difference, leak or reset leaves i32 (the
+/// loader rejects a model that could exceed it).
 pub const CURRENT_LIMIT: i64 = 1 << 30;
 
 /// Whether a layer has one weight scale or one per output channel.

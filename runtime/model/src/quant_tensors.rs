@@ -71,7 +71,7 @@ pub struct QuantTensor {
 /// The stored tensors of a quantized model and its scheme, checked: exactly the manifest's
 /// tensors with their dtypes and shapes; weights within ±qmax; scales positive and finite (one
 /// value per layer at layer granularity); thresholds in 1..=2^30 (negative ones in -2^30..=-1);
-/// membership triangles ordered; every layer's worst-case current within 2^30.
+/// membership triangles ordered; every layer's worst-case current below 2^30.
 #[derive(Clone, Debug, PartialEq)]
 pub struct QuantTensors {
     params: Quantization,
@@ -229,7 +229,7 @@ impl QuantTensors {
     }
 
     /// Worst case per output channel: |bias| + max |positional| + (2 sum |w|) << shift + 2 |residual|
-    /// (inputs are spikes or residual counts of at most 2) must stay within 2^30.
+    /// (inputs are spikes or residual counts of at most 2) must stay below 2^30.
     fn check_current_bound(&self, layer: &str, weights: &[i8], bias: &[i32]) -> Result<(), String> {
         let out = bias.len();
         let fan_in = weights.len() / out.max(1);
@@ -252,10 +252,10 @@ impl QuantTensors {
                 + pos_max
                 + (synaptic << self.params.membrane_shift)
                 + residual.map_or(0, |r| 2 * i64::from(r[c]).abs());
-            if bound > CURRENT_LIMIT {
+            if bound >= CURRENT_LIMIT {
                 return Err(format!(
-                    "output channel {c} can reach a current of {bound}, beyond 2^30 (the i32 \
-                     accumulator's safe range)"
+                    "output channel {c} can reach a current of {bound}, not below 2^30 (the \
+                     i32 accumulator's safe range)"
                 ));
             }
         }

@@ -239,7 +239,7 @@ fn a_bias_that_could_overflow_the_accumulator_is_rejected() {
     let err = load_err(&dir);
     assert!(
         matches!(&err, ModelError::Quantized { tensor, reason, .. }
-            if tensor == "head.hidden" && reason.contains("beyond 2^30")),
+            if tensor == "head.hidden" && reason.contains("not below 2^30")),
         "{err}"
     );
 }

@@ -6,9 +6,8 @@
 //! the sensor's f32) and triangle (a, b, c) in the same units give the degree
 //! `((p - a) << 16) / (b - a)` for a < p <= b, `((c - p) << 16) / (c - b)` for b < p <= c, else 0
 //! (integer division rounding toward zero, in i64). Each step every IF neuron does
-//! `v += degree; if v >= if_threshold { spike; v -= if_threshold }`.
-
-use super::layer::Spikes;
+//! `v += degree; if v >= if_threshold { spike; v -= if_threshold }`; the trains of all steps are
+//! computed at once as spike rasters (`super::raster`).
 
 /// One modality's encoder with its per-frame state.
 #[derive(Clone, Debug)]
@@ -21,9 +20,6 @@ pub(crate) struct IntEncoder {
     threshold: i32,
     /// This frame's pixels in units of 2^-16.
     pub(crate) pixels: Vec<i32>,
-    degrees: Vec<i32>,
-    membrane: Vec<i32>,
-    pub(crate) out: Spikes,
 }
 
 /// Fraction bits of pixels and degrees.
@@ -38,7 +34,6 @@ impl IntEncoder {
         mf: &[i32],
         threshold: i32,
     ) -> IntEncoder {
-        let neurons = elements * count;
         IntEncoder {
             count,
             channels,
@@ -48,44 +43,52 @@ impl IntEncoder {
                 .collect(),
             threshold,
             pixels: vec![0; elements],
-            degrees: vec![0; neurons],
-            membrane: vec![0; neurons],
-            out: Spikes::with_capacity(neurons),
         }
     }
 
     /// IF neurons (= the first conv's input elements).
     pub(crate) fn neurons(&self) -> usize {
-        self.membrane.len()
+        self.pixels.len() * self.count
     }
 
-    /// Degrees of this frame's pixels and IF membranes to 0; returns the degrees computed.
-    pub(crate) fn begin_frame(&mut self) -> u64 {
-        let n = self.count;
-        for (e, &p) in self.pixels.iter().enumerate() {
-            let ch = e % self.channels;
+    /// The spike rasters of all `steps` (<= 64) of this frame's pixels into `raster` (bit t =
+    /// spike at step t, one u64 per neuron); returns the degrees computed (all of them by the
+    /// definition of the count; a pixel equal to the previous one of its channel has the same
+    /// degrees and trains, which are copied).
+    pub(crate) fn encode(&mut self, steps: usize, raster: &mut [u64]) -> u64 {
+        let (n, c) = (self.count, self.channels);
+        for e in 0..self.pixels.len() {
+            let row = e * n;
+            if e >= c && self.pixels[e] == self.pixels[e - c] {
+                // A few values: a loop, not a call to memmove.
+                for i in row..row + n {
+                    raster[i] = raster[i - c * n];
+                }
+                continue;
+            }
+            let p = i64::from(self.pixels[e]);
             for i in 0..n {
-                self.degrees[e * n + i] = degree(self.triangles[ch * n + i], i64::from(p));
+                let d = degree(self.triangles[(e % c) * n + i], p);
+                raster[row + i] = train(d, self.threshold, steps);
             }
         }
-        self.membrane.fill(0);
-        self.degrees.len() as u64
+        (self.pixels.len() * n) as u64
     }
+}
 
-    /// One step of every IF neuron into [`IntEncoder::out`]; returns the spikes.
-    pub(crate) fn step(&mut self) -> u64 {
-        self.out.clear();
-        let th = self.threshold;
-        for (i, (v, &d)) in self.membrane.iter_mut().zip(&self.degrees).enumerate() {
-            // v < th <= 2^30 and d <= 2^16: no overflow.
-            *v += d;
-            if *v >= th {
-                *v -= th;
-                self.out.push(i as u32, 1);
-            }
+/// The spikes of an IF neuron with constant input `degree` over `steps` steps, as raster bits:
+/// `v += degree; if v >= threshold { spike; v -= threshold }` from v = 0.
+fn train(degree: i32, threshold: i32, steps: usize) -> u64 {
+    let (mut v, mut bits) = (0i32, 0u64);
+    for t in 0..steps {
+        // v < threshold <= 2^30 and degree <= 2^16: no overflow.
+        v += degree;
+        if v >= threshold {
+            v -= threshold;
+            bits |= 1 << t;
         }
-        self.out.len() as u64
     }
+    bits
 }
 
 /// The triangular degree of `p` in units of 2^-16 (module doc).
@@ -121,10 +124,10 @@ mod tests {
     fn if_neurons_fire_at_the_threshold_with_subtractive_reset() {
         let one = 1 << 16;
         // One pixel, one function; the degree is 3/4 of the threshold.
-        let mut enc = IntEncoder::new(1, 1, 1, &[0, 4, 8], one);
-        enc.pixels[0] = 3;
-        enc.begin_frame();
-        let fired: Vec<u64> = (0..4).map(|_| enc.step()).collect();
-        assert_eq!(fired, [0, 1, 1, 1]);
+        let mut enc = IntEncoder::new(2, 1, 1, &[0, 4, 8], one);
+        enc.pixels.copy_from_slice(&[3, 3]);
+        let mut raster = [0; 2];
+        assert_eq!(enc.encode(4, &mut raster), 2);
+        assert_eq!(raster, [0b1110, 0b1110], "steps 1, 2, 3 fire; the repeat is a copy");
     }
 }

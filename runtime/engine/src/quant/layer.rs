@@ -1,6 +1,6 @@
-//! The integer kernels of a quantized network's synaptic layers: integer spike lists, integer LIF
-//! populations with per-channel thresholds, and the event-driven convolution and token-wise
-//! linear layer on I8 weights (`runtime/model/FORMAT.md`, "Quantized models").
+//! The integer kernels of a quantized network's token layers: integer spike lists, integer LIF
+//! populations with per-channel thresholds, and the event-driven token-wise linear layer on I8
+//! weights (`runtime/model/FORMAT.md`, "Quantized models"; the convolutions are in `raster`).
 //!
 //! A layer's current for neuron n of channel c at one step is
 //! `(sum of w_int * value over this step's input events) << membrane_shift + rest[n]`
@@ -9,6 +9,7 @@
 //! and subtracts the threshold; a ternary neuron with `v <= threshold_neg[c]` emits -1 and
 //! subtracts that.
 
+use crate::simd::Simd;
 use spikedrive_model::Leak;
 
 /// The nonzero outputs of a layer in one step: ascending indices with small integer values
@@ -84,6 +85,7 @@ pub(crate) fn merge_counts(a: &Spikes, b: &Spikes, out: &mut Spikes) {
 /// values repeated over positions), membranes, the synaptic sums of the step and its spikes.
 #[derive(Clone, Debug)]
 pub(crate) struct IntNeurons {
+    simd: Simd,
     leak: Leak,
     shift: u32,
     threshold: Vec<i32>,
@@ -94,6 +96,8 @@ pub(crate) struct IntNeurons {
     pub(crate) membrane: Vec<i32>,
     /// This step's sum of weights of the input events, weight units.
     pub(crate) sum: Vec<i32>,
+    /// This step's outputs per neuron.
+    flags: Vec<i8>,
     pub(crate) out: Spikes,
 }
 
@@ -101,6 +105,7 @@ impl IntNeurons {
     /// `rest.len()` neurons whose channel is `n % channels` for the per-channel `threshold` and
     /// `threshold_neg` (`channels` = their length).
     pub(crate) fn new(
+        simd: Simd,
         leak: Leak,
         shift: u32,
         rest: Vec<i32>,
@@ -110,6 +115,7 @@ impl IntNeurons {
         let n = rest.len();
         let per_neuron = |t: &[i32]| (0..n).map(|i| t[i % t.len()]).collect::<Vec<_>>();
         IntNeurons {
+            simd,
             leak,
             shift,
             threshold: per_neuron(threshold),
@@ -117,6 +123,7 @@ impl IntNeurons {
             rest,
             membrane: vec![0; n],
             sum: vec![0; n],
+            flags: vec![0; n],
             out: Spikes::with_capacity(n),
         }
     }
@@ -134,50 +141,99 @@ impl IntNeurons {
     /// neuron, added after the synaptic sum); writes the spikes into [`IntNeurons::out`], clears
     /// the sums for the next step and returns the spike count.
     pub(crate) fn fire(&mut self, extra: Option<(&Spikes, &[i32])>) -> u64 {
-        if let Some((residual, unit)) = extra {
-            let channels = unit.len();
-            for (i, v) in residual.iter() {
-                let i = i as usize;
-                // Fits: the loader bounds |bias| + |w| terms + 2 |residual unit| by 2^30.
-                self.rest[i] += i32::from(v) * unit[i % channels];
-            }
-        }
+        self.add_residual(extra, 1);
+        self.update();
+        self.add_residual(extra, -1);
         self.out.clear();
-        let shift = self.shift;
-        for n in 0..self.rest.len() {
-            let x = (self.sum[n] << shift) + self.rest[n];
-            let v = self.leak.apply(self.membrane[n], x);
-            let spike = if v >= self.threshold[n] {
-                1
-            } else if self.threshold_neg.as_ref().is_some_and(|t| v <= t[n]) {
-                -1
-            } else {
-                0
-            };
-            self.membrane[n] = match spike {
-                1 => v - self.threshold[n],
-                -1 => v - self.threshold_neg.as_ref().map_or(0, |t| t[n]),
-                _ => v,
-            };
-            if spike != 0 {
-                self.out.push(n as u32, spike);
+        // Eight flags per test (most neurons are silent), then the rest one by one.
+        let words = self.flags.chunks_exact(8);
+        let tail = words.len() * 8;
+        for (word, flags) in words.enumerate() {
+            let bytes: [u8; 8] = std::array::from_fn(|i| flags[i] as u8);
+            if u64::from_ne_bytes(bytes) == 0 {
+                continue;
+            }
+            for (n, &f) in flags.iter().enumerate() {
+                if f != 0 {
+                    self.out.push((word * 8 + n) as u32, f);
+                }
             }
         }
+        for (n, &f) in self.flags.iter().enumerate().skip(tail) {
+            if f != 0 {
+                self.out.push(n as u32, f);
+            }
+        }
+        self.out.len() as u64
+    }
+
+    /// Adds `sign` times the residual term of `extra` to the resting currents.
+    fn add_residual(&mut self, extra: Option<(&Spikes, &[i32])>, sign: i32) {
         if let Some((residual, unit)) = extra {
             let channels = unit.len();
             for (i, v) in residual.iter() {
                 let i = i as usize;
-                self.rest[i] -= i32::from(v) * unit[i % channels];
+                // Fits: the loader bounds |bias| + |w| terms + 2 |residual unit| below 2^30.
+                self.rest[i] += sign * i32::from(v) * unit[i % channels];
             }
         }
-        self.sum.fill(0);
-        self.out.len() as u64
+    }
+
+    simd_copies! {
+        /// The membrane update of every neuron into `flags` (-1, 0, +1), clearing the sums.
+        fn update(&mut self) = update_avx2 => update_pass, by self.simd
+    }
+
+    /// The loop of [`IntNeurons::update`]: branch-free, so the compiler vectorises it. Currents
+    /// and membranes stay below 2^30 in magnitude (the loader's bound; a leak lands between
+    /// membrane and current, a reset moves toward 0), so `x - v` fits i32 and the shift form
+    /// equals [`Leak::apply`].
+    #[inline(always)]
+    fn update_pass(&mut self) {
+        let shift = self.shift;
+        let n = self.rest.len();
+        let (sum, rest, membrane, flags) = (
+            &mut self.sum[..n],
+            &self.rest[..n],
+            &mut self.membrane[..n],
+            &mut self.flags[..n],
+        );
+        let up = &self.threshold[..n];
+        match (self.leak, &self.threshold_neg) {
+            (Leak::Shift(k), None) => {
+                for i in 0..n {
+                    let x = (sum[i] << shift) + rest[i];
+                    let v = membrane[i] + ((x - membrane[i]) >> k);
+                    let fire = i32::from(v >= up[i]);
+                    membrane[i] = v - fire * up[i];
+                    flags[i] = fire as i8;
+                    sum[i] = 0;
+                }
+            }
+            (leak, negative) => {
+                for i in 0..n {
+                    let x = (sum[i] << shift) + rest[i];
+                    let v = leak.apply(membrane[i], x);
+                    let down = negative.as_ref().map_or(i32::MIN, |t| t[i]);
+                    let (f, reset) = if v >= up[i] {
+                        (1, up[i])
+                    } else if v <= down {
+                        (-1, down)
+                    } else {
+                        (0, 0)
+                    };
+                    membrane[i] = v - reset;
+                    flags[i] = f;
+                    sum[i] = 0;
+                }
+            }
+        }
     }
 }
 
 /// Adds the I8 row `w` times `value` into `sum`.
 #[inline(always)]
-fn add_row(sum: &mut [i32], w: &[i8], value: i8) {
+pub(crate) fn add_row(sum: &mut [i32], w: &[i8], value: i8) {
     if value == 1 {
         for (s, &w) in sum.iter_mut().zip(w) {
             *s += i32::from(w);
@@ -194,6 +250,7 @@ fn add_row(sum: &mut [i32], w: &[i8], value: i8) {
 /// contiguous row: input event `token * in + c` adds row c into outputs `token * out ..`.
 #[derive(Clone, Debug)]
 pub(crate) struct IntLinear {
+    simd: Simd,
     inputs: usize,
     outputs: usize,
     weights: Vec<i8>,
@@ -201,7 +258,7 @@ pub(crate) struct IntLinear {
 
 impl IntLinear {
     /// From a PyTorch-layout weight [out, in].
-    pub(crate) fn new(weight: &[i8], outputs: usize) -> IntLinear {
+    pub(crate) fn new(simd: Simd, weight: &[i8], outputs: usize) -> IntLinear {
         let inputs = weight.len() / outputs;
         let mut weights = vec![0; weight.len()];
         for o in 0..outputs {
@@ -210,6 +267,7 @@ impl IntLinear {
             }
         }
         IntLinear {
+            simd,
             inputs,
             outputs,
             weights,
@@ -224,8 +282,14 @@ impl IntLinear {
         self.inputs
     }
 
-    /// Adds the rows of `events` into `sum`; returns the synaptic ops (out_features per event).
-    pub(crate) fn scatter(&self, events: &Spikes, sum: &mut [i32]) -> u64 {
+    simd_copies! {
+        /// Adds the rows of `events` into `sum`; returns the synaptic ops (out_features per event).
+        pub(crate) fn scatter(&self, events: &Spikes, sum: &mut [i32]) -> u64
+            = scatter_avx2 => scatter_pass, by self.simd
+    }
+
+    #[inline(always)]
+    fn scatter_pass(&self, events: &Spikes, sum: &mut [i32]) -> u64 {
         let (n, m) = (self.inputs, self.outputs);
         for (index, value) in events.iter() {
             let (token, c) = (index as usize / n, index as usize % n);
@@ -236,89 +300,6 @@ impl IntLinear {
             );
         }
         (events.len() * m) as u64
-    }
-}
-
-/// An unpadded convolution on I8 weights, re-laid out as [ky][kx][in][out]: an input spike at
-/// (x, y, c) adds, for every output position whose window holds it, the out-channel row of its
-/// tap into that position.
-#[derive(Clone, Debug)]
-pub(crate) struct IntConv {
-    in_channels: usize,
-    out_channels: usize,
-    kernel: usize,
-    stride: usize,
-    /// Input size [first, second].
-    input: [usize; 2],
-    output: [usize; 2],
-    weights: Vec<i8>,
-}
-
-impl IntConv {
-    /// From a PyTorch-layout weight [out, in, kh, kw].
-    pub(crate) fn new(shape: &spikedrive_model::ConvShape, weight: &[i8]) -> IntConv {
-        let (ci, co, k) = (shape.in_channels, shape.out_channels, shape.kernel);
-        let mut weights = vec![0; weight.len()];
-        for o in 0..co {
-            for c in 0..ci {
-                for ky in 0..k {
-                    for kx in 0..k {
-                        weights[((ky * k + kx) * ci + c) * co + o] =
-                            weight[((o * ci + c) * k + ky) * k + kx];
-                    }
-                }
-            }
-        }
-        IntConv {
-            in_channels: ci,
-            out_channels: co,
-            kernel: k,
-            stride: shape.stride,
-            input: shape.input,
-            output: shape.output,
-            weights,
-        }
-    }
-
-    /// Output neurons: positions x out channels.
-    pub(crate) fn output_len(&self) -> usize {
-        self.output[0] * self.output[1] * self.out_channels
-    }
-
-    /// Output positions along one axis whose window covers input coordinate `x`.
-    fn covering(&self, x: usize, axis: usize) -> std::ops::Range<usize> {
-        let (k, s) = (self.kernel, self.stride);
-        let first = (x + 1).saturating_sub(k).div_ceil(s);
-        let last = (x / s + 1).min(self.output[axis]);
-        first..last.max(first)
-    }
-
-    /// Adds the taps of `events` (index `(x * second + y) * in + c`) into `sum` (positions x out);
-    /// returns the synaptic ops: out channels per tap that lands on an output position.
-    pub(crate) fn scatter(&self, events: &Spikes, sum: &mut [i32]) -> u64 {
-        let (ci, co, k, s) = (
-            self.in_channels,
-            self.out_channels,
-            self.kernel,
-            self.stride,
-        );
-        let mut ops = 0;
-        for (index, value) in events.iter() {
-            let index = index as usize;
-            let (pixel, c) = (index / ci, index % ci);
-            let (x, y) = (pixel / self.input[1], pixel % self.input[1]);
-            for ox in self.covering(x, 0) {
-                let ky = x - ox * s;
-                for oy in self.covering(y, 1) {
-                    let kx = y - oy * s;
-                    let out = (ox * self.output[1] + oy) * co;
-                    let w = &self.weights[((ky * k + kx) * ci + c) * co..][..co];
-                    add_row(&mut sum[out..out + co], w, value);
-                    ops += co as u64;
-                }
-            }
-        }
-        ops
     }
 }
 
@@ -349,7 +330,7 @@ mod tests {
     #[test]
     fn ternary_neurons_fire_both_ways_with_subtractive_reset() {
         // Two neurons of one channel; threshold 4, negative threshold -8, tau 2, shift 0.
-        let mut n = IntNeurons::new(Leak::Shift(1), 0, vec![0, 0], &[4], Some(&[-8]));
+        let mut n = IntNeurons::new(Simd::Portable, Leak::Shift(1), 0, vec![0, 0], &[4], Some(&[-8]));
         n.sum.copy_from_slice(&[9, -17]);
         assert_eq!(n.fire(None), 2);
         // v = 0 + floor(9 / 2) = 4 -> fires, 0; v = floor(-17 / 2) = -9 -> fires, -1.
@@ -363,7 +344,7 @@ mod tests {
 
     #[test]
     fn residual_is_added_for_one_step_only() {
-        let mut n = IntNeurons::new(Leak::Shift(0), 0, vec![0, 0], &[10, 10], None);
+        let mut n = IntNeurons::new(Simd::Portable, Leak::Shift(0), 0, vec![0, 0], &[10, 10], None);
         let residual = spikes(&[(1, 2)]);
         n.fire(Some((&residual, &[3, 5])));
         assert_eq!(n.membrane, [0, 10 - 10]);

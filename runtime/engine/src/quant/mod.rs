@@ -11,14 +11,17 @@
 mod attention;
 mod encoder;
 mod layer;
+mod raster;
 
 use attention::{IntAttention, Shape};
 use encoder::IntEncoder;
-use layer::{IntConv, IntLinear, IntNeurons, Spikes, merge_counts};
+use layer::{IntLinear, IntNeurons, Spikes, merge_counts};
+use raster::{MAX_STEPS, RasterConv, raster_spikes, step_events};
 
 use crate::decoder::PopulationDecoder;
 use crate::error::EngineError;
 use crate::ledger::{Layers, Trace};
+use crate::simd::Simd;
 use spikedrive_model::{Model, QuantTensors, Quantization, Trunk};
 
 /// A synaptic layer (conv or linear) with its neurons and ledger index.
@@ -29,12 +32,24 @@ struct Synaptic<K> {
     layer: usize,
 }
 
-/// One modality: encoder and conv stack.
+/// One trunk convolution, its ledger index and its output rasters of the frame.
+#[derive(Clone, Debug)]
+struct TrunkConv {
+    kernel: RasterConv,
+    layer: usize,
+    raster: Vec<u64>,
+}
+
+/// One modality: encoder and conv stack, run over the whole frame before the other layers (they
+/// depend on it, it on nothing after it), and the last conv's spikes of the current step.
 #[derive(Clone, Debug)]
 struct IntTrunk {
     encoder: IntEncoder,
     encoder_layer: usize,
-    convs: Vec<Synaptic<IntConv>>,
+    /// The encoder's rasters of the frame.
+    input: Vec<u64>,
+    convs: Vec<TrunkConv>,
+    tokens: Spikes,
 }
 
 /// The integer network with its preallocated per-frame state.
@@ -79,6 +94,7 @@ pub(crate) struct QuantNet {
 
 /// Reads a quantized model's tensors and builds its layers.
 struct Builder<'a> {
+    simd: Simd,
     model: &'a Model,
     store: &'a QuantTensors,
     params: &'a Quantization,
@@ -93,6 +109,7 @@ impl Builder<'_> {
         let threshold = self.i32(&format!("{layer}.threshold"))?;
         let negative = self.store.i32(&format!("{layer}.threshold_neg")).ok();
         Ok(IntNeurons::new(
+            self.simd,
             self.params.leak,
             self.params.membrane_shift,
             rest,
@@ -111,7 +128,8 @@ impl Builder<'_> {
         layers: &mut Layers,
     ) -> Result<Synaptic<IntLinear>, EngineError> {
         let bias = self.i32(&format!("{name}.bias"))?;
-        let kernel = IntLinear::new(self.store.i8(&format!("{name}.weight"))?, bias.len());
+        let weight = self.store.i8(&format!("{name}.weight"))?;
+        let kernel = IntLinear::new(self.simd, weight, bias.len());
         let m = kernel.outputs();
         let mut rest: Vec<i32> = (0..tokens * m).map(|i| bias[i % m]).collect();
         if positional {
@@ -145,29 +163,42 @@ impl Builder<'_> {
         let encoder_layer = layers.register(&format!("enc.{prefix}"), encoder.neurons(), 0);
         let mut convs = Vec::with_capacity(trunk.convs.len());
         for shape in &trunk.convs {
-            let kernel = IntConv::new(shape, self.store.i8(&format!("{}.weight", shape.name))?);
-            let bias = self.i32(&format!("{}.bias", shape.name))?;
+            let tensor = |kind: &str| format!("{}.{kind}", shape.name);
+            let kernel = RasterConv::new(
+                (self.simd, self.params.leak, self.params.membrane_shift),
+                shape,
+                self.store.i8(&tensor("weight"))?,
+                self.i32(&tensor("bias"))?,
+                self.i32(&tensor("threshold"))?,
+            );
             let n = kernel.output_len();
-            let rest = (0..n).map(|i| bias[i % bias.len()]).collect();
             let k2 = shape.kernel * shape.kernel;
             let dense = (n * shape.in_channels * k2) as u64;
-            convs.push(Synaptic {
-                neurons: self.neurons(&shape.name, rest)?,
-                layer: layers.register(&shape.name, n, dense),
+            convs.push(TrunkConv {
                 kernel,
+                layer: layers.register(&shape.name, n, dense),
+                raster: vec![0; n],
             });
         }
+        let last = convs.last().map_or(0, |c| c.raster.len());
         Ok(IntTrunk {
+            input: vec![0; encoder.neurons()],
             encoder,
             encoder_layer,
             convs,
+            tokens: Spikes::with_capacity(last),
         })
     }
 }
 
 impl QuantNet {
     /// Builds the integer network of a quantized `model`, registering its layers in `layers`.
-    pub(crate) fn new(model: &Model, layers: &mut Layers) -> Result<QuantNet, EngineError> {
+    /// The kernels run the copies `simd` selects.
+    pub(crate) fn new(
+        model: &Model,
+        layers: &mut Layers,
+        simd: Simd,
+    ) -> Result<QuantNet, EngineError> {
         let unsupported = |reason: String| EngineError::Unsupported { reason };
         let store = model
             .quantized()
@@ -178,13 +209,14 @@ impl QuantNet {
             .neuron
             .as_ref()
             .ok_or_else(|| unsupported("quantized model without neuron parameters".into()))?;
-        if neuron.time_steps > usize::from(u8::MAX) - 1 {
+        if neuron.time_steps > MAX_STEPS {
             return Err(unsupported(format!(
-                "{} time steps (at most 254)",
+                "{} time steps (the integer engine runs at most {MAX_STEPS})",
                 neuron.time_steps
             )));
         }
         let b = Builder {
+            simd,
             model,
             store,
             params,
@@ -223,6 +255,7 @@ impl QuantNet {
         );
         let score_layer = layers.register("attn.score", shape.score_neurons(), shape.dense_macs());
         let o = IntNeurons::new(
+            simd,
             params.leak,
             params.membrane_shift,
             vec![0; nq * d],
@@ -235,7 +268,7 @@ impl QuantNet {
         let ffn2 = b.linear("ffn.2", nq, false, layers)?;
         let head = b.linear("head.hidden", 1, false, layers)?;
         let out_bias = b.i32("head.out.bias")?.to_vec();
-        let out = IntLinear::new(store.i8("head.out.weight")?, out_bias.len());
+        let out = IntLinear::new(simd, store.i8("head.out.weight")?, out_bias.len());
         let out_layer = layers.register("head.out", 0, (out.inputs() * out.outputs()) as u64);
         let unit = f64::from(1u32 << params.membrane_shift);
         let lambda_unit = store
@@ -317,7 +350,10 @@ impl QuantNet {
             // v is in [0, 1] after scaling (checked by the engine): the result is in 0..=2^16.
             *p = (f64::from(v) * self.pseudo_unit).round() as i32;
         }
-        self.begin_frame(layers);
+        self.begin_frame();
+        for trunk in [&mut self.bev, &mut self.lidar] {
+            trunk_frame(trunk, self.time_steps, layers, trace.as_deref_mut());
+        }
         for t in 0..self.time_steps {
             self.step(t, layers, trace.as_deref_mut());
         }
@@ -341,13 +377,7 @@ impl QuantNet {
         }
     }
 
-    fn begin_frame(&mut self, layers: &mut Layers) {
-        for trunk in [&mut self.bev, &mut self.lidar] {
-            layers[trunk.encoder_layer].counts.macs += trunk.encoder.begin_frame();
-            for conv in &mut trunk.convs {
-                conv.neurons.reset();
-            }
-        }
+    fn begin_frame(&mut self) {
         for layer in [
             &mut self.embed_bev,
             &mut self.embed_lidar,
@@ -369,17 +399,20 @@ impl QuantNet {
     /// Step t of the whole network.
     fn step(&mut self, t: usize, layers: &mut Layers, mut trace: Option<&mut Trace>) {
         let tr = &mut trace;
-        trunk_step(&mut self.bev, t, layers, tr.as_deref_mut());
-        trunk_step(&mut self.lidar, t, layers, tr.as_deref_mut());
+        for trunk in [&mut self.bev, &mut self.lidar] {
+            let last = trunk.convs.last().expect("a trunk has convs");
+            trunk.tokens.clear();
+            step_events(&last.raster, t, |i| trunk.tokens.push(i, 1));
+        }
         linear_step(
             &mut self.embed_bev,
-            tokens(&self.bev),
+            &self.bev.tokens,
             None,
             t,
             layers,
             tr.as_deref_mut(),
         );
-        let lidar_tokens = tokens(&self.lidar);
+        let lidar_tokens = &self.lidar.tokens;
         linear_step(
             &mut self.embed_lidar,
             lidar_tokens,
@@ -482,11 +515,6 @@ impl QuantNet {
     }
 }
 
-/// The last conv's spikes of this step: the embedding's input.
-fn tokens(trunk: &IntTrunk) -> &Spikes {
-    &trunk.convs.last().expect("a trunk has convs").neurons.out
-}
-
 /// Books one step of a neuron layer: `neurons` updates and `spikes` spikes.
 fn booked(layers: &mut Layers, layer: usize, neurons: usize, spikes: u64) {
     let counts = &mut layers[layer].counts;
@@ -494,28 +522,41 @@ fn booked(layers: &mut Layers, layer: usize, neurons: usize, spikes: u64) {
     counts.spikes += spikes;
 }
 
-/// Step t of one trunk: the encoder, then each conv on the spikes of the one before.
-fn trunk_step(trunk: &mut IntTrunk, t: usize, layers: &mut Layers, mut trace: Option<&mut Trace>) {
-    let spikes = trunk.encoder.step();
-    booked(layers, trunk.encoder_layer, trunk.encoder.neurons(), spikes);
-    if let Some(trace) = trace.as_deref_mut() {
-        trace.record_pairs(trunk.encoder_layer, t, trunk.encoder.out.pairs());
-    }
+/// All `steps` of one trunk: the encoder's rasters, then each conv on the rasters before.
+fn trunk_frame(
+    trunk: &mut IntTrunk,
+    steps: usize,
+    layers: &mut Layers,
+    mut trace: Option<&mut Trace>,
+) {
+    let degrees = trunk.encoder.encode(steps, &mut trunk.input);
+    layers[trunk.encoder_layer].counts.macs += degrees;
+    let mut input_spikes = raster_spikes(&trunk.input);
+    booked(layers, trunk.encoder_layer, trunk.input.len() * steps, input_spikes);
+    record_rasters(trace.as_deref_mut(), trunk.encoder_layer, steps, &trunk.input);
     for i in 0..trunk.convs.len() {
         let (done, rest) = trunk.convs.split_at_mut(i);
-        let input = done
-            .last()
-            .map_or(&trunk.encoder.out, |prev| &prev.neurons.out);
+        let input = done.last().map_or(&trunk.input, |prev| &prev.raster);
         let conv = &mut rest[0];
-        let ops = conv.kernel.scatter(input, &mut conv.neurons.sum);
+        let ops = conv.kernel.fire_frame(input, steps, &mut conv.raster);
         let counts = &mut layers[conv.layer].counts;
-        counts.input_events += input.len() as u64;
+        counts.input_events += input_spikes;
         counts.synaptic_ops += ops;
-        let spikes = conv.neurons.fire(None);
-        booked(layers, conv.layer, conv.neurons.len(), spikes);
-        if let Some(trace) = trace.as_deref_mut() {
-            trace.record_pairs(conv.layer, t, conv.neurons.out.pairs());
-        }
+        input_spikes = raster_spikes(&conv.raster);
+        booked(layers, conv.layer, conv.raster.len() * steps, input_spikes);
+        record_rasters(trace.as_deref_mut(), conv.layer, steps, &conv.raster);
+    }
+}
+
+/// Records a layer's rasters step by step in the trace, if tracing (which allocates anyway).
+fn record_rasters(trace: Option<&mut Trace>, layer: usize, steps: usize, raster: &[u64]) {
+    let Some(trace) = trace else {
+        return;
+    };
+    for t in 0..steps {
+        let mut events = Vec::new();
+        step_events(raster, t, |i| events.push((i, 1.0)));
+        trace.record_pairs(layer, t, events.into_iter());
     }
 }
 
