@@ -14,10 +14,10 @@
 //! `SPIKEDRIVE_BENCH_FRAMES=4 valgrind --tool=callgrind --toggle-collect='*Engine::infer*'`,
 //! which counts only the engine's frames (calibration included; the same frames every run).
 
-#[path = "../runtime/engine/tests/engine_dense/mod.rs"]
-mod engine_dense;
 #[path = "common/mod.rs"]
 mod common;
+#[path = "../runtime/engine/tests/engine_dense/mod.rs"]
+mod engine_dense;
 
 use std::hint::black_box;
 use std::time::Duration;

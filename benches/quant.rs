@@ -51,7 +51,9 @@ fn cpu_model() -> String {
     let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
     info.lines()
         .find_map(|l| l.strip_prefix("model name"))
-        .map_or("unknown".into(), |l| l.trim_start_matches([' ', '\t', ':']).to_owned())
+        .map_or("unknown".into(), |l| {
+            l.trim_start_matches([' ', '\t', ':']).to_owned()
+        })
 }
 
 /// Thread-CPU times of each engine per frame and pass, and both engines' last inference per frame.
@@ -74,7 +76,10 @@ fn compare(name: &str, model: &Model, int8: &Model, frames: &[Frame]) -> anyhow:
         agree: 0,
         q_difference: 0.0,
         q_spread: 0.0,
-        sample: (infer(&mut engines[0], &frames[0])?, infer(&mut engines[1], &frames[0])?),
+        sample: (
+            infer(&mut engines[0], &frames[0])?,
+            infer(&mut engines[1], &frames[0])?,
+        ),
     };
     for pass in 0..=PASSES {
         for (k, frame) in frames.iter().enumerate() {
@@ -92,7 +97,9 @@ fn compare(name: &str, model: &Model, int8: &Model, frames: &[Frame]) -> anyhow:
                 t.agree += usize::from(f.action == q.action);
                 let diff = f.q.iter().zip(&q.q).map(|(a, b)| f64::from((a - b).abs()));
                 t.q_difference += diff.sum::<f64>() / f.q.len() as f64;
-                let (lo, hi) = f.q.iter().fold((f32::MAX, f32::MIN), |(l, h), &v| (l.min(v), h.max(v)));
+                let (lo, hi) =
+                    f.q.iter()
+                        .fold((f32::MAX, f32::MIN), |(l, h), &v| (l.min(v), h.max(v)));
                 t.q_spread += f64::from(hi - lo);
             }
         }

@@ -9,11 +9,13 @@ use spikedrive_model::{Granularity, MANIFEST_FILE, MAX_BITS, MIN_BITS, Model, TE
 
 /// Arguments of `spikedrive quantize`.
 #[derive(clap::Args)]
-#[command(after_help = "Weights: symmetric scale per output channel (or per layer), \
+#[command(
+    after_help = "Weights: symmetric scale per output channel (or per layer), \
     round to nearest, saturated to +-(2^(B-1) - 1), stored as I8. Biases, positional terms, \
     thresholds and residual units: I32 in each channel's membrane units (1/256 of a weight unit); \
     membership functions in units of 2^-16; the leak at tau_m = 2 is a shift. The decoder MLP \
-    stays f32. Details and measured returns per bit width: docs/quantization.md.")]
+    stays f32. Details and measured returns per bit width: docs/quantization.md."
+)]
 pub(crate) struct Args {
     /// Weight width in bits.
     #[arg(long, value_parser = clap::value_parser!(u8).range(i64::from(MIN_BITS)..=i64::from(MAX_BITS)))]
@@ -41,8 +43,8 @@ pub(crate) fn run(args: Args) -> anyhow::Result<()> {
             args.output.display()
         );
     }
-    let model = Model::load(&args.input)
-        .with_context(|| format!("loading {}", args.input.display()))?;
+    let model =
+        Model::load(&args.input).with_context(|| format!("loading {}", args.input.display()))?;
     let quantized = model
         .quantize(args.bits, args.granularity)
         .with_context(|| format!("quantizing {}", args.input.display()))?;

@@ -67,7 +67,7 @@ impl Model {
         let (tensors, quant) = match &manifest.quantization {
             Some(params) => {
                 let q = QuantTensors::new(params.clone(), &manifest.tensors, stored, path)?;
-                (q.float_view(&float_specs(&manifest)), Some(Box::new(q)))
+                (float_view(&q, &float_specs(&manifest)), Some(Box::new(q)))
             }
             None => {
                 let tensors = stored
@@ -94,6 +94,47 @@ impl Model {
             quant,
         })
     }
+}
+
+/// The f32 view of a quantized model: the tensors of `float_specs` (the variant's f32 list), each
+/// value times its unit (weights x scale, biases and positional terms x scale / 2^membrane_shift,
+/// membership parameters / 2^input_fraction_bits; the decoder as stored).
+fn float_view(q: &QuantTensors, float_specs: &[TensorSpec]) -> BTreeMap<String, Tensor> {
+    let membrane = (1u64 << q.params().membrane_shift) as f32;
+    let input = (1u64 << q.params().input_fraction_bits) as f32;
+    let mut view = BTreeMap::new();
+    for spec in float_specs {
+        let Some(stored) = q.get(&spec.name) else {
+            continue; // QuantTensors checked every name; check_tensors reports a gap anyway.
+        };
+        let (layer, kind) = spec.name.rsplit_once('.').unwrap_or(("", ""));
+        let scale = q.f32(&format!("{layer}.scale")).unwrap_or(&[]);
+        let out = scale.len().max(1);
+        let per_channel = |i: usize, len: usize, v: f32, unit: f32| {
+            let c = if kind == "pos" {
+                i % out
+            } else {
+                i / (len / out)
+            };
+            v * scale.get(c).copied().unwrap_or(1.0) / unit
+        };
+        let data = match &stored.data {
+            TensorData::F32(v) => v.clone(),
+            TensorData::I8(v) => (v.iter().enumerate())
+                .map(|(i, &w)| per_channel(i, v.len(), f32::from(w), 1.0))
+                .collect(),
+            TensorData::I32(v) if kind == "mf" => v.iter().map(|&x| x as f32 / input).collect(),
+            TensorData::I32(v) => (v.iter().enumerate())
+                .map(|(i, &b)| per_channel(i, v.len(), b as f32, membrane))
+                .collect(),
+        };
+        let tensor = Tensor {
+            shape: stored.shape.clone(),
+            data,
+        };
+        view.insert(spec.name.clone(), tensor);
+    }
+    view
 }
 
 /// The f32 tensors of the manifest's variant: its tensor list, or for a quantized model the list

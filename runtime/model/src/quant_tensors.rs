@@ -1,13 +1,11 @@
 //! The tensors of a quantized model as stored (I8 weights, I32 fixed-point values, F32 scales and
-//! decoder), their checks on load, and the f32 view (every value times its unit) that a
-//! quantized [`Model`](crate::Model) also offers through [`Model::tensor`](crate::Model::tensor).
+//! decoder) and their checks on load.
 
 use std::collections::BTreeMap;
 use std::path::Path;
 
 use super::error::ModelError;
 use super::graph::{Dtype, TensorSpec};
-use super::model::Tensor;
 use super::quant::{CURRENT_LIMIT, Granularity, Quantization, layer_neurons};
 
 /// The values of one stored tensor.
@@ -93,6 +91,11 @@ impl QuantTensors {
         }
         q.check_values(specs, path)?;
         Ok(q)
+    }
+
+    /// The stored tensor `name`.
+    pub fn get(&self, name: &str) -> Option<&QuantTensor> {
+        self.tensors.get(name)
     }
 
     /// The scheme.
@@ -260,48 +263,6 @@ impl QuantTensors {
             }
         }
         Ok(())
-    }
-
-    /// The f32 view: the tensors of `float_specs` (the variant's f32 list), each value times its
-    /// unit (weights x scale, biases and positional terms x scale / 2^membrane_shift, membership
-    /// parameters / 2^input_fraction_bits; the decoder as stored).
-    pub(crate) fn float_view(&self, float_specs: &[TensorSpec]) -> BTreeMap<String, Tensor> {
-        let membrane = (1u64 << self.params.membrane_shift) as f32;
-        let input = (1u64 << self.params.input_fraction_bits) as f32;
-        float_specs
-            .iter()
-            .map(|spec| {
-                let stored = &self.tensors[&spec.name];
-                let (layer, kind) = spec.name.rsplit_once('.').unwrap_or(("", ""));
-                let scale = self.f32(&format!("{layer}.scale")).unwrap_or(&[]);
-                let out = scale.len().max(1);
-                let per_channel = |i: usize, v: f32, unit: f32| {
-                    let c = if kind == "pos" {
-                        i % out
-                    } else {
-                        i / (stored.data.len() / out)
-                    };
-                    v * scale.get(c).copied().unwrap_or(1.0) / unit
-                };
-                let data = match &stored.data {
-                    TensorData::F32(v) => v.clone(),
-                    TensorData::I8(v) => (v.iter().enumerate())
-                        .map(|(i, &w)| per_channel(i, f32::from(w), 1.0))
-                        .collect(),
-                    TensorData::I32(v) if kind == "mf" => {
-                        v.iter().map(|&x| x as f32 / input).collect()
-                    }
-                    TensorData::I32(v) => (v.iter().enumerate())
-                        .map(|(i, &b)| per_channel(i, b as f32, membrane))
-                        .collect(),
-                };
-                let tensor = Tensor {
-                    shape: stored.shape.clone(),
-                    data,
-                };
-                (spec.name.clone(), tensor)
-            })
-            .collect()
     }
 }
 

@@ -128,6 +128,10 @@ mod tests {
         enc.pixels.copy_from_slice(&[3, 3]);
         let mut raster = [0; 2];
         assert_eq!(enc.encode(4, &mut raster), 2);
-        assert_eq!(raster, [0b1110, 0b1110], "steps 1, 2, 3 fire; the repeat is a copy");
+        assert_eq!(
+            raster,
+            [0b1110, 0b1110],
+            "steps 1, 2, 3 fire; the repeat is a copy"
+        );
     }
 }

@@ -330,7 +330,14 @@ mod tests {
     #[test]
     fn ternary_neurons_fire_both_ways_with_subtractive_reset() {
         // Two neurons of one channel; threshold 4, negative threshold -8, tau 2, shift 0.
-        let mut n = IntNeurons::new(Simd::Portable, Leak::Shift(1), 0, vec![0, 0], &[4], Some(&[-8]));
+        let mut n = IntNeurons::new(
+            Simd::Portable,
+            Leak::Shift(1),
+            0,
+            vec![0, 0],
+            &[4],
+            Some(&[-8]),
+        );
         n.sum.copy_from_slice(&[9, -17]);
         assert_eq!(n.fire(None), 2);
         // v = 0 + floor(9 / 2) = 4 -> fires, 0; v = floor(-17 / 2) = -9 -> fires, -1.
@@ -344,7 +351,14 @@ mod tests {
 
     #[test]
     fn residual_is_added_for_one_step_only() {
-        let mut n = IntNeurons::new(Simd::Portable, Leak::Shift(0), 0, vec![0, 0], &[10, 10], None);
+        let mut n = IntNeurons::new(
+            Simd::Portable,
+            Leak::Shift(0),
+            0,
+            vec![0, 0],
+            &[10, 10],
+            None,
+        );
         let residual = spikes(&[(1, 2)]);
         n.fire(Some((&residual, &[3, 5])));
         assert_eq!(n.membrane, [0, 10 - 10]);

@@ -532,8 +532,18 @@ fn trunk_frame(
     let degrees = trunk.encoder.encode(steps, &mut trunk.input);
     layers[trunk.encoder_layer].counts.macs += degrees;
     let mut input_spikes = raster_spikes(&trunk.input);
-    booked(layers, trunk.encoder_layer, trunk.input.len() * steps, input_spikes);
-    record_rasters(trace.as_deref_mut(), trunk.encoder_layer, steps, &trunk.input);
+    booked(
+        layers,
+        trunk.encoder_layer,
+        trunk.input.len() * steps,
+        input_spikes,
+    );
+    record_rasters(
+        trace.as_deref_mut(),
+        trunk.encoder_layer,
+        steps,
+        &trunk.input,
+    );
     for i in 0..trunk.convs.len() {
         let (done, rest) = trunk.convs.split_at_mut(i);
         let input = done.last().map_or(&trunk.input, |prev| &prev.raster);
