@@ -4,6 +4,7 @@
 //! synaptic-op counts for known inputs, input validation and determinism.
 
 mod engine_dense;
+mod trace_steps;
 
 use proptest::prelude::*;
 use spikedrive_engine::{Engine, EngineError, FrameInput, Inference, Trace};
@@ -105,15 +106,7 @@ fn check_against_dense(
     for (name, steps) in &expected.spikes {
         let (index, _) = layer(&inf, name);
         for (t, want) in steps.iter().enumerate() {
-            let mut got = vec![0.0; want.len()];
-            for &(i, v) in trace
-                .steps
-                .get(index)
-                .and_then(|s| s.get(t))
-                .map_or(&[][..], |v| v)
-            {
-                got[i as usize] = v;
-            }
+            let got = trace_steps::dense_step(&trace, index, t, want.len());
             prop_assert!(got == *want, "layer {name} step {t} differs");
         }
     }

@@ -6,7 +6,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use spikedrive_engine::{Engine, FrameInput};
-use spikedrive_model::{Model, Preset, Variant};
+use spikedrive_model::{Granularity, Model, Preset, Variant};
 
 /// The system allocator, counting allocations and reallocations.
 struct Counting;
@@ -41,9 +41,12 @@ static GLOBAL: Counting = Counting;
 fn infer_does_not_allocate_after_warm_up() {
     let mut preset = Preset::by_name("tiny").unwrap();
     preset.spiking.attention_scale = 1.0;
-    for variant in Variant::ALL {
-        let model = Model::random_with_gain(variant, &preset, 5, 4.0).unwrap();
-        let mut engine = Engine::new(&model).unwrap();
+    let f32_models = Variant::ALL.map(|v| Model::random_with_gain(v, &preset, 5, 4.0).unwrap());
+    // The integer engine of a quantized model too (Variant::ALL[2] is fuzzy).
+    let int8 = f32_models[2].quantize(8, Granularity::Channel).unwrap();
+    for model in f32_models.iter().chain([&int8]) {
+        let variant = model.variant();
+        let mut engine = Engine::new(model).unwrap();
         let (nb, np) = engine.input_lens();
         let frames: Vec<(Vec<u8>, Vec<f32>)> = (0..4u32)
             .map(|k| {

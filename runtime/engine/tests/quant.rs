@@ -6,6 +6,7 @@
 //! this CPU's vector instructions.
 
 mod quant_dense;
+mod trace_steps;
 
 use proptest::prelude::*;
 use spikedrive_engine::{Engine, FrameInput, Inference, Trace};
@@ -76,15 +77,7 @@ fn check_against_oracle(
             .position(|l| &l.name == name)
             .unwrap_or_else(|| panic!("engine has no layer {name}"));
         for (t, expected) in steps.iter().enumerate() {
-            let mut got = vec![0.0; expected.len()];
-            for &(i, v) in trace
-                .steps
-                .get(index)
-                .and_then(|s| s.get(t))
-                .map_or(&[][..], |v| v)
-            {
-                got[i as usize] = v;
-            }
+            let got = trace_steps::dense_step(&trace, index, t, expected.len());
             prop_assert!(got == *expected, "layer {} step {} differs", name, t);
         }
         let spikes: f32 = steps.iter().flatten().map(|v| v.abs()).sum();

@@ -181,16 +181,7 @@ impl Manifest {
             ),
             None => None,
         };
-        let derived = Self::derive(
-            self.variant,
-            &self.preset,
-            self.policy_frequency,
-            &self.sensors,
-            &self.network,
-            self.neuron.clone(),
-            quantization,
-        )
-        .map_err(inconsistent)?;
+        let derived = self.rederive(quantization).map_err(inconsistent)?;
         let derived = Manifest {
             provenance: self.provenance.clone(),
             safetensors_sha256: self.safetensors_sha256.clone(),
@@ -217,6 +208,15 @@ impl Manifest {
     /// The quantized form of this f32 manifest with the scheme `quantization` (derived by the
     /// caller): format version 2, the quantized tensor list, the same provenance.
     pub(crate) fn quantized(&self, quantization: Quantization) -> Result<Manifest, String> {
+        self.rederive(Some(quantization)).map(|m| Manifest {
+            provenance: self.provenance.clone(),
+            ..m
+        })
+    }
+
+    /// The manifest this one's variant, preset name, sizes and neuron parameters give with
+    /// `quantization` (empty provenance and checksum).
+    fn rederive(&self, quantization: Option<Quantization>) -> Result<Manifest, String> {
         Self::derive(
             self.variant,
             &self.preset,
@@ -224,12 +224,8 @@ impl Manifest {
             &self.sensors,
             &self.network,
             self.neuron.clone(),
-            Some(quantization),
+            quantization,
         )
-        .map(|m| Manifest {
-            provenance: self.provenance.clone(),
-            ..m
-        })
     }
 
     /// Version 2 is the quantized format and version 1 the f32 one: each needs (or must not have)

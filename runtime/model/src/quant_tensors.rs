@@ -209,7 +209,7 @@ impl QuantTensors {
                 weights[i], self.params.bits
             ));
         }
-        if let Some(s) = scale.iter().find(|s| !(**s > 0.0)) {
+        if let Some(s) = scale.iter().find(|s| s.is_nan() || **s <= 0.0) {
             return Err(format!("scale {s} must be positive"));
         }
         if self.params.granularity == Granularity::Layer && scale.iter().any(|s| *s != scale[0]) {

@@ -14,44 +14,12 @@
 use spikedrive_model::Leak;
 
 use super::layer::Spikes;
-
-/// Sizes of one cross-attention.
-#[derive(Clone, Copy, Debug)]
-pub(crate) struct Shape {
-    pub(crate) heads: usize,
-    pub(crate) head_dim: usize,
-    pub(crate) queries: usize,
-    pub(crate) keys: usize,
-}
-
-impl Shape {
-    pub(crate) fn width(&self) -> usize {
-        self.heads * self.head_dim
-    }
-
-    pub(crate) fn score_neurons(&self) -> usize {
-        self.heads * self.queries * self.keys
-    }
-
-    pub(crate) fn dense_macs(&self) -> u64 {
-        (self.score_neurons() * self.head_dim) as u64
-    }
-}
-
-/// What one step did (the counts of `crate::attention::AttentionStep`).
-#[derive(Clone, Copy, Debug, Default)]
-pub(crate) struct Step {
-    pub(crate) query_events: u64,
-    pub(crate) score_ops: u64,
-    pub(crate) score_updates: u64,
-    pub(crate) score_spikes: u64,
-    pub(crate) value_ops: u64,
-}
+use crate::attention::{AttentionShape, AttentionStep};
 
 /// The integer attention with its per-frame state.
 #[derive(Clone, Debug)]
 pub(crate) struct IntAttention {
-    shape: Shape,
+    shape: AttentionShape,
     leak: Leak,
     shift: u32,
     threshold: i32,
@@ -69,7 +37,12 @@ pub(crate) struct IntAttention {
 }
 
 impl IntAttention {
-    pub(crate) fn new(shape: Shape, leak: Leak, shift: u32, threshold: i32) -> IntAttention {
+    pub(crate) fn new(
+        shape: AttentionShape,
+        leak: Leak,
+        shift: u32,
+        threshold: i32,
+    ) -> IntAttention {
         let (d, nk, rows) = (shape.width(), shape.keys, shape.queries * shape.heads);
         let largest = (shape.head_dim as i32) << shift;
         let defer = i64::from(leak.apply(threshold - 1, largest)) < 2 * i64::from(threshold);
@@ -100,7 +73,7 @@ impl IntAttention {
         (q, k, v): (&Spikes, &Spikes, &Spikes),
         o_counts: &mut [i32],
         mut trace: Option<&mut Spikes>,
-    ) -> Step {
+    ) -> AttentionStep {
         let (d, dh, nk, heads) = (
             self.shape.width(),
             self.shape.head_dim,
@@ -116,7 +89,7 @@ impl IntAttention {
             self.v_dense[index as usize] = 1;
         }
         o_counts.fill(0);
-        let mut out = Step::default();
+        let mut out = AttentionStep::default();
         let mut cursor = 0;
         for row in 0..self.shape.queries * heads {
             let start = cursor;

@@ -146,24 +146,20 @@ impl IntNeurons {
         self.add_residual(extra, -1);
         self.out.clear();
         // Eight flags per test (most neurons are silent), then the rest one by one.
+        let push = |out: &mut Spikes, base: usize, flags: &[i8]| {
+            for (n, &f) in flags.iter().enumerate().filter(|(_, f)| **f != 0) {
+                out.push((base + n) as u32, f);
+            }
+        };
         let words = self.flags.chunks_exact(8);
         let tail = words.len() * 8;
         for (word, flags) in words.enumerate() {
             let bytes: [u8; 8] = std::array::from_fn(|i| flags[i] as u8);
-            if u64::from_ne_bytes(bytes) == 0 {
-                continue;
-            }
-            for (n, &f) in flags.iter().enumerate() {
-                if f != 0 {
-                    self.out.push((word * 8 + n) as u32, f);
-                }
+            if u64::from_ne_bytes(bytes) != 0 {
+                push(&mut self.out, word * 8, flags);
             }
         }
-        for (n, &f) in self.flags.iter().enumerate().skip(tail) {
-            if f != 0 {
-                self.out.push(n as u32, f);
-            }
-        }
+        push(&mut self.out, tail, &self.flags[tail..]);
         self.out.len() as u64
     }
 

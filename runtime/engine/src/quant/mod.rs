@@ -13,11 +13,12 @@ mod encoder;
 mod layer;
 mod raster;
 
-use attention::{IntAttention, Shape};
+use attention::IntAttention;
 use encoder::IntEncoder;
 use layer::{IntLinear, IntNeurons, Spikes, merge_counts};
 use raster::{MAX_STEPS, RasterConv, raster_spikes, step_events};
 
+use crate::attention::AttentionShape;
 use crate::decoder::PopulationDecoder;
 use crate::error::EngineError;
 use crate::ledger::{Layers, Trace};
@@ -241,7 +242,7 @@ impl QuantNet {
         let q = b.linear("attn.q", nq, false, layers)?;
         let k = b.linear("attn.k", nk, false, layers)?;
         let v = b.linear("attn.v", nk, false, layers)?;
-        let shape = Shape {
+        let shape = AttentionShape {
             heads: g.heads,
             head_dim: g.head_dim,
             queries: nq,

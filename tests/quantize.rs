@@ -1,0 +1,131 @@
+//! End-to-end tests of `spikedrive quantize` and of quantized models in the commands that take a
+//! model: the real binary quantizes a tiny model, `infer` runs it with the int8 energy figure,
+//! `drive` runs it closed-loop through the real daemon and iceoryx2, `eval` reports the firing
+//! rates of the shipped 8-bit model; bad arguments get clear errors.
+
+mod common;
+
+use std::process::Stdio;
+
+use common::{Scratch, bin, finish, u};
+use serde_json::Value;
+
+fn stdout_of(out: &std::process::Output) -> String {
+    assert!(
+        out.status.success(),
+        "failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+#[test]
+fn a_quantized_model_runs_in_infer_and_drive() {
+    let s = Scratch::new("quantize");
+    let model = s.model();
+    let out = s.dir.join("int6");
+    let text = stdout_of(
+        &bin()
+            .args(["quantize", "--bits", "6"])
+            .arg(&model)
+            .arg(&out)
+            .output()
+            .unwrap(),
+    );
+    assert!(
+        text.contains("6-bit (per-channel scales) fuzzy model"),
+        "{text}"
+    );
+    let text = stdout_of(
+        &bin()
+            .args(["infer", "--random", "2", "--model"])
+            .arg(&out)
+            .output()
+            .unwrap(),
+    );
+    assert!(text.contains("energy (int8)"), "{text}");
+    let child = bin()
+        .args([
+            "drive",
+            "--json",
+            "--lockstep",
+            "--frames",
+            "20",
+            "--rate",
+            "50",
+        ])
+        .args(["--vehicles", "8", "--service-prefix", &s.prefix, "--model"])
+        .arg(&out)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let v = finish(child, "drive");
+    assert_eq!(
+        (u(&v, "frames"), u(&v, "decisions"), u(&v, "rejected")),
+        (20, 20, 0),
+        "{v}"
+    );
+}
+
+#[test]
+fn eval_reports_the_firing_rates_of_the_shipped_8_bit_model() {
+    let out = bin()
+        .args(["eval", "--model", "models/default-int8", "--episodes", "1"])
+        .args(["--seed", "100", "--json"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    let v: Value = serde_json::from_str(&stdout_of(&out)).unwrap();
+    let rates = v["firing_rates"].as_object().unwrap();
+    for layer in ["enc.bev", "bev.conv1", "attn.q", "ffn.2", "head.hidden"] {
+        let rate = rates[layer].as_f64().unwrap();
+        assert!(rate > 0.0 && rate < 1.0, "{layer}: {rate}");
+    }
+}
+
+#[test]
+fn bad_bit_widths_variants_and_targets_are_refused() {
+    let s = Scratch::new("quantize-bad");
+    let model = s.model();
+    let out = bin()
+        .args(["quantize", "--bits", "9"])
+        .arg(&model)
+        .arg(s.dir.join("x"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("4..=8"));
+    let gauss = s.dir.join("gauss");
+    stdout_of(
+        &bin()
+            .args([
+                "init-model",
+                "--variant",
+                "gauss",
+                "--preset",
+                "tiny",
+                "--seed",
+                "1",
+            ])
+            .arg(&gauss)
+            .output()
+            .unwrap(),
+    );
+    let out = bin()
+        .args(["quantize", "--bits", "8"])
+        .arg(&gauss)
+        .arg(s.dir.join("y"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("variant gauss cannot be quantized"), "{err}");
+    let out = bin()
+        .args(["quantize", "--bits", "8"])
+        .arg(&model)
+        .arg(&model)
+        .output()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--force"));
+}
