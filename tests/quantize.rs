@@ -1,7 +1,8 @@
 //! End-to-end tests of `spikedrive quantize` and of quantized models in the commands that take a
 //! model: the real binary quantizes a tiny model, `infer` runs it with the int8 energy figure,
 //! `drive` runs it closed-loop through the real daemon and iceoryx2, `eval` reports the firing
-//! rates of the shipped 8-bit model; bad arguments get clear errors.
+//! rates of the shipped 8-bit model, `compare` groups it apart from its f32 variant; bad arguments
+//! get clear errors.
 
 mod common;
 
@@ -82,6 +83,32 @@ fn eval_reports_the_firing_rates_of_the_shipped_8_bit_model() {
         let rate = rates[layer].as_f64().unwrap();
         assert!(rate > 0.0 && rate < 1.0, "{layer}: {rate}");
     }
+}
+
+#[test]
+fn compare_keeps_a_quantized_model_apart_from_its_variant() {
+    let out = bin()
+        .args([
+            "compare",
+            "models/default",
+            "models/default-int8",
+            "--episodes",
+            "1",
+        ])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    let text = stdout_of(&out);
+    let rows: Vec<&str> = text.lines().take(4).collect();
+    assert!(
+        rows.iter()
+            .any(|l| l.trim_start().starts_with("fuzzy int8 ")),
+        "{text}"
+    );
+    assert!(
+        rows.iter().any(|l| l.trim_start().starts_with("fuzzy  ")),
+        "{text}"
+    );
 }
 
 #[test]

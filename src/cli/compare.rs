@@ -122,10 +122,15 @@ fn plan(args: &Args) -> Result<Vec<Planned>> {
             Input::Model(m) => {
                 let model = spikedrive_model::Model::load(&m)
                     .with_context(|| format!("loading {}", m.display()))?;
+                // A quantized model is its own group (`fuzzy int8`), not a run of its variant.
+                let variant = match model.quantized() {
+                    Some(q) => format!("{} int{}", model.variant().name(), q.params().bits),
+                    None => model.variant().name().to_owned(),
+                };
                 planned.push(Planned {
                     subject: Subject {
                         name: m.display().to_string(),
-                        variant: model.variant().name().to_owned(),
+                        variant,
                         run: None,
                         heldout: BTreeMap::new(),
                     },
