@@ -15,10 +15,12 @@ use spikedrive_model::Leak;
 
 use super::layer::Spikes;
 use crate::attention::{AttentionShape, AttentionStep};
+use crate::simd::Simd;
 
 /// The integer attention with its per-frame state.
 #[derive(Clone, Debug)]
 pub(crate) struct IntAttention {
+    simd: Simd,
     shape: AttentionShape,
     leak: Leak,
     shift: u32,
@@ -34,10 +36,13 @@ pub(crate) struct IntAttention {
     /// Per row: 1 + the step of its last visit, 0 at rest.
     row_step: Vec<u8>,
     scores: Vec<i32>,
+    /// Which neurons of the current row fired.
+    fired: Vec<u8>,
 }
 
 impl IntAttention {
     pub(crate) fn new(
+        simd: Simd,
         shape: AttentionShape,
         leak: Leak,
         shift: u32,
@@ -47,6 +52,7 @@ impl IntAttention {
         let largest = (shape.head_dim as i32) << shift;
         let defer = i64::from(leak.apply(threshold - 1, largest)) < 2 * i64::from(threshold);
         IntAttention {
+            simd,
             shape,
             leak,
             shift,
@@ -58,6 +64,7 @@ impl IntAttention {
             membrane: vec![0; rows * nk],
             row_step: vec![0; rows],
             scores: vec![0; nk],
+            fired: vec![0; nk],
         }
     }
 
@@ -65,9 +72,21 @@ impl IntAttention {
         self.row_step.fill(0);
     }
 
-    /// Step `t` (< 255): Q/K/V spikes (index token * D + feature) in; O's counts (queries x D,
-    /// overwritten) out; score spikes into `trace` (index (i * heads + h) * keys + j), if given.
-    pub(crate) fn step(
+    simd_copies! {
+        /// Step `t` (< 255): Q/K/V spikes (index token * D + feature) in; O's counts (queries x
+        /// D, zero on entry: the O neurons clear their sums after each step) out; score spikes into `trace` (index (i * heads + h) * keys + j), if
+        /// given.
+        pub(crate) fn step(
+            &mut self,
+            t: usize,
+            spikes: (&Spikes, &Spikes, &Spikes),
+            o_counts: &mut [i32],
+            trace: Option<&mut Spikes>,
+        ) -> AttentionStep = step_avx2 => step_pass, by self.simd
+    }
+
+    #[inline(always)]
+    fn step_pass(
         &mut self,
         t: usize,
         (q, k, v): (&Spikes, &Spikes, &Spikes),
@@ -88,7 +107,6 @@ impl IntAttention {
         for &index in &v.index {
             self.v_dense[index as usize] = 1;
         }
-        o_counts.fill(0);
         let mut out = AttentionStep::default();
         let mut cursor = 0;
         for row in 0..self.shape.queries * heads {
@@ -127,14 +145,17 @@ impl IntAttention {
                     }
                 }
             }
+            // A branch-free pass over the row (vectorised), then the rare spikes.
+            let (leak, shift, threshold) = (self.leak, self.shift, self.threshold);
+            for ((v, &score), f) in membrane.iter_mut().zip(&self.scores).zip(&mut self.fired) {
+                let x = leak.apply(*v, score << shift);
+                let fire = x >= threshold;
+                *v = x - i32::from(fire) * threshold;
+                *f = u8::from(fire);
+            }
             let (i, h) = (row / heads, row % heads);
             let o_row = &mut o_counts[i * d + h * dh..][..dh];
-            for (j, (v, &score)) in membrane.iter_mut().zip(&self.scores).enumerate() {
-                *v = self.leak.apply(*v, score << self.shift);
-                if *v < self.threshold {
-                    continue;
-                }
-                *v -= self.threshold;
+            for j in (0..nk).filter(|&j| self.fired[j] != 0) {
                 out.score_spikes += 1;
                 let values = &self.v_dense[j * d + h * dh..][..dh];
                 for (o, &val) in o_row.iter_mut().zip(values) {

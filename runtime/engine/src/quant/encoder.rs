@@ -18,8 +18,11 @@ pub(crate) struct IntEncoder {
     /// Triangles [channel][function] as (a, b, c), units of 2^-16.
     triangles: Vec<[i64; 3]>,
     threshold: i32,
-    /// This frame's pixels in units of 2^-16.
+    /// This frame's pixels in units of 2^-16, or the BEV's bytes when `byte_trains` is set.
     pub(crate) pixels: Vec<i32>,
+    /// BEV: the trains of every byte value, [channel][byte][function], for the model's steps:
+    /// the degrees depend only on the byte, so the encoder is a table lookup.
+    byte_trains: Option<Vec<u64>>,
 }
 
 /// Fraction bits of pixels and degrees.
@@ -43,7 +46,24 @@ impl IntEncoder {
                 .collect(),
             threshold,
             pixels: vec![0; elements],
+            byte_trains: None,
         }
+    }
+
+    /// Makes this encoder read bytes: `pixel_of_byte[b]` is byte b in units of 2^-16; the trains of
+    /// `steps` steps are computed here, once.
+    pub(crate) fn read_bytes(&mut self, pixel_of_byte: &[i32; 256], steps: usize) {
+        let (n, c) = (self.count, self.channels);
+        let mut trains = vec![0; c * 256 * n];
+        for ch in 0..c {
+            for (b, &p) in pixel_of_byte.iter().enumerate() {
+                for i in 0..n {
+                    let d = degree(self.triangles[ch * n + i], i64::from(p));
+                    trains[(ch * 256 + b) * n + i] = train(d, self.threshold, steps);
+                }
+            }
+        }
+        self.byte_trains = Some(trains);
     }
 
     /// IF neurons (= the first conv's input elements).
@@ -54,9 +74,17 @@ impl IntEncoder {
     /// The spike rasters of all `steps` (<= 64) of this frame's pixels into `raster` (bit t =
     /// spike at step t, one u64 per neuron); returns the degrees computed (all of them by the
     /// definition of the count; a pixel equal to the previous one of its channel has the same
-    /// degrees and trains, which are copied).
+    /// degrees and trains, which are copied; a byte encoder looks them up, and `steps` must then
+    /// be the table's).
     pub(crate) fn encode(&mut self, steps: usize, raster: &mut [u64]) -> u64 {
         let (n, c) = (self.count, self.channels);
+        if let Some(trains) = &self.byte_trains {
+            for (e, &b) in self.pixels.iter().enumerate() {
+                let from = ((e % c) * 256 + b as usize) * n;
+                raster[e * n..e * n + n].copy_from_slice(&trains[from..from + n]);
+            }
+            return (self.pixels.len() * n) as u64;
+        }
         for e in 0..self.pixels.len() {
             let row = e * n;
             if e >= c && self.pixels[e] == self.pixels[e - c] {

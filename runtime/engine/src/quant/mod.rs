@@ -59,8 +59,6 @@ pub(crate) struct QuantNet {
     time_steps: usize,
     /// The model's membrane shift (fraction bits below one weight unit).
     shift: u32,
-    /// BEV byte -> pixel in units of 2^-16.
-    bev_table: [i32; 256],
     /// Pseudo-image value -> units of 2^-16: lidar_input_scale * 2^16.
     pseudo_unit: f64,
     bev: IntTrunk,
@@ -224,7 +222,7 @@ impl QuantNet {
         };
         let g = model.geometry();
         let pixels = |size: [usize; 2], channels: usize| size[0] * size[1] * channels;
-        let bev = b.trunk(
+        let mut bev = b.trunk(
             &g.bev,
             "bev",
             pixels(m.sensors.bev.size, m.sensors.bev.channels),
@@ -249,6 +247,7 @@ impl QuantNet {
             keys: nk,
         };
         let attention = IntAttention::new(
+            simd,
             shape,
             params.leak,
             params.membrane_shift,
@@ -294,11 +293,13 @@ impl QuantNet {
         };
         let input_unit = f64::from(1u32 << params.input_fraction_bits);
         let bev_scale = m.encoder.bev_input_scale * input_unit;
+        // BEV byte b is the pixel round(b * bev_input_scale * 2^16).
+        let pixel_of_byte = std::array::from_fn(|b| (b as f64 * bev_scale).round() as i32);
+        bev.encoder.read_bytes(&pixel_of_byte, neuron.time_steps);
         let rows = out_bias.len();
         Ok(QuantNet {
             time_steps: neuron.time_steps,
             shift: params.membrane_shift,
-            bev_table: std::array::from_fn(|b| (b as f64 * bev_scale).round() as i32),
             pseudo_unit: m.encoder.lidar_input_scale * input_unit,
             bev,
             lidar,
@@ -344,8 +345,9 @@ impl QuantNet {
         layers: &mut Layers,
         mut trace: Option<&mut Trace>,
     ) {
+        // The BEV encoder reads bytes (its trains per byte value are tabled at load).
         for (p, &b) in self.bev.encoder.pixels.iter_mut().zip(bev) {
-            *p = self.bev_table[usize::from(b)];
+            *p = i32::from(b);
         }
         for (p, &v) in self.lidar.encoder.pixels.iter_mut().zip(pseudo) {
             // v is in [0, 1] after scaling (checked by the engine): the result is in 0..=2^16.

@@ -7,7 +7,7 @@
 //! the steps in order (the same integer operations as step by step, so the same spikes; an input
 //! that fires at every step adds its row once into a sum shared by all steps, which integer
 //! addition allows in any order). A
-//! position whose receptive field holds the same rasters as its left neighbour's (uniform
+//! position whose receptive field holds the same rasters as its left or upper neighbour's (uniform
 //! background) has the same currents, hence the same spikes: they are copied.
 //!
 //! Counting follows the per-step definitions: synaptic ops are out channels per (input spike,
@@ -40,6 +40,8 @@ pub(crate) struct RasterConv {
     /// step (added to every step's); and its membranes [out].
     current: Vec<i32>,
     membrane: Vec<i32>,
+    /// Synaptic ops of each position this frame.
+    ops: Vec<u64>,
 }
 
 impl RasterConv {
@@ -75,6 +77,7 @@ impl RasterConv {
             threshold: threshold.to_vec(),
             current: vec![0; (MAX_STEPS + 1) * co],
             membrane: vec![0; co],
+            ops: vec![0; shape.output[0] * shape.output[1]],
         }
     }
 
@@ -92,20 +95,28 @@ impl RasterConv {
 
     #[inline(always)]
     fn fire_frame_pass(&mut self, input: &[u64], steps: usize, out: &mut [u64]) -> u64 {
-        let co = self.out_channels;
-        let (mut ops, mut previous_ops) = (0, 0);
+        let (co, width) = (self.out_channels, self.output[1]);
+        let mut ops = 0;
         for ox in 0..self.output[0] {
-            for oy in 0..self.output[1] {
-                let at = (ox * self.output[1] + oy) * co;
-                if oy > 0 && self.same_field(input, ox, oy) {
-                    // A few values: a loop, not a call to memmove.
-                    for o in at..at + co {
-                        out[o] = out[o - co];
+            for oy in 0..width {
+                let p = ox * width + oy;
+                // The left neighbour, else the one above, when it saw the same rasters.
+                let twin = [(oy > 0, p.wrapping_sub(1)), (ox > 0, p.wrapping_sub(width))]
+                    .into_iter()
+                    .find(|&(exists, q)| {
+                        exists && self.same_field(input, (ox, oy), (q / width, q % width))
+                    });
+                self.ops[p] = match twin {
+                    Some((_, q)) => {
+                        // A few values: a loop, not a call to memmove.
+                        for o in 0..co {
+                            out[p * co + o] = out[q * co + o];
+                        }
+                        self.ops[q]
                     }
-                } else {
-                    previous_ops = self.position(input, (ox, oy), steps, &mut out[at..at + co]);
-                }
-                ops += previous_ops;
+                    None => self.position(input, (ox, oy), steps, &mut out[p * co..(p + 1) * co]),
+                };
+                ops += self.ops[p];
             }
         }
         ops
@@ -124,11 +135,11 @@ impl RasterConv {
         ((ox * self.stride + ky) * self.input[1] + oy * self.stride) * self.in_channels
     }
 
-    /// Whether (ox, oy) sees the same rasters as (ox, oy - 1).
+    /// Whether positions `a` and `b` see the same rasters.
     #[inline(always)]
-    fn same_field(&self, input: &[u64], ox: usize, oy: usize) -> bool {
+    fn same_field(&self, input: &[u64], a: (usize, usize), b: (usize, usize)) -> bool {
         (0..self.kernel)
-            .all(|ky| self.field_row(input, ox, oy, ky) == self.field_row(input, ox, oy - 1, ky))
+            .all(|ky| self.field_row(input, a.0, a.1, ky) == self.field_row(input, b.0, b.1, ky))
     }
 
     /// One position through all steps into its `out` rasters; returns its synaptic ops.
