@@ -1,6 +1,7 @@
 //! End-to-end tests of `spikedrive quantize` and of quantized models in the commands that take a
 //! model: the real binary quantizes a tiny model, `infer` runs it with the int8 energy figure,
-//! `drive` runs it closed-loop through the real daemon and iceoryx2, `eval` reports the firing
+//! `report` drives it closed-loop through the real daemon and iceoryx2 and quotes the int8
+//! energy, `eval` reports the firing
 //! rates of the shipped 8-bit model, `compare` groups it apart from its f32 variant; bad arguments
 //! get clear errors.
 
@@ -21,7 +22,7 @@ fn stdout_of(out: &std::process::Output) -> String {
 }
 
 #[test]
-fn a_quantized_model_runs_in_infer_and_drive() {
+fn a_quantized_model_runs_in_infer_and_in_a_reported_drive() {
     let s = Scratch::new("quantize");
     let model = s.model();
     let out = s.dir.join("int6");
@@ -45,9 +46,10 @@ fn a_quantized_model_runs_in_infer_and_drive() {
             .unwrap(),
     );
     assert!(text.contains("energy (int8)"), "{text}");
+    let report = s.dir.join("report");
     let child = bin()
         .args([
-            "drive",
+            "report",
             "--json",
             "--lockstep",
             "--frames",
@@ -57,16 +59,25 @@ fn a_quantized_model_runs_in_infer_and_drive() {
         ])
         .args(["--vehicles", "8", "--service-prefix", &s.prefix, "--model"])
         .arg(&out)
+        .arg("--out")
+        .arg(&report)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let v = finish(child, "drive");
-    assert_eq!(
-        (u(&v, "frames"), u(&v, "decisions"), u(&v, "rejected")),
-        (20, 20, 0),
-        "{v}"
+    let v = finish(child, "report");
+    let drive = &v["drive"];
+    let counts = (
+        u(drive, "frames"),
+        u(drive, "decisions"),
+        u(drive, "rejected"),
     );
+    assert_eq!(counts, (20, 20, 0), "{v}");
+    // The integer engine's energy is quoted at the int8 constants.
+    assert_eq!(v["arithmetic"], "int8", "{v}");
+    let e = &v["energy_pj"];
+    let ratio = e["ann_int8_pj"].as_f64().unwrap() / e["int8_pj"].as_f64().unwrap();
+    assert!((v["ann_to_snn_energy_ratio"].as_f64().unwrap() - ratio).abs() < 1e-9 * ratio);
 }
 
 #[test]

@@ -59,9 +59,23 @@ pub(crate) struct Report<'a> {
     pub(crate) synaptic_ops_per_frame: f64,
     pub(crate) macs_per_frame: f64,
     pub(crate) dense_macs_per_frame: u64,
-    /// Mean energy per frame [pJ] and the dense-ANN / event-driven ratio (fp32).
+    /// Mean energy per frame [pJ] and the dense-ANN / event-driven ratio at the constants of the
+    /// model's arithmetic (`arithmetic`: fp32, or int8 for a quantized model).
     pub(crate) energy_pj: Energy,
     pub(crate) ann_to_snn_energy_ratio: f64,
+    pub(crate) arithmetic: &'static str,
+}
+
+impl Report<'_> {
+    /// (event-driven, dense ANN) energy per frame [pJ] at the constants of `arithmetic`.
+    fn headline_pj(&self) -> (f64, f64) {
+        let e = &self.energy_pj;
+        if self.arithmetic == "int8" {
+            (e.int8_pj, e.ann_int8_pj)
+        } else {
+            (e.fp32_pj, e.ann_fp32_pj)
+        }
+    }
 }
 
 /// Replays every frame of `recording` through an engine for `model`; mean per-layer counts.
@@ -150,9 +164,10 @@ pub(crate) fn figure(report: &Report) -> Figure {
             report.synaptic_ops_per_frame, report.macs_per_frame, report.dense_macs_per_frame
         ),
         format!(
-            "energy per frame (45 nm fp32): {:.1} nJ event-driven vs {:.1} nJ dense ANN = {:.1}x",
-            report.energy_pj.fp32_pj / 1000.0,
-            report.energy_pj.ann_fp32_pj / 1000.0,
+            "energy per frame (45 nm {}): {:.1} nJ event-driven vs {:.1} nJ dense ANN = {:.1}x",
+            report.arithmetic,
+            report.headline_pj().0 / 1000.0,
+            report.headline_pj().1 / 1000.0,
             report.ann_to_snn_energy_ratio
         ),
     ];
@@ -205,7 +220,13 @@ pub(crate) fn run(args: Args) -> anyhow::Result<()> {
         ..OpCounts::default()
     };
     let energy = Energy::estimate(&per_frame, dense);
-    let report = Report {
+    // A quantized model runs in integers: its estimate uses the int8 constants.
+    let arithmetic = if model.quantized().is_some() {
+        "int8"
+    } else {
+        "fp32"
+    };
+    let mut report = Report {
         model: dir.clone(),
         variant: format!("{:?}", model.variant()),
         drive: &summary,
@@ -215,13 +236,12 @@ pub(crate) fn run(args: Args) -> anyhow::Result<()> {
         synaptic_ops_per_frame: mean(total.synaptic_ops),
         macs_per_frame: mean(total.macs),
         dense_macs_per_frame: dense,
-        ann_to_snn_energy_ratio: if energy.fp32_pj > 0.0 {
-            energy.ann_fp32_pj / energy.fp32_pj
-        } else {
-            0.0
-        },
+        ann_to_snn_energy_ratio: 0.0,
         energy_pj: energy,
+        arithmetic,
     };
+    let (snn, ann) = report.headline_pj();
+    report.ann_to_snn_energy_ratio = if snn > 0.0 { ann / snn } else { 0.0 };
     let json = serde_json::to_string_pretty(&report)?;
     write_file(&args.out.join("report.json"), json.as_bytes())?;
     for (extension, bytes) in figure(&report).render()? {
