@@ -1,9 +1,8 @@
 //! End-to-end tests of `spikedrive quantize` and of quantized models in the commands that take a
 //! model: the real binary quantizes a tiny model, `infer` runs it with the int8 energy figure,
 //! `report` drives it closed-loop through the real daemon and iceoryx2 and quotes the int8
-//! energy, `eval` reports the firing
-//! rates of the shipped 8-bit model, `compare` groups it apart from its f32 variant; bad arguments
-//! get clear errors.
+//! energy, `eval` reports the firing rates of the shipped 8-bit model, `compare` groups it apart
+//! from its f32 variant; bad arguments get clear errors.
 
 mod common;
 
