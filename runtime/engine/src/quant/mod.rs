@@ -25,10 +25,10 @@ use crate::ledger::{Layers, Trace};
 use crate::simd::Simd;
 use spikedrive_model::{Model, QuantTensors, Quantization, Trunk};
 
-/// A synaptic layer (conv or linear) with its neurons and ledger index.
+/// A token-wise linear layer with its neurons and ledger index.
 #[derive(Clone, Debug)]
-struct Synaptic<K> {
-    kernel: K,
+struct Synaptic {
+    kernel: IntLinear,
     neurons: IntNeurons,
     layer: usize,
 }
@@ -63,22 +63,22 @@ pub(crate) struct QuantNet {
     pseudo_unit: f64,
     bev: IntTrunk,
     lidar: IntTrunk,
-    embed_bev: Synaptic<IntLinear>,
-    embed_lidar: Synaptic<IntLinear>,
-    q: Synaptic<IntLinear>,
-    k: Synaptic<IntLinear>,
-    v: Synaptic<IntLinear>,
+    embed_bev: Synaptic,
+    embed_lidar: Synaptic,
+    q: Synaptic,
+    k: Synaptic,
+    v: Synaptic,
     attention: IntAttention,
     score_layer: usize,
     score_trace: Spikes,
     o: IntNeurons,
     o_layer: usize,
-    proj: Synaptic<IntLinear>,
+    proj: Synaptic,
     residual: Spikes,
     residual_unit: Vec<i32>,
-    ffn1: Synaptic<IntLinear>,
-    ffn2: Synaptic<IntLinear>,
-    head: Synaptic<IntLinear>,
+    ffn1: Synaptic,
+    ffn2: Synaptic,
+    head: Synaptic,
     out: IntLinear,
     out_bias: Vec<i32>,
     out_sum: Vec<i32>,
@@ -125,7 +125,7 @@ impl Builder<'_> {
         tokens: usize,
         positional: bool,
         layers: &mut Layers,
-    ) -> Result<Synaptic<IntLinear>, EngineError> {
+    ) -> Result<Synaptic, EngineError> {
         let bias = self.i32(&format!("{name}.bias"))?;
         let weight = self.store.i8(&format!("{name}.weight"))?;
         let kernel = IntLinear::new(self.simd, weight, bias.len());
@@ -575,7 +575,7 @@ fn record_rasters(trace: Option<&mut Trace>, layer: usize, steps: usize, raster:
 
 /// One step of a token-wise linear layer on `input` (+ the residual `extra`).
 fn linear_step(
-    layer: &mut Synaptic<IntLinear>,
+    layer: &mut Synaptic,
     input: &Spikes,
     extra: Option<(&Spikes, &[i32])>,
     t: usize,
