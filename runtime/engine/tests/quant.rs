@@ -48,16 +48,21 @@ fn traced(model: &Model, bev: &[u8], pseudo: &[f32]) -> (Inference, Trace) {
     fast
 }
 
+/// The second of two runs of the frame: the first leaves state behind (membranes, the attention
+/// kernel it chooses for the next frame) that the second must not depend on.
 fn traced_on(mut engine: Engine, bev: &[u8], pseudo: &[f32]) -> (Inference, Trace) {
+    let input = FrameInput {
+        bev,
+        pseudo,
+        seed: 0,
+    };
+    let first = engine.infer(&input).unwrap().clone();
     engine.set_trace(true);
-    let inference = engine
-        .infer(&FrameInput {
-            bev,
-            pseudo,
-            seed: 0,
-        })
-        .unwrap()
-        .clone();
+    let inference = engine.infer(&input).unwrap().clone();
+    assert_eq!(
+        first, inference,
+        "a frame's result depends on the frame before"
+    );
     (inference, engine.trace().unwrap().clone())
 }
 

@@ -4,7 +4,10 @@
 //! `n << membrane_shift` against `value_threshold` (= 2^shift theta). Rows, counting and the
 //! deferral of leaks follow the f32 kernel (`crate::attention`): one score neuron per
 //! (query i, head h, key j), rows (i, h); a step visits the rows whose query spikes in head h;
-//! a skipped row's zero-input leaks are applied when it is next visited.
+//! a skipped row's zero-input leaks are applied when it is next visited. A visited row runs the
+//! sparse kernel (only the keys whose score can be nonzero, each neuron catching up its own
+//! leaks) or the dense one (every key), chosen per frame from the last frame's coincidences per
+//! visited row as the f32 kernel chooses; the sparse one only where deferral is exact.
 //!
 //! Deferral is exact when no score neuron can be at or above its threshold after a step: a
 //! membrane below the threshold `th` that takes the largest input `X = dh << shift` reaches at
@@ -14,7 +17,7 @@
 use spikedrive_model::Leak;
 
 use super::layer::Spikes;
-use crate::attention::{AttentionShape, AttentionStep};
+use crate::attention::{AttentionShape, AttentionStep, DENSE_ROW_COINCIDENCES};
 use crate::simd::Simd;
 
 /// The integer attention with its per-frame state.
@@ -26,6 +29,11 @@ pub(crate) struct IntAttention {
     shift: u32,
     threshold: i32,
     defer: bool,
+    /// This frame's kernel for visited rows (dense, or sparse where deferral is exact), and the
+    /// visited rows and coincidences so far, which choose the next frame's as in the f32 kernel.
+    dense_rows: bool,
+    visited: u64,
+    coincidences: u64,
     /// K of this step by feature column: [D][keys].
     k_columns: Vec<i8>,
     k_count: Vec<u32>,
@@ -38,6 +46,25 @@ pub(crate) struct IntAttention {
     scores: Vec<i32>,
     /// Which neurons of the current row fired.
     fired: Vec<u8>,
+    sparse: SparseRows,
+}
+
+/// The sparse row kernel's state: it visits only the keys whose score can be nonzero (the union
+/// of the K bitmasks of the features the query spikes in) and defers each neuron's leaks until
+/// it next gets input, which the same bound makes exact.
+#[derive(Clone, Debug)]
+struct SparseRows {
+    /// u64 words of one bitmask over the keys.
+    key_words: usize,
+    /// K of this step, dense [keys][D].
+    k_dense: Vec<i8>,
+    /// Per feature c, the keys with a nonzero K in c: [D][key_words].
+    k_mask: Vec<u64>,
+    /// Per score neuron: 1 + the step of its last update, 0 at rest (valid from its row's first
+    /// visit of the frame on).
+    last_update: Vec<u8>,
+    /// The current row's candidate keys.
+    candidates: Vec<u64>,
 }
 
 impl IntAttention {
@@ -58,6 +85,9 @@ impl IntAttention {
             shift,
             threshold,
             defer,
+            dense_rows: !defer,
+            visited: 0,
+            coincidences: 0,
             k_columns: vec![0; d * nk],
             k_count: vec![0; d],
             v_dense: vec![0; nk * d],
@@ -65,11 +95,20 @@ impl IntAttention {
             row_step: vec![0; rows],
             scores: vec![0; nk],
             fired: vec![0; nk],
+            sparse: SparseRows {
+                key_words: nk.div_ceil(64),
+                k_dense: vec![0; nk * d],
+                k_mask: vec![0; d * nk.div_ceil(64)],
+                last_update: vec![0; rows * nk],
+                candidates: vec![0; nk.div_ceil(64)],
+            },
         }
     }
 
     pub(crate) fn begin_frame(&mut self) {
         self.row_step.fill(0);
+        self.dense_rows = !self.defer || self.coincidences > DENSE_ROW_COINCIDENCES * self.visited;
+        (self.visited, self.coincidences) = (0, 0);
     }
 
     simd_copies! {
@@ -99,9 +138,12 @@ impl IntAttention {
             self.shape.keys,
             self.shape.heads,
         );
+        let words = self.sparse.key_words;
         for (index, value) in k.iter() {
             let (j, c) = (index as usize / d, index as usize % d);
             self.k_columns[c * nk + j] = value;
+            self.sparse.k_dense[index as usize] = value;
+            self.sparse.k_mask[c * words + j / 64] |= 1 << (j % 64);
             self.k_count[c] += 1;
         }
         for &index in &v.index {
@@ -117,52 +159,29 @@ impl IntAttention {
             if cursor == start && self.defer {
                 continue;
             }
-            let events = start..cursor;
-            out.query_events += events.len() as u64;
-            out.score_ops += q.index[events.clone()]
-                .iter()
+            let events = (&q.index[start..cursor], &q.value[start..cursor]);
+            out.query_events += events.0.len() as u64;
+            let coincidences = (events.0.iter())
                 .map(|&i| u64::from(self.k_count[i as usize % d]))
                 .sum::<u64>();
+            out.score_ops += coincidences;
+            (self.visited, self.coincidences) =
+                (self.visited + 1, self.coincidences + coincidences);
             let deferred = match self.row_step[row] {
                 0 => None,
                 last => Some(t - usize::from(last)),
             };
             self.row_step[row] = (t + 1) as u8;
             out.score_updates += ((deferred.unwrap_or(0) + 1) * nk) as u64;
-            self.scores.fill(0);
-            for e in events {
-                let (c, s) = (q.index[e] as usize % d, i32::from(q.value[e]));
-                for (score, &kv) in self.scores.iter_mut().zip(&self.k_columns[c * nk..][..nk]) {
-                    *score += s * i32::from(kv);
-                }
-            }
-            let membrane = &mut self.membrane[row * nk..][..nk];
-            match deferred {
-                None => membrane.fill(0),
-                Some(steps) => {
-                    for v in membrane.iter_mut() {
-                        (0..steps).for_each(|_| *v = self.leak.apply(*v, 0));
-                    }
-                }
-            }
-            // A branch-free pass over the row (vectorised), then the rare spikes.
-            let (leak, shift, threshold) = (self.leak, self.shift, self.threshold);
-            for ((v, &score), f) in membrane.iter_mut().zip(&self.scores).zip(&mut self.fired) {
-                let x = leak.apply(*v, score << shift);
-                let fire = x >= threshold;
-                *v = x - i32::from(fire) * threshold;
-                *f = u8::from(fire);
-            }
             let (i, h) = (row / heads, row % heads);
             let o_row = &mut o_counts[i * d + h * dh..][..dh];
-            for j in (0..nk).filter(|&j| self.fired[j] != 0) {
-                out.score_spikes += 1;
-                let values = &self.v_dense[j * d + h * dh..][..dh];
-                for (o, &val) in o_row.iter_mut().zip(values) {
-                    *o += i32::from(val);
-                    out.value_ops += u64::from(val);
-                }
-                if let Some(trace) = trace.as_deref_mut() {
+            if self.dense_rows {
+                self.dense_row(row, deferred, events, o_row, &mut out);
+            } else {
+                self.sparse_row(row, t, deferred.is_none(), events, o_row, &mut out);
+            }
+            if let Some(trace) = trace.as_deref_mut() {
+                for j in (0..nk).filter(|&j| self.fired[j] != 0) {
                     trace.push((row * nk + j) as u32, 1);
                 }
             }
@@ -170,11 +189,126 @@ impl IntAttention {
         for &index in &k.index {
             let (j, c) = (index as usize / d, index as usize % d);
             self.k_columns[c * nk + j] = 0;
+            self.sparse.k_dense[index as usize] = 0;
         }
+        self.sparse.k_mask.fill(0);
         for &index in &v.index {
             self.v_dense[index as usize] = 0;
         }
         self.k_count.fill(0);
         out
+    }
+
+    /// Every neuron of `row`: catches up its `deferred` leaks (`None`: the row is at rest),
+    /// scores every key from the row's Q events and advances every neuron one step, marking
+    /// `fired`.
+    #[inline(always)]
+    fn dense_row(
+        &mut self,
+        row: usize,
+        deferred: Option<usize>,
+        (index, value): (&[u32], &[i8]),
+        o_row: &mut [i32],
+        out: &mut AttentionStep,
+    ) {
+        let (d, nk) = (self.shape.width(), self.shape.keys);
+        self.scores.fill(0);
+        for (&i, &s) in index.iter().zip(value) {
+            let column = &self.k_columns[(i as usize % d) * nk..][..nk];
+            for (score, &kv) in self.scores.iter_mut().zip(column) {
+                *score += i32::from(s) * i32::from(kv);
+            }
+        }
+        let membrane = &mut self.membrane[row * nk..][..nk];
+        match deferred {
+            None => membrane.fill(0),
+            Some(steps) => {
+                for v in membrane.iter_mut() {
+                    (0..steps).for_each(|_| *v = self.leak.apply(*v, 0));
+                }
+            }
+        }
+        // A branch-free pass over the row (vectorised), then the rare spikes.
+        let (leak, shift, threshold) = (self.leak, self.shift, self.threshold);
+        for ((v, &score), f) in membrane.iter_mut().zip(&self.scores).zip(&mut self.fired) {
+            let x = leak.apply(*v, score << shift);
+            let fire = x >= threshold;
+            *v = x - i32::from(fire) * threshold;
+            *f = u8::from(fire);
+        }
+        for j in 0..nk {
+            if self.fired[j] != 0 {
+                self.attend(row, j, o_row, out);
+            }
+        }
+    }
+
+    /// The candidate keys of `row` only (see [`SparseRows`]), each catching up its own deferred
+    /// leaks; `first`: the row's first visit of the frame (all its neurons at rest).
+    #[inline(always)]
+    fn sparse_row(
+        &mut self,
+        row: usize,
+        t: usize,
+        first: bool,
+        (index, value): (&[u32], &[i8]),
+        o_row: &mut [i32],
+        out: &mut AttentionStep,
+    ) {
+        let (d, nk) = (self.shape.width(), self.shape.keys);
+        let words = self.sparse.key_words;
+        let last = &mut self.sparse.last_update[row * nk..][..nk];
+        if first {
+            last.fill(0);
+        }
+        self.sparse.candidates.fill(0);
+        for &i in index {
+            let mask = &self.sparse.k_mask[(i as usize % d) * words..][..words];
+            for (c, &m) in self.sparse.candidates.iter_mut().zip(mask) {
+                *c |= m;
+            }
+        }
+        self.fired.fill(0);
+        for w in 0..words {
+            let mut bits = self.sparse.candidates[w];
+            while bits != 0 {
+                let j = w * 64 + bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                let k_row = &self.sparse.k_dense[j * d..][..d];
+                let score: i32 = (index.iter().zip(value))
+                    .map(|(&i, &s)| i32::from(s) * i32::from(k_row[i as usize % d]))
+                    .sum();
+                let n = row * nk + j;
+                let mut v = match self.sparse.last_update[n] {
+                    0 => 0,
+                    l => {
+                        let mut v = self.membrane[n];
+                        (0..t - usize::from(l)).for_each(|_| v = self.leak.apply(v, 0));
+                        v
+                    }
+                };
+                self.sparse.last_update[n] = (t + 1) as u8;
+                v = self.leak.apply(v, score << self.shift);
+                if v >= self.threshold {
+                    v -= self.threshold;
+                    self.fired[j] = 1;
+                    self.attend(row, j, o_row, out);
+                }
+                self.membrane[n] = v;
+            }
+        }
+    }
+
+    /// Adds V's head slice of spiking key `j` of `row` into O's counts `o_row`, counting the
+    /// spike and its coincidences.
+    #[inline(always)]
+    fn attend(&self, row: usize, j: usize, o_row: &mut [i32], out: &mut AttentionStep) {
+        let (d, dh, heads) = (self.shape.width(), self.shape.head_dim, self.shape.heads);
+        out.score_spikes += 1;
+        let values = &self.v_dense[j * d + (row % heads) * dh..][..dh];
+        for (o, &val) in o_row.iter_mut().zip(values) {
+            *o += i32::from(val);
+            out.value_ops += u64::from(val);
+        }
     }
 }
