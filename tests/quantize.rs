@@ -2,7 +2,8 @@
 //! model: the real binary quantizes a tiny model, `infer` runs it with the int8 energy figure,
 //! `report` drives it closed-loop through the real daemon and iceoryx2 and quotes the int8
 //! energy, `eval` reports the firing rates of the shipped 8-bit model, `compare` groups it apart
-//! from its f32 variant; bad arguments get clear errors.
+//! from its f32 variant, `--dequantized` writes the f32 model of the rounded values; bad arguments
+//! get clear errors.
 
 mod common;
 
@@ -10,6 +11,7 @@ use std::process::Stdio;
 
 use common::{Scratch, bin, finish, u};
 use serde_json::Value;
+use spikedrive_model::Model;
 
 fn stdout_of(out: &std::process::Output) -> String {
     assert!(
@@ -77,6 +79,21 @@ fn a_quantized_model_runs_in_infer_and_in_a_reported_drive() {
     let e = &v["energy_pj"];
     let ratio = e["ann_int8_pj"].as_f64().unwrap() / e["int8_pj"].as_f64().unwrap();
     assert!((v["ann_to_snn_energy_ratio"].as_f64().unwrap() - ratio).abs() < 1e-9 * ratio);
+}
+
+#[test]
+fn dequantized_writes_the_f32_model_of_the_rounded_values() {
+    let s = Scratch::new("dequantized");
+    let model = s.model();
+    let (q, f) = (s.dir.join("q"), s.dir.join("f"));
+    for (out, extra) in [(&q, None), (&f, Some("--dequantized"))] {
+        let mut cmd = bin();
+        cmd.args(["quantize", "--bits", "8"]).args(extra);
+        stdout_of(&cmd.arg(&model).arg(out).output().unwrap());
+    }
+    let (q, f) = (Model::load(&q).unwrap(), Model::load(&f).unwrap());
+    assert!(f.quantized().is_none() && q.quantized().is_some());
+    assert_eq!(f, q.dequantized().unwrap());
 }
 
 #[test]

@@ -26,6 +26,11 @@ pub(crate) struct Args {
     /// Replace an existing model folder OUT.
     #[arg(long)]
     force: bool,
+    /// Write instead the f32 model of the quantized values (each weight, bias, positional term
+    /// and membership parameter rounded, then times its unit), which the f32 engine runs: it
+    /// separates what rounding the weights costs from what integer arithmetic costs.
+    #[arg(long)]
+    dequantized: bool,
     /// The f32 model folder to quantize.
     input: PathBuf,
     /// The quantized model folder to write.
@@ -48,18 +53,28 @@ pub(crate) fn run(args: Args) -> anyhow::Result<()> {
     let quantized = model
         .quantize(args.bits, args.granularity)
         .with_context(|| format!("quantizing {}", args.input.display()))?;
-    quantized
+    let written = if args.dequantized {
+        quantized.dequantized()?
+    } else {
+        quantized
+    };
+    written
         .save(&args.output)
         .with_context(|| format!("writing {}", args.output.display()))?;
     let size = |dir: &PathBuf| std::fs::metadata(dir.join(TENSORS_FILE)).map_or(0, |m| m.len());
     println!(
-        "wrote the {}-bit ({} scales) {} model to {}: tensor file {} KiB (f32: {} KiB)",
+        "wrote the {}{}-bit ({} scales) {} model to {}: tensor file {} KiB (f32: {} KiB)",
+        if args.dequantized {
+            "f32 form of the "
+        } else {
+            ""
+        },
         args.bits,
         match args.granularity {
             Granularity::Channel => "per-channel",
             Granularity::Layer => "per-layer",
         },
-        quantized.variant(),
+        written.variant(),
         args.output.display(),
         size(&args.output) / 1024,
         size(&args.input) / 1024,

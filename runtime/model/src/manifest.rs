@@ -216,7 +216,7 @@ impl Manifest {
 
     /// The manifest this one's variant, preset name, sizes and neuron parameters give with
     /// `quantization` (empty provenance and checksum).
-    fn rederive(&self, quantization: Option<Quantization>) -> Result<Manifest, String> {
+    pub(crate) fn rederive(&self, quantization: Option<Quantization>) -> Result<Manifest, String> {
         Self::derive(
             self.variant,
             &self.preset,

@@ -1,6 +1,7 @@
 //! Post-training quantization of an f32 model into the fixed-point scheme of [`super::quant`]:
 //! symmetric weight scales per layer or per output channel (`s = max |w| / qmax`), round to
-//! nearest (ties away from zero) and saturation to the representable range.
+//! nearest (ties away from zero) and saturation to the representable range; and the way back to
+//! an f32 model of the rounded values.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -70,6 +71,35 @@ impl Model {
             }
         }
         let mut model = Model::assemble(manifest, stored, Path::new(TENSORS_FILE))?;
+        model.manifest.safetensors_sha256 = sha256_hex(&model.safetensors_bytes()?);
+        Ok(model)
+    }
+}
+
+impl Model {
+    /// The f32 model of this quantized model's values: every stored value times its unit (the
+    /// tensors [`Model::tensor`] already shows), as a format-version-1 model that the f32 engine
+    /// runs. It separates the cost of rounding the weights from that of integer arithmetic
+    /// (docs/quantization.md §3). Its provenance records the scheme it came from.
+    pub fn dequantized(&self) -> Result<Model, ModelError> {
+        let q = self
+            .quant
+            .as_ref()
+            .ok_or_else(|| ModelError::Quantize("the model is not quantized".into()))?;
+        let mut manifest = self.manifest.rederive(None).map_err(ModelError::Quantize)?;
+        manifest.provenance = self.manifest.provenance.clone();
+        manifest.provenance.insert(
+            "dequantized_from".into(),
+            json!({
+                "safetensors_sha256": self.manifest.safetensors_sha256,
+                "quantization": q.params(),
+            }),
+        );
+        let mut model = Model {
+            manifest,
+            tensors: self.tensors.clone(),
+            quant: None,
+        };
         model.manifest.safetensors_sha256 = sha256_hex(&model.safetensors_bytes()?);
         Ok(model)
     }

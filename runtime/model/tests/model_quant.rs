@@ -272,3 +272,23 @@ fn versions_and_quantization_must_agree() {
         ModelError::UnsupportedVersion { .. }
     ));
 }
+
+#[test]
+fn the_dequantized_model_is_the_f32_view_as_a_version_1_model() {
+    let (_, q) = quantized(Variant::Fuzzy, 6, Granularity::Channel);
+    let f = q.dequantized().unwrap();
+    assert_eq!(f.manifest().format_version, FLOAT_FORMAT_VERSION);
+    assert!(f.quantized().is_none());
+    for (name, tensor) in q.tensors() {
+        assert_eq!(f.tensor(name).unwrap(), tensor, "{name}");
+    }
+    assert_eq!(
+        f.manifest().provenance["dequantized_from"]["quantization"]["bits"],
+        6
+    );
+    let scratch = Scratch::new("dequantized");
+    f.save(&scratch.path("f")).unwrap();
+    assert_eq!(Model::load(&scratch.path("f")).unwrap(), f);
+    let err = f.dequantized().unwrap_err();
+    assert!(err.to_string().contains("not quantized"), "{err}");
+}
