@@ -4,6 +4,7 @@
 use crate::ann::AnnNet;
 use crate::error::EngineError;
 use crate::ledger::{Energy, LayerOps, Layers, OpCounts, Trace};
+use crate::quant::QuantNet;
 use crate::simd::Simd;
 use crate::spiking::SpikingNet;
 use spikedrive_model::{Model, Variant};
@@ -44,6 +45,9 @@ pub struct Inference {
     pub time_steps: usize,
     /// All spikes / (all neurons x T).
     pub firing_rate: f64,
+    /// The weight width of a quantized model, whose engine runs in integers (its energy is then
+    /// [`Energy::int8_pj`]); `None` for f32 models.
+    pub quantized_bits: Option<u8>,
 }
 
 fn as_sequence<S: serde::Serializer>(
@@ -57,6 +61,8 @@ fn as_sequence<S: serde::Serializer>(
 enum Net {
     Spiking(Box<SpikingNet>),
     Ann(Box<AnnNet>),
+    /// A quantized model's integer network.
+    Quant(Box<QuantNet>),
 }
 
 /// A model ready for inference: weights re-laid out and all per-frame state allocated at load, so
@@ -96,7 +102,11 @@ impl Engine {
         }
         let sensors = &model.manifest().sensors;
         let mut layers = Layers(Vec::new());
-        let (net, time_steps) = if model.variant().is_spiking() {
+        let (net, time_steps) = if model.quantized().is_some() {
+            let net = QuantNet::new(model, &mut layers, simd)?;
+            let t = net.time_steps();
+            (Net::Quant(Box::new(net)), t)
+        } else if model.variant().is_spiking() {
             let net = SpikingNet::new(model, &mut layers, simd)?;
             let t = net.time_steps();
             (Net::Spiking(Box::new(net)), t)
@@ -124,6 +134,7 @@ impl Engine {
                 energy: Energy::default(),
                 time_steps,
                 firing_rate: 0.0,
+                quantized_bits: model.quantized().map(|q| q.params().bits),
             },
             trace: None,
         })
@@ -210,6 +221,13 @@ impl Engine {
                 scale(bev, pseudo);
                 net.run(&mut self.inference.q, &mut layers);
             }
+            Net::Quant(net) => net.run(
+                frame.bev,
+                frame.pseudo,
+                &mut self.inference.q,
+                &mut layers,
+                self.trace.as_mut(),
+            ),
         }
         self.inference.layers = layers.0;
         self.finish_frame();

@@ -1,0 +1,165 @@
+//! The fixed-point membership encoder of a quantized model: pixels in units of 2^-16, triangular
+//! degrees in the same units, and IF neurons that integrate them.
+//!
+//! Per frame, pixel p (BEV byte b: `round(b * bev_input_scale * 2^16)` from a table made at
+//! load; pseudo-image value v: `round(v * lidar_input_scale * 2^16)`, the one conversion from
+//! the sensor's f32) and triangle (a, b, c) in the same units give the degree
+//! `((p - a) << 16) / (b - a)` for a < p <= b, `((c - p) << 16) / (c - b)` for b < p <= c, else 0
+//! (integer division rounding toward zero, in i64). Each step every IF neuron does
+//! `v += degree; if v >= if_threshold { spike; v -= if_threshold }`; the trains of all steps are
+//! computed at once as spike rasters (`super::raster`).
+
+/// One modality's encoder with its per-frame state.
+#[derive(Clone, Debug)]
+pub(crate) struct IntEncoder {
+    /// Membership functions per channel (N).
+    count: usize,
+    channels: usize,
+    /// Triangles [channel][function] as (a, b, c), units of 2^-16.
+    triangles: Vec<[i64; 3]>,
+    threshold: i32,
+    /// This frame's pixels in units of 2^-16, or the BEV's bytes when `byte_trains` is set.
+    pub(crate) pixels: Vec<i32>,
+    /// BEV: the trains of every byte value, [channel][byte][function], for the model's steps:
+    /// the degrees depend only on the byte, so the encoder is a table lookup.
+    byte_trains: Option<Vec<u64>>,
+}
+
+/// Fraction bits of pixels and degrees.
+const FRACTION: u32 = 16;
+
+impl IntEncoder {
+    /// `elements` pixels of `channels` channels; `mf` the I32 [channels, N, 3] triangles.
+    pub(crate) fn new(
+        elements: usize,
+        channels: usize,
+        count: usize,
+        mf: &[i32],
+        threshold: i32,
+    ) -> IntEncoder {
+        IntEncoder {
+            count,
+            channels,
+            triangles: mf
+                .chunks_exact(3)
+                .map(|p| [p[0], p[1], p[2]].map(i64::from))
+                .collect(),
+            threshold,
+            pixels: vec![0; elements],
+            byte_trains: None,
+        }
+    }
+
+    /// Makes this encoder read bytes: `pixel_of_byte[b]` is byte b in units of 2^-16; the trains of
+    /// `steps` steps are computed here, once.
+    pub(crate) fn read_bytes(&mut self, pixel_of_byte: &[i32; 256], steps: usize) {
+        let (n, c) = (self.count, self.channels);
+        let mut trains = vec![0; c * 256 * n];
+        for ch in 0..c {
+            for (b, &p) in pixel_of_byte.iter().enumerate() {
+                for i in 0..n {
+                    let d = degree(self.triangles[ch * n + i], i64::from(p));
+                    trains[(ch * 256 + b) * n + i] = train(d, self.threshold, steps);
+                }
+            }
+        }
+        self.byte_trains = Some(trains);
+    }
+
+    /// IF neurons (= the first conv's input elements).
+    pub(crate) fn neurons(&self) -> usize {
+        self.pixels.len() * self.count
+    }
+
+    /// The spike rasters of all `steps` (<= 64) of this frame's pixels into `raster` (bit t =
+    /// spike at step t, one u64 per neuron); returns the degrees computed (all of them by the
+    /// definition of the count; a pixel equal to the previous one of its channel has the same
+    /// degrees and trains, which are copied; a byte encoder looks them up, and `steps` must then
+    /// be the table's).
+    pub(crate) fn encode(&mut self, steps: usize, raster: &mut [u64]) -> u64 {
+        let (n, c) = (self.count, self.channels);
+        if let Some(trains) = &self.byte_trains {
+            for (e, &b) in self.pixels.iter().enumerate() {
+                let from = ((e % c) * 256 + b as usize) * n;
+                raster[e * n..e * n + n].copy_from_slice(&trains[from..from + n]);
+            }
+            return (self.pixels.len() * n) as u64;
+        }
+        for e in 0..self.pixels.len() {
+            let row = e * n;
+            if e >= c && self.pixels[e] == self.pixels[e - c] {
+                // A few values: a loop, not a call to memmove.
+                for i in row..row + n {
+                    raster[i] = raster[i - c * n];
+                }
+                continue;
+            }
+            let p = i64::from(self.pixels[e]);
+            for i in 0..n {
+                let d = degree(self.triangles[(e % c) * n + i], p);
+                raster[row + i] = train(d, self.threshold, steps);
+            }
+        }
+        (self.pixels.len() * n) as u64
+    }
+}
+
+/// The spikes of an IF neuron with constant input `degree` over `steps` steps, as raster bits:
+/// `v += degree; if v >= threshold { spike; v -= threshold }` from v = 0.
+fn train(degree: i32, threshold: i32, steps: usize) -> u64 {
+    let (mut v, mut bits) = (0i32, 0u64);
+    for t in 0..steps {
+        // v < threshold <= 2^30 and degree <= 2^16: no overflow.
+        v += degree;
+        if v >= threshold {
+            v -= threshold;
+            bits |= 1 << t;
+        }
+    }
+    bits
+}
+
+/// The triangular degree of `p` in units of 2^-16 (module doc).
+pub(crate) fn degree([a, b, c]: [i64; 3], p: i64) -> i32 {
+    let d = if p <= a || p > c {
+        0
+    } else if p <= b {
+        ((p - a) << FRACTION) / (b - a)
+    } else {
+        ((c - p) << FRACTION) / (c - b)
+    };
+    d as i32
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn degrees_at_the_corners_and_between() {
+        let one = 1 << 16;
+        let t = [0, one / 2, one];
+        assert_eq!(degree(t, 0), 0);
+        assert_eq!(degree(t, one / 2), one as i32);
+        assert_eq!(degree(t, one / 4), (one / 2) as i32);
+        assert_eq!(degree(t, one), 0);
+        assert_eq!(degree(t, one + 1), 0);
+        // Rounding toward zero: 1/3 of the way up.
+        assert_eq!(degree([0, 3, 6], 1), (one / 3) as i32);
+    }
+
+    #[test]
+    fn if_neurons_fire_at_the_threshold_with_subtractive_reset() {
+        let one = 1 << 16;
+        // One pixel, one function; the degree is 3/4 of the threshold.
+        let mut enc = IntEncoder::new(2, 1, 1, &[0, 4, 8], one);
+        enc.pixels.copy_from_slice(&[3, 3]);
+        let mut raster = [0; 2];
+        assert_eq!(enc.encode(4, &mut raster), 2);
+        assert_eq!(
+            raster,
+            [0b1110, 0b1110],
+            "steps 1, 2, 3 fire; the repeat is a copy"
+        );
+    }
+}
