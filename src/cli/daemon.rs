@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use spikedrive_daemon::EnginePolicy;
-use spikedrive_daemon::{Daemon, DaemonConfig, DaemonSummary};
+use spikedrive_daemon::{Anticipation, Daemon, DaemonConfig, DaemonSummary};
 use spikedrive_ipc::host::{MEMORY_WARMUP_FRAMES, MemoryUse};
 use spikedrive_ipc::services::{DEFAULT_PREFIX, ServiceNames};
 use spikedrive_model::Model;
@@ -68,6 +68,30 @@ pub(crate) struct RealtimeArgs {
     pub(crate) realtime: Option<i32>,
 }
 
+/// The daemon's levers against cold frames (runtime/daemon/src/anticipate.rs), for `daemon`, `drive`
+/// and `report`.
+#[derive(clap::Args, Clone, Copy, Debug, Default)]
+pub(crate) struct AnticipationArgs {
+    /// Do not warm the engine on a copy of the last frame shortly before the next frame is due (the
+    /// warming changes no decision; it brings weights and state back into the caches).
+    #[arg(long)]
+    pub(crate) no_warm: bool,
+    /// Do not poll the frame channel in a window of a few milliseconds around the next frame's due
+    /// time (sleep in the WaitSet until it arrives instead).
+    #[arg(long)]
+    pub(crate) no_spin: bool,
+}
+
+impl AnticipationArgs {
+    /// The levers these options leave on.
+    pub(crate) fn levers(self) -> Anticipation {
+        Anticipation {
+            warm: !self.no_warm,
+            spin: !self.no_spin,
+        }
+    }
+}
+
 /// Arguments of `spikedrive daemon`.
 #[derive(clap::Args)]
 pub(crate) struct Args {
@@ -88,6 +112,8 @@ pub(crate) struct Args {
     pub(crate) quiet: bool,
     #[command(flatten)]
     pub(crate) realtime: RealtimeArgs,
+    #[command(flatten)]
+    pub(crate) anticipation: AnticipationArgs,
 }
 
 /// Prints a daemon summary for people.
@@ -110,6 +136,15 @@ pub(crate) fn print_summary(s: &DaemonSummary) {
         );
     }
     println!("  synaptic ops per frame: {:.0}", s.sops_per_frame);
+    let (levers, a) = (s.anticipation, s.anticipated);
+    println!(
+        "  before each frame: warming {} ({} times), spinning {} ({} windows, {} frames caught)",
+        if levers.warm { "on" } else { "off" },
+        a.warms,
+        if levers.spin { "on" } else { "off" },
+        a.spins,
+        a.caught_spinning
+    );
     print_memory("daemon", &s.memory);
 }
 
@@ -145,6 +180,7 @@ pub(crate) fn run(args: Args) -> anyhow::Result<()> {
         log: !args.quiet,
         shutdown: None,
         realtime: args.realtime.realtime,
+        anticipation: args.anticipation.levers(),
     };
     let summary = Daemon::new(policy, config).run()?;
     if args.json {

@@ -10,7 +10,7 @@ use std::time::Duration;
 use anyhow::Context;
 use serde::Serialize;
 use spikedrive_daemon::EnginePolicy;
-use spikedrive_daemon::{Daemon, DaemonConfig, DaemonSummary};
+use spikedrive_daemon::{Anticipation, Daemon, DaemonConfig, DaemonSummary};
 use spikedrive_ipc::services::{self, ServiceNames};
 use spikedrive_model::Model;
 
@@ -28,6 +28,8 @@ pub(crate) struct Args {
     pub(crate) model: Option<PathBuf>,
     #[command(flatten)]
     pub(crate) drive: DriveArgs,
+    #[command(flatten)]
+    pub(crate) anticipation: super::daemon::AnticipationArgs,
 }
 
 /// `drive --json`: the publisher's summary plus the daemon's view and the model used.
@@ -43,7 +45,8 @@ pub(crate) fn run(args: Args) -> anyhow::Result<()> {
     super::daemon::quiet_iceoryx();
     let (model, dir) = super::daemon::load_model(args.model.as_deref())?;
     let json = args.drive.json;
-    let (summary, daemon_summary) = closed_loop(&model, &dir, &args.drive, |s| {
+    let levers = args.anticipation.levers();
+    let (summary, daemon_summary) = closed_loop(&model, &dir, &args.drive, levers, |s| {
         if !json {
             show_status(s);
         }
@@ -65,12 +68,13 @@ pub(crate) fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Runs the in-process daemon on `model` and the publisher against it until the drive ends; returns
-/// both summaries. `status` sees every frame.
+/// Runs the in-process daemon on `model` (with `levers` before each frame) and the publisher against
+/// it until the drive ends; returns both summaries. `status` sees every frame.
 pub(crate) fn closed_loop(
     model: &Model,
     dir: &str,
     args: &DriveArgs,
+    levers: Anticipation,
     status: impl FnMut(&Status),
 ) -> anyhow::Result<(DriveSummary, DaemonSummary)> {
     let names = ServiceNames::new(&args.service_prefix)?;
@@ -84,6 +88,7 @@ pub(crate) fn closed_loop(
         log: true,
         shutdown: Some(shutdown.clone()),
         realtime: args.realtime.realtime,
+        anticipation: levers,
     };
     let daemon = std::thread::spawn(move || Daemon::new(policy, config).run());
     let result = publisher.run(status);

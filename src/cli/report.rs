@@ -2,15 +2,19 @@
 //! then runs the recorded frames through a fresh engine for per-layer op counts and writes
 //! `report.json` (for tools) and `report.svg` + `report.png` (for people): latency percentiles, deadline misses, mean
 //! per-layer synaptic ops / MACs / spikes / firing rates, and the 45 nm energy estimate next to the same
-//! network run densely as an ANN.
+//! network run densely as an ANN. It also times the recorded frames back to back (the hot loop) and
+//! prints the daemon's inference time at the drive's rate against it: the cold-frame penalty.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use serde::Serialize;
-use spikedrive_daemon::DaemonSummary;
+use spikedrive_daemon::serve::Policy;
+use spikedrive_daemon::{DaemonSummary, EnginePolicy};
 use spikedrive_engine::{Energy, Engine, FrameInput, OpCounts};
 use spikedrive_ipc::frame::SensorFrame;
+use spikedrive_ipc::monotonic_ns;
+use spikedrive_ipc::stats::{Histogram, LatencySummary};
 use spikedrive_model::Model;
 use spikedrive_plot::{BarGroup, Bars, Figure, GREY, Panel, PanelKind, palette};
 
@@ -30,7 +34,14 @@ pub(crate) struct Args {
     pub(crate) out: PathBuf,
     #[command(flatten)]
     pub(crate) drive: DriveArgs,
+    #[command(flatten)]
+    pub(crate) anticipation: super::daemon::AnticipationArgs,
 }
+
+/// Recorded frames the hot loop times (the first ones of the drive; ~110 KB each in memory).
+const HOT_LOOP_FRAMES: usize = 500;
+/// Timed passes of the hot loop over its frames, after one untimed pass.
+const HOT_LOOP_PASSES: usize = 3;
 
 /// One layer's mean counts per frame.
 #[derive(Debug, Clone, Serialize)]
@@ -62,6 +73,39 @@ pub(crate) struct Report<'a> {
     /// Mean energy per frame [pJ] and the dense-ANN / event-driven ratio (fp32).
     pub(crate) energy_pj: Energy,
     pub(crate) ann_to_snn_energy_ratio: f64,
+    /// The policy's time per frame on the recorded frames back to back [µs] (the daemon's
+    /// `inference_us` measures the same call at the drive's rate).
+    pub(crate) hot_loop_inference_us: LatencySummary,
+    /// The daemon's inference p50 and p99 over the hot loop's: the cold-frame penalty.
+    pub(crate) cold_to_hot_p50: f64,
+    pub(crate) cold_to_hot_p99: f64,
+}
+
+/// Times the policy's decision on the first [`HOT_LOOP_FRAMES`] recorded frames, back to back, as
+/// the daemon times it (the same `Policy::decide` call on the same frames), over
+/// [`HOT_LOOP_PASSES`] passes after one untimed pass.
+fn hot_loop(model: &Model, recording: &Path) -> anyhow::Result<LatencySummary> {
+    let mut replay = Replay::open(recording)?;
+    let mut frames = Vec::new();
+    loop {
+        let mut frame = SensorFrame::boxed_zeroed();
+        if frames.len() == HOT_LOOP_FRAMES || !replay.next_into(&mut frame)? {
+            break;
+        }
+        frames.push(frame);
+    }
+    let mut policy = EnginePolicy::new(model)?;
+    let mut times = Histogram::default();
+    for pass in 0..=HOT_LOOP_PASSES {
+        for frame in &frames {
+            let start = monotonic_ns();
+            std::hint::black_box(policy.decide(frame)?);
+            if pass > 0 {
+                times.record(monotonic_ns() - start);
+            }
+        }
+    }
+    Ok(times.summary_us())
 }
 
 /// Replays every frame of `recording` through an engine for `model`; mean per-layer counts.
@@ -146,6 +190,13 @@ pub(crate) fn figure(report: &Report) -> Figure {
             report.daemon.inference_us.p99
         ),
         format!(
+            "hot loop (same frames back to back) p50 {:.0} us  p99 {:.0} us;  daemon / hot loop: p50 {:.2}x  p99 {:.2}x",
+            report.hot_loop_inference_us.p50,
+            report.hot_loop_inference_us.p99,
+            report.cold_to_hot_p50,
+            report.cold_to_hot_p99
+        ),
+        format!(
             "per frame: {:.0} synaptic ops, {:.0} MACs (dense ANN {} MACs)",
             report.synaptic_ops_per_frame, report.macs_per_frame, report.dense_macs_per_frame
         ),
@@ -194,10 +245,17 @@ pub(crate) fn run(args: Args) -> anyhow::Result<()> {
     let mut drive = args.drive.clone();
     let recording = args.out.join("drive.rec");
     drive.record = Some(recording.clone());
-    let (summary, daemon) =
-        super::drive::closed_loop(&model, &dir, &drive, super::publish::show_status)?;
+    let (summary, daemon) = super::drive::closed_loop(
+        &model,
+        &dir,
+        &drive,
+        args.anticipation.levers(),
+        super::publish::show_status,
+    )?;
     super::publish::end_status();
     let (n, layers, total, dense) = count_layers(&model, &recording)?;
+    let hot = hot_loop(&model, &recording)?;
+    let ratio = |daemon: f64, hot: f64| if hot > 0.0 { daemon / hot } else { 0.0 };
     let mean = |v: u64| v as f64 / n as f64;
     let per_frame = OpCounts {
         synaptic_ops: total.synaptic_ops / n,
@@ -221,6 +279,9 @@ pub(crate) fn run(args: Args) -> anyhow::Result<()> {
             0.0
         },
         energy_pj: energy,
+        cold_to_hot_p50: ratio(daemon.inference_us.p50, hot.p50),
+        cold_to_hot_p99: ratio(daemon.inference_us.p99, hot.p99),
+        hot_loop_inference_us: hot,
     };
     let json = serde_json::to_string_pretty(&report)?;
     write_file(&args.out.join("report.json"), json.as_bytes())?;
@@ -237,6 +298,16 @@ pub(crate) fn run(args: Args) -> anyhow::Result<()> {
             report.macs_per_frame,
             report.ann_to_snn_energy_ratio,
             args.out.join("report.{json,svg,png}").display()
+        );
+        println!(
+            "inference: daemon at {} Hz p50 {:.0} us p99 {:.0} us; hot loop on the same frames p50 {:.0} us p99 {:.0} us; daemon / hot loop p50 {:.2}x p99 {:.2}x",
+            args.drive.rate,
+            report.daemon.inference_us.p50,
+            report.daemon.inference_us.p99,
+            report.hot_loop_inference_us.p50,
+            report.hot_loop_inference_us.p99,
+            report.cold_to_hot_p50,
+            report.cold_to_hot_p99
         );
     }
     Ok(())

@@ -1,12 +1,14 @@
 //! The inference daemon's loop as a library: sleep in a WaitSet until a frame notification arrives (no
-//! busy polling), take the newest frame and drop older ones (never queue stale work; the dropped and the
+//! busy polling, except a window of a few milliseconds around each expected frame when spinning is on,
+//! [`crate::anticipate`]), take the newest frame and drop older ones (never queue stale work; the dropped and the
 //! transport-lost frames are counted as skipped), validate it, infer, publish one decision, repeat. Bad
 //! frames get a Rejected decision, a counted reason and a log line, and the loop keeps going. A publisher
 //! that dies (even kill -9) and comes back is a new stream; the loop never notices more than a pause.
 //! SIGINT/SIGTERM end the loop cleanly (iceoryx2's node signal handling reports them to the WaitSet).
 //! Before the first frame the policy is warmed up on synthetic frames and, on request, the process's
 //! memory is locked and the serving thread made SCHED_FIFO ([`spikedrive_ipc::host`]), so the first frames cost
-//! what every later one does.
+//! what every later one does; between frames, [`crate::anticipate`] warms the policy and keeps the core
+//! awake shortly before the next frame is due, so each frame costs what it does in a back-to-back loop.
 //!
 //! The policy is a trait so the loop is testable without a model; the daemon binary drives the runtime's
 //! engine through it.
@@ -25,6 +27,8 @@ use spikedrive_ipc::host::{self, MemoryUse, RealtimeOutcome, ThreadUsage};
 use spikedrive_ipc::monotonic_ns;
 use spikedrive_ipc::services::{self, Receiver, Sender, ServiceError, ServiceNames};
 use spikedrive_ipc::stats::{Histogram, LatencySummary};
+
+use crate::anticipate::{Anticipation, AnticipationCounts, ArrivalClock, LastFrame, Plan};
 
 /// What a policy computes for one valid frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -96,6 +100,8 @@ pub struct DaemonConfig {
     /// SCHED_FIFO priority for the serving thread, with all memory locked after warm-up
     /// ([`host::enter_realtime`]); `None` keeps the normal scheduling.
     pub realtime: Option<i32>,
+    /// What the loop does before each expected frame ([`crate::anticipate`]).
+    pub anticipation: Anticipation,
 }
 
 /// Why the loop stopped with an error.
@@ -172,6 +178,10 @@ pub struct DaemonSummary {
     pub memory: MemoryUse,
     /// Page faults and preemptions of the serving thread from its first wait to the summary.
     pub thread_usage: ThreadUsage,
+    /// The levers pulled before each expected frame.
+    pub anticipation: Anticipation,
+    /// How often they were pulled.
+    pub anticipated: AnticipationCounts,
 }
 
 /// Tracks frame ids of the current stream to count frames that never reached the daemon.
@@ -273,6 +283,8 @@ impl Counters {
             realtime: None,
             memory: self.memory,
             thread_usage: ThreadUsage::default(),
+            anticipation: Anticipation::OFF,
+            anticipated: AnticipationCounts::default(),
         }
     }
 
@@ -310,6 +322,15 @@ pub struct Daemon<P: Policy> {
     realtime: Option<RealtimeOutcome>,
     /// The serving thread's counters when serving began.
     serving_from: ThreadUsage,
+    /// Arrivals of the frames served, for the next one's expected time.
+    clock: ArrivalClock,
+    /// What to do before the next frame, until it is done or the frame has come.
+    plan: Option<Plan>,
+    /// The copy of the last valid frame that warming decides on (`None` when warming is off).
+    last_frame: Option<LastFrame>,
+    /// Inference time of the last valid frame: what warming on its copy is expected to take.
+    last_inference_ns: u64,
+    anticipated: AnticipationCounts,
 }
 
 /// Period of the WaitSet's safety tick: a frame that arrives together with a lost wake-up (a notifier
@@ -327,6 +348,11 @@ impl<P: Policy> Daemon<P> {
             warm_up_ns: 0,
             realtime: None,
             serving_from: ThreadUsage::default(),
+            clock: ArrivalClock::default(),
+            plan: None,
+            last_frame: None,
+            last_inference_ns: 0,
+            anticipated: AnticipationCounts::default(),
         }
     }
 
@@ -340,6 +366,7 @@ impl<P: Policy> Daemon<P> {
             .warm_up()
             .map_err(|e| DaemonError::WarmUp(e.to_string()))?;
         self.warm_up_ns = monotonic_ns() - start;
+        self.last_frame = self.config.anticipation.warm.then(LastFrame::new);
         let Some(priority) = self.config.realtime else {
             return Ok(());
         };
@@ -357,6 +384,8 @@ impl<P: Policy> Daemon<P> {
             warm_up_us: self.warm_up_ns as f64 / 1000.0,
             realtime: self.realtime.clone(),
             thread_usage: ThreadUsage::now().since(self.serving_from),
+            anticipation: self.config.anticipation,
+            anticipated: self.anticipated,
             ..self.counters.summary(stopped_by)
         }
     }
@@ -383,6 +412,7 @@ impl<P: Policy> Daemon<P> {
         let shutdown = self.config.shutdown.clone();
         let shutdown_requested = || shutdown.as_ref().is_some_and(|f| f.load(Ordering::Acquire));
         loop {
+            let timeout = self.until_plan();
             let on_event = |id: WaitSetAttachmentId<ipc::Service>| {
                 if shutdown_requested() {
                     stop = Some(StopReason::Shutdown);
@@ -403,7 +433,10 @@ impl<P: Policy> Daemon<P> {
                 }
                 CallbackProgression::Continue
             };
-            let result = iox("WaitSet wait", waitset.wait_and_process_once(on_event))?;
+            let result = iox(
+                "WaitSet wait",
+                waitset.wait_and_process_once_with_timeout(on_event, timeout),
+            )?;
             if let Some(e) = failure {
                 return Err(e);
             }
@@ -416,6 +449,61 @@ impl<P: Policy> Daemon<P> {
                 }
                 WaitSetRunResult::StopRequest | WaitSetRunResult::AllEventsHandled => {}
             }
+            if !self.anticipate(&frames, &decisions)? {
+                return Ok(self.summary(StopReason::FrameLimit));
+            }
+        }
+    }
+
+    /// How long the WaitSet may sleep before the plan for the next frame starts.
+    fn until_plan(&self) -> Duration {
+        self.plan.map_or(Duration::MAX, |p| {
+            Duration::from_nanos(p.start_ns().saturating_sub(monotonic_ns()))
+        })
+    }
+
+    /// Carries out the plan for the next frame once its start has come: warms the policy on the last
+    /// frame, then spins until the frame arrives (and serves it) or the window closes. Returns false
+    /// once the frame limit is reached.
+    fn anticipate(
+        &mut self,
+        frames: &Receiver<SensorFrame>,
+        decisions: &Sender<Decision>,
+    ) -> Result<bool, DaemonError> {
+        let Some(plan) = self.plan else {
+            return Ok(true);
+        };
+        if monotonic_ns() < plan.start_ns() {
+            return Ok(true);
+        }
+        self.plan = None;
+        if plan.warm_at_ns.is_some() && monotonic_ns() < plan.expected_ns {
+            self.warm();
+        }
+        let Some((_, until)) = plan.spin_ns else {
+            return Ok(true);
+        };
+        self.anticipated.spins += 1;
+        let shutdown = self.config.shutdown.clone();
+        while monotonic_ns() < until {
+            if shutdown.as_ref().is_some_and(|f| f.load(Ordering::Acquire)) {
+                break;
+            }
+            if iox("has_samples", frames.subscriber.has_samples())? {
+                self.anticipated.caught_spinning += 1;
+                return self.serve_pending(frames, decisions);
+            }
+            core::hint::spin_loop();
+        }
+        Ok(true)
+    }
+
+    /// Decides on the copy of the last frame and discards the result (its error too: the same frame
+    /// was decided on before, and the next real frame reports its own).
+    fn warm(&mut self) {
+        if let Some(frame) = self.last_frame.as_ref().and_then(LastFrame::get) {
+            let _ = self.policy.decide(frame);
+            self.anticipated.warms += 1;
         }
     }
 
@@ -439,12 +527,25 @@ impl<P: Policy> Daemon<P> {
             return Ok(true);
         };
         let decision = self.decide(sample.payload(), receive_ns);
-        drop(sample);
         let sent = iox("loan", decisions.publisher.loan_uninit())?;
         let mut decision = decision;
         decision.decide_ns = monotonic_ns();
         iox("send", sent.write_payload(decision).send())?;
         decisions.notify()?;
+        // After the decision is out, so the copy for warming adds nothing to its latency.
+        if decision.status == DecisionStatus::Ok.code() {
+            if let Some(last) = &mut self.last_frame {
+                last.keep(sample.payload());
+            }
+            self.last_inference_ns = decision.inference_ns;
+        }
+        drop(sample);
+        self.clock.arrived(receive_ns);
+        self.plan = Plan::next(
+            self.config.anticipation,
+            &self.clock,
+            self.last_inference_ns,
+        );
         self.record(&decision);
         Ok(self
             .config
@@ -586,6 +687,7 @@ mod tests {
             log: false,
             shutdown: None,
             realtime: None,
+            anticipation: Anticipation::ON,
         };
         let node = services::create_node("unit-publisher").unwrap();
         let decisions = services::decision_receiver(&node, &names).unwrap();
@@ -680,6 +782,7 @@ mod tests {
             log: false,
             shutdown: None,
             realtime: None,
+            anticipation: Anticipation::ON,
         };
         let err = Daemon::new(Broken, config).run().unwrap_err();
         assert_eq!(

@@ -1,0 +1,136 @@
+//! Warming and spinning change no decision: the shipped model's policy gives the same Q-values,
+//! actions and op counts on a sequence of frames whether or not it decided on the previous frame
+//! once more in between (what warming does), and the real daemon over real iceoryx2 sends the same
+//! decisions with its levers on as with them off.
+
+use std::time::Duration;
+
+use spikedrive_daemon::serve::Policy;
+use spikedrive_daemon::{Anticipation, Daemon, DaemonConfig, EnginePolicy};
+use spikedrive_ipc::decision::{Decision, DecisionStatus};
+use spikedrive_ipc::frame::{SensorFrame, SensorGeometry};
+use spikedrive_ipc::monotonic_ns;
+use spikedrive_ipc::services::{self, ServiceNames};
+use spikedrive_model::Model;
+
+/// Frames per sequence.
+const FRAMES: u64 = 16;
+/// The drive's frame period: long enough that the daemon plans, warms and spins before each frame.
+const PERIOD: Duration = Duration::from_millis(40);
+
+fn shipped() -> Model {
+    Model::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/default"))
+        .unwrap()
+}
+
+/// Frame `k`: sparse BEV and pseudo-image patterns that differ from frame to frame, so state left
+/// over from the frame before would show.
+fn frame(geometry: SensorGeometry, k: u64) -> Box<SensorFrame> {
+    let mut f = SensorFrame::boxed_zeroed();
+    f.start(geometry);
+    f.header.stream_id = 0x5eed;
+    f.header.frame_id = k;
+    let k = k as usize;
+    for (i, p) in f.bev[..geometry.bev_len()].iter_mut().enumerate() {
+        if (i + 3 * k) % 5 == 0 {
+            *p = ((i * 37 + k * 101) % 256) as u8;
+        }
+    }
+    for (i, p) in f.pseudo[..geometry.pseudo_len()].iter_mut().enumerate() {
+        if (i + k) % 4 == 0 {
+            *p = ((i * 13 + k * 7) % 100) as f32 / 100.0;
+        }
+    }
+    f
+}
+
+#[test]
+fn deciding_on_the_last_frame_again_changes_no_later_decision() {
+    let model = shipped();
+    let mut cold = EnginePolicy::new(&model).unwrap();
+    let mut warmed = EnginePolicy::new(&model).unwrap();
+    let frames: Vec<_> = (0..FRAMES).map(|k| frame(cold.geometry(), k)).collect();
+    let mut nonzero = false;
+    for (k, f) in frames.iter().enumerate() {
+        if k > 0 {
+            warmed.decide(&frames[k - 1]).unwrap();
+        }
+        let (a, b) = (cold.decide(f).unwrap(), warmed.decide(f).unwrap());
+        assert_eq!(a, b, "frame {k}: Q-values, action and op counts");
+        nonzero |= a.ops.synaptic_ops > 0 && a.q.iter().any(|&q| q != a.q[0]);
+    }
+    assert!(nonzero, "the frames drive the network");
+}
+
+/// Serves [`FRAMES`] frames at [`PERIOD`] through a daemon with `levers`; returns its decisions and
+/// how often it warmed.
+fn drive(levers: Anticipation, tag: &str) -> (Vec<Decision>, u64) {
+    let model = shipped();
+    let policy = EnginePolicy::new(&model).unwrap();
+    let geometry = policy.geometry();
+    let names = ServiceNames::new(&format!(
+        "spikedrive-anticipation/{tag}-{}",
+        std::process::id()
+    ))
+    .unwrap();
+    let config = DaemonConfig {
+        names: names.clone(),
+        node_name: format!("anticipation-{tag}"),
+        max_frames: Some(FRAMES),
+        log: false,
+        shutdown: None,
+        realtime: None,
+        anticipation: levers,
+    };
+    let node = services::create_node(&format!("anticipation-publisher-{tag}")).unwrap();
+    let decisions = services::decision_receiver(&node, &names).unwrap();
+    let frames = services::frame_sender(&node, &names).unwrap();
+    let daemon = std::thread::spawn(move || Daemon::new(policy, config).run());
+    while frames.subscribers() == 0 {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let mut answers = vec![];
+    for k in 0..FRAMES {
+        let due = std::time::Instant::now() + PERIOD;
+        let src = frame(geometry, k);
+        let mut sample = frames.publisher.loan_uninit().unwrap();
+        let f = SensorFrame::zeroed_in_place(sample.payload_mut());
+        f.header = src.header;
+        f.bev = src.bev;
+        f.pseudo = src.pseudo;
+        f.header.capture_ns = monotonic_ns();
+        f.header.publish_ns = monotonic_ns();
+        // SAFETY: zeroed_in_place initialised the whole payload.
+        unsafe { sample.assume_init() }.send().unwrap();
+        frames.notify().unwrap();
+        let answer = loop {
+            decisions.wait(Duration::from_secs(10)).unwrap();
+            if let Some(d) = decisions.subscriber.receive().unwrap() {
+                break *d.payload();
+            }
+        };
+        assert_eq!(answer.decoded_status(), Some(DecisionStatus::Ok));
+        assert_eq!(answer.frame_id, k);
+        answers.push(answer);
+        std::thread::sleep(due.saturating_duration_since(std::time::Instant::now()));
+    }
+    let summary = daemon.join().unwrap().unwrap();
+    assert_eq!(summary.anticipation, levers);
+    (answers, summary.anticipated.warms)
+}
+
+#[test]
+fn the_daemon_sends_the_same_decisions_with_and_without_warming_and_spinning() {
+    let (off, warms_off) = drive(Anticipation::OFF, "off");
+    let (on, warms_on) = drive(Anticipation::ON, "on");
+    assert_eq!(warms_off, 0);
+    assert!(warms_on > 0, "the daemon warmed before some frame");
+    for (a, b) in off.iter().zip(&on) {
+        assert_eq!(
+            (a.q, a.action, a.ops),
+            (b.q, b.action, b.ops),
+            "frame {}",
+            a.frame_id
+        );
+    }
+}
