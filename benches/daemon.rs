@@ -13,12 +13,15 @@
 //! `cargo bench --bench daemon -- --long` runs the deployment one: 6000 frames at 10 Hz (10 minutes);
 //! `-- --frames N --rate HZ` sets both explicitly. Not part of CI.
 
+#[path = "common/bench.rs"]
+mod bench;
 #[path = "../tests/common/process.rs"]
 mod process;
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+use bench::load_average;
 use process::{Monitor, Watched, finish_within, signal, spawn};
 use serde_json::Value;
 use spikedrive_ipc::decision::DecisionStatus;
@@ -59,15 +62,6 @@ fn options() -> Options {
         }
     }
     opts
-}
-
-/// The 1, 5 and 15 minute load averages.
-fn load_average() -> String {
-    let text = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
-    text.split_whitespace()
-        .take(3)
-        .collect::<Vec<_>>()
-        .join(" ")
 }
 
 /// Time the hypervisor ran something else on this VM's CPUs so far, summed over CPUs [ms]: the part

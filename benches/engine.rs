@@ -14,46 +14,20 @@
 //! `SPIKEDRIVE_BENCH_FRAMES=4 valgrind --tool=callgrind --toggle-collect='*Engine::infer*'`,
 //! which counts only the engine's frames (calibration included; the same frames every run).
 
+#[path = "common/bench.rs"]
+mod bench;
 #[path = "../runtime/engine/tests/engine_dense/mod.rs"]
 mod engine_dense;
 
 use std::hint::black_box;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
+use bench::{calibrated_model, network_rate, percentile, simulator_frames, timed};
 use spikedrive_engine::{Engine, FrameInput, Inference};
-use spikedrive_highway::{Action, Env};
 use spikedrive_model::{Model, Preset, Variant};
-use spikedrive_scene::{SensorRig, highway_config};
 
-/// Initialisation gains tried, smallest first.
-const GAINS: [f32; 7] = [1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0];
-/// Lower end of the realistic range of firing rates (brief: 5-20%).
-const TARGET_RATE: f64 = 0.05;
-/// Frames between episode resets when collecting frames.
-const STEPS_PER_EPISODE: usize = 10;
 /// Timed passes over the frame set for the engine.
 const ENGINE_PASSES: usize = 5;
-
-/// CPU time of the calling thread: unlike wall time it does not count the time other processes
-/// held the core (the build machine is shared).
-fn thread_cpu_time() -> Duration {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_THREAD_CPUTIME_ID is always supported on Linux.
-    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32)
-}
-
-/// Wall-clock and thread-CPU time of `f`.
-fn timed<T>(f: impl FnOnce() -> T) -> (T, Duration, Duration) {
-    let (wall, cpu) = (Instant::now(), thread_cpu_time());
-    let out = f();
-    (out, wall.elapsed(), thread_cpu_time() - cpu)
-}
-
-type Frame = (Vec<u8>, Vec<f32>, u64);
 
 fn main() -> anyhow::Result<()> {
     let n: usize = std::env::var("SPIKEDRIVE_BENCH_FRAMES")
@@ -61,7 +35,7 @@ fn main() -> anyhow::Result<()> {
         .and_then(|v| v.parse().ok())
         .unwrap_or(40);
     let preset = Preset::by_name("paper")?;
-    let frames = simulator_frames(&preset, n)?;
+    let frames = simulator_frames(preset.policy_frequency, &preset.sensors, n)?;
     let (gain, model) = match std::env::var("SPIKEDRIVE_BENCH_GAIN") {
         Ok(gain) => {
             let gain: f32 = gain
@@ -116,61 +90,6 @@ fn main() -> anyhow::Result<()> {
         (dense_wall / n as u32, dense_cpu / n as u32),
     );
     Ok(())
-}
-
-/// `n` frames from seeded highway-v0 episodes under the IDLE action.
-fn simulator_frames(preset: &Preset, n: usize) -> anyhow::Result<Vec<Frame>> {
-    let mut env = Env::new(highway_config(preset.policy_frequency)?)?;
-    let rig = SensorRig::new(&preset.sensors)?;
-    let mut obs = rig.observation();
-    let mut frames = Vec::with_capacity(n);
-    for k in 0..n {
-        if k % STEPS_PER_EPISODE == 0 {
-            env.reset(Some(k as u64));
-        } else {
-            env.step(Action::Idle);
-        }
-        rig.observe(&env, &mut obs)?;
-        frames.push((obs.bev.clone(), obs.pseudo.clone(), k as u64));
-    }
-    Ok(frames)
-}
-
-/// Spikes / (neurons x T) over the conv, embedding, attention-projection, feed-forward and head
-/// LIF layers (encoders and score neurons excluded).
-fn network_rate(inf: &Inference) -> f64 {
-    let hidden = inf
-        .layers
-        .iter()
-        .filter(|l| l.neurons > 0 && !l.name.starts_with("enc.") && l.name != "attn.score");
-    let (spikes, slots) = hidden.fold((0u64, 0u64), |(s, n), l| {
-        (s + l.counts.spikes, n + l.neurons)
-    });
-    spikes as f64 / (slots as f64 * inf.time_steps as f64)
-}
-
-fn calibrated_model(preset: &Preset, frames: &[Frame]) -> anyhow::Result<(f32, Model)> {
-    let probe = &frames[..frames.len().min(4)];
-    for gain in GAINS {
-        let model = Model::random_with_gain(Variant::Fuzzy, preset, 1, gain)?;
-        let mut engine = Engine::new(&model)?;
-        let mut rate = 0.0;
-        for (bev, pseudo, seed) in probe {
-            rate += network_rate(engine.infer(&FrameInput {
-                bev,
-                pseudo,
-                seed: *seed,
-            })?) / probe.len() as f64;
-        }
-        if rate >= TARGET_RATE || gain == GAINS[GAINS.len() - 1] {
-            return Ok((gain, model));
-        }
-    }
-    unreachable!("the last gain always returns")
-}
-
-fn percentile(sorted: &[Duration], p: f64) -> Duration {
-    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
 }
 
 fn report(

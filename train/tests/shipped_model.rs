@@ -10,10 +10,11 @@ use std::path::Path;
 
 use spikedrive_engine::{Engine, FrameInput};
 use spikedrive_highway::{Action, Env};
-use spikedrive_model::{Model, Preset};
+use spikedrive_model::Model;
 use spikedrive_train::config::TrainConfig;
 use spikedrive_train::dqn::Dqn;
 use spikedrive_train::eval::evaluate;
+use spikedrive_train::import::preset_of;
 use spikedrive_train::nets::NetSpec;
 use spikedrive_train::observe::Observer;
 use spikedrive_train::run::env_config;
@@ -21,20 +22,6 @@ use tch::{Device, Kind};
 
 /// Test seeds driven (the first of the evaluation's 0..19).
 const SEEDS: std::ops::Range<u64> = 0..3;
-
-/// The preset a model was built from, reconstructed from its manifest (the sizes are authoritative).
-fn preset_of(model: &Model) -> Preset {
-    let m = model.manifest();
-    Preset {
-        name: m.preset.clone(),
-        description: String::new(),
-        policy_frequency: m.policy_frequency,
-        sensors: m.sensors.clone(),
-        network: m.network.clone(),
-        spiking: m.neuron.clone().expect("the shipped model is spiking"),
-        train: None,
-    }
-}
 
 #[test]
 fn shipped_model_agrees_with_the_training_network_along_greedy_episodes() {

@@ -3,13 +3,16 @@
 //! once more in between (what warming does), and the real daemon over real iceoryx2 sends the same
 //! decisions with its levers on as with them off.
 
+mod common;
+
 use std::time::Duration;
+
+use common::exchange::exchange;
 
 use spikedrive_daemon::serve::Policy;
 use spikedrive_daemon::{Anticipation, Daemon, DaemonConfig, EnginePolicy};
 use spikedrive_ipc::decision::{Decision, DecisionStatus};
 use spikedrive_ipc::frame::{SensorFrame, SensorGeometry};
-use spikedrive_ipc::monotonic_ns;
 use spikedrive_ipc::services::{self, ServiceNames};
 use spikedrive_model::Model;
 
@@ -92,23 +95,7 @@ fn drive(levers: Anticipation, tag: &str) -> (Vec<Decision>, u64) {
     let mut answers = vec![];
     for k in 0..FRAMES {
         let due = std::time::Instant::now() + PERIOD;
-        let src = frame(geometry, k);
-        let mut sample = frames.publisher.loan_uninit().unwrap();
-        let f = SensorFrame::zeroed_in_place(sample.payload_mut());
-        f.header = src.header;
-        f.bev = src.bev;
-        f.pseudo = src.pseudo;
-        f.header.capture_ns = monotonic_ns();
-        f.header.publish_ns = monotonic_ns();
-        // SAFETY: zeroed_in_place initialised the whole payload.
-        unsafe { sample.assume_init() }.send().unwrap();
-        frames.notify().unwrap();
-        let answer = loop {
-            decisions.wait(Duration::from_secs(10)).unwrap();
-            if let Some(d) = decisions.subscriber.receive().unwrap() {
-                break *d.payload();
-            }
-        };
+        let answer = exchange(&frames, &decisions, &frame(geometry, k));
         assert_eq!(answer.decoded_status(), Some(DecisionStatus::Ok));
         assert_eq!(answer.frame_id, k);
         answers.push(answer);

@@ -1,0 +1,467 @@
+//! Latency where it counts: the daemon at its frame rate against the hot loop, and the heaviest
+//! frames.
+//!
+//! `cold`: the daemon's loop (`spikedrive_daemon::Daemon` on its own thread; frames over real
+//! iceoryx2 from this thread on a fixed clock, 10 Hz by default) serves simulator frames in blocks
+//! that rotate through its levers against cold frames (none, warm, spin, both;
+//! `runtime/daemon/src/anticipate.rs`), with a hot loop between them: the same frames back to back
+//! through the same `Policy::decide` call, after one untimed pass. Every block serves the same
+//! frames; a block's first two frames (before the daemon knows the period) are not counted. For
+//! each arm: the policy's time per frame, thread-CPU and wall, p50/p99/max, and its p50 over the hot
+//! loop's (the cold-frame penalty; goal 1.1x at most).
+//!
+//! `heavy`: frames by content (simulator frames, uniform noise per sensor and on both, all at the
+//! maximum, a checkerboard, all zero) back to back through the engine, each frame's best of
+//! three passes: synaptic ops and times, each over the simulator frames' median (the multiple of
+//! the hot-loop median a user can plan with).
+//!
+//! Models: the shipped one (`models/default`, `cpu` preset) and a `paper`-preset `fuzzy` model with
+//! the weights of `spikedrive init-model --variant fuzzy --preset paper --seed 4` (the default
+//! gain; no trained paper model exists).
+//!
+//! `cargo bench --bench latency [-- cold|heavy] [--shipped|--paper] [--rounds N] [--block N]
+//! [--rate HZ]`. Not part of CI.
+
+#[path = "common/bench.rs"]
+mod bench;
+#[path = "../runtime/daemon/tests/common/exchange.rs"]
+mod exchange;
+
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use bench::{Frame, host, load_average, ms, quantiles, simulator_frames, timed};
+use spikedrive_daemon::serve::{Policy, PolicyOutput};
+use spikedrive_daemon::{Anticipation, Daemon, DaemonConfig, EnginePolicy};
+use spikedrive_engine::{Engine, EngineError, FrameInput};
+use spikedrive_ipc::frame::{SensorFrame, SensorGeometry};
+use spikedrive_ipc::services::{self, ServiceNames};
+use spikedrive_model::{Model, Preset, Variant};
+
+/// Frames a block's daemon serves before the counted ones: the period is known from the second on.
+const UNCOUNTED: u64 = 2;
+/// Passes over each content's frames in `heavy`; each frame's best counts.
+const HEAVY_PASSES: usize = 3;
+/// Noise frames per noisy content.
+const NOISE_FRAMES: usize = 8;
+
+struct Options {
+    cold: bool,
+    heavy: bool,
+    shipped: bool,
+    paper: bool,
+    rounds: usize,
+    block: u64,
+    rate: f64,
+}
+
+fn options() -> Options {
+    let mut o = Options {
+        cold: false,
+        heavy: false,
+        shipped: false,
+        paper: false,
+        rounds: 3,
+        block: 30,
+        rate: 10.0,
+    };
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        let mut value = |name: &str| it.next().unwrap_or_else(|| panic!("{name} needs a value"));
+        match a.as_str() {
+            "cold" => o.cold = true,
+            "heavy" => o.heavy = true,
+            "--shipped" => o.shipped = true,
+            "--paper" => o.paper = true,
+            "--rounds" => o.rounds = value("--rounds").parse().expect("--rounds N"),
+            "--block" => o.block = value("--block").parse().expect("--block N"),
+            "--rate" => o.rate = value("--rate").parse().expect("--rate HZ"),
+            _ => {} // cargo bench passes --bench
+        }
+    }
+    if !o.cold && !o.heavy {
+        (o.cold, o.heavy) = (true, true);
+    }
+    if !o.shipped && !o.paper {
+        (o.shipped, o.paper) = (true, true);
+    }
+    assert!(o.block > UNCOUNTED, "--block must exceed {UNCOUNTED}");
+    o
+}
+
+fn models(o: &Options) -> anyhow::Result<Vec<(&'static str, Model)>> {
+    let mut out = vec![];
+    if o.shipped {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
+        out.push(("shipped model (cpu preset)", Model::load(&dir)?));
+    }
+    if o.paper {
+        let preset = Preset::by_name("paper")?;
+        out.push((
+            "paper preset, init-model --seed 4",
+            Model::random(Variant::Fuzzy, &preset, 4)?,
+        ));
+    }
+    Ok(out)
+}
+
+fn main() -> anyhow::Result<()> {
+    let o = options();
+    println!(
+        "latency benchmark; host {}; load average {}",
+        host(),
+        load_average()
+    );
+    spikedrive_daemon_quiet();
+    for (name, model) in models(&o)? {
+        let m = model.manifest();
+        let frames = simulator_frames(m.policy_frequency, &m.sensors, o.block as usize)?;
+        if o.cold {
+            cold(name, &model, &frames, &o)?;
+        }
+        if o.heavy {
+            heavy(name, &model, &frames)?;
+        }
+    }
+    println!("load average at the end {}", load_average());
+    Ok(())
+}
+
+/// iceoryx2 warns once per process that it has no config file; the benchmark's output is a table.
+fn spikedrive_daemon_quiet() {
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+}
+
+/// Thread-CPU and wall time of each call.
+type Times = Vec<(Duration, Duration)>;
+
+/// The engine policy, timing its first decision on each frame id above [`UNCOUNTED`]: the
+/// daemon's warm-up frames have id 0, and its warming decisions repeat the last id.
+struct TimedPolicy {
+    inner: EnginePolicy,
+    last_id: u64,
+    times: Arc<Mutex<Times>>,
+}
+
+impl Policy for TimedPolicy {
+    type Error = EngineError;
+
+    fn geometry(&self) -> SensorGeometry {
+        self.inner.geometry()
+    }
+
+    fn decide(&mut self, frame: &SensorFrame) -> Result<PolicyOutput, EngineError> {
+        let (out, wall, cpu) = timed(|| self.inner.decide(frame));
+        let id = frame.header.frame_id;
+        if id > self.last_id {
+            self.last_id = id;
+            if id > UNCOUNTED {
+                self.times.lock().unwrap().push((cpu, wall));
+            }
+        }
+        out
+    }
+}
+
+/// `frames` as sensor frames of `geometry` with ids 1, 2, ...
+fn sensor_frames(geometry: SensorGeometry, frames: &[Frame]) -> Vec<Box<SensorFrame>> {
+    frames
+        .iter()
+        .enumerate()
+        .map(|(k, (bev, pseudo, _))| {
+            let mut f = SensorFrame::boxed_zeroed();
+            f.start(geometry);
+            f.header.stream_id = 0x1a7e;
+            f.header.frame_id = k as u64 + 1;
+            f.bev[..bev.len()].copy_from_slice(bev);
+            f.pseudo[..pseudo.len()].copy_from_slice(pseudo);
+            f
+        })
+        .collect()
+}
+
+/// One block: a fresh daemon with `levers` serves `frames` at `rate`; the policy's times of the
+/// counted frames, and how often the daemon warmed and caught a frame spinning.
+fn daemon_block(
+    model: &Model,
+    frames: &[Box<SensorFrame>],
+    levers: Anticipation,
+    rate: f64,
+    tag: &str,
+) -> anyhow::Result<(Times, u64, u64)> {
+    let times = Arc::new(Mutex::new(Vec::new()));
+    let policy = TimedPolicy {
+        inner: EnginePolicy::new(model)?,
+        last_id: 0,
+        times: times.clone(),
+    };
+    let names = ServiceNames::new(&format!("spikedrive-latency/{}-{tag}", std::process::id()))?;
+    let config = DaemonConfig {
+        names: names.clone(),
+        node_name: format!("latency-daemon-{tag}"),
+        max_frames: Some(frames.len() as u64),
+        log: false,
+        shutdown: None,
+        realtime: None,
+        anticipation: levers,
+    };
+    let node = services::create_node(&format!("latency-publisher-{tag}"))?;
+    let decisions = services::decision_receiver(&node, &names)?;
+    let sender = services::frame_sender(&node, &names)?;
+    let daemon = std::thread::spawn(move || Daemon::new(policy, config).run());
+    while sender.subscribers() == 0 {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let period = Duration::from_secs_f64(1.0 / rate);
+    let start = Instant::now();
+    for (k, frame) in frames.iter().enumerate() {
+        std::thread::sleep((start + period * k as u32).saturating_duration_since(Instant::now()));
+        exchange::exchange(&sender, &decisions, frame);
+    }
+    let summary = daemon
+        .join()
+        .map_err(|_| anyhow::anyhow!("the daemon thread panicked"))??;
+    let times = std::mem::take(&mut *times.lock().unwrap());
+    let a = summary.anticipated;
+    Ok((times, a.warms, a.caught_spinning))
+}
+
+/// The hot loop: the policy on the counted frames back to back, after one untimed pass.
+fn hot_block(model: &Model, frames: &[Box<SensorFrame>]) -> anyhow::Result<Times> {
+    let mut policy = EnginePolicy::new(model)?;
+    let counted = &frames[UNCOUNTED as usize..];
+    for f in counted {
+        policy.decide(f)?;
+    }
+    counted
+        .iter()
+        .map(|f| {
+            let (out, wall, cpu) = timed(|| policy.decide(f));
+            out.map(|_| (cpu, wall)).map_err(Into::into)
+        })
+        .collect()
+}
+
+const ARMS: [(&str, Anticipation); 4] = [
+    ("daemon, no lever", Anticipation::OFF),
+    (
+        "daemon, warm",
+        Anticipation {
+            warm: true,
+            spin: false,
+        },
+    ),
+    (
+        "daemon, spin",
+        Anticipation {
+            warm: false,
+            spin: true,
+        },
+    ),
+    ("daemon, warm + spin", Anticipation::ON),
+];
+
+fn cold(name: &str, model: &Model, frames: &[Frame], o: &Options) -> anyhow::Result<()> {
+    let geometry = SensorGeometry::of_model(&model.manifest().sensors)?;
+    let frames = sensor_frames(geometry, frames);
+    let mut hot = Times::new();
+    let mut arms: Vec<(Times, u64, u64)> = vec![(Times::new(), 0, 0); ARMS.len()];
+    for round in 0..o.rounds {
+        hot.extend(hot_block(model, &frames)?);
+        for (i, (_, levers)) in ARMS.iter().enumerate() {
+            let (t, warms, caught) =
+                daemon_block(model, &frames, *levers, o.rate, &format!("{round}-{i}"))?;
+            arms[i].0.extend(t);
+            arms[i].1 += warms;
+            arms[i].2 += caught;
+        }
+        hot.extend(hot_block(model, &frames)?);
+    }
+    println!(
+        "\ncold frames: {name}; {} Hz, {} rounds of {} frames per arm ({} counted), arms alternating; load average {}",
+        o.rate,
+        o.rounds,
+        o.block,
+        o.block - UNCOUNTED,
+        load_average()
+    );
+    println!(
+        "  {:<22} {:>8} {:>8} | {:>9} {:>9} {:>9} | {:>9} {:>9} {:>9} | {:>6} {:>7}",
+        "thread-CPU ms / wall ms",
+        "cpu/hot",
+        "wall/hot",
+        "cpu p50",
+        "cpu p99",
+        "cpu max",
+        "wall p50",
+        "wall p99",
+        "wall max",
+        "warms",
+        "caught"
+    );
+    let hot_q = split_quantiles(&hot);
+    row("hot loop (back to back)", &hot_q, &hot_q, None);
+    for ((label, _), (times, warms, caught)) in ARMS.iter().zip(&arms) {
+        row(
+            label,
+            &split_quantiles(times),
+            &hot_q,
+            Some((*warms, *caught)),
+        );
+    }
+    Ok(())
+}
+
+/// Thread-CPU and wall p50/p99/max.
+fn split_quantiles(times: &Times) -> [[Duration; 3]; 2] {
+    let (mut cpu, mut wall): (Vec<_>, Vec<_>) = times.iter().copied().unzip();
+    [quantiles(&mut cpu), quantiles(&mut wall)]
+}
+
+fn row(label: &str, q: &[[Duration; 3]; 2], hot: &[[Duration; 3]; 2], counts: Option<(u64, u64)>) {
+    let over = |a: Duration, b: Duration| a.as_secs_f64() / b.as_secs_f64();
+    let counts = counts.map_or(String::new(), |(w, c)| format!(" | {w:>6} {c:>7}"));
+    println!(
+        "  {label:<22} {:>7.2}x {:>7.2}x | {:>9} {:>9} {:>9} | {:>9} {:>9} {:>9}{counts}",
+        over(q[0][0], hot[0][0]),
+        over(q[1][0], hot[1][0]),
+        ms(q[0][0]),
+        ms(q[0][1]),
+        ms(q[0][2]),
+        ms(q[1][0]),
+        ms(q[1][1]),
+        ms(q[1][2]),
+    );
+}
+
+/// A small seeded generator for noise frames (xorshift64*).
+struct Noise(u64);
+
+impl Noise {
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
+    }
+
+    fn byte(&mut self) -> u8 {
+        (self.next() >> 56) as u8
+    }
+
+    fn unit(&mut self) -> f32 {
+        (self.next() >> 40) as f32 / (1u64 << 24) as f32
+    }
+}
+
+/// The frame contents `heavy` times, each with its frames.
+fn contents(real: &[Frame]) -> Vec<(&'static str, Vec<Frame>)> {
+    let (bev_len, pseudo_len) = (real[0].0.len(), real[0].1.len());
+    let noisy = |bev: bool, pseudo: bool| -> Vec<Frame> {
+        (0..NOISE_FRAMES as u64)
+            .map(|k| {
+                let mut n = Noise(0x9e37_79b9_7f4a_7c15 ^ (k + 1));
+                let b = (0..bev_len)
+                    .map(|_| if bev { n.byte() } else { 0 })
+                    .collect();
+                let p = (0..pseudo_len)
+                    .map(|_| if pseudo { n.unit() } else { 0.0 })
+                    .collect();
+                (b, p, k)
+            })
+            .collect()
+    };
+    let checker = |i: usize| i % 2 == 0;
+    vec![
+        ("simulator frames", real.to_vec()),
+        ("uniform noise, both", noisy(true, true)),
+        ("uniform noise, BEV only", noisy(true, false)),
+        ("uniform noise, LiDAR only", noisy(false, true)),
+        (
+            "all at maximum",
+            vec![(vec![255; bev_len], vec![1.0; pseudo_len], 0)],
+        ),
+        (
+            "checkerboard 0/max",
+            vec![(
+                (0..bev_len)
+                    .map(|i| if checker(i) { 255 } else { 0 })
+                    .collect(),
+                (0..pseudo_len)
+                    .map(|i| if checker(i) { 1.0 } else { 0.0 })
+                    .collect(),
+                0,
+            )],
+        ),
+        (
+            "all zero",
+            vec![(vec![0; bev_len], vec![0.0; pseudo_len], 0)],
+        ),
+    ]
+}
+
+fn heavy(name: &str, model: &Model, real: &[Frame]) -> anyhow::Result<()> {
+    let mut engine = Engine::new(model)?;
+    println!(
+        "\nheaviest frames: {name}; each frame's best of {HEAVY_PASSES} passes back to back; load average {}",
+        load_average()
+    );
+    println!(
+        "  {:<26} {:>8} {:>8} | {:>9} {:>9} | {:>9} {:>9} | {:>12} {:>12} {:>7}",
+        "content",
+        "p50/sim",
+        "max/sim",
+        "cpu p50",
+        "cpu max",
+        "wall p50",
+        "wall max",
+        "syn ops p50",
+        "syn ops max",
+        "rate %"
+    );
+    let mut sim_p50 = None;
+    for (content, frames) in contents(real) {
+        let mut best = vec![(Duration::MAX, Duration::MAX); frames.len()];
+        let mut ops = vec![0u64; frames.len()];
+        let mut rate = 0.0;
+        for pass in 0..=HEAVY_PASSES {
+            for (k, (bev, pseudo, seed)) in frames.iter().enumerate() {
+                let input = FrameInput {
+                    bev,
+                    pseudo,
+                    seed: *seed,
+                };
+                let (counts, wall, cpu) = timed(|| {
+                    engine
+                        .infer(&input)
+                        .map(|i| (i.total.synaptic_ops, i.firing_rate))
+                });
+                let (synaptic_ops, firing_rate) = counts?;
+                if pass > 0 {
+                    best[k] = (best[k].0.min(cpu), best[k].1.min(wall));
+                } else {
+                    ops[k] = synaptic_ops;
+                    rate += firing_rate / frames.len() as f64;
+                }
+            }
+        }
+        let [[cpu50, _, cpu_max], [wall50, _, wall_max]] = split_quantiles(&best);
+        let sim = *sim_p50.get_or_insert(cpu50);
+        ops.sort();
+        let over = |d: Duration| d.as_secs_f64() / sim.as_secs_f64();
+        println!(
+            "  {content:<26} {:>7.2}x {:>7.2}x | {:>9} {:>9} | {:>9} {:>9} | {:>12} {:>12} {:>7.2}",
+            over(cpu50),
+            over(cpu_max),
+            ms(cpu50),
+            ms(cpu_max),
+            ms(wall50),
+            ms(wall_max),
+            ops[ops.len() / 2],
+            ops[ops.len() - 1],
+            100.0 * rate
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,3 @@
+//! Helpers the daemon's integration tests share.
+
+pub(crate) mod exchange;

@@ -1,0 +1,200 @@
+//! One network, three implementations, the same frames and core: the event-driven engine, the dense
+//! reference of the same maths (`runtime/engine/tests/engine_dense`: every neuron and connection
+//! every step, the oracle the engine's tests use) and libtorch's forward of the training crate's
+//! network (`spikedrive_train::nets::QNet` holding the model's weights through
+//! `spikedrive_train::import`; batch 1, one thread, no gradient, the input tensors built inside the
+//! timed call as the training loop builds them). Prints, per model, the ratios first, then
+//! p50/p99/max of each (thread-CPU and wall), and checks that libtorch's Q-values match the
+//! engine's.
+//!
+//! Models: the shipped one (`models/default`, `cpu` preset, trained); a `paper`-preset `fuzzy`
+//! model with the weights of `spikedrive init-model --variant fuzzy --preset paper --seed 4` (the
+//! default gain, no trained paper model exists); and a `paper`-preset model at the calibrated gain
+//! of `benches/engine.rs` (the lower end of realistic firing rates).
+//!
+//! `eval "$(scripts/setup-libtorch.sh)"; cargo bench -p spikedrive-train --bench libtorch
+//! [-- --frames N]` (default 30 simulator frames). Not part of CI.
+
+#[path = "../../benches/common/bench.rs"]
+mod bench;
+#[path = "../../runtime/engine/tests/engine_dense/mod.rs"]
+mod engine_dense;
+
+use std::hint::black_box;
+use std::time::Duration;
+
+use bench::{
+    Frame, calibrated_model, host, load_average, ms, network_rate, quantiles, simulator_frames,
+    timed,
+};
+use spikedrive_engine::{Engine, FrameInput};
+use spikedrive_model::{Model, Preset, Variant};
+use spikedrive_train::dqn;
+use spikedrive_train::import::import;
+use tch::{Device, Kind};
+
+/// Timed passes of the engine over the frames, after one untimed pass (the dense reference and
+/// libtorch, 20-100x slower, get one timed pass after one untimed frame).
+const ENGINE_PASSES: usize = 3;
+
+/// Thread-CPU and wall time of each frame.
+type Times = Vec<(Duration, Duration)>;
+
+fn main() -> anyhow::Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    let n = args
+        .iter()
+        .position(|a| a == "--frames")
+        .and_then(|i| args.get(i + 1))
+        .map_or(Ok(30), |v| v.parse())?;
+    tch::set_num_threads(1);
+    println!(
+        "engine vs dense reference vs libtorch (1 thread, batch 1, no_grad); host {}; load average {}",
+        host(),
+        load_average()
+    );
+    let shipped =
+        Model::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/default"))?;
+    compare("shipped model (cpu preset, trained)", &shipped, n)?;
+    let paper = Preset::by_name("paper")?;
+    let seeded = Model::random(Variant::Fuzzy, &paper, 4)?;
+    compare("paper preset, init-model --seed 4 (gain 4)", &seeded, n)?;
+    let probe = simulator_frames(paper.policy_frequency, &paper.sensors, 4)?;
+    let (gain, calibrated) = calibrated_model(&paper, &probe)?;
+    compare(
+        &format!("paper preset, calibrated gain {gain} (benches/engine.rs)"),
+        &calibrated,
+        n,
+    )?;
+    println!("load average at the end {}", load_average());
+    Ok(())
+}
+
+fn compare(name: &str, model: &Model, n: usize) -> anyhow::Result<()> {
+    let m = model.manifest();
+    let frames = simulator_frames(m.policy_frequency, &m.sensors, n)?;
+    let (engine, engine_q, rate, sops) = run_engine(model, &frames)?;
+    let dense = run_dense(model, &frames);
+    let (torch, torch_q) = run_libtorch(model, &frames)?;
+    let worst = engine_q
+        .iter()
+        .flatten()
+        .zip(torch_q.iter().flatten())
+        .map(|(a, b)| (a - b).abs())
+        .fold(0f32, f32::max);
+    let greedy = |q: &[f32]| (0..q.len()).fold(0, |b, i| if q[i] > q[b] { i } else { b });
+    let agree = engine_q
+        .iter()
+        .zip(&torch_q)
+        .filter(|(a, b)| greedy(a) == greedy(b))
+        .count();
+    let rows = [
+        ("event-driven engine", engine),
+        ("dense reference", dense),
+        ("libtorch forward", torch),
+    ]
+    .map(|(label, t)| {
+        let (mut cpu, mut wall): (Vec<_>, Vec<_>) = t.into_iter().unzip();
+        (label, quantiles(&mut cpu), quantiles(&mut wall))
+    });
+    let p50 = |i: usize| rows[i].1[0].as_secs_f64();
+    println!(
+        "\n{name}: {n} simulator frames, network firing rate {:.1} %, {sops:.0} synaptic ops/frame",
+        100.0 * rate
+    );
+    println!(
+        "  ratios of thread-CPU p50: libtorch / engine {:.1}x, dense reference / engine {:.1}x, libtorch / dense {:.2}x",
+        p50(2) / p50(0),
+        p50(1) / p50(0),
+        p50(2) / p50(1)
+    );
+    println!(
+        "  {:<20} {:>9} {:>9} {:>9} | {:>9} {:>9} {:>9}  [ms]",
+        "", "cpu p50", "cpu p99", "cpu max", "wall p50", "wall p99", "wall max"
+    );
+    for (label, cpu, wall) in &rows {
+        println!(
+            "  {label:<20} {:>9} {:>9} {:>9} | {:>9} {:>9} {:>9}",
+            ms(cpu[0]),
+            ms(cpu[1]),
+            ms(cpu[2]),
+            ms(wall[0]),
+            ms(wall[1]),
+            ms(wall[2])
+        );
+    }
+    println!(
+        "  libtorch vs engine: max |dQ| {worst:.2e}, greedy actions agree on {agree} of {n} frames"
+    );
+    anyhow::ensure!(
+        worst <= 1e-3 && agree == n,
+        "libtorch and the engine disagree: this is not the same network"
+    );
+    Ok(())
+}
+
+/// The engine's times, Q-values, mean network firing rate and synaptic ops per frame.
+fn run_engine(model: &Model, frames: &[Frame]) -> anyhow::Result<(Times, Vec<Vec<f32>>, f64, f64)> {
+    let mut engine = Engine::new(model)?;
+    let (mut times, mut qs) = (Times::new(), vec![]);
+    let (mut rate, mut sops) = (0.0, 0.0);
+    for pass in 0..=ENGINE_PASSES {
+        for (bev, pseudo, seed) in frames {
+            let input = FrameInput {
+                bev,
+                pseudo,
+                seed: *seed,
+            };
+            let (inf, wall, cpu) = timed(|| engine.infer(&input).map(|i| i.q[0]));
+            black_box(inf?);
+            if pass > 0 {
+                times.push((cpu, wall));
+                continue;
+            }
+            let inf = engine.infer(&input)?;
+            qs.push(inf.q.to_vec());
+            rate += network_rate(inf) / frames.len() as f64;
+            sops += inf.total.synaptic_ops as f64 / frames.len() as f64;
+        }
+    }
+    Ok((times, qs, rate, sops))
+}
+
+fn run_dense(model: &Model, frames: &[Frame]) -> Times {
+    let mut dense = engine_dense::DenseNet::new(model, false);
+    let (bev, pseudo, seed) = &frames[0];
+    black_box(dense.run(bev, pseudo, *seed).q);
+    frames
+        .iter()
+        .map(|(bev, pseudo, seed)| {
+            let (q, wall, cpu) = timed(|| dense.run(bev, pseudo, *seed).q);
+            black_box(q);
+            (cpu, wall)
+        })
+        .collect()
+}
+
+/// libtorch's times and Q-values.
+fn run_libtorch(model: &Model, frames: &[Frame]) -> anyhow::Result<(Times, Vec<Vec<f32>>)> {
+    let (_vs, net) = import(model, Device::Cpu)?;
+    let spec = net.spec().clone();
+    let forward = |(bev, pseudo, seed): &Frame| -> Vec<f32> {
+        tch::no_grad(|| {
+            let q = net.forward(
+                &dqn::frames(bev, 1, spec.bev_input, Device::Cpu),
+                &dqn::images(pseudo, 1, spec.lidar_input, Device::Cpu),
+                &[*seed],
+            );
+            Vec::<f32>::try_from(q.to_kind(Kind::Float).flatten(0, -1))
+                .expect("Q-values convert to f32")
+        })
+    };
+    black_box(forward(&frames[0]));
+    let (mut times, mut qs) = (Times::new(), vec![]);
+    for f in frames {
+        let (q, wall, cpu) = timed(|| forward(f));
+        times.push((cpu, wall));
+        qs.push(q);
+    }
+    Ok((times, qs))
+}
