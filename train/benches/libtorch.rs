@@ -24,8 +24,8 @@ use std::hint::black_box;
 use std::time::Duration;
 
 use bench::{
-    Frame, calibrated_model, host, load_average, ms, network_rate, quantiles, simulator_frames,
-    timed,
+    Frame, calibrated_model, host, load_average, ms, network_rate, process_cpu_time, quantiles,
+    simulator_frames, timed,
 };
 use spikedrive_engine::{Engine, FrameInput};
 use spikedrive_model::{Model, Preset, Variant};
@@ -75,7 +75,7 @@ fn compare(name: &str, model: &Model, n: usize) -> anyhow::Result<()> {
     let frames = simulator_frames(m.policy_frequency, &m.sensors, n)?;
     let (engine, engine_q, rate, sops) = run_engine(model, &frames)?;
     let dense = run_dense(model, &frames);
-    let (torch, torch_q) = run_libtorch(model, &frames)?;
+    let (torch, torch_q, process) = run_libtorch(model, &frames)?;
     let worst = engine_q
         .iter()
         .flatten()
@@ -88,6 +88,7 @@ fn compare(name: &str, model: &Model, n: usize) -> anyhow::Result<()> {
         .zip(&torch_q)
         .filter(|(a, b)| greedy(a) == greedy(b))
         .count();
+    let torch_thread_cpu: Duration = torch.iter().map(|t| t.0).sum();
     let rows = [
         ("event-driven engine", engine),
         ("dense reference", dense),
@@ -124,7 +125,9 @@ fn compare(name: &str, model: &Model, n: usize) -> anyhow::Result<()> {
         );
     }
     println!(
-        "  libtorch vs engine: max |dQ| {worst:.2e}, greedy actions agree on {agree} of {n} frames"
+        "  libtorch vs engine: max |dQ| {worst:.2e}, greedy actions agree on {agree} of {n} frames; \
+         libtorch's process CPU over its thread CPU {:.2} (1: no work on other threads)",
+        process.as_secs_f64() / torch_thread_cpu.as_secs_f64()
     );
     anyhow::ensure!(
         worst <= 1e-3 && agree == n,
@@ -174,8 +177,11 @@ fn run_dense(model: &Model, frames: &[Frame]) -> Times {
         .collect()
 }
 
-/// libtorch's times and Q-values.
-fn run_libtorch(model: &Model, frames: &[Frame]) -> anyhow::Result<(Times, Vec<Vec<f32>>)> {
+/// libtorch's times and Q-values, and the process's CPU time over the timed pass (every thread).
+fn run_libtorch(
+    model: &Model,
+    frames: &[Frame],
+) -> anyhow::Result<(Times, Vec<Vec<f32>>, Duration)> {
     let (_vs, net) = import(model, Device::Cpu)?;
     let spec = net.spec().clone();
     let forward = |(bev, pseudo, seed): &Frame| -> Vec<f32> {
@@ -191,10 +197,11 @@ fn run_libtorch(model: &Model, frames: &[Frame]) -> anyhow::Result<(Times, Vec<V
     };
     black_box(forward(&frames[0]));
     let (mut times, mut qs) = (Times::new(), vec![]);
+    let process = process_cpu_time();
     for f in frames {
         let (q, wall, cpu) = timed(|| forward(f));
         times.push((cpu, wall));
         qs.push(q);
     }
-    Ok((times, qs))
+    Ok((times, qs, process_cpu_time() - process))
 }

@@ -61,48 +61,82 @@ pub struct AnticipationCounts {
 }
 
 /// Spin from this long before the frame is due...
-const SPIN_BEFORE_NS: u64 = 1_000_000;
+const SPIN_BEFORE_NS: u64 = 500_000;
 /// ...until this long after it, then sleep in the WaitSet.
-const SPIN_AFTER_NS: u64 = 2_000_000;
+const SPIN_AFTER_NS: u64 = 3_000_000;
 /// Time between the end of the warming decision and the frame's expected arrival, on top of the
 /// warming's own expected duration.
-const WARM_MARGIN_NS: u64 = 1_000_000;
-/// Recent arrival intervals the period estimate looks at.
-const INTERVALS: usize = 8;
+const WARM_MARGIN_NS: u64 = 500_000;
+/// Recent arrivals the clock looks at.
+const ARRIVALS: usize = 8;
 /// Intervals outside this range [ns] (a paused publisher, a burst) say nothing about the period.
 const PLAUSIBLE_INTERVAL_NS: core::ops::RangeInclusive<u64> = 1_000_000..=2_000_000_000;
 
-/// Predicts the next frame's arrival from the recent ones.
+/// Predicts the next frame's arrival from the recent ones. A publisher sends on a fixed clock and
+/// a frame can arrive late (the sender woke late, the transport waited) but never early, so the
+/// period is the median of the recent intervals and the phase comes from the least late of the
+/// recent arrivals: each of them, moved on by whole periods to the next frame, bounds the next
+/// arrival from below, and the earliest of these bounds is the prediction.
 #[derive(Debug, Default)]
 pub struct ArrivalClock {
-    last_ns: Option<u64>,
-    intervals: [u64; INTERVALS],
+    /// The last [`ARRIVALS`] arrivals since the last implausible interval, oldest first, in a
+    /// ring: arrival `count - 1` is the newest.
+    arrivals: [u64; ARRIVALS],
     count: usize,
 }
 
 impl ArrivalClock {
     /// Notes a frame received at `ns` (CLOCK_MONOTONIC).
     pub fn arrived(&mut self, ns: u64) {
-        if let Some(last) = self.last_ns {
-            let interval = ns.saturating_sub(last);
-            if PLAUSIBLE_INTERVAL_NS.contains(&interval) {
-                self.intervals[self.count % INTERVALS] = interval;
-                self.count += 1;
-            }
+        let plausible = self
+            .newest()
+            .is_some_and(|last| PLAUSIBLE_INTERVAL_NS.contains(&ns.saturating_sub(last)));
+        if !plausible {
+            self.count = 0;
         }
-        self.last_ns = Some(ns);
+        self.arrivals[self.count % ARRIVALS] = ns;
+        self.count += 1;
     }
 
-    /// The period: the shortest of the recent intervals, so one dropped or late frame does not
-    /// stretch it; `None` until one plausible interval was seen.
+    fn newest(&self) -> Option<u64> {
+        self.count
+            .checked_sub(1)
+            .map(|i| self.arrivals[i % ARRIVALS])
+    }
+
+    /// The recent arrivals, oldest first.
+    fn recent(&self) -> impl Iterator<Item = u64> + '_ {
+        let n = self.count.min(ARRIVALS);
+        (self.count - n..self.count).map(|i| self.arrivals[i % ARRIVALS])
+    }
+
+    /// The period: the median of the recent intervals (the upper median of an even count); `None`
+    /// until one plausible interval was seen.
     pub fn period_ns(&self) -> Option<u64> {
-        let seen = &self.intervals[..self.count.min(INTERVALS)];
-        seen.iter().copied().min()
+        let mut intervals = [0u64; ARRIVALS];
+        let mut n = 0;
+        let mut prev = None;
+        for a in self.recent() {
+            if let Some(p) = prev {
+                intervals[n] = a - p;
+                n += 1;
+            }
+            prev = Some(a);
+        }
+        let intervals = &mut intervals[..n];
+        intervals.sort_unstable();
+        intervals.get(n / 2).copied()
     }
 
-    /// When the next frame is due: the last arrival plus the period.
+    /// When the next frame is due: the earliest of the recent arrivals moved on by whole periods to
+    /// the next frame.
     pub fn expected_ns(&self) -> Option<u64> {
-        Some(self.last_ns? + self.period_ns()?)
+        let period = self.period_ns()?;
+        let n = self.count.min(ARRIVALS) as u64;
+        self.recent()
+            .zip((1..=n).rev())
+            .map(|(a, periods)| a + periods * period)
+            .min()
     }
 }
 
@@ -240,26 +274,31 @@ mod tests {
     }
 
     #[test]
-    fn the_period_is_the_shortest_recent_interval() {
+    fn the_period_is_the_median_interval_and_the_phase_the_least_late_arrival() {
         assert_eq!(clock(&[]).expected_ns(), None);
         assert_eq!(clock(&[5 * MS]).expected_ns(), None);
-        let c = clock(&[0, 100 * MS, 300 * MS, 401 * MS]);
+        // A 100 ms clock; the third frame came 4 ms late, the fourth 1 ms late.
+        let c = clock(&[0, 100 * MS, 204 * MS, 301 * MS]);
         assert_eq!(c.period_ns(), Some(100 * MS));
-        assert_eq!(c.expected_ns(), Some(501 * MS));
+        assert_eq!(c.expected_ns(), Some(400 * MS));
+        let late_start = clock(&[3 * MS, 102 * MS, 200 * MS, 301 * MS]);
+        assert_eq!(late_start.period_ns(), Some(99 * MS));
+        assert_eq!(late_start.expected_ns(), Some(398 * MS));
     }
 
     #[test]
-    fn implausible_intervals_are_ignored_and_old_ones_forgotten() {
+    fn a_pause_restarts_the_clock_and_old_arrivals_are_forgotten() {
         let mut c = clock(&[0, 50 * MS, 50 * MS + 10]);
-        assert_eq!(c.period_ns(), Some(50 * MS), "a 10 ns burst is no period");
+        assert_eq!(c.period_ns(), None, "a 10 ns burst restarts the clock");
         let mut t = 50 * MS + 10;
-        for _ in 0..INTERVALS {
+        for _ in 0..ARRIVALS {
             t += 100 * MS;
             c.arrived(t);
         }
         assert_eq!(c.period_ns(), Some(100 * MS));
+        assert_eq!(c.expected_ns(), Some(t + 100 * MS));
         c.arrived(t + 10_000 * MS);
-        assert_eq!(c.period_ns(), Some(100 * MS), "a pause is no period");
+        assert_eq!(c.period_ns(), None, "a pause restarts the clock");
     }
 
     #[test]
@@ -267,9 +306,10 @@ mod tests {
         let c = clock(&[0, 100 * MS]);
         let p = Plan::next(Anticipation::ON, &c, 5 * MS).unwrap();
         assert_eq!(p.expected_ns, 200 * MS);
-        assert_eq!(p.warm_at_ns, Some(194 * MS));
-        assert_eq!(p.spin_ns, Some((199 * MS, 202 * MS)));
-        assert_eq!((p.start_ns(), p.end_ns()), (194 * MS, 202 * MS));
+        assert_eq!(p.warm_at_ns, Some(194 * MS + MS / 2));
+        assert_eq!(p.spin_ns, Some((199 * MS + MS / 2, 203 * MS)));
+        assert_eq!(p.start_ns(), 194 * MS + MS / 2);
+        assert_eq!(p.end_ns(), 203 * MS);
     }
 
     #[test]
@@ -284,13 +324,13 @@ mod tests {
         };
         assert_eq!(Plan::next(warm, &c, 60 * MS), None);
         let p = Plan::next(warm, &c, 2 * MS).unwrap();
-        assert_eq!((p.start_ns(), p.end_ns()), (197 * MS, 200 * MS));
+        assert_eq!((p.start_ns(), p.end_ns()), (197 * MS + MS / 2, 200 * MS));
         let fast = clock(&[0, 4 * MS]);
         let p = Plan::next(Anticipation::ON, &fast, 0).unwrap();
         assert_eq!(
             p.spin_ns,
-            Some((7 * MS, 9 * MS)),
-            "a quarter period each side"
+            Some((8 * MS - MS / 2, 9 * MS)),
+            "at most a quarter period each side"
         );
     }
 }
