@@ -19,8 +19,12 @@
 //! the weights of `spikedrive init-model --variant fuzzy --preset paper --seed 4` (the default
 //! gain; no trained paper model exists).
 //!
+//! Both run in real-time mode as on board (memory locked; the daemon's serving thread and this
+//! thread, which sends the frames and runs the hot loop, SCHED_FIFO at priority 50;
+//! `--no-realtime` keeps the normal scheduling).
+//!
 //! `cargo bench --bench latency [-- cold|heavy] [--shipped|--paper] [--rounds N] [--block N]
-//! [--rate HZ]`. Not part of CI.
+//! [--rate HZ] [--no-realtime]`. Not part of CI.
 
 #[path = "common/bench.rs"]
 mod bench;
@@ -38,6 +42,8 @@ use spikedrive_ipc::frame::{SensorFrame, SensorGeometry};
 use spikedrive_ipc::services::{self, ServiceNames};
 use spikedrive_model::{Model, Preset, Variant};
 
+/// SCHED_FIFO priority of the daemon's and this thread (the CLI's default).
+const PRIORITY: i32 = 50;
 /// Frames a block's daemon serves before the counted ones: the period is known from the second on.
 const UNCOUNTED: u64 = 2;
 /// Passes over each content's frames in `heavy`; each frame's best counts.
@@ -53,6 +59,7 @@ struct Options {
     rounds: usize,
     block: u64,
     rate: f64,
+    realtime: bool,
 }
 
 fn options() -> Options {
@@ -64,6 +71,7 @@ fn options() -> Options {
         rounds: 3,
         block: 30,
         rate: 10.0,
+        realtime: true,
     };
     let args: Vec<String> = std::env::args().skip(1).collect();
     let mut it = args.iter();
@@ -77,6 +85,7 @@ fn options() -> Options {
             "--rounds" => o.rounds = value("--rounds").parse().expect("--rounds N"),
             "--block" => o.block = value("--block").parse().expect("--block N"),
             "--rate" => o.rate = value("--rate").parse().expect("--rate HZ"),
+            "--no-realtime" => o.realtime = false,
             _ => {} // cargo bench passes --bench
         }
     }
@@ -114,6 +123,20 @@ fn main() -> anyhow::Result<()> {
         load_average()
     );
     spikedrive_daemon_quiet();
+    if o.realtime {
+        let r = spikedrive_ipc::host::enter_realtime("latency benchmark", PRIORITY);
+        println!(
+            "real-time mode: SCHED_FIFO {PRIORITY} {}, memory {}",
+            if r.fifo { "granted" } else { "REFUSED" },
+            if r.memory_locked {
+                "locked"
+            } else {
+                "NOT locked"
+            }
+        );
+    } else {
+        println!("normal scheduling (--no-realtime)");
+    }
     for (name, model) in models(&o)? {
         let m = model.manifest();
         let frames = simulator_frames(m.policy_frequency, &m.sensors, o.block as usize)?;
@@ -187,7 +210,7 @@ fn daemon_block(
     model: &Model,
     frames: &[Box<SensorFrame>],
     levers: Anticipation,
-    rate: f64,
+    o: &Options,
     tag: &str,
 ) -> anyhow::Result<(Times, u64, u64)> {
     let times = Arc::new(Mutex::new(Vec::new()));
@@ -203,7 +226,7 @@ fn daemon_block(
         max_frames: Some(frames.len() as u64),
         log: false,
         shutdown: None,
-        realtime: None,
+        realtime: o.realtime.then_some(PRIORITY),
         anticipation: levers,
     };
     let node = services::create_node(&format!("latency-publisher-{tag}"))?;
@@ -213,7 +236,7 @@ fn daemon_block(
     while sender.subscribers() == 0 {
         std::thread::sleep(Duration::from_millis(5));
     }
-    let period = Duration::from_secs_f64(1.0 / rate);
+    let period = Duration::from_secs_f64(1.0 / o.rate);
     let start = Instant::now();
     for (k, frame) in frames.iter().enumerate() {
         std::thread::sleep((start + period * k as u32).saturating_duration_since(Instant::now()));
@@ -227,63 +250,72 @@ fn daemon_block(
     Ok((times, a.warms, a.caught_spinning))
 }
 
-/// The hot loop: the policy on the counted frames back to back, after one untimed pass.
-fn hot_block(model: &Model, frames: &[Box<SensorFrame>]) -> anyhow::Result<Times> {
+/// The hot loop: a fresh policy, warmed up as the daemon's is, on the counted frames back to back,
+/// twice; the times of the first pass (each frame seen for the first time) and of the second (the
+/// same frames replayed, as `benches/engine.rs` replays its frames).
+fn hot_block(model: &Model, frames: &[Box<SensorFrame>]) -> anyhow::Result<[Times; 2]> {
     let mut policy = EnginePolicy::new(model)?;
+    policy.warm_up()?;
     let counted = &frames[UNCOUNTED as usize..];
-    for f in counted {
-        policy.decide(f)?;
-    }
-    counted
-        .iter()
-        .map(|f| {
-            let (out, wall, cpu) = timed(|| policy.decide(f));
-            out.map(|_| (cpu, wall)).map_err(Into::into)
-        })
-        .collect()
+    let mut pass = || -> anyhow::Result<Times> {
+        counted
+            .iter()
+            .map(|f| {
+                let (out, wall, cpu) = timed(|| policy.decide(f));
+                out.map(|_| (cpu, wall)).map_err(Into::into)
+            })
+            .collect()
+    };
+    Ok([pass()?, pass()?])
 }
 
-const ARMS: [(&str, Anticipation); 4] = [
+/// The daemon's configurations, in the order each round runs them.
+const ARMS: [(&str, Anticipation); 6] = [
     ("daemon, no lever", Anticipation::OFF),
-    (
-        "daemon, warm",
-        Anticipation {
-            warm: true,
-            spin: false,
-        },
-    ),
-    (
-        "daemon, spin",
-        Anticipation {
-            warm: false,
-            spin: true,
-        },
-    ),
-    ("daemon, warm + spin", Anticipation::ON),
+    ("daemon, spin", levers(0, true)),
+    ("daemon, warm 1", levers(1, false)),
+    ("daemon, warm 1 + spin", levers(1, true)),
+    ("daemon, warm 2", levers(2, false)),
+    ("daemon, warm 2 + spin", levers(2, true)),
 ];
+
+const fn levers(warm: u32, spin: bool) -> Anticipation {
+    Anticipation { warm, spin }
+}
 
 fn cold(name: &str, model: &Model, frames: &[Frame], o: &Options) -> anyhow::Result<()> {
     let geometry = SensorGeometry::of_model(&model.manifest().sensors)?;
     let frames = sensor_frames(geometry, frames);
-    let mut hot = Times::new();
+    let (mut first, mut hot) = (Times::new(), Times::new());
     let mut arms: Vec<(Times, u64, u64)> = vec![(Times::new(), 0, 0); ARMS.len()];
+    let hot_loop = |first: &mut Times, hot: &mut Times| -> anyhow::Result<()> {
+        let [a, b] = hot_block(model, &frames)?;
+        first.extend(a);
+        hot.extend(b);
+        Ok(())
+    };
     for round in 0..o.rounds {
-        hot.extend(hot_block(model, &frames)?);
+        hot_loop(&mut first, &mut hot)?;
         for (i, (_, levers)) in ARMS.iter().enumerate() {
             let (t, warms, caught) =
-                daemon_block(model, &frames, *levers, o.rate, &format!("{round}-{i}"))?;
+                daemon_block(model, &frames, *levers, o, &format!("{round}-{i}"))?;
             arms[i].0.extend(t);
             arms[i].1 += warms;
             arms[i].2 += caught;
         }
-        hot.extend(hot_block(model, &frames)?);
+        hot_loop(&mut first, &mut hot)?;
     }
     println!(
-        "\ncold frames: {name}; {} Hz, {} rounds of {} frames per arm ({} counted), arms alternating; load average {}",
+        "\ncold frames: {name}; {} Hz, {} rounds of {} frames per arm ({} counted), arms alternating, {}; load average {}",
         o.rate,
         o.rounds,
         o.block,
         o.block - UNCOUNTED,
+        if o.realtime {
+            "real-time"
+        } else {
+            "normal scheduling"
+        },
         load_average()
     );
     println!(
@@ -301,7 +333,13 @@ fn cold(name: &str, model: &Model, frames: &[Frame], o: &Options) -> anyhow::Res
         "caught"
     );
     let hot_q = split_quantiles(&hot);
-    row("hot loop (back to back)", &hot_q, &hot_q, None);
+    row("hot loop, replayed", &hot_q, &hot_q, None);
+    row(
+        "hot loop, first sight",
+        &split_quantiles(&first),
+        &hot_q,
+        None,
+    );
     for ((label, _), (times, warms, caught)) in ARMS.iter().zip(&arms) {
         row(
             label,

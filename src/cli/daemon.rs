@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use spikedrive_daemon::EnginePolicy;
+use spikedrive_daemon::anticipate::DEFAULT_WARM_PASSES;
 use spikedrive_daemon::{Anticipation, Daemon, DaemonConfig, DaemonSummary};
 use spikedrive_ipc::host::{MEMORY_WARMUP_FRAMES, MemoryUse};
 use spikedrive_ipc::services::{DEFAULT_PREFIX, ServiceNames};
@@ -72,9 +73,12 @@ pub(crate) struct RealtimeArgs {
 /// and `report`.
 #[derive(clap::Args, Clone, Copy, Debug, Default)]
 pub(crate) struct AnticipationArgs {
-    /// Do not warm the engine on a copy of the last frame shortly before the next frame is due (the
-    /// warming changes no decision; it brings weights and state back into the caches).
-    #[arg(long)]
+    /// Decisions on a copy of the last frame shortly before the next frame is due, results
+    /// discarded: warming changes no decision; it brings weights and state back into the caches.
+    #[arg(long, value_name = "N", default_value_t = DEFAULT_WARM_PASSES)]
+    pub(crate) warm_passes: u32,
+    /// No warming (`--warm-passes 0`).
+    #[arg(long, conflicts_with = "warm_passes")]
     pub(crate) no_warm: bool,
     /// Do not poll the frame channel in a window of a few milliseconds around the next frame's due
     /// time (sleep in the WaitSet until it arrives instead).
@@ -86,7 +90,7 @@ impl AnticipationArgs {
     /// The levers these options leave on.
     pub(crate) fn levers(self) -> Anticipation {
         Anticipation {
-            warm: !self.no_warm,
+            warm: if self.no_warm { 0 } else { self.warm_passes },
             spin: !self.no_spin,
         }
     }
@@ -138,8 +142,8 @@ pub(crate) fn print_summary(s: &DaemonSummary) {
     println!("  synaptic ops per frame: {:.0}", s.sops_per_frame);
     let (levers, a) = (s.anticipation, s.anticipated);
     println!(
-        "  before each frame: warming {} ({} times), spinning {} ({} windows, {} frames caught)",
-        if levers.warm { "on" } else { "off" },
+        "  before each frame: {} warming decisions (before {} frames), spinning {} ({} windows, {} frames caught)",
+        levers.warm,
         a.warms,
         if levers.spin { "on" } else { "off" },
         a.spins,

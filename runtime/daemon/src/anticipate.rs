@@ -3,9 +3,11 @@
 //! an inference takes longer than in a back-to-back loop (docs/bench/README.md, "cold frames"). The
 //! daemon knows when the next frame is due (the last arrival plus the period the recent arrivals
 //! show), so shortly before that it can
-//! - **warm**: decide once more on a copy of the last frame and discard the result. The engine's
-//!   results depend only on the model, the frame and its seed (`spikedrive_engine`), so this changes
-//!   no decision; it brings the weights, state and code the next frame reads back into the caches;
+//! - **warm**: decide on a copy of the last frame again, [`DEFAULT_WARM_PASSES`] times, and discard
+//!   the results. The engine's results depend only on the model, the frame and its seed
+//!   (`spikedrive_engine`), so this changes no decision; it brings the weights, state and code the
+//!   next frame reads back into the caches (a second pass gets closer to the hot loop than one,
+//!   docs/bench/README.md);
 //! - **spin**: poll the frame channel instead of sleeping from shortly before the frame is due until
 //!   shortly after, so the core stays awake; past that window the daemon sleeps in its WaitSet
 //!   again, so a stalled publisher costs at most one short window per expected frame.
@@ -16,11 +18,16 @@
 use serde::Serialize;
 use spikedrive_ipc::frame::SensorFrame;
 
-/// What the daemon does before a frame is due (both on by default; `--no-warm`, `--no-spin`).
+/// Warming decisions before each frame unless configured otherwise.
+pub const DEFAULT_WARM_PASSES: u32 = 2;
+
+/// What the daemon does before a frame is due (both on by default; `--warm-passes N`, `--no-warm`,
+/// `--no-spin`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 pub struct Anticipation {
-    /// Decide on a copy of the last frame shortly before the next one is due, discarding the result.
-    pub warm: bool,
+    /// Decisions on a copy of the last frame shortly before the next one is due, results discarded
+    /// (0: no warming).
+    pub warm: u32,
     /// Poll the frame channel instead of sleeping around the time the next frame is due.
     pub spin: bool,
 }
@@ -28,18 +35,18 @@ pub struct Anticipation {
 impl Anticipation {
     /// Both levers.
     pub const ON: Anticipation = Anticipation {
-        warm: true,
+        warm: DEFAULT_WARM_PASSES,
         spin: true,
     };
     /// Neither: the daemon sleeps in its WaitSet until a frame arrives.
     pub const OFF: Anticipation = Anticipation {
-        warm: false,
+        warm: 0,
         spin: false,
     };
 
     /// Whether either lever is on.
     pub fn any(self) -> bool {
-        self.warm || self.spin
+        self.warm > 0 || self.spin
     }
 }
 
@@ -52,7 +59,7 @@ impl Default for Anticipation {
 /// What anticipation did during a run.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
 pub struct AnticipationCounts {
-    /// Warming decisions on the last frame.
+    /// Frames warmed for (each with [`Anticipation::warm`] decisions on the last frame).
     pub warms: u64,
     /// Spin windows entered.
     pub spins: u64,
@@ -64,8 +71,8 @@ pub struct AnticipationCounts {
 const SPIN_BEFORE_NS: u64 = 500_000;
 /// ...until this long after it, then sleep in the WaitSet.
 const SPIN_AFTER_NS: u64 = 3_000_000;
-/// Time between the end of the warming decision and the frame's expected arrival, on top of the
-/// warming's own expected duration.
+/// Time between the end of the warming decisions and the frame's expected arrival, on top of their
+/// expected duration.
 const WARM_MARGIN_NS: u64 = 500_000;
 /// Recent arrivals the clock looks at.
 const ARRIVALS: usize = 8;
@@ -145,14 +152,14 @@ impl ArrivalClock {
 pub struct Plan {
     /// When the frame is due.
     pub expected_ns: u64,
-    /// When to start the warming decision (`None`: no warming for this frame).
+    /// When to start the warming decisions (`None`: no warming for this frame).
     pub warm_at_ns: Option<u64>,
     /// The spin window (`None`: sleep until the frame arrives).
     pub spin_ns: Option<(u64, u64)>,
 }
 
 impl Plan {
-    /// The schedule for the next frame under `levers`, given the clock and how long a warming
+    /// The schedule for the next frame under `levers`, given the clock and how long one warming
     /// decision is expected to take; `None` when there is nothing to do (no lever on, or no period
     /// known yet). Warming is left out when it would fill more than half the period: it must end
     /// before the frame is due, and it must not take the core from other work for most of the time.
@@ -161,8 +168,8 @@ impl Plan {
             return None;
         }
         let (expected_ns, period) = (clock.expected_ns()?, clock.period_ns()?);
-        let lead = warm_cost_ns + WARM_MARGIN_NS;
-        let warm_at_ns = (levers.warm && 2 * lead <= period).then(|| expected_ns - lead);
+        let lead = u64::from(levers.warm) * warm_cost_ns + WARM_MARGIN_NS;
+        let warm_at_ns = (levers.warm > 0 && 2 * lead <= period).then(|| expected_ns - lead);
         let spin_ns = levers.spin.then(|| {
             // At most a quarter of the period on each side, for high frame rates.
             let before = SPIN_BEFORE_NS.min(period / 4);
@@ -306,9 +313,14 @@ mod tests {
         let c = clock(&[0, 100 * MS]);
         let p = Plan::next(Anticipation::ON, &c, 5 * MS).unwrap();
         assert_eq!(p.expected_ns, 200 * MS);
-        assert_eq!(p.warm_at_ns, Some(194 * MS + MS / 2));
+        assert_eq!(DEFAULT_WARM_PASSES, 2);
+        assert_eq!(
+            p.warm_at_ns,
+            Some(189 * MS + MS / 2),
+            "two warming decisions"
+        );
         assert_eq!(p.spin_ns, Some((199 * MS + MS / 2, 203 * MS)));
-        assert_eq!(p.start_ns(), 194 * MS + MS / 2);
+        assert_eq!(p.start_ns(), 189 * MS + MS / 2);
         assert_eq!(p.end_ns(), 203 * MS);
     }
 
@@ -316,10 +328,10 @@ mod tests {
     fn no_lever_no_plan_and_warming_is_dropped_when_it_would_fill_the_period() {
         let c = clock(&[0, 100 * MS]);
         assert_eq!(Plan::next(Anticipation::OFF, &c, 0), None);
-        let spin_only = Plan::next(Anticipation::ON, &c, 60 * MS).unwrap();
+        let spin_only = Plan::next(Anticipation::ON, &c, 30 * MS).unwrap();
         assert_eq!(spin_only.warm_at_ns, None);
         let warm = Anticipation {
-            warm: true,
+            warm: 1,
             spin: false,
         };
         assert_eq!(Plan::next(warm, &c, 60 * MS), None);

@@ -366,7 +366,7 @@ impl<P: Policy> Daemon<P> {
             .warm_up()
             .map_err(|e| DaemonError::WarmUp(e.to_string()))?;
         self.warm_up_ns = monotonic_ns() - start;
-        self.last_frame = self.config.anticipation.warm.then(LastFrame::new);
+        self.last_frame = (self.config.anticipation.warm > 0).then(LastFrame::new);
         let Some(priority) = self.config.realtime else {
             return Ok(());
         };
@@ -498,11 +498,13 @@ impl<P: Policy> Daemon<P> {
         Ok(true)
     }
 
-    /// Decides on the copy of the last frame and discards the result (its error too: the same frame
-    /// was decided on before, and the next real frame reports its own).
+    /// Decides on the copy of the last frame as often as configured and discards the results (errors
+    /// too: the same frame was decided on before, and the next real frame reports its own).
     fn warm(&mut self) {
         if let Some(frame) = self.last_frame.as_ref().and_then(LastFrame::get) {
-            let _ = self.policy.decide(frame);
+            for _ in 0..self.config.anticipation.warm {
+                let _ = self.policy.decide(frame);
+            }
             self.anticipated.warms += 1;
         }
     }

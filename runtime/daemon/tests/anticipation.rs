@@ -1,6 +1,6 @@
 //! Warming and spinning change no decision: the shipped model's policy gives the same Q-values,
 //! actions and op counts on a sequence of frames whether or not it decided on the previous frame
-//! once more in between (what warming does), and the real daemon over real iceoryx2 sends the same
+//! again in between (what warming does), and the real daemon over real iceoryx2 sends the same
 //! decisions with its levers on as with them off.
 
 mod common;
@@ -9,6 +9,7 @@ use std::time::Duration;
 
 use common::exchange::exchange;
 
+use spikedrive_daemon::anticipate::DEFAULT_WARM_PASSES;
 use spikedrive_daemon::serve::Policy;
 use spikedrive_daemon::{Anticipation, Daemon, DaemonConfig, EnginePolicy};
 use spikedrive_ipc::decision::{Decision, DecisionStatus};
@@ -56,7 +57,9 @@ fn deciding_on_the_last_frame_again_changes_no_later_decision() {
     let mut nonzero = false;
     for (k, f) in frames.iter().enumerate() {
         if k > 0 {
-            warmed.decide(&frames[k - 1]).unwrap();
+            for _ in 0..DEFAULT_WARM_PASSES {
+                warmed.decide(&frames[k - 1]).unwrap();
+            }
         }
         let (a, b) = (cold.decide(f).unwrap(), warmed.decide(f).unwrap());
         assert_eq!(a, b, "frame {k}: Q-values, action and op counts");
