@@ -3,7 +3,8 @@
 //!
 //! `cold`: the daemon's loop (`spikedrive_daemon::Daemon` on its own thread; frames over real
 //! iceoryx2 from this thread on a fixed clock, 10 Hz by default) serves simulator frames in blocks
-//! that rotate through its levers against cold frames (none, warm, spin, both;
+//! that rotate through its levers against cold frames (none, spin, 1-3 warming decisions without
+//! and with spinning;
 //! `runtime/daemon/src/anticipate.rs`), with a hot loop between them: the same frames back to back
 //! through the same `Policy::decide` call, after one untimed pass. Every block serves the same
 //! frames; a block's first two frames (before the daemon knows the period) are not counted. For
@@ -12,8 +13,8 @@
 //!
 //! `heavy`: frames by content (simulator frames, uniform noise per sensor and on both, all at the
 //! maximum, a checkerboard, all zero) back to back through the engine, each frame's best of
-//! three passes: synaptic ops and times, each over the simulator frames' median (the multiple of
-//! the hot-loop median a user can plan with).
+//! three passes: synaptic ops, the firing rate of all layers and times, each over the simulator
+//! frames' median (the multiple of the hot-loop median a user can plan with).
 //!
 //! Models: the shipped one (`models/default`, `cpu` preset) and a `paper`-preset `fuzzy` model with
 //! the weights of `spikedrive init-model --variant fuzzy --preset paper --seed 4` (the default
@@ -270,13 +271,15 @@ fn hot_block(model: &Model, frames: &[Box<SensorFrame>]) -> anyhow::Result<[Time
 }
 
 /// The daemon's configurations, in the order each round runs them.
-const ARMS: [(&str, Anticipation); 6] = [
+const ARMS: [(&str, Anticipation); 8] = [
     ("daemon, no lever", Anticipation::OFF),
     ("daemon, spin", levers(0, true)),
     ("daemon, warm 1", levers(1, false)),
     ("daemon, warm 1 + spin", levers(1, true)),
     ("daemon, warm 2", levers(2, false)),
     ("daemon, warm 2 + spin", levers(2, true)),
+    ("daemon, warm 3", levers(3, false)),
+    ("daemon, warm 3 + spin", levers(3, true)),
 ];
 
 const fn levers(warm: u32, spin: bool) -> Anticipation {
@@ -456,7 +459,7 @@ fn heavy(name: &str, model: &Model, real: &[Frame]) -> anyhow::Result<()> {
         "wall max",
         "syn ops p50",
         "syn ops max",
-        "rate %"
+        "fire %"
     );
     let mut sim_p50 = None;
     for (content, frames) in contents(real) {
