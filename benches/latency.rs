@@ -36,6 +36,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use bench::{Frame, host, load_average, ms, quantiles, simulator_frames, timed};
+use spikedrive_daemon::anticipate::AnticipationCounts;
 use spikedrive_daemon::serve::{Policy, PolicyOutput};
 use spikedrive_daemon::{Anticipation, Daemon, DaemonConfig, EnginePolicy};
 use spikedrive_engine::{Engine, EngineError, FrameInput};
@@ -205,15 +206,26 @@ fn sensor_frames(geometry: SensorGeometry, frames: &[Frame]) -> Vec<Box<SensorFr
         .collect()
 }
 
-/// One block: a fresh daemon with `levers` serves `frames` at `rate`; the policy's times of the
-/// counted frames, and how often the daemon warmed and caught a frame spinning.
+/// What the daemon's blocks of one arm gave.
+#[derive(Clone, Default)]
+struct Arm {
+    /// The policy's time per counted frame.
+    times: Times,
+    /// Send to decision of each counted frame.
+    latency: Vec<Duration>,
+    counts: AnticipationCounts,
+}
+
+/// One block: a fresh daemon with `levers` serves `frames` at the benchmark's rate; adds what it
+/// gave to `arm`.
 fn daemon_block(
     model: &Model,
     frames: &[Box<SensorFrame>],
     levers: Anticipation,
     o: &Options,
     tag: &str,
-) -> anyhow::Result<(Times, u64, u64)> {
+    arm: &mut Arm,
+) -> anyhow::Result<()> {
     let times = Arc::new(Mutex::new(Vec::new()));
     let policy = TimedPolicy {
         inner: EnginePolicy::new(model)?,
@@ -241,14 +253,22 @@ fn daemon_block(
     let start = Instant::now();
     for (k, frame) in frames.iter().enumerate() {
         std::thread::sleep((start + period * k as u32).saturating_duration_since(Instant::now()));
-        exchange::exchange(&sender, &decisions, frame);
+        let d = exchange::exchange(&sender, &decisions, frame);
+        if d.frame_id > UNCOUNTED {
+            arm.latency.push(Duration::from_nanos(
+                d.decide_ns.saturating_sub(d.capture_ns),
+            ));
+        }
     }
     let summary = daemon
         .join()
         .map_err(|_| anyhow::anyhow!("the daemon thread panicked"))??;
-    let times = std::mem::take(&mut *times.lock().unwrap());
-    let a = summary.anticipated;
-    Ok((times, a.warms, a.caught_spinning))
+    arm.times.append(&mut times.lock().unwrap());
+    let (a, c) = (summary.anticipated, &mut arm.counts);
+    c.warms += a.warms;
+    c.caught_spinning += a.caught_spinning;
+    c.caught_warming += a.caught_warming;
+    Ok(())
 }
 
 /// The hot loop: a fresh policy, warmed up as the daemon's is, on the counted frames back to back,
@@ -290,7 +310,7 @@ fn cold(name: &str, model: &Model, frames: &[Frame], o: &Options) -> anyhow::Res
     let geometry = SensorGeometry::of_model(&model.manifest().sensors)?;
     let frames = sensor_frames(geometry, frames);
     let (mut first, mut hot) = (Times::new(), Times::new());
-    let mut arms: Vec<(Times, u64, u64)> = vec![(Times::new(), 0, 0); ARMS.len()];
+    let mut arms = vec![Arm::default(); ARMS.len()];
     let hot_loop = |first: &mut Times, hot: &mut Times| -> anyhow::Result<()> {
         let [a, b] = hot_block(model, &frames)?;
         first.extend(a);
@@ -300,11 +320,8 @@ fn cold(name: &str, model: &Model, frames: &[Frame], o: &Options) -> anyhow::Res
     for round in 0..o.rounds {
         hot_loop(&mut first, &mut hot)?;
         for (i, (_, levers)) in ARMS.iter().enumerate() {
-            let (t, warms, caught) =
-                daemon_block(model, &frames, *levers, o, &format!("{round}-{i}"))?;
-            arms[i].0.extend(t);
-            arms[i].1 += warms;
-            arms[i].2 += caught;
+            let tag = format!("{round}-{i}");
+            daemon_block(model, &frames, *levers, o, &tag, &mut arms[i])?;
         }
         hot_loop(&mut first, &mut hot)?;
     }
@@ -322,8 +339,8 @@ fn cold(name: &str, model: &Model, frames: &[Frame], o: &Options) -> anyhow::Res
         load_average()
     );
     println!(
-        "  {:<22} {:>8} {:>8} | {:>9} {:>9} {:>9} | {:>9} {:>9} {:>9} | {:>6} {:>7}",
-        "thread-CPU ms / wall ms",
+        "  {:<22} {:>8} {:>8} | {:>9} {:>9} {:>9} | {:>9} {:>9} {:>9} | {:>8} {:>8} | {:>5} {:>5} {:>5}",
+        "policy time per frame",
         "cpu/hot",
         "wall/hot",
         "cpu p50",
@@ -332,8 +349,11 @@ fn cold(name: &str, model: &Model, frames: &[Frame], o: &Options) -> anyhow::Res
         "wall p50",
         "wall p99",
         "wall max",
+        "s->d p50",
+        "s->d p99",
         "warms",
-        "caught"
+        "spun",
+        "cut"
     );
     let hot_q = split_quantiles(&hot);
     row("hot loop, replayed", &hot_q, &hot_q, None);
@@ -343,14 +363,12 @@ fn cold(name: &str, model: &Model, frames: &[Frame], o: &Options) -> anyhow::Res
         &hot_q,
         None,
     );
-    for ((label, _), (times, warms, caught)) in ARMS.iter().zip(&arms) {
-        row(
-            label,
-            &split_quantiles(times),
-            &hot_q,
-            Some((*warms, *caught)),
-        );
+    for ((label, _), arm) in ARMS.iter().zip(&arms) {
+        row(label, &split_quantiles(&arm.times), &hot_q, Some(arm));
     }
+    println!(
+        "  [ms]; s->d: send to decision; warms: frames warmed for; spun: frames caught spinning; cut: frames that arrived during warming"
+    );
     Ok(())
 }
 
@@ -360,9 +378,20 @@ fn split_quantiles(times: &Times) -> [[Duration; 3]; 2] {
     [quantiles(&mut cpu), quantiles(&mut wall)]
 }
 
-fn row(label: &str, q: &[[Duration; 3]; 2], hot: &[[Duration; 3]; 2], counts: Option<(u64, u64)>) {
+fn row(label: &str, q: &[[Duration; 3]; 2], hot: &[[Duration; 3]; 2], arm: Option<&Arm>) {
     let over = |a: Duration, b: Duration| a.as_secs_f64() / b.as_secs_f64();
-    let counts = counts.map_or(String::new(), |(w, c)| format!(" | {w:>6} {c:>7}"));
+    let counts = arm.map_or(String::new(), |a| {
+        let [p50, p99, _] = quantiles(&mut a.latency.clone());
+        let c = a.counts;
+        format!(
+            " | {:>8} {:>8} | {:>5} {:>5} {:>5}",
+            ms(p50),
+            ms(p99),
+            c.warms,
+            c.caught_spinning,
+            c.caught_warming
+        )
+    });
     println!(
         "  {label:<22} {:>7.2}x {:>7.2}x | {:>9} {:>9} {:>9} | {:>9} {:>9} {:>9}{counts}",
         over(q[0][0], hot[0][0]),

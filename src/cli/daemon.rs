@@ -142,9 +142,10 @@ pub(crate) fn print_summary(s: &DaemonSummary) {
     println!("  synaptic ops per frame: {:.0}", s.sops_per_frame);
     let (levers, a) = (s.anticipation, s.anticipated);
     println!(
-        "  before each frame: {} warming decisions (before {} frames), spinning {} ({} windows, {} frames caught)",
+        "  before each frame: {} warming decisions (before {} frames, {} frames arrived while warming), spinning {} ({} windows, {} frames caught)",
         levers.warm,
         a.warms,
+        a.caught_warming,
         if levers.spin { "on" } else { "off" },
         a.spins,
         a.caught_spinning

@@ -63,8 +63,10 @@ pub struct AnticipationCounts {
     pub warms: u64,
     /// Spin windows entered.
     pub spins: u64,
-    /// Frames that arrived while the daemon was spinning (the rest arrived while it slept).
+    /// Frames that arrived while the daemon was spinning (the rest arrived while it slept or warmed).
     pub caught_spinning: u64,
+    /// Frames that arrived while the daemon was warming (it stopped warming and served them).
+    pub caught_warming: u64,
 }
 
 /// Spin from this long before the frame is due...
@@ -72,7 +74,7 @@ const SPIN_BEFORE_NS: u64 = 500_000;
 /// ...until this long after it, then sleep in the WaitSet.
 const SPIN_AFTER_NS: u64 = 3_000_000;
 /// Time between the end of the warming decisions and the frame's expected arrival, on top of their
-/// expected duration.
+/// expected duration: this, or a quarter of that duration if more.
 const WARM_MARGIN_NS: u64 = 500_000;
 /// Recent arrivals the clock looks at.
 const ARRIVALS: usize = 8;
@@ -159,16 +161,16 @@ pub struct Plan {
 }
 
 impl Plan {
-    /// The schedule for the next frame under `levers`, given the clock and how long one warming
-    /// decision is expected to take; `None` when there is nothing to do (no lever on, or no period
+    /// The schedule for the next frame under `levers`, given the clock and how long the warming
+    /// (all its decisions) is expected to take; `None` when there is nothing to do (no lever on, or no period
     /// known yet). Warming is left out when it would fill more than half the period: it must end
     /// before the frame is due, and it must not take the core from other work for most of the time.
-    pub fn next(levers: Anticipation, clock: &ArrivalClock, warm_cost_ns: u64) -> Option<Plan> {
+    pub fn next(levers: Anticipation, clock: &ArrivalClock, warming_ns: u64) -> Option<Plan> {
         if !levers.any() {
             return None;
         }
         let (expected_ns, period) = (clock.expected_ns()?, clock.period_ns()?);
-        let lead = u64::from(levers.warm) * warm_cost_ns + WARM_MARGIN_NS;
+        let lead = warming_ns + WARM_MARGIN_NS.max(warming_ns / 4);
         let warm_at_ns = (levers.warm > 0 && 2 * lead <= period).then(|| expected_ns - lead);
         let spin_ns = levers.spin.then(|| {
             // At most a quarter of the period on each side, for high frame rates.
@@ -311,16 +313,15 @@ mod tests {
     #[test]
     fn the_plan_warms_before_the_spin_window_and_ends_after_the_due_time() {
         let c = clock(&[0, 100 * MS]);
-        let p = Plan::next(Anticipation::ON, &c, 5 * MS).unwrap();
+        let p = Plan::next(Anticipation::ON, &c, 8 * MS).unwrap();
         assert_eq!(p.expected_ns, 200 * MS);
-        assert_eq!(DEFAULT_WARM_PASSES, 2);
         assert_eq!(
             p.warm_at_ns,
-            Some(189 * MS + MS / 2),
-            "two warming decisions"
+            Some(190 * MS),
+            "8 ms of warming + a quarter of it"
         );
         assert_eq!(p.spin_ns, Some((199 * MS + MS / 2, 203 * MS)));
-        assert_eq!(p.start_ns(), 189 * MS + MS / 2);
+        assert_eq!(p.start_ns(), 190 * MS);
         assert_eq!(p.end_ns(), 203 * MS);
     }
 
@@ -328,7 +329,7 @@ mod tests {
     fn no_lever_no_plan_and_warming_is_dropped_when_it_would_fill_the_period() {
         let c = clock(&[0, 100 * MS]);
         assert_eq!(Plan::next(Anticipation::OFF, &c, 0), None);
-        let spin_only = Plan::next(Anticipation::ON, &c, 30 * MS).unwrap();
+        let spin_only = Plan::next(Anticipation::ON, &c, 45 * MS).unwrap();
         assert_eq!(spin_only.warm_at_ns, None);
         let warm = Anticipation {
             warm: 1,

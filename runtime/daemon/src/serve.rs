@@ -328,8 +328,10 @@ pub struct Daemon<P: Policy> {
     plan: Option<Plan>,
     /// The copy of the last valid frame that warming decides on (`None` when warming is off).
     last_frame: Option<LastFrame>,
-    /// Inference time of the last valid frame: what warming on its copy is expected to take.
+    /// Inference time of the last valid frame, and how long the last complete warming took: what
+    /// the next warming is expected to take.
     last_inference_ns: u64,
+    last_warming_ns: Option<u64>,
     anticipated: AnticipationCounts,
 }
 
@@ -352,6 +354,7 @@ impl<P: Policy> Daemon<P> {
             plan: None,
             last_frame: None,
             last_inference_ns: 0,
+            last_warming_ns: None,
             anticipated: AnticipationCounts::default(),
         }
     }
@@ -477,8 +480,9 @@ impl<P: Policy> Daemon<P> {
             return Ok(true);
         }
         self.plan = None;
-        if plan.warm_at_ns.is_some() && monotonic_ns() < plan.expected_ns {
-            self.warm();
+        if plan.warm_at_ns.is_some() && monotonic_ns() < plan.expected_ns && !self.warm(frames)? {
+            self.anticipated.caught_warming += 1;
+            return self.serve_pending(frames, decisions);
         }
         let Some((_, until)) = plan.spin_ns else {
             return Ok(true);
@@ -499,14 +503,31 @@ impl<P: Policy> Daemon<P> {
     }
 
     /// Decides on the copy of the last frame as often as configured and discards the results (errors
-    /// too: the same frame was decided on before, and the next real frame reports its own).
-    fn warm(&mut self) {
-        if let Some(frame) = self.last_frame.as_ref().and_then(LastFrame::get) {
-            for _ in 0..self.config.anticipation.warm {
-                let _ = self.policy.decide(frame);
+    /// too: the same frame was decided on before, and the next real frame reports its own). Stops
+    /// early, returning false, when the next frame arrives in between.
+    fn warm(&mut self, frames: &Receiver<SensorFrame>) -> Result<bool, DaemonError> {
+        let Some(frame) = self.last_frame.as_ref().and_then(LastFrame::get) else {
+            return Ok(true);
+        };
+        let start = monotonic_ns();
+        for _ in 0..self.config.anticipation.warm {
+            if iox("has_samples", frames.subscriber.has_samples())? {
+                return Ok(false);
             }
-            self.anticipated.warms += 1;
+            let _ = self.policy.decide(frame);
         }
+        self.last_warming_ns = Some(monotonic_ns() - start);
+        self.anticipated.warms += 1;
+        Ok(true)
+    }
+
+    /// What the next warming is expected to take: the last complete one, or before any the last
+    /// inference time per decision with half again for the first, cold one.
+    fn warming_estimate_ns(&self) -> u64 {
+        self.last_warming_ns.unwrap_or_else(|| {
+            let passes = u64::from(self.config.anticipation.warm);
+            passes * self.last_inference_ns + self.last_inference_ns / 2
+        })
     }
 
     /// Drains wake-ups, then serves the newest pending frame if any. Returns false once the frame limit
@@ -546,7 +567,7 @@ impl<P: Policy> Daemon<P> {
         self.plan = Plan::next(
             self.config.anticipation,
             &self.clock,
-            self.last_inference_ns,
+            self.warming_estimate_ns(),
         );
         self.record(&decision);
         Ok(self
