@@ -10,7 +10,8 @@
 //!   docs/bench/README.md);
 //! - **spin**: poll the frame channel instead of sleeping from shortly before the frame is due until
 //!   shortly after, so the core stays awake; past that window the daemon sleeps in its WaitSet
-//!   again, so a stalled publisher costs at most one short window per expected frame.
+//!   again, so a stalled publisher costs at most one short window per expected frame. (Warming alone
+//!   polls too, for at most a millisecond before it starts: the WaitSet wakes to the millisecond.)
 //!
 //! [`Anticipation`] says which of the two a daemon does; [`ArrivalClock`] predicts the next arrival;
 //! [`Plan`] is the schedule for one expected frame; [`LastFrame`] holds the copy warming decides on.
@@ -63,7 +64,9 @@ pub struct AnticipationCounts {
     pub warms: u64,
     /// Spin windows entered.
     pub spins: u64,
-    /// Frames that arrived while the daemon was spinning (the rest arrived while it slept or warmed).
+    /// Frames that arrived while the daemon polled the channel: in the spin window or in the last
+    /// millisecond before warming (the WaitSet wakes to the millisecond, so the daemon asks to wake a
+    /// millisecond early and polls for the rest); the others arrived while it slept or warmed.
     pub caught_spinning: u64,
     /// Frames that arrived while the daemon was warming (it stopped warming and served them).
     pub caught_warming: u64,

@@ -339,6 +339,10 @@ pub struct Daemon<P: Policy> {
 /// that died between `send` and `notify`) is picked up within this time. It is not a poll loop: at 10 Hz
 /// the daemon sleeps in the WaitSet between frames.
 const SAFETY_TICK: Duration = Duration::from_secs(1);
+/// How much earlier than needed the loop asks the WaitSet to wake it for the plan of the next frame:
+/// iceoryx2 rounds a WaitSet timeout up to whole milliseconds (epoll), so the loop polls the channel
+/// for the rest ([`crate::anticipate`]).
+const WAITSET_EARLY: Duration = Duration::from_millis(1);
 
 impl<P: Policy> Daemon<P> {
     /// A daemon for `policy`; nothing is opened until [`Daemon::run`].
@@ -458,16 +462,18 @@ impl<P: Policy> Daemon<P> {
         }
     }
 
-    /// How long the WaitSet may sleep before the plan for the next frame starts.
+    /// How long the WaitSet may sleep before the plan for the next frame starts: [`WAITSET_EARLY`]
+    /// less, since it wakes up to a millisecond late.
     fn until_plan(&self) -> Duration {
         self.plan.map_or(Duration::MAX, |p| {
-            Duration::from_nanos(p.start_ns().saturating_sub(monotonic_ns()))
+            let wake = p.start_ns().saturating_sub(WAITSET_EARLY.as_nanos() as u64);
+            Duration::from_nanos(wake.saturating_sub(monotonic_ns()))
         })
     }
 
-    /// Carries out the plan for the next frame once its start has come: warms the policy on the last
-    /// frame, then spins until the frame arrives (and serves it) or the window closes. Returns false
-    /// once the frame limit is reached.
+    /// Carries out the plan for the next frame once its start is near: polls the frame channel up to
+    /// the start, warms the policy on the last frame, then polls until the frame arrives (and serves
+    /// it) or the spin window closes. Returns false once the frame limit is reached.
     fn anticipate(
         &mut self,
         frames: &Receiver<SensorFrame>,
@@ -476,10 +482,13 @@ impl<P: Policy> Daemon<P> {
         let Some(plan) = self.plan else {
             return Ok(true);
         };
-        if monotonic_ns() < plan.start_ns() {
+        if monotonic_ns() + (WAITSET_EARLY.as_nanos() as u64) < plan.start_ns() {
             return Ok(true);
         }
         self.plan = None;
+        if let Some(served) = self.poll_until(frames, decisions, plan.start_ns())? {
+            return Ok(served);
+        }
         if plan.warm_at_ns.is_some() && monotonic_ns() < plan.expected_ns && !self.warm(frames)? {
             self.anticipated.caught_warming += 1;
             return self.serve_pending(frames, decisions);
@@ -488,18 +497,30 @@ impl<P: Policy> Daemon<P> {
             return Ok(true);
         };
         self.anticipated.spins += 1;
+        Ok(self.poll_until(frames, decisions, until)?.unwrap_or(true))
+    }
+
+    /// Polls the frame channel until `deadline_ns` (or a shutdown request, which the next WaitSet wait
+    /// sees): serves a frame that arrives and returns what [`Daemon::serve_pending`] returned, or
+    /// `None` when none came.
+    fn poll_until(
+        &mut self,
+        frames: &Receiver<SensorFrame>,
+        decisions: &Sender<Decision>,
+        deadline_ns: u64,
+    ) -> Result<Option<bool>, DaemonError> {
         let shutdown = self.config.shutdown.clone();
-        while monotonic_ns() < until {
+        while monotonic_ns() < deadline_ns {
             if shutdown.as_ref().is_some_and(|f| f.load(Ordering::Acquire)) {
                 break;
             }
             if iox("has_samples", frames.subscriber.has_samples())? {
                 self.anticipated.caught_spinning += 1;
-                return self.serve_pending(frames, decisions);
+                return self.serve_pending(frames, decisions).map(Some);
             }
             core::hint::spin_loop();
         }
-        Ok(true)
+        Ok(None)
     }
 
     /// Decides on the copy of the last frame as often as configured and discards the results (errors
