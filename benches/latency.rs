@@ -442,7 +442,7 @@ fn contents(real: &[Frame]) -> Vec<(&'static str, Vec<Frame>)> {
             })
             .collect()
     };
-    let checker = |i: usize| i % 2 == 0;
+    let checker = |i: usize| i.is_multiple_of(2);
     vec![
         ("simulator frames", real.to_vec()),
         ("uniform noise, both", noisy(true, true)),

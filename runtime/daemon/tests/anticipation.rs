@@ -36,12 +36,12 @@ fn frame(geometry: SensorGeometry, k: u64) -> Box<SensorFrame> {
     f.header.frame_id = k;
     let k = k as usize;
     for (i, p) in f.bev[..geometry.bev_len()].iter_mut().enumerate() {
-        if (i + 3 * k) % 5 == 0 {
+        if (i + 3 * k).is_multiple_of(5) {
             *p = ((i * 37 + k * 101) % 256) as u8;
         }
     }
     for (i, p) in f.pseudo[..geometry.pseudo_len()].iter_mut().enumerate() {
-        if (i + k) % 4 == 0 {
+        if (i + k).is_multiple_of(4) {
             *p = ((i * 13 + k * 7) % 100) as f32 / 100.0;
         }
     }
