@@ -94,6 +94,13 @@ fn report_writes_json_and_svg() {
         .sum();
     assert!((sops - v["synaptic_ops_per_frame"].as_f64().unwrap()).abs() < 1e-6 * sops.max(1.0));
     assert!(v["energy_pj"]["ann_fp32_pj"].as_f64().unwrap() > 0.0);
+    // The hot loop timed every recorded frame over its passes; the daemon's view over it is a ratio.
+    assert_eq!(u(&v["hot_loop_inference_us"], "count"), 12 * 3, "{v}");
+    let ratio = v["cold_to_hot_p50"].as_f64().unwrap();
+    let expected = v["daemon"]["inference_us"]["p50"].as_f64().unwrap()
+        / v["hot_loop_inference_us"]["p50"].as_f64().unwrap();
+    assert!(ratio > 0.0 && (ratio - expected).abs() < 1e-9, "{v}");
+    assert_eq!(v["daemon"]["anticipation"]["warm"], 2, "{v}");
     let on_disk: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     assert_eq!(on_disk["frames_counted"], 12);
