@@ -653,8 +653,14 @@ impl<P: Policy> Daemon<P> {
     }
 }
 
+/// Sending a frame and waiting for the decision, shared with the integration tests.
+#[cfg(test)]
+#[path = "../tests/common/exchange.rs"]
+mod test_exchange;
+
 #[cfg(test)]
 mod tests {
+    use super::test_exchange as exchange;
     use super::*;
     use spikedrive_ipc::decision::DECISION_MAGIC;
     use spikedrive_ipc::frame::FRAME_MAGIC;
@@ -702,23 +708,12 @@ mod tests {
         id: u64,
         spoil: impl FnOnce(&mut SensorFrame),
     ) -> Decision {
-        let mut sample = frames.publisher.loan_uninit().unwrap();
-        let frame = SensorFrame::zeroed_in_place(sample.payload_mut());
+        let mut frame = SensorFrame::boxed_zeroed();
         frame.start(geometry());
         frame.header.stream_id = 0xabc;
         frame.header.frame_id = id;
-        frame.header.capture_ns = monotonic_ns();
-        spoil(frame);
-        frame.header.publish_ns = monotonic_ns();
-        // SAFETY: zeroed_in_place initialised the whole payload.
-        unsafe { sample.assume_init() }.send().unwrap();
-        frames.notify().unwrap();
-        loop {
-            decisions.wait(Duration::from_secs(10)).unwrap();
-            if let Some(d) = decisions.subscriber.receive().unwrap() {
-                return *d.payload();
-            }
-        }
+        spoil(&mut frame);
+        exchange::exchange(frames, decisions, &frame)
     }
 
     #[test]
