@@ -11,7 +11,8 @@
 //!
 //! `cargo bench --bench daemon` runs the short benchmark (1000 frames at 50 Hz);
 //! `cargo bench --bench daemon -- --long` runs the deployment one: 6000 frames at 10 Hz (10 minutes);
-//! `-- --frames N --rate HZ` sets both explicitly. Not part of CI.
+//! `-- --frames N --rate HZ` sets both explicitly; `-- --no-levers` runs the daemon with `--no-warm
+//! --no-spin` (runtime/daemon/src/anticipate.rs). Not part of CI.
 
 #[path = "common/bench.rs"]
 mod bench;
@@ -40,6 +41,7 @@ struct Options {
     rate: f64,
     paper: bool,
     realtime: bool,
+    levers: bool,
 }
 
 fn options() -> Options {
@@ -48,6 +50,7 @@ fn options() -> Options {
         rate: 50.0,
         paper: false,
         realtime: true,
+        levers: true,
     };
     let args: Vec<String> = std::env::args().skip(1).collect();
     let mut it = args.iter();
@@ -58,6 +61,7 @@ fn options() -> Options {
             "--rate" => opts.rate = it.next().and_then(|v| v.parse().ok()).expect("--rate HZ"),
             "--paper" => opts.paper = true,
             "--no-realtime" => opts.realtime = false,
+            "--no-levers" => opts.levers = false,
             _ => {} // cargo bench passes --bench
         }
     }
@@ -192,9 +196,14 @@ fn main() {
         &[]
     };
     println!(
-        "daemon benchmark: {} frames at {} Hz, {model_label}, native highway-v0, {}; load average {}",
+        "daemon benchmark: {} frames at {} Hz, {model_label}, native highway-v0, {}, {}; load average {}",
         opts.frames,
         opts.rate,
+        if opts.levers {
+            "daemon levers on (default)"
+        } else {
+            "daemon levers off (--no-warm --no-spin)"
+        },
         if opts.realtime {
             "real-time mode (--realtime: SCHED_FIFO + mlockall)"
         } else {
@@ -205,11 +214,16 @@ fn main() {
 
     let prefix = format!("spikedrive-bench/{}", std::process::id());
     let monitor = Monitor::new(&ServiceNames::new(&prefix).unwrap(), GRACE);
+    let levers: &[&str] = if opts.levers {
+        &[]
+    } else {
+        &["--no-warm", "--no-spin"]
+    };
     let daemon = spawn(
         "daemon",
         model_dir.as_deref(),
         &prefix,
-        &[&["--quiet"], mode].concat(),
+        &[&["--quiet"], mode, levers].concat(),
     );
     let (frames, rate) = (opts.frames.to_string(), opts.rate.to_string());
     let publisher = spawn(
