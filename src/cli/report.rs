@@ -83,7 +83,8 @@ pub(crate) struct Report<'a> {
 
 /// Times the policy's decision on the first [`HOT_LOOP_FRAMES`] recorded frames, back to back, as
 /// the daemon times it (the same `Policy::decide` call on the same frames), over
-/// [`HOT_LOOP_PASSES`] passes after one untimed pass.
+/// [`HOT_LOOP_PASSES`] passes after one untimed pass. It runs on the calling thread, the
+/// publisher's, so under `--realtime` it is SCHED_FIFO like the daemon's serving thread.
 fn hot_loop(model: &Model, recording: &Path) -> anyhow::Result<LatencySummary> {
     let mut replay = Replay::open(recording)?;
     let mut frames = Vec::new();
