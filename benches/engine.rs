@@ -14,22 +14,18 @@
 //! `SPIKEDRIVE_BENCH_FRAMES=4 valgrind --tool=callgrind --toggle-collect='*Engine::infer*'`,
 //! which counts only the engine's frames (calibration included; the same frames every run).
 
-#[path = "common/mod.rs"]
-mod common;
+#[path = "common/bench.rs"]
+mod bench;
 #[path = "../runtime/engine/tests/engine_dense/mod.rs"]
 mod engine_dense;
 
 use std::hint::black_box;
 use std::time::Duration;
 
-use common::{Frame, percentile, simulator_frames, timed};
+use bench::{calibrated_model, network_rate, percentile, simulator_frames, timed};
 use spikedrive_engine::{Engine, FrameInput, Inference};
 use spikedrive_model::{Model, Preset, Variant};
 
-/// Initialisation gains tried, smallest first.
-const GAINS: [f32; 7] = [1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0];
-/// Lower end of the realistic range of firing rates (brief: 5-20%).
-const TARGET_RATE: f64 = 0.05;
 /// Timed passes over the frame set for the engine.
 const ENGINE_PASSES: usize = 5;
 
@@ -39,7 +35,7 @@ fn main() -> anyhow::Result<()> {
         .and_then(|v| v.parse().ok())
         .unwrap_or(40);
     let preset = Preset::by_name("paper")?;
-    let frames = simulator_frames(&preset, n)?;
+    let frames = simulator_frames(preset.policy_frequency, &preset.sensors, n)?;
     let (gain, model) = match std::env::var("SPIKEDRIVE_BENCH_GAIN") {
         Ok(gain) => {
             let gain: f32 = gain
@@ -94,39 +90,6 @@ fn main() -> anyhow::Result<()> {
         (dense_wall / n as u32, dense_cpu / n as u32),
     );
     Ok(())
-}
-
-/// Spikes / (neurons x T) over the conv, embedding, attention-projection, feed-forward and head
-/// LIF layers (encoders and score neurons excluded).
-fn network_rate(inf: &Inference) -> f64 {
-    let hidden = inf
-        .layers
-        .iter()
-        .filter(|l| l.neurons > 0 && !l.name.starts_with("enc.") && l.name != "attn.score");
-    let (spikes, slots) = hidden.fold((0u64, 0u64), |(s, n), l| {
-        (s + l.counts.spikes, n + l.neurons)
-    });
-    spikes as f64 / (slots as f64 * inf.time_steps as f64)
-}
-
-fn calibrated_model(preset: &Preset, frames: &[Frame]) -> anyhow::Result<(f32, Model)> {
-    let probe = &frames[..frames.len().min(4)];
-    for gain in GAINS {
-        let model = Model::random_with_gain(Variant::Fuzzy, preset, 1, gain)?;
-        let mut engine = Engine::new(&model)?;
-        let mut rate = 0.0;
-        for (bev, pseudo, seed) in probe {
-            rate += network_rate(engine.infer(&FrameInput {
-                bev,
-                pseudo,
-                seed: *seed,
-            })?) / probe.len() as f64;
-        }
-        if rate >= TARGET_RATE || gain == GAINS[GAINS.len() - 1] {
-            return Ok((gain, model));
-        }
-    }
-    unreachable!("the last gain always returns")
 }
 
 fn report(

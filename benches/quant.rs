@@ -9,14 +9,14 @@
 //! `cargo bench --bench quant`; `SPIKEDRIVE_BENCH_FRAMES` sets the frames (default 100); the
 //! output of a run is kept in docs/bench/quant.txt. Not part of CI.
 
-#[path = "common/mod.rs"]
-mod common;
+#[path = "common/bench.rs"]
+mod bench;
 
 use std::hint::black_box;
 use std::path::Path;
 use std::time::Duration;
 
-use common::{Frame, percentile, simulator_frames, timed};
+use bench::{Frame, percentile, simulator_frames, timed};
 use spikedrive_engine::{Engine, FrameInput, Inference};
 use spikedrive_model::{Granularity, Model, Preset, Variant};
 
@@ -39,7 +39,8 @@ fn main() -> anyhow::Result<()> {
         ("shipped model (cpu preset)".to_owned(), shipped),
         (format!("paper preset, random weights gain {gain}"), paper),
     ] {
-        let frames = simulator_frames(&Preset::by_name(&model.manifest().preset)?, n)?;
+        let m = model.manifest();
+        let frames = simulator_frames(m.policy_frequency, &m.sensors, n)?;
         let int8 = model.quantize(8, Granularity::Channel)?;
         compare(&name, &model, &int8, &frames)?;
     }

@@ -1,12 +1,14 @@
 //! The inference daemon's loop as a library: sleep in a WaitSet until a frame notification arrives (no
-//! busy polling), take the newest frame and drop older ones (never queue stale work; the dropped and the
+//! busy polling, except a window of a few milliseconds around each expected frame when spinning is on,
+//! [`crate::anticipate`]), take the newest frame and drop older ones (never queue stale work; the dropped and the
 //! transport-lost frames are counted as skipped), validate it, infer, publish one decision, repeat. Bad
 //! frames get a Rejected decision, a counted reason and a log line, and the loop keeps going. A publisher
 //! that dies (even kill -9) and comes back is a new stream; the loop never notices more than a pause.
 //! SIGINT/SIGTERM end the loop cleanly (iceoryx2's node signal handling reports them to the WaitSet).
 //! Before the first frame the policy is warmed up on synthetic frames and, on request, the process's
 //! memory is locked and the serving thread made SCHED_FIFO ([`spikedrive_ipc::host`]), so the first frames cost
-//! what every later one does.
+//! what every later one does; between frames, [`crate::anticipate`] warms the policy and keeps the core
+//! awake shortly before the next frame is due, so each frame costs what it does in a back-to-back loop.
 //!
 //! The policy is a trait so the loop is testable without a model; the daemon binary drives the runtime's
 //! engine through it.
@@ -25,6 +27,8 @@ use spikedrive_ipc::host::{self, MemoryUse, RealtimeOutcome, ThreadUsage};
 use spikedrive_ipc::monotonic_ns;
 use spikedrive_ipc::services::{self, Receiver, Sender, ServiceError, ServiceNames};
 use spikedrive_ipc::stats::{Histogram, LatencySummary};
+
+use crate::anticipate::{Anticipation, AnticipationCounts, ArrivalClock, LastFrame, Plan};
 
 /// What a policy computes for one valid frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -96,6 +100,8 @@ pub struct DaemonConfig {
     /// SCHED_FIFO priority for the serving thread, with all memory locked after warm-up
     /// ([`host::enter_realtime`]); `None` keeps the normal scheduling.
     pub realtime: Option<i32>,
+    /// What the loop does before each expected frame ([`crate::anticipate`]).
+    pub anticipation: Anticipation,
 }
 
 /// Why the loop stopped with an error.
@@ -172,6 +178,10 @@ pub struct DaemonSummary {
     pub memory: MemoryUse,
     /// Page faults and preemptions of the serving thread from its first wait to the summary.
     pub thread_usage: ThreadUsage,
+    /// The levers pulled before each expected frame.
+    pub anticipation: Anticipation,
+    /// How often they were pulled.
+    pub anticipated: AnticipationCounts,
 }
 
 /// Tracks frame ids of the current stream to count frames that never reached the daemon.
@@ -273,6 +283,8 @@ impl Counters {
             realtime: None,
             memory: self.memory,
             thread_usage: ThreadUsage::default(),
+            anticipation: Anticipation::OFF,
+            anticipated: AnticipationCounts::default(),
         }
     }
 
@@ -310,12 +322,27 @@ pub struct Daemon<P: Policy> {
     realtime: Option<RealtimeOutcome>,
     /// The serving thread's counters when serving began.
     serving_from: ThreadUsage,
+    /// Arrivals of the frames served, for the next one's expected time.
+    clock: ArrivalClock,
+    /// What to do before the next frame, until it is done or the frame has come.
+    plan: Option<Plan>,
+    /// The copy of the last valid frame that warming decides on (`None` when warming is off).
+    last_frame: Option<LastFrame>,
+    /// Inference time of the last valid frame, and how long the last complete warming took: what
+    /// the next warming is expected to take.
+    last_inference_ns: u64,
+    last_warming_ns: Option<u64>,
+    anticipated: AnticipationCounts,
 }
 
 /// Period of the WaitSet's safety tick: a frame that arrives together with a lost wake-up (a notifier
 /// that died between `send` and `notify`) is picked up within this time. It is not a poll loop: at 10 Hz
 /// the daemon sleeps in the WaitSet between frames.
 const SAFETY_TICK: Duration = Duration::from_secs(1);
+/// How much earlier than needed the loop asks the WaitSet to wake it for the plan of the next frame:
+/// iceoryx2 rounds a WaitSet timeout up to whole milliseconds (epoll), so the loop polls the channel
+/// for the rest ([`crate::anticipate`]).
+const WAITSET_EARLY: Duration = Duration::from_millis(1);
 
 impl<P: Policy> Daemon<P> {
     /// A daemon for `policy`; nothing is opened until [`Daemon::run`].
@@ -327,6 +354,12 @@ impl<P: Policy> Daemon<P> {
             warm_up_ns: 0,
             realtime: None,
             serving_from: ThreadUsage::default(),
+            clock: ArrivalClock::default(),
+            plan: None,
+            last_frame: None,
+            last_inference_ns: 0,
+            last_warming_ns: None,
+            anticipated: AnticipationCounts::default(),
         }
     }
 
@@ -340,6 +373,7 @@ impl<P: Policy> Daemon<P> {
             .warm_up()
             .map_err(|e| DaemonError::WarmUp(e.to_string()))?;
         self.warm_up_ns = monotonic_ns() - start;
+        self.last_frame = (self.config.anticipation.warm > 0).then(LastFrame::new);
         let Some(priority) = self.config.realtime else {
             return Ok(());
         };
@@ -357,6 +391,8 @@ impl<P: Policy> Daemon<P> {
             warm_up_us: self.warm_up_ns as f64 / 1000.0,
             realtime: self.realtime.clone(),
             thread_usage: ThreadUsage::now().since(self.serving_from),
+            anticipation: self.config.anticipation,
+            anticipated: self.anticipated,
             ..self.counters.summary(stopped_by)
         }
     }
@@ -383,6 +419,7 @@ impl<P: Policy> Daemon<P> {
         let shutdown = self.config.shutdown.clone();
         let shutdown_requested = || shutdown.as_ref().is_some_and(|f| f.load(Ordering::Acquire));
         loop {
+            let timeout = self.until_plan();
             let on_event = |id: WaitSetAttachmentId<ipc::Service>| {
                 if shutdown_requested() {
                     stop = Some(StopReason::Shutdown);
@@ -403,7 +440,10 @@ impl<P: Policy> Daemon<P> {
                 }
                 CallbackProgression::Continue
             };
-            let result = iox("WaitSet wait", waitset.wait_and_process_once(on_event))?;
+            let result = iox(
+                "WaitSet wait",
+                waitset.wait_and_process_once_with_timeout(on_event, timeout),
+            )?;
             if let Some(e) = failure {
                 return Err(e);
             }
@@ -416,7 +456,99 @@ impl<P: Policy> Daemon<P> {
                 }
                 WaitSetRunResult::StopRequest | WaitSetRunResult::AllEventsHandled => {}
             }
+            if !self.anticipate(&frames, &decisions)? {
+                return Ok(self.summary(StopReason::FrameLimit));
+            }
         }
+    }
+
+    /// How long the WaitSet may sleep before the plan for the next frame starts: [`WAITSET_EARLY`]
+    /// less, since it wakes up to a millisecond late.
+    fn until_plan(&self) -> Duration {
+        self.plan.map_or(Duration::MAX, |p| {
+            let wake = p.start_ns().saturating_sub(WAITSET_EARLY.as_nanos() as u64);
+            Duration::from_nanos(wake.saturating_sub(monotonic_ns()))
+        })
+    }
+
+    /// Carries out the plan for the next frame once its start is near: polls the frame channel up to
+    /// the start, warms the policy on the last frame, then polls until the frame arrives (and serves
+    /// it) or the spin window closes. Returns false once the frame limit is reached.
+    fn anticipate(
+        &mut self,
+        frames: &Receiver<SensorFrame>,
+        decisions: &Sender<Decision>,
+    ) -> Result<bool, DaemonError> {
+        let Some(plan) = self.plan else {
+            return Ok(true);
+        };
+        if monotonic_ns() + (WAITSET_EARLY.as_nanos() as u64) < plan.start_ns() {
+            return Ok(true);
+        }
+        self.plan = None;
+        if let Some(served) = self.poll_until(frames, decisions, plan.start_ns())? {
+            return Ok(served);
+        }
+        if plan.warm_at_ns.is_some() && monotonic_ns() < plan.expected_ns && !self.warm(frames)? {
+            self.anticipated.caught_warming += 1;
+            return self.serve_pending(frames, decisions);
+        }
+        let Some((_, until)) = plan.spin_ns else {
+            return Ok(true);
+        };
+        self.anticipated.spins += 1;
+        Ok(self.poll_until(frames, decisions, until)?.unwrap_or(true))
+    }
+
+    /// Polls the frame channel until `deadline_ns` (or a shutdown request, which the next WaitSet wait
+    /// sees): serves a frame that arrives and returns what [`Daemon::serve_pending`] returned, or
+    /// `None` when none came.
+    fn poll_until(
+        &mut self,
+        frames: &Receiver<SensorFrame>,
+        decisions: &Sender<Decision>,
+        deadline_ns: u64,
+    ) -> Result<Option<bool>, DaemonError> {
+        let shutdown = self.config.shutdown.clone();
+        while monotonic_ns() < deadline_ns {
+            if shutdown.as_ref().is_some_and(|f| f.load(Ordering::Acquire)) {
+                break;
+            }
+            if iox("has_samples", frames.subscriber.has_samples())? {
+                self.anticipated.caught_spinning += 1;
+                return self.serve_pending(frames, decisions).map(Some);
+            }
+            core::hint::spin_loop();
+        }
+        Ok(None)
+    }
+
+    /// Decides on the copy of the last frame as often as configured and discards the results (errors
+    /// too: the same frame was decided on before, and the next real frame reports its own). Stops
+    /// early, returning false, when the next frame arrives in between.
+    fn warm(&mut self, frames: &Receiver<SensorFrame>) -> Result<bool, DaemonError> {
+        let Some(frame) = self.last_frame.as_ref().and_then(LastFrame::get) else {
+            return Ok(true);
+        };
+        let start = monotonic_ns();
+        for _ in 0..self.config.anticipation.warm {
+            if iox("has_samples", frames.subscriber.has_samples())? {
+                return Ok(false);
+            }
+            let _ = self.policy.decide(frame);
+        }
+        self.last_warming_ns = Some(monotonic_ns() - start);
+        self.anticipated.warms += 1;
+        Ok(true)
+    }
+
+    /// What the next warming is expected to take: the last complete one, or before any the last
+    /// inference time per decision with half again for the first, cold one.
+    fn warming_estimate_ns(&self) -> u64 {
+        self.last_warming_ns.unwrap_or_else(|| {
+            let passes = u64::from(self.config.anticipation.warm);
+            passes * self.last_inference_ns + self.last_inference_ns / 2
+        })
     }
 
     /// Drains wake-ups, then serves the newest pending frame if any. Returns false once the frame limit
@@ -439,12 +571,25 @@ impl<P: Policy> Daemon<P> {
             return Ok(true);
         };
         let decision = self.decide(sample.payload(), receive_ns);
-        drop(sample);
         let sent = iox("loan", decisions.publisher.loan_uninit())?;
         let mut decision = decision;
         decision.decide_ns = monotonic_ns();
         iox("send", sent.write_payload(decision).send())?;
         decisions.notify()?;
+        // After the decision is out, so the copy for warming adds nothing to its latency.
+        if decision.status == DecisionStatus::Ok.code() {
+            if let Some(last) = &mut self.last_frame {
+                last.keep(sample.payload());
+            }
+            self.last_inference_ns = decision.inference_ns;
+        }
+        drop(sample);
+        self.clock.arrived(receive_ns);
+        self.plan = Plan::next(
+            self.config.anticipation,
+            &self.clock,
+            self.warming_estimate_ns(),
+        );
         self.record(&decision);
         Ok(self
             .config
@@ -508,8 +653,14 @@ impl<P: Policy> Daemon<P> {
     }
 }
 
+/// Sending a frame and waiting for the decision, shared with the integration tests.
+#[cfg(test)]
+#[path = "../tests/common/exchange.rs"]
+mod test_exchange;
+
 #[cfg(test)]
 mod tests {
+    use super::test_exchange as exchange;
     use super::*;
     use spikedrive_ipc::decision::DECISION_MAGIC;
     use spikedrive_ipc::frame::FRAME_MAGIC;
@@ -557,23 +708,12 @@ mod tests {
         id: u64,
         spoil: impl FnOnce(&mut SensorFrame),
     ) -> Decision {
-        let mut sample = frames.publisher.loan_uninit().unwrap();
-        let frame = SensorFrame::zeroed_in_place(sample.payload_mut());
+        let mut frame = SensorFrame::boxed_zeroed();
         frame.start(geometry());
         frame.header.stream_id = 0xabc;
         frame.header.frame_id = id;
-        frame.header.capture_ns = monotonic_ns();
-        spoil(frame);
-        frame.header.publish_ns = monotonic_ns();
-        // SAFETY: zeroed_in_place initialised the whole payload.
-        unsafe { sample.assume_init() }.send().unwrap();
-        frames.notify().unwrap();
-        loop {
-            decisions.wait(Duration::from_secs(10)).unwrap();
-            if let Some(d) = decisions.subscriber.receive().unwrap() {
-                return *d.payload();
-            }
-        }
+        spoil(&mut frame);
+        exchange::exchange(frames, decisions, &frame)
     }
 
     #[test]
@@ -586,6 +726,7 @@ mod tests {
             log: false,
             shutdown: None,
             realtime: None,
+            anticipation: Anticipation::ON,
         };
         let node = services::create_node("unit-publisher").unwrap();
         let decisions = services::decision_receiver(&node, &names).unwrap();
@@ -680,6 +821,7 @@ mod tests {
             log: false,
             shutdown: None,
             realtime: None,
+            anticipation: Anticipation::ON,
         };
         let err = Daemon::new(Broken, config).run().unwrap_err();
         assert_eq!(

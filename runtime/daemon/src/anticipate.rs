@@ -1,0 +1,352 @@
+//! Getting ready for the next frame. At 10 Hz a frame finds the serving core idle for ~100 ms: the
+//! weights and per-frame state have left the caches and the core may sit in a deep sleep state, so
+//! an inference takes longer than in a back-to-back loop (docs/bench/README.md, "cold frames"). The
+//! daemon knows when the next frame is due (the last arrival plus the period the recent arrivals
+//! show), so shortly before that it can
+//! - **warm**: decide on a copy of the last frame again, [`DEFAULT_WARM_PASSES`] times, and discard
+//!   the results. The engine's results depend only on the model, the frame and its seed
+//!   (`spikedrive_engine`), so this changes no decision; it brings the weights, state and code the
+//!   next frame reads back into the caches (a second pass gets closer to the hot loop than one,
+//!   docs/bench/README.md);
+//! - **spin**: poll the frame channel instead of sleeping from shortly before the frame is due until
+//!   shortly after, so the core stays awake; past that window the daemon sleeps in its WaitSet
+//!   again, so a stalled publisher costs at most one short window per expected frame. (Warming alone
+//!   polls too, for at most a millisecond before it starts: the WaitSet wakes to the millisecond.)
+//!
+//! [`Anticipation`] says which of the two a daemon does; [`ArrivalClock`] predicts the next arrival;
+//! [`Plan`] is the schedule for one expected frame; [`LastFrame`] holds the copy warming decides on.
+
+use serde::Serialize;
+use spikedrive_ipc::frame::SensorFrame;
+
+/// Warming decisions before each frame unless configured otherwise.
+pub const DEFAULT_WARM_PASSES: u32 = 2;
+
+/// What the daemon does before a frame is due (both on by default; `--warm-passes N`, `--no-warm`,
+/// `--no-spin`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Anticipation {
+    /// Decisions on a copy of the last frame shortly before the next one is due, results discarded
+    /// (0: no warming).
+    pub warm: u32,
+    /// Poll the frame channel instead of sleeping around the time the next frame is due.
+    pub spin: bool,
+}
+
+impl Anticipation {
+    /// Both levers.
+    pub const ON: Anticipation = Anticipation {
+        warm: DEFAULT_WARM_PASSES,
+        spin: true,
+    };
+    /// Neither: the daemon sleeps in its WaitSet until a frame arrives.
+    pub const OFF: Anticipation = Anticipation {
+        warm: 0,
+        spin: false,
+    };
+
+    /// Whether either lever is on.
+    pub fn any(self) -> bool {
+        self.warm > 0 || self.spin
+    }
+}
+
+impl Default for Anticipation {
+    fn default() -> Anticipation {
+        Anticipation::ON
+    }
+}
+
+/// What anticipation did during a run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct AnticipationCounts {
+    /// Frames warmed for (each with [`Anticipation::warm`] decisions on the last frame).
+    pub warms: u64,
+    /// Spin windows entered.
+    pub spins: u64,
+    /// Frames that arrived while the daemon polled the channel: in the spin window or in the last
+    /// millisecond before warming (the WaitSet wakes to the millisecond, so the daemon asks to wake a
+    /// millisecond early and polls for the rest); the others arrived while it slept or warmed.
+    pub caught_spinning: u64,
+    /// Frames that arrived while the daemon was warming (it stopped warming and served them).
+    pub caught_warming: u64,
+}
+
+/// Spin from this long before the frame is due...
+const SPIN_BEFORE_NS: u64 = 500_000;
+/// ...until this long after it, then sleep in the WaitSet.
+const SPIN_AFTER_NS: u64 = 3_000_000;
+/// Time between the end of the warming decisions and the frame's expected arrival, on top of their
+/// expected duration: this, or a quarter of that duration if more.
+const WARM_MARGIN_NS: u64 = 500_000;
+/// Recent arrivals the clock looks at.
+const ARRIVALS: usize = 8;
+/// Intervals outside this range [ns] (a paused publisher, a burst) say nothing about the period.
+const PLAUSIBLE_INTERVAL_NS: core::ops::RangeInclusive<u64> = 1_000_000..=2_000_000_000;
+
+/// Predicts the next frame's arrival from the recent ones. A publisher sends on a fixed clock and
+/// a frame can arrive late (the sender woke late, the transport waited) but never early, so the
+/// period is the median of the recent intervals and the phase comes from the least late of the
+/// recent arrivals: each of them, moved on by whole periods to the next frame, bounds the next
+/// arrival from below, and the earliest of these bounds is the prediction.
+#[derive(Debug, Default)]
+pub struct ArrivalClock {
+    /// The last [`ARRIVALS`] arrivals since the last implausible interval, oldest first, in a
+    /// ring: arrival `count - 1` is the newest.
+    arrivals: [u64; ARRIVALS],
+    count: usize,
+}
+
+impl ArrivalClock {
+    /// Notes a frame received at `ns` (CLOCK_MONOTONIC).
+    pub fn arrived(&mut self, ns: u64) {
+        let plausible = self
+            .newest()
+            .is_some_and(|last| PLAUSIBLE_INTERVAL_NS.contains(&ns.saturating_sub(last)));
+        if !plausible {
+            self.count = 0;
+        }
+        self.arrivals[self.count % ARRIVALS] = ns;
+        self.count += 1;
+    }
+
+    fn newest(&self) -> Option<u64> {
+        self.count
+            .checked_sub(1)
+            .map(|i| self.arrivals[i % ARRIVALS])
+    }
+
+    /// The recent arrivals, oldest first.
+    fn recent(&self) -> impl Iterator<Item = u64> + '_ {
+        let n = self.count.min(ARRIVALS);
+        (self.count - n..self.count).map(|i| self.arrivals[i % ARRIVALS])
+    }
+
+    /// The period: the median of the recent intervals (the upper median of an even count); `None`
+    /// until one plausible interval was seen.
+    pub fn period_ns(&self) -> Option<u64> {
+        let mut intervals = [0u64; ARRIVALS];
+        let mut n = 0;
+        let mut prev = None;
+        for a in self.recent() {
+            if let Some(p) = prev {
+                intervals[n] = a - p;
+                n += 1;
+            }
+            prev = Some(a);
+        }
+        let intervals = &mut intervals[..n];
+        intervals.sort_unstable();
+        intervals.get(n / 2).copied()
+    }
+
+    /// When the next frame is due: the earliest of the recent arrivals moved on by whole periods to
+    /// the next frame.
+    pub fn expected_ns(&self) -> Option<u64> {
+        let period = self.period_ns()?;
+        let n = self.count.min(ARRIVALS) as u64;
+        self.recent()
+            .zip((1..=n).rev())
+            .map(|(a, periods)| a + periods * period)
+            .min()
+    }
+}
+
+/// The schedule for one expected frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Plan {
+    /// When the frame is due.
+    pub expected_ns: u64,
+    /// When to start the warming decisions (`None`: no warming for this frame).
+    pub warm_at_ns: Option<u64>,
+    /// The spin window (`None`: sleep until the frame arrives).
+    pub spin_ns: Option<(u64, u64)>,
+}
+
+impl Plan {
+    /// The schedule for the next frame under `levers`, given the clock and how long the warming
+    /// (all its decisions) is expected to take; `None` when there is nothing to do (no lever on, or no period
+    /// known yet). Warming is left out when it would fill more than half the period: it must end
+    /// before the frame is due, and it must not take the core from other work for most of the time.
+    pub fn next(levers: Anticipation, clock: &ArrivalClock, warming_ns: u64) -> Option<Plan> {
+        if !levers.any() {
+            return None;
+        }
+        let (expected_ns, period) = (clock.expected_ns()?, clock.period_ns()?);
+        let lead = warming_ns + WARM_MARGIN_NS.max(warming_ns / 4);
+        let warm_at_ns = (levers.warm > 0 && 2 * lead <= period).then(|| expected_ns - lead);
+        let spin_ns = levers.spin.then(|| {
+            // At most a quarter of the period on each side, for high frame rates.
+            let before = SPIN_BEFORE_NS.min(period / 4);
+            let after = SPIN_AFTER_NS.min(period / 4);
+            (expected_ns - before, expected_ns + after)
+        });
+        (warm_at_ns.is_some() || spin_ns.is_some()).then_some(Plan {
+            expected_ns,
+            warm_at_ns,
+            spin_ns,
+        })
+    }
+
+    /// The first moment something is to be done.
+    pub fn start_ns(&self) -> u64 {
+        match (self.warm_at_ns, self.spin_ns) {
+            (Some(w), Some((s, _))) => w.min(s),
+            (Some(w), None) => w,
+            (None, Some((s, _))) => s,
+            (None, None) => self.expected_ns,
+        }
+    }
+
+    /// When the plan is over: the end of the spin window, or the expected arrival.
+    pub fn end_ns(&self) -> u64 {
+        self.spin_ns.map_or(self.expected_ns, |(_, end)| end)
+    }
+}
+
+/// A copy of the last frame decided on, for warming. Allocated once, before serving.
+pub struct LastFrame {
+    frame: Box<SensorFrame>,
+    held: bool,
+}
+
+impl LastFrame {
+    /// An empty holder.
+    pub fn new() -> LastFrame {
+        LastFrame {
+            frame: SensorFrame::boxed_zeroed(),
+            held: false,
+        }
+    }
+
+    /// Copies what a policy reads of `src`: header, kinematics and the prefixes of its geometry.
+    pub fn keep(&mut self, src: &SensorFrame) {
+        let dst = &mut *self.frame;
+        dst.header = src.header;
+        dst.kinematics = src.kinematics;
+        dst.bev[..src.bev().len()].copy_from_slice(src.bev());
+        dst.pseudo[..src.pseudo().len()].copy_from_slice(src.pseudo());
+        dst.lidar[..src.lidar().len()].copy_from_slice(src.lidar());
+        self.held = true;
+    }
+
+    /// The copy, once a frame was kept.
+    pub fn get(&self) -> Option<&SensorFrame> {
+        self.held.then_some(&*self.frame)
+    }
+}
+
+impl Default for LastFrame {
+    fn default() -> LastFrame {
+        LastFrame::new()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MS: u64 = 1_000_000;
+
+    fn clock(arrivals: &[u64]) -> ArrivalClock {
+        let mut c = ArrivalClock::default();
+        for &a in arrivals {
+            c.arrived(a);
+        }
+        c
+    }
+
+    #[test]
+    fn the_kept_frame_reads_as_the_original() {
+        use spikedrive_ipc::frame::SensorGeometry;
+        let mut src = SensorFrame::boxed_zeroed();
+        src.start(SensorGeometry {
+            bev_width: 4,
+            bev_height: 3,
+            pseudo_width: 2,
+            pseudo_height: 5,
+            lidar_cells: 6,
+            bev_scaling: 2.0,
+            pseudo_cell: 0.5,
+            lidar_range: 60.0,
+        });
+        src.header.frame_id = 17;
+        src.bev[..12].copy_from_slice(&[9; 12]);
+        src.pseudo[..10].copy_from_slice(&[0.25; 10]);
+        src.lidar[5] = [0.5, -0.5];
+        let mut last = LastFrame::new();
+        assert!(last.get().is_none());
+        last.keep(&src);
+        let copy = last.get().unwrap();
+        assert_eq!(copy.header.frame_id, 17);
+        assert_eq!(
+            (copy.bev(), copy.pseudo(), copy.lidar()),
+            (src.bev(), src.pseudo(), src.lidar())
+        );
+    }
+
+    #[test]
+    fn the_period_is_the_median_interval_and_the_phase_the_least_late_arrival() {
+        assert_eq!(clock(&[]).expected_ns(), None);
+        assert_eq!(clock(&[5 * MS]).expected_ns(), None);
+        // A 100 ms clock; the third frame came 4 ms late, the fourth 1 ms late.
+        let c = clock(&[0, 100 * MS, 204 * MS, 301 * MS]);
+        assert_eq!(c.period_ns(), Some(100 * MS));
+        assert_eq!(c.expected_ns(), Some(400 * MS));
+        let late_start = clock(&[3 * MS, 102 * MS, 200 * MS, 301 * MS]);
+        assert_eq!(late_start.period_ns(), Some(99 * MS));
+        assert_eq!(late_start.expected_ns(), Some(398 * MS));
+    }
+
+    #[test]
+    fn a_pause_restarts_the_clock_and_old_arrivals_are_forgotten() {
+        let mut c = clock(&[0, 50 * MS, 50 * MS + 10]);
+        assert_eq!(c.period_ns(), None, "a 10 ns burst restarts the clock");
+        let mut t = 50 * MS + 10;
+        for _ in 0..ARRIVALS {
+            t += 100 * MS;
+            c.arrived(t);
+        }
+        assert_eq!(c.period_ns(), Some(100 * MS));
+        assert_eq!(c.expected_ns(), Some(t + 100 * MS));
+        c.arrived(t + 10_000 * MS);
+        assert_eq!(c.period_ns(), None, "a pause restarts the clock");
+    }
+
+    #[test]
+    fn the_plan_warms_before_the_spin_window_and_ends_after_the_due_time() {
+        let c = clock(&[0, 100 * MS]);
+        let p = Plan::next(Anticipation::ON, &c, 8 * MS).unwrap();
+        assert_eq!(p.expected_ns, 200 * MS);
+        assert_eq!(
+            p.warm_at_ns,
+            Some(190 * MS),
+            "8 ms of warming + a quarter of it"
+        );
+        assert_eq!(p.spin_ns, Some((199 * MS + MS / 2, 203 * MS)));
+        assert_eq!(p.start_ns(), 190 * MS);
+        assert_eq!(p.end_ns(), 203 * MS);
+    }
+
+    #[test]
+    fn no_lever_no_plan_and_warming_is_dropped_when_it_would_fill_the_period() {
+        let c = clock(&[0, 100 * MS]);
+        assert_eq!(Plan::next(Anticipation::OFF, &c, 0), None);
+        let spin_only = Plan::next(Anticipation::ON, &c, 45 * MS).unwrap();
+        assert_eq!(spin_only.warm_at_ns, None);
+        let warm = Anticipation {
+            warm: 1,
+            spin: false,
+        };
+        assert_eq!(Plan::next(warm, &c, 60 * MS), None);
+        let p = Plan::next(warm, &c, 2 * MS).unwrap();
+        assert_eq!((p.start_ns(), p.end_ns()), (197 * MS + MS / 2, 200 * MS));
+        let fast = clock(&[0, 4 * MS]);
+        let p = Plan::next(Anticipation::ON, &fast, 0).unwrap();
+        assert_eq!(
+            p.spin_ns,
+            Some((8 * MS - MS / 2, 9 * MS)),
+            "at most a quarter period each side"
+        );
+    }
+}
