@@ -10,7 +10,7 @@ use spikedrive_model::Model;
 
 use crate::config::TrainConfig;
 use crate::export::{ExportError, load_into};
-use crate::nets::{NetSpec, QNet};
+use crate::nets::{NetSpec, QNet, Tape};
 use crate::optim::{Adam, AdamConfig};
 use crate::replay::Batch;
 
@@ -55,6 +55,7 @@ impl Dqn {
         device: Device,
         hp: &TrainConfig,
     ) -> Result<Dqn, ExportError> {
+        keep_freed_memory();
         let mut online_vs = nn::VarStore::new(device);
         let online = QNet::new(&online_vs.root(), spec.clone());
         load_into(&mut online_vs, init)?;
@@ -139,13 +140,14 @@ impl Dqn {
                 .0;
             rewards + (1.0 - done) * next * self.gamma
         });
+        let tape = Tape::new();
         let q = self
             .online
-            .forward(&s.0, &s.1, seeds_s)
+            .forward_taped(&s.0, &s.1, seeds_s, &tape)
             .gather(1, &actions, false)
             .squeeze_dim(1);
         let loss = q.huber_loss(&target, tch::Reduction::Mean, self.huber_delta);
-        loss.backward();
+        tape.backward(&loss);
         self.adam.step(&self.online_vs);
         self.online.constrain();
         loss.double_value(&[])
@@ -171,5 +173,21 @@ impl Dqn {
     /// The optimiser state (for checkpoints).
     pub fn adam(&self) -> &Adam {
         &self.adam
+    }
+}
+
+/// Makes glibc keep freed memory for reuse instead of returning it to the kernel. By default every
+/// freed block above the mmap threshold (128 KiB, adapting up to 32 MiB) is unmapped, so each
+/// gradient step maps its large tensors afresh and the kernel zero-fills them page by page again
+/// (about 15 % of a `fuzzy` step's samples at the `cpu` preset: docs/bench/train-throughput.txt).
+/// With a fixed threshold of 32 MiB and up to 1 GiB of free heap kept, the next step reuses the
+/// previous step's memory. Process-wide, and harmless to call more than once.
+fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets glibc's allocator parameters (under the allocator's own lock);
+    // it touches no memory of this program.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
     }
 }

@@ -9,6 +9,10 @@ pub mod ann;
 mod scan;
 pub mod spiking;
 pub mod surrogate;
+mod tape;
+
+use tape::Neurons;
+pub use tape::Tape;
 
 use spikedrive_model::{ConvSize, EncoderKind, Preset, Variant};
 use tch::Tensor;
@@ -229,8 +233,32 @@ impl QNet {
     /// Q-values `[B, actions]` of a batch of frames (see [`QNet`] for the input contract); `seeds`
     /// holds one rate-encoder seed per frame (read by the `rate` variant only).
     pub fn forward(&self, bev: &Tensor, pseudo: &Tensor, seeds: &[u64]) -> Tensor {
+        self.forward_with(bev, pseudo, seeds, Neurons::Graph)
+    }
+
+    /// As [`QNet::forward`], for a gradient: the spiking populations are cut onto `tape`, and
+    /// `tape.backward(&loss)` (not `loss.backward()`) fills the parameters' gradients. Faster than
+    /// the graph formulation on CPU, with the same Q-values (the `ann` baseline has no
+    /// populations: its tape stays empty).
+    pub fn forward_taped(
+        &self,
+        bev: &Tensor,
+        pseudo: &Tensor,
+        seeds: &[u64],
+        tape: &Tape,
+    ) -> Tensor {
+        self.forward_with(bev, pseudo, seeds, Neurons::Tape(tape))
+    }
+
+    fn forward_with(
+        &self,
+        bev: &Tensor,
+        pseudo: &Tensor,
+        seeds: &[u64],
+        neurons: Neurons,
+    ) -> Tensor {
         if self.spec.variant.is_spiking() {
-            spiking::forward(self, bev, pseudo, seeds, None)
+            spiking::forward(self, (bev, pseudo), seeds, neurons, None)
         } else {
             ann::forward(self, bev, pseudo)
         }
@@ -247,7 +275,7 @@ impl QNet {
         let mut trace = Trace::new();
         self.spec.variant.is_spiking().then(|| {
             (
-                spiking::forward(self, bev, pseudo, seeds, Some(&mut trace)),
+                spiking::forward(self, (bev, pseudo), seeds, Neurons::Graph, Some(&mut trace)),
                 trace,
             )
         })

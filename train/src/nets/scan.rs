@@ -36,17 +36,25 @@ pub(crate) trait Real:
 {
     /// `x` rounded to this type.
     fn of(x: f64) -> Self;
+    /// This value in f64 (exact).
+    fn to_f64(self) -> f64;
 }
 
 impl Real for f32 {
     fn of(x: f64) -> f32 {
         x as f32
     }
+    fn to_f64(self) -> f64 {
+        f64::from(self)
+    }
 }
 
 impl Real for f64 {
     fn of(x: f64) -> f64 {
         x
+    }
+    fn to_f64(self) -> f64 {
+        self
     }
 }
 
@@ -166,6 +174,73 @@ fn run<R: Real>(neuron: impl Neuron<R>, x: &[R], steps: usize, out: &mut Outputs
     }
 }
 
+/// The transpose of a LIF population's tangent map (module docs), for the gradient `g` of its
+/// spikes `[T, ...]`: the gradient of its input, `l_t = gain_t g_t + carry_t l_{t+1}` from the last
+/// step back to the first. All three are contiguous CPU tensors of one element type.
+pub(crate) fn leaky_vjp(g: &Tensor, gain: &Tensor, carry: &Tensor) -> Tensor {
+    fn typed<R: Real>(g: &Tensor, gain: &Tensor, carry: &Tensor) -> Tensor {
+        let mut out = Tensor::empty(g.size(), (R::KIND, Device::Cpu));
+        let steps = g.size()[0] as usize;
+        let (g, gain, carry) = (host::<R>(g), host::<R>(gain), host::<R>(carry));
+        let o = host_mut::<R>(&mut out);
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: this CPU has AVX2, the only feature the copy is compiled for.
+            unsafe { leaky_vjp_avx2(g, gain, carry, steps, o) };
+            return out;
+        }
+        leaky_vjp_loop(g, gain, carry, steps, o);
+        out
+    }
+    by_kind(
+        g,
+        || typed::<f32>(g, gain, carry),
+        || typed::<f64>(g, gain, carry),
+    )
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn leaky_vjp_avx2<R: Real>(g: &[R], gain: &[R], carry: &[R], steps: usize, out: &mut [R]) {
+    leaky_vjp_loop(g, gain, carry, steps, out);
+}
+
+/// The loop of [`leaky_vjp`] over `[T * n]` slices.
+#[inline(always)]
+fn leaky_vjp_loop<R: Real>(g: &[R], gain: &[R], carry: &[R], steps: usize, out: &mut [R]) {
+    let n = out.len() / steps;
+    let last = (steps - 1) * n;
+    for i in 0..n {
+        out[last + i] = gain[last + i] * g[last + i];
+    }
+    for t in (0..steps - 1).rev() {
+        let (now, later) = out[t * n..].split_at_mut(n);
+        let at = t * n;
+        for i in 0..n {
+            now[i] = gain[at + i] * g[at + i] + carry[at + i] * later[i];
+        }
+    }
+}
+
+/// The transpose of the IF encoder's diagonal tangent: for the gradient `g` of its spikes
+/// `[T, ...]`, the gradient of its time-free input, `sum_t gain_t g_t`.
+pub(crate) fn constant_vjp(g: &Tensor, gain: &Tensor) -> Tensor {
+    fn typed<R: Real>(g: &Tensor, gain: &Tensor) -> Tensor {
+        let size = g.size();
+        let mut out = Tensor::zeros(&size[1..], (R::KIND, Device::Cpu));
+        let (g, gain) = (host::<R>(g), host::<R>(gain));
+        let o = host_mut::<R>(&mut out);
+        let n = o.len();
+        for (g, gain) in g.chunks_exact(n).zip(gain.chunks_exact(n)) {
+            for i in 0..n {
+                o[i] = o[i] + gain[i] * g[i];
+            }
+        }
+        out
+    }
+    by_kind(g, || typed::<f32>(g, gain), || typed::<f64>(g, gain))
+}
+
 /// Runs `f` on the element type of `x` (f32 or f64).
 pub(crate) fn by_kind<T>(x: &Tensor, f32: impl FnOnce() -> T, f64: impl FnOnce() -> T) -> T {
     match x.kind() {
@@ -176,7 +251,7 @@ pub(crate) fn by_kind<T>(x: &Tensor, f32: impl FnOnce() -> T, f64: impl FnOnce()
 }
 
 /// The values of a contiguous CPU tensor of element type `R`.
-fn host<R: Real>(t: &Tensor) -> &[R] {
+pub(crate) fn host<R: Real>(t: &Tensor) -> &[R] {
     check_host::<R>(t);
     if t.numel() == 0 {
         return &[];
@@ -188,7 +263,7 @@ fn host<R: Real>(t: &Tensor) -> &[R] {
 
 /// As [`host`], writable; `t` must be a tensor no other handle reads while the slice lives (the
 /// scans' own freshly allocated outputs).
-fn host_mut<R: Real>(t: &mut Tensor) -> &mut [R] {
+pub(crate) fn host_mut<R: Real>(t: &mut Tensor) -> &mut [R] {
     check_host::<R>(t);
     if t.numel() == 0 {
         return &mut [];

@@ -5,23 +5,25 @@
 //! the membrane update step by step) gives the same spikes as the runtime's step-by-step propagation,
 //! with large batched convolutions for training speed.
 
+use tch::Tensor;
 use tch::nn::Module;
-use tch::{Kind, Tensor};
 
 use spikedrive_engine::rate_uniform;
 use spikedrive_model::EncoderKind;
 
 use super::surrogate::{self, LifParams};
+use super::tape::Neurons;
 use super::{QNet, Trace, Trunk, conv_time, to_tokens};
 
 /// Q-values `[B, actions]` for frames in [0, 1] (`bev`, `pseudo`: `[B, C, X, Y]` f32).
 /// `seeds` holds one rate-encoder seed per frame (used by `rate` only; see [`rate_noise`]). Where
 /// `trace` is given, every layer's output `[T, B, ...]` is appended to it in network order.
-pub fn forward(
+/// `neurons` says where the populations put their surrogate derivative (graph or tape).
+pub(crate) fn forward(
     net: &QNet,
-    bev: &Tensor,
-    pseudo: &Tensor,
+    (bev, pseudo): (&Tensor, &Tensor),
     seeds: &[u64],
+    neurons: Neurons,
     mut trace: Option<&mut Trace>,
 ) -> Tensor {
     let spec = &net.spec;
@@ -31,59 +33,60 @@ pub fn forward(
             tr.push((name.to_owned(), t.shallow_clone()));
         }
     };
-    let x1 = encode(net, &net.bev, bev, seeds, 0);
-    let x2 = encode(net, &net.lidar, pseudo, seeds, 1);
+    let x1 = encode(net, &net.bev, bev, (seeds, 0), neurons);
+    let x2 = encode(net, &net.lidar, pseudo, (seeds, 1), neurons);
     // The analog input is a current, not spikes: no encoder neurons to record.
     if spec.variant.encoder() != EncoderKind::Analog {
         record("enc.bev", &x1);
         record("enc.lidar", &x2);
     }
-    let e1 = trunk(&net.bev, "bev", &x1, p, &mut record);
-    let e2 = trunk(&net.lidar, "lidar", &x2, p, &mut record);
+    let e1 = trunk(&net.bev, "bev", &x1, (p, neurons), &mut record);
+    let e2 = trunk(&net.lidar, "lidar", &x2, (p, neurons), &mut record);
 
-    let q = surrogate::ternary_lif(&net.q.forward(&e2), p);
+    let q = neurons.ternary_lif(&net.q.forward(&e2), p);
     record("attn.q", &q);
-    let k = surrogate::ternary_lif(&net.k.forward(&e1), p);
+    let k = neurons.ternary_lif(&net.k.forward(&e1), p);
     record("attn.k", &k);
-    let v = surrogate::lif(&net.v.forward(&e1), p, 1.0);
+    let v = neurons.lif(&net.v.forward(&e1), p, 1.0);
     record("attn.v", &v);
     let scores = heads(&q, spec.heads).matmul(&heads(&k, spec.heads).transpose(-1, -2));
-    let a = surrogate::lif(&scores, p, spec.attention_scale);
+    let a = neurons.lif(&scores, p, spec.attention_scale);
     record("attn.score", &a);
-    let o = surrogate::lif(&merge_heads(&a.matmul(&heads(&v, spec.heads))), p, 1.0);
+    let o = neurons.lif(&merge_heads(&a.matmul(&heads(&v, spec.heads))), p, 1.0);
     record("attn.av", &o);
-    let z = surrogate::lif(&net.o.forward(&o), p, 1.0);
+    let z = neurons.lif(&net.o.forward(&o), p, 1.0);
     record("attn.o", &z);
-    let r = z + &e2;
-    let f1 = surrogate::lif(&net.ffn1.forward(&r), p, 1.0);
+    let r = neurons.join(&z, &e2);
+    let f1 = neurons.lif(&net.ffn1.forward(&r), p, 1.0);
     record("ffn.1", &f1);
-    let f = surrogate::lif(&(net.ffn2.forward(&f1) + &r), p, 1.0);
+    let f = neurons.lif(&(net.ffn2.forward(&f1) + &r), p, 1.0);
     record("ffn.2", &f);
-    let g = surrogate::lif(&net.head_hidden.forward(&f.flatten(2, 3)), p, 1.0);
+    let g = neurons.lif(&net.head_hidden.forward(&f.flatten(2, 3)), p, 1.0);
     record("head.hidden", &g);
-    let y = net
-        .head_out
-        .forward(&g)
-        .sum_dim_intlist(0, false, Kind::Float);
+    let y = net.head_out.forward(&g).sum_dim_intlist(0, false, g.kind());
     decode(net, &y)
 }
 
 /// The encoder's output `[T, B, C', X, Y]`: membership degrees through IF neurons, Bernoulli rate
 /// spikes (`stream` 0 for the BEV, 1 for the pseudo-image), or (analog-in) the pixel values
 /// themselves as the same current every step.
-fn encode(net: &QNet, trunk: &Trunk, x: &Tensor, seeds: &[u64], stream: u64) -> Tensor {
+fn encode(
+    net: &QNet,
+    trunk: &Trunk,
+    x: &Tensor,
+    (seeds, stream): (&[u64], u64),
+    neurons: Neurons,
+) -> Tensor {
     let steps = net.spec.steps;
     match net.spec.variant.encoder() {
-        EncoderKind::Triangular => {
-            surrogate::if_encode(&surrogate::triangular(x, mf(trunk)), steps)
-        }
-        EncoderKind::Gaussian => surrogate::if_encode(&surrogate::gaussian(x, mf(trunk)), steps),
+        EncoderKind::Triangular => neurons.if_encode(&neurons.triangular(x, mf(trunk)), steps),
+        EncoderKind::Gaussian => neurons.if_encode(&surrogate::gaussian(x, mf(trunk)), steps),
         EncoderKind::Rate => {
             let repeated = x.unsqueeze(0).expand([steps, -1, -1, -1, -1], false);
             rate_noise(seeds, stream, &x.size(), steps)
                 .to_device(x.device())
                 .lt_tensor(&repeated)
-                .to_kind(Kind::Float)
+                .to_kind(x.kind())
         }
         EncoderKind::Analog => x.unsqueeze(0).expand([steps, -1, -1, -1, -1], false),
     }
@@ -122,18 +125,18 @@ fn trunk(
     t: &Trunk,
     name: &str,
     x: &Tensor,
-    p: &LifParams,
+    (p, neurons): (&LifParams, Neurons),
     record: &mut impl FnMut(&str, &Tensor),
 ) -> Tensor {
     let mut s = x.shallow_clone();
     for (i, conv) in t.convs.iter().enumerate() {
-        s = surrogate::lif(&conv_time(conv, &s), p, 1.0);
+        s = neurons.lif(&conv_time(conv, &s), p, 1.0);
         record(&format!("{name}.conv{}", i + 1), &s);
     }
     let sz = s.size();
     let tokens = to_tokens(&s.reshape([sz[0] * sz[1], sz[2], sz[3], sz[4]]));
     let tokens = tokens.reshape([sz[0], sz[1], sz[3] * sz[4], sz[2]]);
-    let e = surrogate::lif(&(t.embed.forward(&tokens) + &t.pos), p, 1.0);
+    let e = neurons.lif(&(t.embed.forward(&tokens) + &t.pos), p, 1.0);
     record(&format!("embed.{name}"), &e);
     e
 }

@@ -63,12 +63,17 @@ pub fn if_encode(x: &Tensor, steps: i64) -> Tensor {
     if !on_host(x) {
         return per_op::if_encode(x, steps);
     }
-    let s = scan::by_kind(
+    diagonal(x, if_scan(x, steps))
+}
+
+/// The IF encoder's scan of [`if_encode`] (host tensors): spikes and, where `x` requires a
+/// gradient, the gain of its diagonal tangent.
+pub(crate) fn if_scan(x: &Tensor, steps: i64) -> Scan {
+    scan::by_kind(
         x,
         || run::<f32>(x, steps, true, IntegrateFire),
         || run::<f64>(x, steps, true, IntegrateFire),
-    );
-    diagonal(x, s)
+    )
 }
 
 /// [`scan::scan`] with the gradient flag of `x`.
@@ -78,7 +83,7 @@ fn run<R: Real>(x: &Tensor, steps: i64, constant: bool, neuron: impl scan::Neuro
 
 /// Whether `x` is in host memory, where the scans run; elsewhere (CUDA) the per-op formulation keeps
 /// the work on the device.
-fn on_host(x: &Tensor) -> bool {
+pub(crate) fn on_host(x: &Tensor) -> bool {
     x.device() == tch::Device::Cpu
 }
 
@@ -86,6 +91,25 @@ fn leaky(x: &Tensor, p: &LifParams, scale: f64, ternary: bool) -> Tensor {
     if !on_host(x) {
         return per_op::leaky(x, p, scale, ternary);
     }
+    let s = leaky_scan(x, p, scale, ternary);
+    let Some((gain, carry)) = s.coefficients else {
+        return s.spikes;
+    };
+    let z = (x - x.detach()).unbind(0);
+    let carry = carry.unbind(0);
+    let mut d: Vec<Tensor> = Vec::with_capacity(z.len());
+    for (t, zt) in z.iter().enumerate() {
+        d.push(match t {
+            0 => zt.shallow_clone(),
+            _ => zt.addcmul(&carry[t - 1], &d[t - 1]),
+        });
+    }
+    s.spikes.addcmul(&gain, &Tensor::stack(&d, 0))
+}
+
+/// The scan of a (ternary) LIF population of [`lif`] / [`ternary_lif`] over host tensors `[T, ...]`:
+/// spikes and, where `x` requires a gradient, the coefficients of its tangent.
+pub(crate) fn leaky_scan(x: &Tensor, p: &LifParams, scale: f64, ternary: bool) -> Scan {
     fn neuron<R: Real, const TERNARY: bool>(p: &LifParams, scale: f64) -> Leaky<R, TERNARY> {
         Leaky {
             beta: R::of(1.0 / p.tau_m),
@@ -101,24 +125,11 @@ fn leaky(x: &Tensor, p: &LifParams, scale: f64, ternary: bool) -> Tensor {
             false => run(x, steps, false, neuron::<R, false>(p, scale)),
         }
     }
-    let s = scan::by_kind(
+    scan::by_kind(
         x,
         || typed::<f32>(x, p, scale, ternary),
         || typed::<f64>(x, p, scale, ternary),
-    );
-    let Some((gain, carry)) = s.coefficients else {
-        return s.spikes;
-    };
-    let z = (x - x.detach()).unbind(0);
-    let carry = carry.unbind(0);
-    let mut d: Vec<Tensor> = Vec::with_capacity(z.len());
-    for (t, zt) in z.iter().enumerate() {
-        d.push(match t {
-            0 => zt.shallow_clone(),
-            _ => zt.addcmul(&carry[t - 1], &d[t - 1]),
-        });
-    }
-    s.spikes.addcmul(&gain, &Tensor::stack(&d, 0))
+    )
 }
 
 /// `spikes + gain * (x - x.detach())` for a population whose tangent is diagonal in its (time-free)

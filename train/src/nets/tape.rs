@@ -1,0 +1,414 @@
+//! The training pass of the spiking networks with a hand-written backward through their neurons.
+//!
+//! [`super::surrogate`] puts the linear map of every population's surrogate derivative on the
+//! autograd graph: a few elementwise nodes per time step, each a pass over the population in the
+//! forward and in the backward pass. A [`Tape`] instead cuts the graph at every population: its
+//! spikes become a new leaf, the scan's coefficients are kept, and [`Tape::backward`] carries the
+//! gradient across each cut in one pass over host memory (the transpose of the tangent map,
+//! [`scan::leaky_vjp`]), then lets autograd run the synaptic layer before it (convolutions, linears,
+//! attention products). The triangular membership functions are computed on host as well, and
+//! their gradient w.r.t. the corners (a, b, c) is reduced in one pass over the degrees' gradient.
+//!
+//! The forward values are those of the graph formulation bit for bit (the same scans and the same
+//! IEEE operations for the membership degrees); the gradients are the same chain rule with sums in
+//! another order (the tests compare both formulations through every variant's network in f64).
+
+use std::cell::RefCell;
+
+use tch::{Device, Tensor};
+
+use super::scan::{self, Real, host, host_mut};
+use super::surrogate::{self, LifParams};
+
+/// The cuts of one forward pass, in the order they were made; consumed by [`Tape::backward`].
+#[derive(Default)]
+pub struct Tape {
+    cuts: RefCell<Vec<Cut>>,
+}
+
+/// One population (or membership layer) between two graph segments.
+struct Cut {
+    /// The input on the graph of the segment before the cut.
+    input: Tensor,
+    /// The output: a leaf whose gradient collects that of every consumer.
+    output: Tensor,
+    transpose: Transpose,
+}
+
+/// How the gradient of a cut's output becomes that of its input.
+enum Transpose {
+    /// A (ternary) LIF over `[T, ...]`: [`scan::leaky_vjp`].
+    Leaky { gain: Tensor, carry: Tensor },
+    /// The IF encoder, whose input has no time axis: [`scan::constant_vjp`].
+    Constant { gain: Tensor },
+    /// The output is the input (a sum of two populations that two layers read).
+    Identity,
+    /// Triangular membership degrees of `pixels` (input: the corners `[C, N, 3]`).
+    Triangular { pixels: Tensor, corners: Tensor },
+}
+
+impl Tape {
+    /// An empty tape.
+    pub fn new() -> Tape {
+        Tape::default()
+    }
+
+    /// [`surrogate::lif`] / [`surrogate::ternary_lif`], cut here when `x` needs a gradient.
+    pub(crate) fn leaky(&self, x: &Tensor, p: &LifParams, scale: f64, ternary: bool) -> Tensor {
+        if !self.cuts_at(x) {
+            return match ternary {
+                true => surrogate::ternary_lif(x, p),
+                false => surrogate::lif(x, p, scale),
+            };
+        }
+        let s = surrogate::leaky_scan(x, p, scale, ternary);
+        let (gain, carry) = s
+            .coefficients
+            .expect("a scan with a gradient has coefficients");
+        self.cut(x, s.spikes, Transpose::Leaky { gain, carry })
+    }
+
+    /// [`surrogate::if_encode`], cut here when `x` needs a gradient.
+    pub(crate) fn if_encode(&self, x: &Tensor, steps: i64) -> Tensor {
+        if !self.cuts_at(x) {
+            return surrogate::if_encode(x, steps);
+        }
+        let s = surrogate::if_scan(x, steps);
+        let (gain, _) = s
+            .coefficients
+            .expect("a scan with a gradient has coefficients");
+        self.cut(x, s.spikes, Transpose::Constant { gain })
+    }
+
+    /// [`surrogate::triangular`] computed on host, cut here when the corners need a gradient.
+    pub(crate) fn triangular(&self, pixels: &Tensor, corners: &Tensor) -> Tensor {
+        if !self.cuts_at(corners) {
+            return surrogate::triangular(pixels, corners);
+        }
+        let (pixels, corners_now) = (pixels.detach().contiguous(), corners.detach().contiguous());
+        let degrees = scan::by_kind(
+            corners,
+            || triangular_degrees::<f32>(&pixels, &corners_now),
+            || triangular_degrees::<f64>(&pixels, &corners_now),
+        );
+        let transpose = Transpose::Triangular {
+            pixels,
+            corners: corners_now,
+        };
+        self.cut(corners, degrees, transpose)
+    }
+
+    /// `a + b`, cut here when it needs a gradient (so that the two layers reading it do not share a
+    /// graph node across cuts).
+    pub(crate) fn join(&self, a: &Tensor, b: &Tensor) -> Tensor {
+        let sum = a + b;
+        if !self.cuts_at(&sum) {
+            return sum;
+        }
+        self.cut(&sum, sum.detach(), Transpose::Identity)
+    }
+
+    /// Backpropagates `loss` (a scalar of the pass that filled the tape) into the gradients of
+    /// every parameter: autograd from the loss to the last cuts, then each cut from the last to the
+    /// first. A cut's consumers were all made after it, so its output's gradient is complete when
+    /// its turn comes.
+    pub fn backward(self, loss: &Tensor) {
+        loss.backward();
+        for cut in self.cuts.into_inner().into_iter().rev() {
+            let g = cut.output.grad();
+            if !g.defined() {
+                continue;
+            }
+            let g = g.contiguous();
+            let input_grad = match &cut.transpose {
+                Transpose::Leaky { gain, carry } => scan::leaky_vjp(&g, gain, carry),
+                Transpose::Constant { gain } => scan::constant_vjp(&g, gain),
+                Transpose::Identity => g,
+                Transpose::Triangular { pixels, corners } => scan::by_kind(
+                    corners,
+                    || triangular_vjp::<f32>(pixels, corners, &g),
+                    || triangular_vjp::<f64>(pixels, corners, &g),
+                ),
+            };
+            // The segment before the cut, backpropagated from the gradient of <input, input_grad>
+            // w.r.t. input (one pass forward, one backward).
+            cut.input
+                .flatten(0, -1)
+                .dot(&input_grad.flatten(0, -1))
+                .backward();
+        }
+    }
+
+    /// Whether a population with input `x` is cut (it needs a gradient and lives on host memory,
+    /// where the scans run; on CUDA the graph formulation keeps the work on the device).
+    fn cuts_at(&self, x: &Tensor) -> bool {
+        x.requires_grad() && surrogate::on_host(x)
+    }
+
+    fn cut(&self, input: &Tensor, output: Tensor, transpose: Transpose) -> Tensor {
+        let output = output.set_requires_grad(true);
+        self.cuts.borrow_mut().push(Cut {
+            input: input.shallow_clone(),
+            output: output.shallow_clone(),
+            transpose,
+        });
+        output
+    }
+}
+
+/// Where a forward pass's neuron populations put their surrogate derivative.
+#[derive(Clone, Copy)]
+pub(crate) enum Neurons<'a> {
+    /// On the autograd graph ([`surrogate`]): the result backpropagates with `backward()`.
+    Graph,
+    /// Cut onto a tape: the result backpropagates with [`Tape::backward`].
+    Tape(&'a Tape),
+}
+
+impl Neurons<'_> {
+    /// A binary LIF population ([`surrogate::lif`]).
+    pub(crate) fn lif(self, x: &Tensor, p: &LifParams, scale: f64) -> Tensor {
+        match self {
+            Neurons::Graph => surrogate::lif(x, p, scale),
+            Neurons::Tape(tape) => tape.leaky(x, p, scale, false),
+        }
+    }
+
+    /// A ternary LIF population ([`surrogate::ternary_lif`]).
+    pub(crate) fn ternary_lif(self, x: &Tensor, p: &LifParams) -> Tensor {
+        match self {
+            Neurons::Graph => surrogate::ternary_lif(x, p),
+            Neurons::Tape(tape) => tape.leaky(x, p, 1.0, true),
+        }
+    }
+
+    /// The IF encoder ([`surrogate::if_encode`]).
+    pub(crate) fn if_encode(self, x: &Tensor, steps: i64) -> Tensor {
+        match self {
+            Neurons::Graph => surrogate::if_encode(x, steps),
+            Neurons::Tape(tape) => tape.if_encode(x, steps),
+        }
+    }
+
+    /// Triangular membership degrees ([`surrogate::triangular`]).
+    pub(crate) fn triangular(self, pixels: &Tensor, corners: &Tensor) -> Tensor {
+        match self {
+            Neurons::Graph => surrogate::triangular(pixels, corners),
+            Neurons::Tape(tape) => tape.triangular(pixels, corners),
+        }
+    }
+
+    /// The sum of two populations' spikes that two layers read.
+    pub(crate) fn join(self, a: &Tensor, b: &Tensor) -> Tensor {
+        match self {
+            Neurons::Graph => a + b,
+            Neurons::Tape(tape) => tape.join(a, b),
+        }
+    }
+}
+
+/// Pixels `[B, C, X, Y]` and corners `[C, N, 3]` as slices with their sizes (B, C, N, X*Y).
+fn membership_sizes(pixels: &Tensor, corners: &Tensor) -> [usize; 4] {
+    let (p, m) = (pixels.size(), corners.size());
+    [p[0], p[1], m[1], p[2] * p[3]].map(|d| d as usize)
+}
+
+/// The degrees of [`surrogate::triangular`] with the same IEEE operations per value: `(p - a) /
+/// (b - a)`, `(c - p) / (c - b)`, the smaller of the two, at least 0. Returns `[B, C*N, X, Y]`.
+fn triangular_degrees<R: Real>(pixels: &Tensor, corners: &Tensor) -> Tensor {
+    let [b, c, n, xy] = membership_sizes(pixels, corners);
+    let s = pixels.size();
+    let mut out = Tensor::empty([s[0], s[1] * n as i64, s[2], s[3]], (R::KIND, Device::Cpu));
+    let (p, m) = (host::<R>(pixels), host::<R>(corners));
+    let o = host_mut::<R>(&mut out);
+    let zero = R::of(0.0);
+    for bi in 0..b {
+        for ci in 0..c {
+            let plane = &p[(bi * c + ci) * xy..][..xy];
+            for ni in 0..n {
+                let [lo, peak, hi] = corner(m, ci * n + ni);
+                let (up, down) = (peak - lo, hi - peak);
+                let out = &mut o[((bi * c + ci) * n + ni) * xy..][..xy];
+                for (o, &v) in out.iter_mut().zip(plane) {
+                    let (rise, fall) = ((v - lo) / up, (hi - v) / down);
+                    // torch's minimum and clamp_min: `fall < rise ? fall : rise`, `d < 0 ? 0 : d`.
+                    let degree = if fall < rise { fall } else { rise };
+                    *o = if degree < zero { zero } else { degree };
+                }
+            }
+        }
+    }
+    out
+}
+
+/// The corners (a, b, c) of membership function `k` (channel-major).
+fn corner<R: Real>(m: &[R], k: usize) -> [R; 3] {
+    [m[3 * k], m[3 * k + 1], m[3 * k + 2]]
+}
+
+/// The gradient w.r.t. the corners `[C, N, 3]` of the degrees' gradient `g` `[B, C*N, X, Y]`, by
+/// autograd's rules for the ops of [`surrogate::triangular`]: `minimum` splits a tie in half,
+/// `clamp_min(0)` passes the gradient where the degree before it is >= 0, a quotient `u / w` gives
+/// `g / w` to `u` and `-g u / w^2` to `w`. Sums over batch and pixels are taken in f64.
+fn triangular_vjp<R: Real>(pixels: &Tensor, corners: &Tensor, g: &Tensor) -> Tensor {
+    let [b, c, n, xy] = membership_sizes(pixels, corners);
+    let (p, m, g) = (host::<R>(pixels), host::<R>(corners), host::<R>(g));
+    let mut sums = vec![[0.0f64; 3]; c * n];
+    for bi in 0..b {
+        for ci in 0..c {
+            let plane = &p[(bi * c + ci) * xy..][..xy];
+            for ni in 0..n {
+                let k = ci * n + ni;
+                let [lo, peak, hi] = corner(m, k);
+                let (up, down) = (peak - lo, hi - peak);
+                let grads = &g[((bi * c + ci) * n + ni) * xy..][..xy];
+                let sum = &mut sums[k];
+                for (&v, &gv) in plane.iter().zip(grads) {
+                    // The forward pass's values decide the branches; the products are in f64.
+                    let (rise, fall) = ((v - lo) / up, (hi - v) / down);
+                    let degree = if fall < rise { fall } else { rise };
+                    if degree < R::of(0.0) || gv == R::of(0.0) {
+                        continue;
+                    }
+                    let gv = gv.to_f64();
+                    let share = if rise == fall { gv / 2.0 } else { gv };
+                    if rise <= fall {
+                        // rise = (v - a) / (b - a).
+                        let (u, w) = ((v - lo).to_f64(), up.to_f64());
+                        let (num, den) = (share / w, -share * u / (w * w));
+                        sum[0] += -num - den;
+                        sum[1] += den;
+                    }
+                    if fall <= rise {
+                        // fall = (c - v) / (c - b).
+                        let (u, w) = ((hi - v).to_f64(), down.to_f64());
+                        let (num, den) = (share / w, -share * u / (w * w));
+                        sum[2] += num + den;
+                        sum[1] -= den;
+                    }
+                }
+            }
+        }
+    }
+    let flat: Vec<f64> = sums.into_iter().flatten().collect();
+    Tensor::from_slice(&flat)
+        .reshape(corners.size())
+        .to_kind(R::KIND)
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeMap;
+
+    use spikedrive_model::{Preset, Variant};
+    use tch::{Kind, nn};
+
+    use super::*;
+    use crate::export::{initial_model, load_into};
+    use crate::nets::{NetSpec, QNet};
+    use crate::rng::Rng;
+
+    /// Frames of `n` images `[n, C, X, Y]` in [0, 1] (BEV-like multiples of 1/255), f64.
+    fn frames(rng: &mut Rng, n: i64, shape: [i64; 3]) -> Tensor {
+        let len = (n * shape.iter().product::<i64>()) as usize;
+        let v: Vec<f64> = (0..len).map(|_| rng.below(256) as f64 / 255.0).collect();
+        Tensor::from_slice(&v).reshape([n, shape[0], shape[1], shape[2]])
+    }
+
+    /// The loss `sum(Q * w)` of one pass in f64 over four random frames of the `tiny` network of
+    /// `variant`, and every parameter's gradient by name, through the graph or the tape.
+    fn loss_and_gradients(variant: Variant, taped: bool) -> (f64, BTreeMap<String, Tensor>) {
+        let preset = Preset::by_name("tiny").unwrap();
+        let mut vs = nn::VarStore::new(Device::Cpu);
+        let net = QNet::new(&vs.root(), NetSpec::new(&preset, variant));
+        load_into(
+            &mut vs,
+            &initial_model(variant, &preset, 7, Some(6.0)).unwrap(),
+        )
+        .unwrap();
+        vs.double();
+        let spec = net.spec();
+        let mut rng = Rng::new(11);
+        let bev = frames(&mut rng, 4, spec.bev_input);
+        let pseudo = frames(&mut rng, 4, spec.lidar_input);
+        let w: Vec<f64> = (0..4 * spec.actions).map(|_| rng.uniform() - 0.5).collect();
+        let w = Tensor::from_slice(&w).reshape([4, spec.actions]);
+        let seeds = [1, 2, 3, 4];
+        let tape = Tape::new();
+        let q = match taped {
+            true => net.forward_taped(&bev, &pseudo, &seeds, &tape),
+            false => net.forward(&bev, &pseudo, &seeds),
+        };
+        let loss = (q * w).sum(Kind::Double);
+        match taped {
+            true => tape.backward(&loss),
+            false => loss.backward(),
+        }
+        let grads = vs.variables().into_iter().map(|(n, t)| (n, t.grad()));
+        (loss.double_value(&[]), grads.collect())
+    }
+
+    #[test]
+    fn the_tape_gives_the_graph_gradients_through_every_spiking_network() {
+        for variant in [
+            Variant::Rate,
+            Variant::Fuzzy,
+            Variant::FuzzyNodec,
+            Variant::AnalogIn,
+            Variant::Gauss,
+        ] {
+            let (loss, want) = loss_and_gradients(variant, false);
+            let (taped_loss, got) = loss_and_gradients(variant, true);
+            assert_eq!(loss, taped_loss, "{variant:?}: the same forward pass");
+            let mut active = 0;
+            for (name, w) in &want {
+                let g = &got[name];
+                assert!(
+                    g.defined() == w.defined(),
+                    "{variant:?} {name}: gradient presence"
+                );
+                if !w.defined() {
+                    continue;
+                }
+                let scale = w.abs().max().double_value(&[]);
+                let err = (g - w).abs().max().double_value(&[]);
+                assert!(
+                    err <= 1e-10 * scale.max(1e-3),
+                    "{variant:?} {name}: max error {err} of {scale}"
+                );
+                active += usize::from(scale > 0.0);
+            }
+            // Every layer learns: only a silent layer's weights may get no gradient.
+            assert!(
+                active * 10 >= want.len() * 9,
+                "{variant:?}: {active} of {} gradients nonzero",
+                want.len()
+            );
+            if variant.encoder().has_membership() {
+                for trunk in ["bev", "lidar"] {
+                    let g = &got[&format!("enc.{trunk}.mf")];
+                    let mf = g.abs().max().double_value(&[]);
+                    assert!(
+                        mf > 0.0,
+                        "{variant:?}: the {trunk} membership functions learn"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn triangular_degrees_are_the_graph_formulation_bit_for_bit() {
+        let mut rng = Rng::new(5);
+        let pixels = frames(&mut rng, 3, [2, 5, 7]).to_kind(Kind::Float);
+        // Corners on the pixel grid (ties of rise and fall, degrees of exactly 0) and off it.
+        let corners = Tensor::from_slice(&[
+            0.0f32, 0.2, 0.4, -0.3, 0.3, 0.9, 0.5, 0.6, 1.2, 0.1, 0.45, 0.8, 0.2, 0.5, 0.8, 0.3,
+            0.35, 0.4,
+        ])
+        .reshape([2, 3, 3]);
+        let want = surrogate::triangular(&pixels, &corners);
+        let got = triangular_degrees::<f32>(&pixels, &corners);
+        assert!(got.equal(&want));
+    }
+}
