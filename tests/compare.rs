@@ -261,10 +261,11 @@ fn a_folder_without_a_model_is_a_clear_error() {
 
 #[test]
 fn the_committed_results_are_reproduced_from_the_committed_runs() {
-    // docs/results.md's command, into a scratch folder: the same analysis as docs/results/.
+    // docs/results.md's command, into a scratch folder: the study's committed runs, their selected
+    // models evaluated afresh through the runtime, give the same analysis as docs/results/.
     let s = Scratch::new("compare-committed");
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    let mut runs: Vec<PathBuf> = std::fs::read_dir(root.join("docs/runs"))
+    let mut runs: Vec<PathBuf> = std::fs::read_dir(root.join("docs/runs/cpu-study"))
         .unwrap()
         .map(|e| e.unwrap().path())
         .filter(|p| p.join("run.json").is_file())
@@ -273,8 +274,6 @@ fn the_committed_results_are_reproduced_from_the_committed_runs() {
     let out = bin()
         .arg("compare")
         .args(&runs)
-        .arg("--reuse")
-        .arg(root.join("docs/runs/compare.json"))
         .arg("--out")
         .arg(&s.dir)
         .output()
