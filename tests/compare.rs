@@ -265,13 +265,16 @@ fn the_committed_results_are_reproduced_from_the_committed_runs() {
     // models evaluated afresh through the runtime, give the same analysis as docs/results/.
     let s = Scratch::new("compare-committed");
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    let mut runs: Vec<PathBuf> = std::fs::read_dir(root.join("docs/runs/cpu-study"))
+    // Paths relative to the repository root, as on the page: the analysis names each model by them.
+    let study = PathBuf::from("docs/runs/cpu-study");
+    let mut runs: Vec<PathBuf> = std::fs::read_dir(root.join(&study))
         .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.join("run.json").is_file())
+        .map(|e| study.join(e.unwrap().file_name()))
+        .filter(|p| root.join(p).join("run.json").is_file())
         .collect();
     runs.sort();
     let out = bin()
+        .current_dir(&root)
         .arg("compare")
         .args(&runs)
         .arg("--out")
