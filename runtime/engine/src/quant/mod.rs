@@ -169,7 +169,7 @@ impl Builder<'_> {
                 self.store.i8(&tensor("weight"))?,
                 self.i32(&tensor("bias"))?,
                 self.i32(&tensor("threshold"))?,
-            );
+            )?;
             let n = kernel.output_len();
             let k2 = shape.kernel * shape.kernel;
             let dense = (n * shape.in_channels * k2) as u64;

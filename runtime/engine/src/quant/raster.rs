@@ -1,47 +1,146 @@
 //! A trunk convolution of a quantized network and its integer LIF neurons over all steps of a
 //! frame at once, on spike rasters: one u64 per neuron whose bit t says "spike at step t".
 //!
-//! The trunk depends on nothing after it, so each output position is visited once per frame:
-//! for every tap (ky, kx, c) of its receptive field, the weight row of the tap is added into the
-//! position's current of every step at which the input fires; then its neurons advance through
-//! the steps in order (the same integer operations as step by step, so the same spikes; an input
-//! that fires at every step adds its row once into a sum shared by all steps, which integer
-//! addition allows in any order). A
-//! position whose receptive field holds the same rasters as its left or upper neighbour's (uniform
-//! background) has the same currents, hence the same spikes: they are copied.
+//! The trunk depends on nothing after it, so each output position is visited once per frame, in
+//! chunks of up to eight steps (the bits of one raster byte). For a chunk, the taps (ky, kx, c) of
+//! the position's receptive field whose input fires at some step of the chunk are collected
+//! (branch-free: every tap is written, the count advances past a nonzero byte); then for each
+//! collected tap its weight row is added into the current of every step of the chunk, masked to
+//! zero at the steps where the input is silent, the currents of all steps held in registers; then
+//! the position's neurons advance through the chunk's steps in order. The masked adds run the same
+//! integer additions as step by step plus additions of zero, and integer addition is associative
+//! while nothing overflows, so the currents, hence the spikes, are exactly those of one step at a
+//! time.
+//!
+//! Currents are i16 where the layer's worst case allows: a step's current of output channel o is a
+//! sum of weights of distinct taps (inputs are spikes 0/1), so every partial sum lies within
+//! `sum over taps |w[o]|`; when that is at most `i16::MAX` for every o (the bound is computed at
+//! load), no i16 sum overflows and a 256-bit register adds sixteen channels; otherwise the layer
+//! runs in i32 (eight channels per register). Channels are processed in blocks of one register
+//! (padded with zero weights and a threshold no membrane reaches).
+//!
+//! A position whose receptive field holds the same rasters as its left or upper neighbour's
+//! (uniform background) has the same currents, hence the same spikes: they are copied. Which
+//! fields are such twins is read from per-row prefix counts of the input positions that differ
+//! from the one a stride to their left (or above), built once per frame ([`Twins`]).
 //!
 //! Counting follows the per-step definitions: synaptic ops are out channels per (input spike,
 //! valid tap), i.e. the popcounts of the receptive fields times out channels, copies included.
 
-use super::layer::add_row;
+use std::ops::{Add, BitAnd};
+
+use crate::error::EngineError;
 use crate::simd::Simd;
 use spikedrive_model::{ConvShape, Leak};
 
 /// Most steps a raster holds.
 pub(crate) const MAX_STEPS: usize = 64;
 
-/// One trunk convolution with its neurons' parameters and scratch.
+/// Steps of one chunk: the bits of one raster byte.
+const CHUNK: usize = 8;
+
+/// Taps of a receptive field are numbered below this (24 bits beside a raster byte in a u32).
+const MAX_FAN_IN: usize = 1 << 24;
+
+/// A lane of a layer's currents (i16 or i32).
+trait Lane: 'static + Copy + Default + Add<Output = Self> + BitAnd<Output = Self> + Into<i32> {
+    /// Row t: all ones if bit t of `byte` is set, else zero (a table: one operand per step).
+    fn step_masks(byte: u8) -> &'static [Self; CHUNK];
+}
+
+macro_rules! lane {
+    ($t:ty) => {
+        impl Lane for $t {
+            #[inline(always)]
+            fn step_masks(byte: u8) -> &'static [$t; CHUNK] {
+                static MASKS: [[$t; CHUNK]; 256] = {
+                    let mut table = [[0; CHUNK]; 256];
+                    let mut byte = 0;
+                    while byte < 256 {
+                        let mut t = 0;
+                        while t < CHUNK {
+                            if byte >> t & 1 == 1 {
+                                table[byte][t] = -1;
+                            }
+                            t += 1;
+                        }
+                        byte += 1;
+                    }
+                    table
+                };
+                &MASKS[usize::from(byte)]
+            }
+        }
+    };
+}
+
+lane!(i16);
+lane!(i32);
+
+/// Channels per block: one 256-bit register of i16 or of i32 lanes.
+const NARROW: usize = 16;
+const WIDE: usize = 8;
+
+/// The weight rows [ky][kx][in] of one layer, each padded to whole blocks of channels.
 #[derive(Clone, Debug)]
-pub(crate) struct RasterConv {
-    simd: Simd,
-    leak: Leak,
-    shift: u32,
+enum Rows {
+    /// i16 currents: the layer's bound fits.
+    Narrow(Vec<[i16; NARROW]>),
+    /// i32 currents.
+    Wide(Vec<[i32; WIDE]>),
+}
+
+/// Sizes of one conv.
+#[derive(Clone, Copy, Debug)]
+struct Geometry {
     in_channels: usize,
     out_channels: usize,
     kernel: usize,
     stride: usize,
     input: [usize; 2],
     output: [usize; 2],
-    /// [ky][kx][in][out].
-    weights: Vec<i8>,
+}
+
+impl Geometry {
+    /// Index of the first input raster of kernel row `ky` of the field of (ox, oy); the row is
+    /// `kernel * in_channels` contiguous rasters.
+    #[inline(always)]
+    fn field_start(&self, ox: usize, oy: usize, ky: usize) -> usize {
+        ((ox * self.stride + ky) * self.input[1] + oy * self.stride) * self.in_channels
+    }
+}
+
+/// The neurons of one conv, per padded channel.
+#[derive(Clone, Debug)]
+struct ConvNeurons {
+    leak: Leak,
+    shift: u32,
     bias: Vec<i32>,
+    /// Padding channels get `i32::MAX`, above every membrane (< 2^30).
     threshold: Vec<i32>,
-    /// Sums of one position: [step][out], then one [out] row of the inputs that fire at every
-    /// step (added to every step's); and its membranes [out].
-    current: Vec<i32>,
+}
+
+/// One trunk convolution with its neurons' parameters and scratch.
+#[derive(Clone, Debug)]
+pub(crate) struct RasterConv {
+    simd: Simd,
+    geometry: Geometry,
+    rows: Rows,
+    neurons: ConvNeurons,
+    scratch: Scratch,
+}
+
+/// Per-frame buffers of one conv.
+#[derive(Clone, Debug)]
+struct Scratch {
+    /// The collected taps of one position's chunk, `tap << 8 | raster byte` (one slot per tap of
+    /// a field, written branch-free).
+    taps: Vec<u32>,
+    /// Membranes of one position, per padded channel.
     membrane: Vec<i32>,
     /// Synaptic ops of each position this frame.
     ops: Vec<u64>,
+    twins: Twins,
 }
 
 impl RasterConv {
@@ -52,38 +151,77 @@ impl RasterConv {
         weight: &[i8],
         bias: &[i32],
         threshold: &[i32],
-    ) -> RasterConv {
+    ) -> Result<RasterConv, EngineError> {
         let (ci, co, k) = (shape.in_channels, shape.out_channels, shape.kernel);
-        let mut weights = vec![0; weight.len()];
-        for o in 0..co {
-            for c in 0..ci {
-                for t in 0..k * k {
-                    weights[(t * ci + c) * co + o] = weight[(o * ci + c) * k * k + t];
-                }
-            }
+        let fan_in = ci * k * k;
+        if fan_in >= MAX_FAN_IN {
+            return Err(EngineError::Unsupported {
+                reason: format!(
+                    "{}: {fan_in} taps per receptive field (the integer engine takes fewer than \
+                     2^24)",
+                    shape.name
+                ),
+            });
         }
-        RasterConv {
+        // The largest |current| of a step, weight units: all taps of the heaviest channel.
+        let bound = (0..co)
+            .map(|o| {
+                let w = &weight[o * fan_in..(o + 1) * fan_in];
+                w.iter().map(|&w| i64::from(w).abs()).sum::<i64>()
+            })
+            .max()
+            .unwrap_or(0);
+        // Row of tap t = (ky * k + kx) * ci + c, channel o: weight [o][c][ky][kx].
+        let w = |t: usize, o: usize| {
+            let (tap, c) = (t / ci, t % ci);
+            weight[(o * ci + c) * k * k + tap]
+        };
+        let (rows, lanes) = if bound <= i64::from(i16::MAX) {
+            (Rows::Narrow(padded_rows(fan_in, co, w)), NARROW)
+        } else {
+            (Rows::Wide(padded_rows(fan_in, co, w)), WIDE)
+        };
+        let channels = co.div_ceil(lanes) * lanes;
+        let pad = |v: &[i32], fill: i32| {
+            let mut v = v.to_vec();
+            v.resize(channels, fill);
+            v
+        };
+        Ok(RasterConv {
             simd,
-            leak,
-            shift,
-            in_channels: ci,
-            out_channels: co,
-            kernel: k,
-            stride: shape.stride,
-            input: shape.input,
-            output: shape.output,
-            weights,
-            bias: bias.to_vec(),
-            threshold: threshold.to_vec(),
-            current: vec![0; (MAX_STEPS + 1) * co],
-            membrane: vec![0; co],
-            ops: vec![0; shape.output[0] * shape.output[1]],
-        }
+            geometry: Geometry {
+                in_channels: ci,
+                out_channels: co,
+                kernel: k,
+                stride: shape.stride,
+                input: shape.input,
+                output: shape.output,
+            },
+            rows,
+            neurons: ConvNeurons {
+                leak,
+                shift,
+                bias: pad(bias, 0),
+                threshold: pad(threshold, i32::MAX),
+            },
+            scratch: Scratch {
+                taps: vec![0; fan_in],
+                membrane: vec![0; channels],
+                ops: vec![0; shape.output[0] * shape.output[1]],
+                twins: Twins::new(shape.input),
+            },
+        })
+    }
+
+    /// Whether the layer's currents are i16 (its bound fits).
+    #[cfg(test)]
+    fn narrow(&self) -> bool {
+        matches!(self.rows, Rows::Narrow(_))
     }
 
     /// Output neurons: positions x out channels.
     pub(crate) fn output_len(&self) -> usize {
-        self.output[0] * self.output[1] * self.out_channels
+        self.geometry.output[0] * self.geometry.output[1] * self.geometry.out_channels
     }
 
     simd_copies! {
@@ -95,104 +233,300 @@ impl RasterConv {
 
     #[inline(always)]
     fn fire_frame_pass(&mut self, input: &[u64], steps: usize, out: &mut [u64]) -> u64 {
-        let (co, width) = (self.out_channels, self.output[1]);
+        let g = self.geometry;
+        self.scratch.twins.build(input, &g);
+        let (neurons, scratch) = (&self.neurons, &mut self.scratch);
+        // One copy per lane type and leak form; the shift form is exact in i32 as in
+        // `IntNeurons::update`.
+        match (&self.rows, neurons.leak) {
+            (Rows::Narrow(rows), Leak::Shift(k)) => {
+                let frame = Frame { g, rows, neurons };
+                frame.run(input, steps, out, scratch, move |v, x| v + ((x - v) >> k))
+            }
+            (Rows::Narrow(rows), leak) => {
+                let frame = Frame { g, rows, neurons };
+                frame.run(input, steps, out, scratch, move |v, x| leak.apply(v, x))
+            }
+            (Rows::Wide(rows), Leak::Shift(k)) => {
+                let frame = Frame { g, rows, neurons };
+                frame.run(input, steps, out, scratch, move |v, x| v + ((x - v) >> k))
+            }
+            (Rows::Wide(rows), leak) => {
+                let frame = Frame { g, rows, neurons };
+                frame.run(input, steps, out, scratch, move |v, x| leak.apply(v, x))
+            }
+        }
+    }
+}
+
+/// `fan_in` rows of `co` channels (`w(row, channel)`), each padded with zeros to whole blocks of
+/// `L` lanes: row r's block b is element `r * blocks + b`.
+fn padded_rows<A: From<i8> + Default + Copy, const L: usize>(
+    fan_in: usize,
+    co: usize,
+    w: impl Fn(usize, usize) -> i8,
+) -> Vec<[A; L]> {
+    let blocks = co.div_ceil(L);
+    let mut rows = vec![[A::default(); L]; fan_in * blocks];
+    for r in 0..fan_in {
+        for o in 0..co {
+            rows[r * blocks + o / L][o % L] = A::from(w(r, o));
+        }
+    }
+    rows
+}
+
+/// One frame of one conv in lanes `A`, `L` per block, with the leak `leak(v, x)`.
+struct Frame<'a, A, const L: usize> {
+    g: Geometry,
+    rows: &'a [[A; L]],
+    neurons: &'a ConvNeurons,
+}
+
+impl<A: Lane, const L: usize> Frame<'_, A, L> {
+    /// Every position: copied from a twin or computed; returns the synaptic ops.
+    #[inline(always)]
+    fn run(
+        &self,
+        input: &[u64],
+        steps: usize,
+        out: &mut [u64],
+        scratch: &mut Scratch,
+        leak: impl Fn(i32, i32) -> i32 + Copy,
+    ) -> u64 {
+        let (co, width) = (self.g.out_channels, self.g.output[1]);
         let mut ops = 0;
-        for ox in 0..self.output[0] {
+        for ox in 0..self.g.output[0] {
             for oy in 0..width {
                 let p = ox * width + oy;
                 // The left neighbour, else the one above, when it saw the same rasters.
-                let twin = [(oy > 0, p.wrapping_sub(1)), (ox > 0, p.wrapping_sub(width))]
-                    .into_iter()
-                    .find(|&(exists, q)| {
-                        exists && self.same_field(input, (ox, oy), (q / width, q % width))
-                    });
-                self.ops[p] = match twin {
-                    Some((_, q)) => {
+                let twin = if scratch.twins.left_twin(&self.g, ox, oy) {
+                    Some(p - 1)
+                } else if scratch.twins.up_twin(&self.g, ox, oy) {
+                    Some(p - width)
+                } else {
+                    None
+                };
+                scratch.ops[p] = match twin {
+                    Some(q) => {
                         // A few values: a loop, not a call to memmove.
                         for o in 0..co {
                             out[p * co + o] = out[q * co + o];
                         }
-                        self.ops[q]
+                        scratch.ops[q]
                     }
-                    None => self.position(input, (ox, oy), steps, &mut out[p * co..(p + 1) * co]),
+                    None => {
+                        let out = &mut out[p * co..(p + 1) * co];
+                        self.position(input, (ox, oy), steps, out, scratch, leak)
+                    }
                 };
-                ops += self.ops[p];
+                ops += scratch.ops[p];
             }
         }
         ops
     }
 
-    /// The input rasters of kernel row `ky` of the field of (ox, oy): k x in contiguous values.
-    #[inline(always)]
-    fn field_row<'a>(&self, input: &'a [u64], ox: usize, oy: usize, ky: usize) -> &'a [u64] {
-        let start = self.field_start(ox, oy, ky);
-        &input[start..start + self.kernel * self.in_channels]
-    }
-
-    /// Index of the first input raster of [`RasterConv::field_row`].
-    #[inline(always)]
-    fn field_start(&self, ox: usize, oy: usize, ky: usize) -> usize {
-        ((ox * self.stride + ky) * self.input[1] + oy * self.stride) * self.in_channels
-    }
-
-    /// Whether positions `a` and `b` see the same rasters.
-    #[inline(always)]
-    fn same_field(&self, input: &[u64], a: (usize, usize), b: (usize, usize)) -> bool {
-        (0..self.kernel)
-            .all(|ky| self.field_row(input, a.0, a.1, ky) == self.field_row(input, b.0, b.1, ky))
-    }
-
     /// One position through all steps into its `out` rasters; returns its synaptic ops.
     #[inline(always)]
     fn position(
-        &mut self,
+        &self,
         input: &[u64],
         (ox, oy): (usize, usize),
         steps: usize,
         out: &mut [u64],
+        scratch: &mut Scratch,
+        leak: impl Fn(i32, i32) -> i32 + Copy,
     ) -> u64 {
-        let (ci, co, k) = (self.in_channels, self.out_channels, self.kernel);
-        // Taken out for the loop (a move, no allocation) so the field lookups can borrow self.
-        let mut scratch = std::mem::take(&mut self.current);
-        let (current, every) = scratch[..(steps + 1) * co].split_at_mut(steps * co);
-        current.fill(0);
-        every.fill(0);
-        let all_steps = u64::MAX >> (MAX_STEPS - steps);
-        let mut spikes = 0;
-        for ky in 0..k {
-            let row = self.field_row(input, ox, oy, ky);
-            for (i, &raster) in row.iter().enumerate() {
-                if raster == 0 {
-                    continue;
-                }
-                spikes += u64::from(raster.count_ones());
-                let w = &self.weights[(ky * k * ci + i) * co..][..co];
-                if raster == all_steps {
-                    // Fires at every step (common in uniform background): one add for all.
-                    add_row(every, w, 1);
-                    continue;
-                }
-                let mut bits = raster;
-                while bits != 0 {
-                    let t = bits.trailing_zeros() as usize;
-                    bits &= bits - 1;
-                    add_row(&mut current[t * co..][..co], w, 1);
-                }
-            }
-        }
-        self.membrane.fill(0);
+        let taps = &mut scratch.taps[..];
+        let membrane = scratch.membrane.as_chunks_mut::<L>().0;
+        membrane.fill([0; L]);
         out.fill(0);
-        for t in 0..steps {
-            for o in 0..co {
-                let x = ((current[t * co + o] + every[o]) << self.shift) + self.bias[o];
-                let v = self.leak.apply(self.membrane[o], x);
-                let fire = v >= self.threshold[o];
-                self.membrane[o] = if fire { v - self.threshold[o] } else { v };
-                out[o] |= u64::from(fire) << t;
+        let mut spikes = 0;
+        for first in (0..steps).step_by(CHUNK) {
+            let (n, chunk_spikes) = self.collect(input, (ox, oy), first, taps);
+            spikes += chunk_spikes;
+            let collected = &taps[..n];
+            let args = (collected, &mut *membrane, &mut *out, first, leak);
+            match steps - first {
+                1 => self.chunk::<1>(args),
+                2 => self.chunk::<2>(args),
+                3 => self.chunk::<3>(args),
+                4 => self.chunk::<4>(args),
+                5 => self.chunk::<5>(args),
+                6 => self.chunk::<6>(args),
+                7 => self.chunk::<7>(args),
+                _ => self.chunk::<8>(args),
             }
         }
-        self.current = scratch;
-        spikes * co as u64
+        spikes * self.g.out_channels as u64
+    }
+
+    /// Collects the taps of the field of (ox, oy) whose raster byte of the chunk from step
+    /// `first` is nonzero into `taps` (field order, each `tap << 8 | byte`); returns how many and
+    /// the chunk's spikes in the field.
+    #[inline(always)]
+    fn collect(
+        &self,
+        input: &[u64],
+        (ox, oy): (usize, usize),
+        first: usize,
+        taps: &mut [u32],
+    ) -> (usize, u64) {
+        let row_len = self.g.kernel * self.g.in_channels;
+        // Every tap is written at slot n <= its own index (< the field's taps): `min` only tells
+        // the compiler so.
+        let last = taps.len() - 1;
+        let (mut n, mut spikes) = (0, 0);
+        for ky in 0..self.g.kernel {
+            let start = self.g.field_start(ox, oy, ky);
+            let row = &input[start..start + row_len];
+            for (tap, &raster) in (ky * row_len..).zip(row) {
+                let byte = (raster >> first) as u8;
+                taps[n.min(last)] = (tap as u32) << 8 | u32::from(byte);
+                n += usize::from(byte != 0);
+                spikes += byte.count_ones();
+            }
+        }
+        (n, u64::from(spikes))
+    }
+
+    /// `S` steps from step `first` of one position: the collected taps in, membranes
+    /// (per block) carried, spikes into bits `first..first + S` of `out`.
+    #[inline(always)]
+    #[allow(clippy::type_complexity)]
+    fn chunk<const S: usize>(
+        &self,
+        (taps, membrane, out, first, leak): (
+            &[u32],
+            &mut [[i32; L]],
+            &mut [u64],
+            usize,
+            impl Fn(i32, i32) -> i32,
+        ),
+    ) {
+        let blocks = membrane.len();
+        let bias = self.neurons.bias.as_chunks::<L>().0;
+        let threshold = self.neurons.threshold.as_chunks::<L>().0;
+        let shift = self.neurons.shift;
+        for (b, v) in membrane.iter_mut().enumerate() {
+            // Row t: this block's currents at step first + t, one register each.
+            let mut current = [[A::default(); L]; S];
+            for &tap in taps {
+                let w = &self.rows[(tap >> 8) as usize * blocks + b];
+                let masks = A::step_masks(tap as u8);
+                for (current, &mask) in current.iter_mut().zip(masks) {
+                    for (x, &w) in current.iter_mut().zip(w) {
+                        *x = *x + (w & mask);
+                    }
+                }
+            }
+            let (bias, threshold) = (&bias[b], &threshold[b]);
+            let mut fired = [0u8; L];
+            for (t, current) in current.iter().enumerate() {
+                for o in 0..L {
+                    let x = (current[o].into() << shift) + bias[o];
+                    let u = leak(v[o], x);
+                    let fire = u >= threshold[o];
+                    v[o] = u - i32::from(fire) * threshold[o];
+                    fired[o] |= u8::from(fire) << t;
+                }
+            }
+            let channels = out.len().saturating_sub(b * L).min(L);
+            for (o, &f) in out[b * L..][..channels].iter_mut().zip(&fired) {
+                *o |= u64::from(f) << first;
+            }
+        }
+    }
+}
+
+/// Per input row x, per column y: the input positions before y in row x whose rasters differ
+/// from the position `stride` columns to their left (`left`) or `stride` rows above (`up`), for
+/// positions that have one; [rows][columns + 1]. Two horizontally adjacent output fields are
+/// equal exactly when none of the later field's positions differs from its left-hand partner,
+/// which is one difference of prefix counts per kernel row.
+#[derive(Clone, Debug)]
+struct Twins {
+    left: Vec<u32>,
+    up: Vec<u32>,
+}
+
+impl Twins {
+    fn new(input: [usize; 2]) -> Twins {
+        let len = input[0] * (input[1] + 1);
+        Twins {
+            left: vec![0; len],
+            up: vec![0; len],
+        }
+    }
+
+    /// The counts of this frame's `input` rasters. The trunk's input widths have a copy each
+    /// (the comparison of a position's rasters unrolled).
+    #[inline(always)]
+    fn build(&mut self, input: &[u64], g: &Geometry) {
+        match g.in_channels {
+            3 => self.build_fixed::<3>(input, g),
+            8 => self.build_fixed::<8>(input, g),
+            16 => self.build_fixed::<16>(input, g),
+            ci => self.build_with(g, |a, b| {
+                let (a, b) = (&input[a * ci..][..ci], &input[b * ci..][..ci]);
+                a.iter().zip(b).fold(0, |d, (x, y)| d | (x ^ y)) != 0
+            }),
+        }
+    }
+
+    #[inline(always)]
+    fn build_fixed<const CI: usize>(&mut self, input: &[u64], g: &Geometry) {
+        let positions = input.as_chunks::<CI>().0;
+        self.build_with(g, |a, b| {
+            let (a, b) = (&positions[a], &positions[b]);
+            a.iter().zip(b).fold(0, |d, (x, y)| d | (x ^ y)) != 0
+        });
+    }
+
+    /// The counts with `differ(a, b)` telling whether input positions a and b differ.
+    #[inline(always)]
+    fn build_with(&mut self, g: &Geometry, differ: impl Fn(usize, usize) -> bool) {
+        let ([h, w], s) = (g.input, g.stride);
+        for x in 0..h {
+            let (left, up) = (
+                &mut self.left[x * (w + 1)..][..w + 1],
+                &mut self.up[x * (w + 1)..][..w + 1],
+            );
+            let (mut l, mut u) = (0, 0);
+            for y in 0..w {
+                (left[y], up[y]) = (l, u);
+                let p = x * w + y;
+                if y >= s {
+                    l += u32::from(differ(p, p - s));
+                }
+                if x >= s {
+                    u += u32::from(differ(p, p - s * w));
+                }
+            }
+            (left[w], up[w]) = (l, u);
+        }
+    }
+
+    /// Whether the field of (ox, oy) equals that of (ox, oy - 1).
+    #[inline(always)]
+    fn left_twin(&self, g: &Geometry, ox: usize, oy: usize) -> bool {
+        oy > 0 && Twins::none_differ(&self.left, g, ox, oy)
+    }
+
+    /// Whether the field of (ox, oy) equals that of (ox - 1, oy).
+    #[inline(always)]
+    fn up_twin(&self, g: &Geometry, ox: usize, oy: usize) -> bool {
+        ox > 0 && Twins::none_differ(&self.up, g, ox, oy)
+    }
+
+    /// No position of the field of (ox, oy) is counted in `prefix`.
+    #[inline(always)]
+    fn none_differ(prefix: &[u32], g: &Geometry, ox: usize, oy: usize) -> bool {
+        let (k, s, w) = (g.kernel, g.stride, g.input[1]);
+        (0..k).all(|ky| {
+            let row = &prefix[(ox * s + ky) * (w + 1)..][..w + 1];
+            row[oy * s + k] == row[oy * s]
+        })
     }
 }
 
@@ -208,4 +542,218 @@ pub(crate) fn step_events(raster: &[u64], t: usize, mut push: impl FnMut(u32)) {
 /// Spikes of a layer's rasters over the frame.
 pub(crate) fn raster_spikes(raster: &[u64]) -> u64 {
     raster.iter().map(|r| u64::from(r.count_ones())).sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn hash(seed: u64, i: usize) -> u64 {
+        let mut z = seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z ^ (z >> 27)
+    }
+
+    fn shape(ci: usize, co: usize, k: usize, s: usize, input: [usize; 2]) -> ConvShape {
+        let out = |n: usize| (n - k) / s + 1;
+        ConvShape {
+            name: "c".into(),
+            in_channels: ci,
+            out_channels: co,
+            kernel: k,
+            stride: s,
+            input,
+            output: [out(input[0]), out(input[1])],
+        }
+    }
+
+    /// Rasters of `steps` bits: position 0's repeated (a background) except islands of random
+    /// rasters at about one position in `island`, so that some fields have twins and some not.
+    fn rasters(shape: &ConvShape, steps: usize, seed: u64, island: u64) -> Vec<u64> {
+        let all = u64::MAX >> (MAX_STEPS - steps);
+        let ci = shape.in_channels;
+        let random = |i: usize| match hash(seed, i) % 4 {
+            0 => 0,
+            1 => all,
+            _ => hash(seed ^ 1, i) & all,
+        };
+        let background: Vec<u64> = (0..ci).map(random).collect();
+        let positions = shape.input[0] * shape.input[1];
+        (0..positions)
+            .flat_map(|p| {
+                let own = hash(seed ^ 2, p).is_multiple_of(island);
+                (0..ci).map(move |c| (own, p * ci + c, c))
+            })
+            .map(|(own, i, c)| if own { random(i) } else { background[c] })
+            .collect()
+    }
+
+    /// The oracle: per step, per output neuron, the sum of the weights of the taps firing at
+    /// that step (i64), then the leak of `Leak::apply`, threshold and subtractive reset; the ops
+    /// are one per (output neuron, firing tap).
+    fn step_by_step(
+        shape: &ConvShape,
+        (weight, bias, threshold): (&[i8], &[i32], &[i32]),
+        (leak, shift): (Leak, u32),
+        input: &[u64],
+        steps: usize,
+    ) -> (Vec<u64>, u64) {
+        let (ci, co, k, s) = (
+            shape.in_channels,
+            shape.out_channels,
+            shape.kernel,
+            shape.stride,
+        );
+        let [oh, ow] = shape.output;
+        let mut out = vec![0u64; oh * ow * co];
+        let mut membrane = vec![0i32; out.len()];
+        let mut ops = 0;
+        for t in 0..steps {
+            for ox in 0..oh {
+                for oy in 0..ow {
+                    for o in 0..co {
+                        let mut current = 0i64;
+                        for c in 0..ci {
+                            for ky in 0..k {
+                                for kx in 0..k {
+                                    let (x, y) = (ox * s + ky, oy * s + kx);
+                                    let r = input[(x * shape.input[1] + y) * ci + c];
+                                    if r >> t & 1 == 1 {
+                                        current +=
+                                            i64::from(weight[((o * ci + c) * k + ky) * k + kx]);
+                                        ops += 1;
+                                    }
+                                }
+                            }
+                        }
+                        let n = (ox * ow + oy) * co + o;
+                        let x = i32::try_from((current << shift) + i64::from(bias[o])).unwrap();
+                        let v = leak.apply(membrane[n], x);
+                        let fire = v >= threshold[o];
+                        membrane[n] = if fire { v - threshold[o] } else { v };
+                        out[n] |= u64::from(fire) << t;
+                    }
+                }
+            }
+        }
+        (out, ops)
+    }
+
+    /// Weights in ±127 (`heavy`: channel 0 all +127, the others of magnitude 100 and more, so
+    /// that the sums leave i16), biases and thresholds that make the neurons fire sometimes.
+    fn parameters(shape: &ConvShape, seed: u64, heavy: bool) -> (Vec<i8>, Vec<i32>, Vec<i32>) {
+        let (co, fan_in) = (
+            shape.out_channels,
+            shape.in_channels * shape.kernel * shape.kernel,
+        );
+        let weight = (0..co * fan_in)
+            .map(|i| {
+                let h = hash(seed, i);
+                let magnitude = if heavy { 100 + h % 28 } else { h % 128 } as i8;
+                match (heavy && i < fan_in, h >> 40 & 1) {
+                    (true, _) => 127,
+                    (false, 0) => magnitude,
+                    (false, _) => -magnitude,
+                }
+            })
+            .collect();
+        let unit = (fan_in as i32 * 8) << 8;
+        let bias = (0..co)
+            .map(|o| (hash(seed ^ 3, o) % 512) as i32 - 256)
+            .collect();
+        let threshold = (0..co)
+            .map(|o| 1 + (hash(seed ^ 4, o) % unit as u64) as i32)
+            .collect();
+        (weight, bias, threshold)
+    }
+
+    #[test]
+    fn narrow_and_wide_layers_equal_step_by_step_for_every_copy() {
+        // (ci, co, k, stride, input, heavy): widths that fill a block, pad one, or take several.
+        for (ci, co, k, s, input, heavy) in [
+            (3, 8, 7, 3, [23, 26], false),
+            (8, 16, 5, 3, [17, 14], false),
+            (16, 16, 3, 1, [8, 9], false),
+            (2, 6, 3, 2, [9, 8], false),
+            (4, 20, 3, 1, [7, 8], false),
+            (16, 8, 5, 1, [8, 9], true),
+            (16, 20, 5, 2, [9, 11], true),
+        ] {
+            let shape = shape(ci, co, k, s, input);
+            let (weight, bias, threshold) = parameters(&shape, ci as u64 * 31 + co as u64, heavy);
+            for (leak, steps, seed) in [
+                (Leak::Shift(1), 5, 1),
+                (Leak::Shift(0), 8, 2),
+                (Leak::Multiplier(21_845), 13, 3),
+                (Leak::Shift(2), 64, 4),
+                (Leak::Shift(1), 1, 5),
+            ] {
+                let input = rasters(&shape, steps, seed, 6);
+                let params = (&weight[..], &bias[..], &threshold[..]);
+                let (want, want_ops) = step_by_step(&shape, params, (leak, 8), &input, steps);
+                assert!(
+                    want.iter().any(|&r| r != 0) && want.contains(&0),
+                    "ci {ci} co {co}: the oracle's spikes test nothing"
+                );
+                for simd in Simd::available() {
+                    let mut conv =
+                        RasterConv::new((simd, leak, 8), &shape, &weight, &bias, &threshold)
+                            .unwrap();
+                    assert_eq!(conv.narrow(), !heavy, "ci {ci} co {co}: lane choice");
+                    let mut out = vec![u64::MAX; conv.output_len()];
+                    let ops = conv.fire_frame(&input, steps, &mut out);
+                    let what = format!("ci {ci} co {co} {leak:?} {steps} steps {simd:?}");
+                    assert_eq!(out, want, "{what}");
+                    assert_eq!(ops, want_ops, "{what}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn twins_are_exactly_the_equal_fields() {
+        for (ci, k, s, input, island) in [
+            (3, 7, 3, [29, 32], 60),
+            (8, 3, 2, [15, 13], 12),
+            (16, 3, 1, [9, 10], 20),
+            (5, 2, 1, [6, 7], 6),
+        ] {
+            let shape = shape(ci, 4, k, s, input);
+            let conv = RasterConv::new(
+                (Simd::Portable, Leak::Shift(1), 8),
+                &shape,
+                &vec![1; 4 * ci * k * k],
+                &[0; 4],
+                &[1; 4],
+            )
+            .unwrap();
+            let g = conv.geometry;
+            let input = rasters(&shape, 5, ci as u64, island);
+            let mut twins = Twins::new(shape.input);
+            twins.build(&input, &g);
+            let field = |ox: usize, oy: usize| {
+                (0..k)
+                    .flat_map(|ky| {
+                        let start = g.field_start(ox, oy, ky);
+                        input[start..start + k * ci].to_vec()
+                    })
+                    .collect::<Vec<_>>()
+            };
+            let (mut left, mut up) = (0, 0);
+            for ox in 0..shape.output[0] {
+                for oy in 0..shape.output[1] {
+                    let l = oy > 0 && field(ox, oy) == field(ox, oy - 1);
+                    let u = ox > 0 && field(ox, oy) == field(ox - 1, oy);
+                    assert_eq!(twins.left_twin(&g, ox, oy), l, "({ox}, {oy}) left");
+                    assert_eq!(twins.up_twin(&g, ox, oy), u, "({ox}, {oy}) up");
+                    (left, up) = (left + usize::from(l), up + usize::from(u));
+                }
+            }
+            let fields = shape.output[0] * shape.output[1];
+            assert!(
+                left > 0 && up > 0 && left < fields && up < fields,
+                "ci {ci}: {left} left and {up} up twins of {fields} test nothing"
+            );
+        }
+    }
 }
