@@ -8,7 +8,14 @@
 //! so no sum overflows, whatever the order. Then `v <- leak(v, x)`; `v >= threshold[c]` emits +1
 //! and subtracts the threshold; a ternary neuron with `v <= threshold_neg[c]` emits -1 and
 //! subtracts that.
+//!
+//! The synaptic sums are accumulated in i16 (sixteen lanes per 256-bit add instead of eight) and
+//! widened into i32 where a layer's bound requires ([`Sums`], [`IntLinear`]): integer addition
+//! is associative while nothing overflows, so the sums, hence the spikes, are exactly the i32
+//! ones.
 
+use crate::error::EngineError;
+use crate::events::IndexSplit;
 use crate::simd::Simd;
 use spikedrive_model::Leak;
 
@@ -81,6 +88,41 @@ pub(crate) fn merge_counts(a: &Spikes, b: &Spikes, out: &mut Spikes) {
     }
 }
 
+/// The synaptic sums of one step per neuron, weight units: the sum of neuron i is
+/// `wide[i] + partial[i]`. Kernels add into `partial` (i16) and move it into `wide` before it
+/// could overflow ([`Sums::flush`]); the attention writes its counts into `wide`.
+#[derive(Clone, Debug)]
+pub(crate) struct Sums {
+    pub(crate) partial: Vec<i16>,
+    pub(crate) wide: Vec<i32>,
+}
+
+impl Sums {
+    pub(crate) fn new(n: usize) -> Sums {
+        Sums {
+            partial: vec![0; n],
+            wide: vec![0; n],
+        }
+    }
+
+    /// Adds the partial sums into the wide ones and clears them.
+    #[inline(always)]
+    fn flush(&mut self) {
+        for (w, p) in self.wide.iter_mut().zip(&mut self.partial) {
+            *w += i32::from(*p);
+            *p = 0;
+        }
+    }
+
+    /// The sum of neuron `i`, which is cleared.
+    #[inline(always)]
+    pub(crate) fn take(&mut self, i: usize) -> i32 {
+        let sum = self.wide[i] + i32::from(self.partial[i]);
+        (self.wide[i], self.partial[i]) = (0, 0);
+        sum
+    }
+}
+
 /// One layer of integer LIF neurons: thresholds and resting current per neuron (a channel's
 /// values repeated over positions), membranes, the synaptic sums of the step and its spikes.
 #[derive(Clone, Debug)]
@@ -95,7 +137,7 @@ pub(crate) struct IntNeurons {
     rest: Vec<i32>,
     pub(crate) membrane: Vec<i32>,
     /// This step's sum of weights of the input events, weight units.
-    pub(crate) sum: Vec<i32>,
+    pub(crate) sums: Sums,
     /// This step's outputs per neuron.
     flags: Vec<i8>,
     pub(crate) out: Spikes,
@@ -122,7 +164,7 @@ impl IntNeurons {
             threshold_neg: threshold_neg.map(per_neuron),
             rest,
             membrane: vec![0; n],
-            sum: vec![0; n],
+            sums: Sums::new(n),
             flags: vec![0; n],
             out: Spikes::with_capacity(n),
         }
@@ -137,7 +179,7 @@ impl IntNeurons {
         self.membrane.fill(0);
     }
 
-    /// One step on [`IntNeurons::sum`] plus `extra` (the residual's membrane-unit term per
+    /// One step on [`IntNeurons::sums`] plus `extra` (the residual's membrane-unit term per
     /// neuron, added after the synaptic sum); writes the spikes into [`IntNeurons::out`], clears
     /// the sums for the next step and returns the spike count.
     pub(crate) fn fire(&mut self, extra: Option<(&Spikes, &[i32])>) -> u64 {
@@ -145,21 +187,25 @@ impl IntNeurons {
         self.update();
         self.add_residual(extra, -1);
         self.out.clear();
-        // Eight flags per test (most neurons are silent), then the rest one by one.
-        let push = |out: &mut Spikes, base: usize, flags: &[i8]| {
-            for (n, &f) in flags.iter().enumerate().filter(|(_, f)| **f != 0) {
-                out.push((base + n) as u32, f);
-            }
-        };
-        let words = self.flags.chunks_exact(8);
-        let tail = words.len() * 8;
+        // A mask of 32 flags at a time (most neurons are silent), then its set bits.
+        let words = self.flags.chunks_exact(32);
+        let tail = words.len() * 32;
         for (word, flags) in words.enumerate() {
-            let bytes: [u8; 8] = std::array::from_fn(|i| flags[i] as u8);
-            if u64::from_ne_bytes(bytes) != 0 {
-                push(&mut self.out, word * 8, flags);
+            let mut mask = flags
+                .iter()
+                .enumerate()
+                .fold(0u32, |m, (i, &f)| m | u32::from(f != 0) << i);
+            while mask != 0 {
+                let i = mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                self.out.push((word * 32 + i) as u32, flags[i]);
             }
         }
-        push(&mut self.out, tail, &self.flags[tail..]);
+        for (i, &f) in self.flags.iter().enumerate().skip(tail) {
+            if f != 0 {
+                self.out.push(i as u32, f);
+            }
+        }
         self.out.len() as u64
     }
 
@@ -188,8 +234,9 @@ impl IntNeurons {
     fn update_pass(&mut self) {
         let shift = self.shift;
         let n = self.rest.len();
-        let (sum, rest, membrane, flags) = (
-            &mut self.sum[..n],
+        let (partial, sum, rest, membrane, flags) = (
+            &mut self.sums.partial[..n],
+            &mut self.sums.wide[..n],
             &self.rest[..n],
             &mut self.membrane[..n],
             &mut self.flags[..n],
@@ -198,17 +245,17 @@ impl IntNeurons {
         match (self.leak, &self.threshold_neg) {
             (Leak::Shift(k), None) => {
                 for i in 0..n {
-                    let x = (sum[i] << shift) + rest[i];
+                    let x = ((sum[i] + i32::from(partial[i])) << shift) + rest[i];
                     let v = membrane[i] + ((x - membrane[i]) >> k);
                     let fire = i32::from(v >= up[i]);
                     membrane[i] = v - fire * up[i];
                     flags[i] = fire as i8;
-                    sum[i] = 0;
+                    (sum[i], partial[i]) = (0, 0);
                 }
             }
             (leak, negative) => {
                 for i in 0..n {
-                    let x = (sum[i] << shift) + rest[i];
+                    let x = ((sum[i] + i32::from(partial[i])) << shift) + rest[i];
                     let v = leak.apply(membrane[i], x);
                     let down = negative.as_ref().map_or(i32::MIN, |t| t[i]);
                     let (f, reset) = if v >= up[i] {
@@ -220,54 +267,92 @@ impl IntNeurons {
                     };
                     membrane[i] = v - reset;
                     flags[i] = f;
-                    sum[i] = 0;
+                    (sum[i], partial[i]) = (0, 0);
                 }
             }
         }
     }
 }
 
-/// Adds the I8 row `w` times `value` into `sum`.
+/// Adds the row `w` times `value` into `sum`.
 #[inline(always)]
-pub(crate) fn add_row(sum: &mut [i32], w: &[i8], value: i8) {
+fn add_row(sum: &mut [i16], w: &[i16], value: i8) {
     if value == 1 {
         for (s, &w) in sum.iter_mut().zip(w) {
-            *s += i32::from(w);
+            *s += w;
         }
     } else {
-        let value = i32::from(value);
+        let value = i16::from(value);
         for (s, &w) in sum.iter_mut().zip(w) {
-            *s += i32::from(w) * value;
+            *s += w * value;
         }
     }
 }
 
-/// A token-wise linear layer on I8 weights, transposed to [in][out] so that an event adds one
-/// contiguous row: input event `token * in + c` adds row c into outputs `token * out ..`.
+/// A token-wise linear layer on I8 weights (held as i16), transposed to [in][out] so that an
+/// event adds one contiguous row: input event `token * in + c` adds row c into outputs
+/// `token * out ..`.
+///
+/// Its events add into i16 partial sums. Each output receives at most one event per input
+/// feature of its token, of magnitude at most `max_value`, so when `max_value * sum_c |w[o][c]|`
+/// fits i16 for every output o (computed at load) no partial sum can overflow; otherwise every
+/// `flush_every` events (each adding at most `max_value * max |w|` to a sum) the partial sums
+/// are moved into the i32 ones.
 #[derive(Clone, Debug)]
 pub(crate) struct IntLinear {
     simd: Simd,
     inputs: usize,
     outputs: usize,
-    weights: Vec<i8>,
+    split: IndexSplit,
+    weights: Vec<i16>,
+    max_value: u8,
+    flush_every: Option<usize>,
 }
 
 impl IntLinear {
-    /// From a PyTorch-layout weight [out, in].
-    pub(crate) fn new(simd: Simd, weight: &[i8], outputs: usize) -> IntLinear {
+    /// From a PyTorch-layout weight [out, in], for `tokens` tokens whose input values lie in
+    /// ±`max_value` (spikes 1, residual counts 2).
+    pub(crate) fn new(
+        simd: Simd,
+        weight: &[i8],
+        outputs: usize,
+        tokens: usize,
+        max_value: i8,
+    ) -> Result<IntLinear, EngineError> {
         let inputs = weight.len() / outputs;
         let mut weights = vec![0; weight.len()];
         for o in 0..outputs {
             for c in 0..inputs {
-                weights[c * outputs + o] = weight[o * inputs + c];
+                weights[c * outputs + o] = i16::from(weight[o * inputs + c]);
             }
         }
-        IntLinear {
+        let split =
+            IndexSplit::new(inputs, tokens * inputs).ok_or_else(|| EngineError::Unsupported {
+                reason: format!("{tokens} tokens of {inputs} features: too many for u32 indices"),
+            })?;
+        let value = i64::from(max_value.unsigned_abs());
+        let row_bound = |o: usize| {
+            let row = &weight[o * inputs..(o + 1) * inputs];
+            value * row.iter().map(|&w| i64::from(w).abs()).sum::<i64>()
+        };
+        let limit = i64::from(i16::MAX);
+        let flush_every = ((0..outputs).map(row_bound).max().unwrap_or(0) > limit).then(|| {
+            let largest = weight
+                .iter()
+                .map(|&w| i64::from(w).abs())
+                .max()
+                .unwrap_or(1);
+            (limit / (value * largest).max(1)) as usize
+        });
+        Ok(IntLinear {
             simd,
             inputs,
             outputs,
+            split,
             weights,
-        }
+            max_value: max_value.unsigned_abs(),
+            flush_every,
+        })
     }
 
     pub(crate) fn outputs(&self) -> usize {
@@ -278,22 +363,39 @@ impl IntLinear {
         self.inputs
     }
 
+    /// Whether the partial sums are flushed within a step (the bound does not fit i16).
+    #[cfg(test)]
+    fn flushes(&self) -> bool {
+        self.flush_every.is_some()
+    }
+
     simd_copies! {
-        /// Adds the rows of `events` into `sum`; returns the synaptic ops (out_features per event).
-        pub(crate) fn scatter(&self, events: &Spikes, sum: &mut [i32]) -> u64
+        /// Adds the rows of `events` into `sums`; returns the synaptic ops (out_features per event).
+        pub(crate) fn scatter(&self, events: &Spikes, sums: &mut Sums) -> u64
             = scatter_avx2 => scatter_pass, by self.simd
     }
 
     #[inline(always)]
-    fn scatter_pass(&self, events: &Spikes, sum: &mut [i32]) -> u64 {
-        let (n, m) = (self.inputs, self.outputs);
-        for (index, value) in events.iter() {
-            let (token, c) = (index as usize / n, index as usize % n);
-            add_row(
-                &mut sum[token * m..][..m],
-                &self.weights[c * m..][..m],
-                value,
-            );
+    fn scatter_pass(&self, events: &Spikes, sums: &mut Sums) -> u64 {
+        let m = self.outputs;
+        let every = self.flush_every.unwrap_or(usize::MAX);
+        let batches = events.index.chunks(every).zip(events.value.chunks(every));
+        for (index, value) in batches {
+            for (&index, &value) in index.iter().zip(value) {
+                debug_assert!(
+                    value.unsigned_abs() <= self.max_value,
+                    "input beyond the bound"
+                );
+                let (token, c) = self.split.split(index);
+                add_row(
+                    &mut sums.partial[token * m..][..m],
+                    &self.weights[c * m..][..m],
+                    value,
+                );
+            }
+            if self.flush_every.is_some() {
+                sums.flush();
+            }
         }
         (events.len() * m) as u64
     }
@@ -309,6 +411,74 @@ mod tests {
             s.push(i, v);
         }
         s
+    }
+
+    /// The sums of `events` on weight [out, in] (tokens of `inputs` features), in i64.
+    fn dense_sums(weight: &[i8], outputs: usize, events: &Spikes) -> Vec<i64> {
+        let inputs = weight.len() / outputs;
+        let tokens = events
+            .index
+            .iter()
+            .max()
+            .map_or(1, |&i| i as usize / inputs + 1);
+        let mut sums = vec![0i64; tokens * outputs];
+        for (index, value) in events.iter() {
+            let (token, c) = (index as usize / inputs, index as usize % inputs);
+            for o in 0..outputs {
+                let w = i64::from(weight[o * inputs + c]);
+                sums[token * outputs + o] += w * i64::from(value);
+            }
+        }
+        sums
+    }
+
+    #[test]
+    fn linear_sums_equal_wide_sums_with_and_without_flushes() {
+        // (inputs, outputs, tokens, max value, weight of output 0, flushes): a small fan-in that
+        // fits i16; a large one whose output 0 reaches 600 * 127 (flushed every 258 events); the
+        // residual counts of 2 that halve that.
+        for (inputs, outputs, tokens, max_value, heavy, flushes) in [
+            (32, 24, 3, 1, 127, false),
+            (600, 20, 1, 1, 127, true),
+            (200, 40, 2, 2, 127, true),
+            (128, 16, 2, 2, 100, false),
+        ] {
+            let weight: Vec<i8> = (0..inputs * outputs)
+                .map(|i| match i < inputs {
+                    true => heavy,
+                    false => ((i * 37 + 11) % 255) as i8,
+                })
+                .map(|w| if w == i8::MIN { 0 } else { w })
+                .map(|w| {
+                    if w.unsigned_abs() > heavy.unsigned_abs() {
+                        w / 2
+                    } else {
+                        w
+                    }
+                })
+                .collect();
+            // Every input of every token fires (value max_value, every seventh -1).
+            let mut events = Spikes::default();
+            for i in 0..tokens * inputs {
+                events.push(i as u32, if i % 7 == 6 { -1 } else { max_value });
+            }
+            let want = dense_sums(&weight, outputs, &events);
+            assert!(
+                flushes == want.iter().any(|s| s.abs() > i64::from(i16::MAX)),
+                "{inputs} inputs: the case does not test the flush"
+            );
+            for simd in Simd::available() {
+                let layer = IntLinear::new(simd, &weight, outputs, tokens, max_value).unwrap();
+                assert_eq!(layer.flushes(), flushes, "{inputs} inputs");
+                let mut sums = Sums::new(tokens * outputs);
+                assert_eq!(
+                    layer.scatter(&events, &mut sums),
+                    events.len() as u64 * outputs as u64
+                );
+                let got: Vec<i64> = (0..want.len()).map(|i| i64::from(sums.take(i))).collect();
+                assert_eq!(got, want, "{inputs} inputs, {simd:?}");
+            }
+        }
     }
 
     #[test]
@@ -334,7 +504,7 @@ mod tests {
             &[4],
             Some(&[-8]),
         );
-        n.sum.copy_from_slice(&[9, -17]);
+        n.sums.wide.copy_from_slice(&[9, -17]);
         assert_eq!(n.fire(None), 2);
         // v = 0 + floor(9 / 2) = 4 -> fires, 0; v = floor(-17 / 2) = -9 -> fires, -1.
         assert_eq!(
@@ -342,7 +512,7 @@ mod tests {
             (vec![0, 1], vec![1, -1])
         );
         assert_eq!(n.membrane, [0, -1]);
-        assert_eq!(n.sum, [0, 0], "sums are cleared for the next step");
+        assert_eq!(n.sums.wide, [0, 0], "sums are cleared for the next step");
     }
 
     #[test]

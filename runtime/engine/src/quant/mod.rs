@@ -15,7 +15,7 @@ mod raster;
 
 use attention::IntAttention;
 use encoder::IntEncoder;
-use layer::{IntLinear, IntNeurons, Spikes, merge_counts};
+use layer::{IntLinear, IntNeurons, Spikes, Sums, merge_counts};
 use raster::{MAX_STEPS, RasterConv, raster_spikes, step_events};
 
 use crate::attention::AttentionShape;
@@ -81,7 +81,7 @@ pub(crate) struct QuantNet {
     head: Synaptic,
     out: IntLinear,
     out_bias: Vec<i32>,
-    out_sum: Vec<i32>,
+    out_sums: Sums,
     out_layer: usize,
     /// The head's output summed over the frame's steps, membrane units of `head.out`.
     lambda: Vec<i64>,
@@ -118,17 +118,17 @@ impl Builder<'_> {
     }
 
     /// The token-wise linear layer `name` over `tokens` tokens (with its positional term if
-    /// `positional`).
+    /// `positional`) on inputs of magnitude at most `max_value`.
     fn linear(
         &self,
         name: &str,
-        tokens: usize,
+        (tokens, max_value): (usize, i8),
         positional: bool,
         layers: &mut Layers,
     ) -> Result<Synaptic, EngineError> {
         let bias = self.i32(&format!("{name}.bias"))?;
         let weight = self.store.i8(&format!("{name}.weight"))?;
-        let kernel = IntLinear::new(self.simd, weight, bias.len());
+        let kernel = IntLinear::new(self.simd, weight, bias.len(), tokens, max_value)?;
         let m = kernel.outputs();
         let mut rest: Vec<i32> = (0..tokens * m).map(|i| bias[i % m]).collect();
         if positional {
@@ -235,11 +235,11 @@ impl QuantNet {
             layers,
         )?;
         let (d, nq, nk) = (g.embed, g.lidar.tokens, g.bev.tokens);
-        let embed_bev = b.linear("embed.bev", nk, true, layers)?;
-        let embed_lidar = b.linear("embed.lidar", nq, true, layers)?;
-        let q = b.linear("attn.q", nq, false, layers)?;
-        let k = b.linear("attn.k", nk, false, layers)?;
-        let v = b.linear("attn.v", nk, false, layers)?;
+        let embed_bev = b.linear("embed.bev", (nk, 1), true, layers)?;
+        let embed_lidar = b.linear("embed.lidar", (nq, 1), true, layers)?;
+        let q = b.linear("attn.q", (nq, 1), false, layers)?;
+        let k = b.linear("attn.k", (nk, 1), false, layers)?;
+        let v = b.linear("attn.v", (nk, 1), false, layers)?;
         let shape = AttentionShape {
             heads: g.heads,
             head_dim: g.head_dim,
@@ -263,12 +263,13 @@ impl QuantNet {
             None,
         );
         let o_layer = layers.register("attn.av", nq * d, shape.dense_macs());
-        let proj = b.linear("attn.o", nq, false, layers)?;
-        let ffn1 = b.linear("ffn.1", nq, false, layers)?;
-        let ffn2 = b.linear("ffn.2", nq, false, layers)?;
-        let head = b.linear("head.hidden", 1, false, layers)?;
+        let proj = b.linear("attn.o", (nq, 1), false, layers)?;
+        // Its input is the residual R = Z + E2: counts up to 2.
+        let ffn1 = b.linear("ffn.1", (nq, 2), false, layers)?;
+        let ffn2 = b.linear("ffn.2", (nq, 1), false, layers)?;
+        let head = b.linear("head.hidden", (1, 1), false, layers)?;
         let out_bias = b.i32("head.out.bias")?.to_vec();
-        let out = IntLinear::new(simd, store.i8("head.out.weight")?, out_bias.len());
+        let out = IntLinear::new(simd, store.i8("head.out.weight")?, out_bias.len(), 1, 1)?;
         let out_layer = layers.register("head.out", 0, (out.inputs() * out.outputs()) as u64);
         let unit = f64::from(1u32 << params.membrane_shift);
         let lambda_unit = store
@@ -321,7 +322,7 @@ impl QuantNet {
             head,
             out,
             out_bias,
-            out_sum: vec![0; rows],
+            out_sums: Sums::new(rows),
             out_layer,
             lambda: vec![0; rows],
             lambda_unit,
@@ -480,7 +481,9 @@ impl QuantNet {
             &self.k.neurons.out,
             &self.v.neurons.out,
         );
-        let step = self.attention.step(t, inputs, &mut self.o.sum, score_trace);
+        let step = self
+            .attention
+            .step(t, inputs, &mut self.o.sums.wide, score_trace);
         let counts = &mut layers[self.score_layer].counts;
         counts.input_events += step.query_events;
         counts.synaptic_ops += step.score_ops;
@@ -501,19 +504,13 @@ impl QuantNet {
     /// `y_t = W_out G_t + b_out` in membrane units, summed into lambda.
     fn readout(&mut self, layers: &mut Layers) {
         let input = &self.head.neurons.out;
-        let ops = self.out.scatter(input, &mut self.out_sum);
+        let ops = self.out.scatter(input, &mut self.out_sums);
         let counts = &mut layers[self.out_layer].counts;
         counts.input_events += input.len() as u64;
         counts.synaptic_ops += ops;
         let shift = self.shift;
-        for ((l, s), &b) in self
-            .lambda
-            .iter_mut()
-            .zip(&mut self.out_sum)
-            .zip(&self.out_bias)
-        {
-            *l += i64::from((*s << shift) + b);
-            *s = 0;
+        for (i, (l, &b)) in self.lambda.iter_mut().zip(&self.out_bias).enumerate() {
+            *l += i64::from((self.out_sums.take(i) << shift) + b);
         }
     }
 }
@@ -582,7 +579,7 @@ fn linear_step(
     layers: &mut Layers,
     trace: Option<&mut Trace>,
 ) {
-    let ops = layer.kernel.scatter(input, &mut layer.neurons.sum);
+    let ops = layer.kernel.scatter(input, &mut layer.neurons.sums);
     let counts = &mut layers[layer.layer].counts;
     counts.input_events += input.len() as u64;
     counts.synaptic_ops += ops;
