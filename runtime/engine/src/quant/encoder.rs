@@ -23,6 +23,9 @@ pub(crate) struct IntEncoder {
     /// BEV: the trains of every byte value, [channel][byte][function], for the model's steps:
     /// the degrees depend only on the byte, so the encoder is a table lookup.
     byte_trains: Option<Vec<u64>>,
+    /// Per channel, the last pixel encoded and its trains [channel][function].
+    last_pixel: Vec<i32>,
+    last_trains: Vec<u64>,
 }
 
 /// Fraction bits of pixels and degrees.
@@ -47,6 +50,8 @@ impl IntEncoder {
             threshold,
             pixels: vec![0; elements],
             byte_trains: None,
+            last_pixel: vec![0; channels],
+            last_trains: vec![0; channels * count],
         }
     }
 
@@ -77,28 +82,54 @@ impl IntEncoder {
     /// degrees and trains, which are copied; a byte encoder looks them up, and `steps` must then
     /// be the table's).
     pub(crate) fn encode(&mut self, steps: usize, raster: &mut [u64]) -> u64 {
-        let (n, c) = (self.count, self.channels);
+        // The paper's three functions per channel have a copy (the trains of a pixel copied as
+        // three words, not by a call to memcpy); `N` = 0: any count.
+        match self.count {
+            3 => self.encode_with::<3>(steps, raster),
+            _ => self.encode_with::<0>(steps, raster),
+        }
+    }
+
+    /// [`IntEncoder::encode`] for `N` functions per channel (0: `self.count`).
+    #[inline(always)]
+    fn encode_with<const N: usize>(&mut self, steps: usize, raster: &mut [u64]) -> u64 {
+        let (n, c) = (if N == 0 { self.count } else { N }, self.channels);
+        // The channel of pixel e is e % c, kept as a counter (a division per pixel costs more
+        // than the rest of the lookup).
+        let mut ch = 0;
+        let mut next_channel = || {
+            let this = ch;
+            ch = if ch + 1 == c { 0 } else { ch + 1 };
+            this
+        };
         if let Some(trains) = &self.byte_trains {
-            for (e, &b) in self.pixels.iter().enumerate() {
-                let from = ((e % c) * 256 + b as usize) * n;
-                raster[e * n..e * n + n].copy_from_slice(&trains[from..from + n]);
+            for (&b, rasters) in self.pixels.iter().zip(raster.chunks_exact_mut(n)) {
+                let from = (next_channel() * 256 + b as usize) * n;
+                rasters.copy_from_slice(&trains[from..from + n]);
             }
             return (self.pixels.len() * n) as u64;
         }
-        for e in 0..self.pixels.len() {
-            let row = e * n;
-            if e >= c && self.pixels[e] == self.pixels[e - c] {
-                // A few values: a loop, not a call to memmove.
-                for i in row..row + n {
-                    raster[i] = raster[i - c * n];
-                }
-                continue;
+        // The last pixel of each channel and its trains: copied from here, not from the raster
+        // just written, whose reload would wait for the store.
+        let (last, last_trains) = (&mut self.last_pixel, &mut self.last_trains);
+        let trains_of = |ch: usize, p: i32, trains: &mut [u64]| {
+            for (i, train_i) in trains.iter_mut().enumerate() {
+                let d = degree(self.triangles[ch * n + i], i64::from(p));
+                *train_i = train(d, self.threshold, steps);
             }
-            let p = i64::from(self.pixels[e]);
-            for i in 0..n {
-                let d = degree(self.triangles[(e % c) * n + i], p);
-                raster[row + i] = train(d, self.threshold, steps);
+        };
+        for (ch, &p) in self.pixels.iter().take(c).enumerate() {
+            last[ch] = p;
+            trains_of(ch, p, &mut last_trains[ch * n..][..n]);
+        }
+        for (&p, rasters) in self.pixels.iter().zip(raster.chunks_exact_mut(n)) {
+            let ch = next_channel();
+            let trains = &mut last_trains[ch * n..][..n];
+            if p != last[ch] {
+                last[ch] = p;
+                trains_of(ch, p, trains);
             }
+            rasters.copy_from_slice(trains);
         }
         (self.pixels.len() * n) as u64
     }

@@ -89,8 +89,9 @@ pub(crate) fn merge_counts(a: &Spikes, b: &Spikes, out: &mut Spikes) {
 }
 
 /// The synaptic sums of one step per neuron, weight units: the sum of neuron i is
-/// `wide[i] + partial[i]`. Kernels add into `partial` (i16) and move it into `wide` before it
-/// could overflow ([`Sums::flush`]); the attention writes its counts into `wide`.
+/// `wide[i] + partial[i]`. Kernels add into `partial` (i16) and, in layers whose bound needs it,
+/// move it into `wide` before it could overflow ([`Sums::flush`]); the attention writes its counts
+/// into `wide`. Layers that never do have no `wide` (empty).
 #[derive(Clone, Debug)]
 pub(crate) struct Sums {
     pub(crate) partial: Vec<i16>,
@@ -98,16 +99,22 @@ pub(crate) struct Sums {
 }
 
 impl Sums {
-    pub(crate) fn new(n: usize) -> Sums {
+    /// Sums of `n` neurons, with i32 ones if `wide`.
+    pub(crate) fn new(n: usize, wide: bool) -> Sums {
         Sums {
             partial: vec![0; n],
-            wide: vec![0; n],
+            wide: vec![0; if wide { n } else { 0 }],
         }
     }
 
     /// Adds the partial sums into the wide ones and clears them.
     #[inline(always)]
     fn flush(&mut self) {
+        debug_assert_eq!(
+            self.wide.len(),
+            self.partial.len(),
+            "no wide sums to flush into"
+        );
         for (w, p) in self.wide.iter_mut().zip(&mut self.partial) {
             *w += i32::from(*p);
             *p = 0;
@@ -117,61 +124,99 @@ impl Sums {
     /// The sum of neuron `i`, which is cleared.
     #[inline(always)]
     pub(crate) fn take(&mut self, i: usize) -> i32 {
-        let sum = self.wide[i] + i32::from(self.partial[i]);
-        (self.wide[i], self.partial[i]) = (0, 0);
-        sum
+        let wide = self.wide.get_mut(i).map_or(0, std::mem::take);
+        wide + i32::from(std::mem::take(&mut self.partial[i]))
     }
 }
 
-/// One layer of integer LIF neurons: thresholds and resting current per neuron (a channel's
-/// values repeated over positions), membranes, the synaptic sums of the step and its spikes.
+/// Neurons per pass of an update, at least (whole tokens): long enough for the vector loop, short
+/// enough for its flags and per-channel values to stay in the first-level cache.
+const GROUP: usize = 512;
+
+/// The resting current of one layer of [`IntNeurons`], membrane units.
+#[derive(Clone, Debug)]
+pub(crate) enum Rest {
+    /// The bias per channel, the same at every token.
+    Channel(Vec<i32>),
+    /// Per neuron: bias plus positional term, or a bias to which a residual is added.
+    Neuron(Vec<i32>),
+}
+
+/// One layer of integer LIF neurons, token-major (neuron `token * channels + c` is of channel
+/// c): thresholds per channel, the resting current, membranes, the synaptic sums of the step and
+/// its spikes.
 #[derive(Clone, Debug)]
 pub(crate) struct IntNeurons {
     simd: Simd,
     leak: Leak,
     shift: u32,
+    /// Neurons per pass of the update: whole tokens; the per-channel values below (and a
+    /// [`Rest::Channel`]) are tiled to this length.
+    group: usize,
     threshold: Vec<i32>,
     /// Negative thresholds, ternary neurons only.
     threshold_neg: Option<Vec<i32>>,
-    /// Bias (+ positional term) per neuron, membrane units.
-    rest: Vec<i32>,
+    rest: Rest,
     pub(crate) membrane: Vec<i32>,
     /// This step's sum of weights of the input events, weight units.
     pub(crate) sums: Sums,
-    /// This step's outputs per neuron.
+    /// One token's outputs per channel.
     flags: Vec<i8>,
     pub(crate) out: Spikes,
 }
 
 impl IntNeurons {
-    /// `rest.len()` neurons whose channel is `n % channels` for the per-channel `threshold` and
-    /// `threshold_neg` (`channels` = their length).
+    /// `neurons` neurons of `channels` channels (a multiple) at rest `rest` (of `channels` or
+    /// `neurons` values), with per-channel thresholds `threshold` and `threshold_neg` (a
+    /// length dividing `channels`: repeated), wide sums if `wide`.
     pub(crate) fn new(
         simd: Simd,
-        leak: Leak,
-        shift: u32,
-        rest: Vec<i32>,
-        threshold: &[i32],
-        threshold_neg: Option<&[i32]>,
+        (leak, shift): (Leak, u32),
+        (neurons, channels): (usize, usize),
+        rest: Rest,
+        (threshold, threshold_neg): (&[i32], Option<&[i32]>),
+        wide: bool,
     ) -> IntNeurons {
-        let n = rest.len();
-        let per_neuron = |t: &[i32]| (0..n).map(|i| t[i % t.len()]).collect::<Vec<_>>();
+        assert!(
+            channels > 0 && neurons.is_multiple_of(channels),
+            "{neurons} neurons are not tokens of {channels} channels"
+        );
+        let rest_len = match &rest {
+            Rest::Channel(r) => (r.len(), channels),
+            Rest::Neuron(r) => (r.len(), neurons),
+        };
+        assert_eq!(
+            rest_len.0, rest_len.1,
+            "resting currents do not fit the layer"
+        );
+        // Whole tokens of at least GROUP neurons (or all of them) per pass.
+        let group = (GROUP.div_ceil(channels) * channels).min(neurons.max(channels));
+        let tiled = |t: &[i32]| {
+            (0..group)
+                .map(|i| t[i % channels % t.len()])
+                .collect::<Vec<_>>()
+        };
+        let rest = match rest {
+            Rest::Channel(r) => Rest::Channel(tiled(&r)),
+            rest => rest,
+        };
         IntNeurons {
             simd,
             leak,
             shift,
-            threshold: per_neuron(threshold),
-            threshold_neg: threshold_neg.map(per_neuron),
+            group,
+            threshold: tiled(threshold),
+            threshold_neg: threshold_neg.map(tiled),
             rest,
-            membrane: vec![0; n],
-            sums: Sums::new(n),
-            flags: vec![0; n],
-            out: Spikes::with_capacity(n),
+            membrane: vec![0; neurons],
+            sums: Sums::new(neurons, wide),
+            flags: vec![0; group],
+            out: Spikes::with_capacity(neurons),
         }
     }
 
     pub(crate) fn len(&self) -> usize {
-        self.rest.len()
+        self.membrane.len()
     }
 
     /// Membranes to rest (frame start).
@@ -180,118 +225,189 @@ impl IntNeurons {
     }
 
     /// One step on [`IntNeurons::sums`] plus `extra` (the residual's membrane-unit term per
-    /// neuron, added after the synaptic sum); writes the spikes into [`IntNeurons::out`], clears
-    /// the sums for the next step and returns the spike count.
+    /// neuron, added after the synaptic sum; only with [`Rest::Neuron`]); writes the spikes into
+    /// [`IntNeurons::out`], clears the sums for the next step and returns the spike count.
     pub(crate) fn fire(&mut self, extra: Option<(&Spikes, &[i32])>) -> u64 {
         self.add_residual(extra, 1);
         self.update();
         self.add_residual(extra, -1);
-        self.out.clear();
-        // A mask of 32 flags at a time (most neurons are silent), then its set bits.
-        let words = self.flags.chunks_exact(32);
-        let tail = words.len() * 32;
-        for (word, flags) in words.enumerate() {
-            let mut mask = flags
-                .iter()
-                .enumerate()
-                .fold(0u32, |m, (i, &f)| m | u32::from(f != 0) << i);
-            while mask != 0 {
-                let i = mask.trailing_zeros() as usize;
-                mask &= mask - 1;
-                self.out.push((word * 32 + i) as u32, flags[i]);
-            }
-        }
-        for (i, &f) in self.flags.iter().enumerate().skip(tail) {
-            if f != 0 {
-                self.out.push(i as u32, f);
-            }
-        }
         self.out.len() as u64
     }
 
     /// Adds `sign` times the residual term of `extra` to the resting currents.
     fn add_residual(&mut self, extra: Option<(&Spikes, &[i32])>, sign: i32) {
-        if let Some((residual, unit)) = extra {
-            let channels = unit.len();
-            for (i, v) in residual.iter() {
-                let i = i as usize;
-                // Fits: the loader bounds |bias| + |w| terms + 2 |residual unit| below 2^30.
-                self.rest[i] += sign * i32::from(v) * unit[i % channels];
-            }
+        let Some((residual, unit)) = extra else {
+            return;
+        };
+        let Rest::Neuron(rest) = &mut self.rest else {
+            panic!("a residual needs resting currents per neuron");
+        };
+        let channels = unit.len();
+        for (i, v) in residual.iter() {
+            let i = i as usize;
+            // Fits: the loader bounds |bias| + |w| terms + 2 |residual unit| below 2^30.
+            rest[i] += sign * i32::from(v) * unit[i % channels];
         }
     }
 
     simd_copies! {
-        /// The membrane update of every neuron into `flags` (-1, 0, +1), clearing the sums.
+        /// The membrane update of every neuron, token by token, with its spikes into
+        /// [`IntNeurons::out`], clearing the sums.
         fn update(&mut self) = update_avx2 => update_pass, by self.simd
     }
 
-    /// The loop of [`IntNeurons::update`]: branch-free, so the compiler vectorises it. Currents
-    /// and membranes stay below 2^30 in magnitude (the loader's bound; a leak lands between
-    /// membrane and current, a reset moves toward 0), so `x - v` fits i32 and the shift form
-    /// equals [`Leak::apply`].
+    /// The loop of [`IntNeurons::update`]: per token a branch-free pass over its channels (the
+    /// compiler vectorises it) into `flags`, then their nonzero ones. Currents and membranes stay
+    /// below 2^30 in magnitude (the loader's bound; a leak lands between membrane and current, a
+    /// reset moves toward 0), so `x - v` fits i32 and the shift form equals [`Leak::apply`].
     #[inline(always)]
     fn update_pass(&mut self) {
-        let shift = self.shift;
-        let n = self.rest.len();
-        let (partial, sum, rest, membrane, flags) = (
-            &mut self.sums.partial[..n],
-            &mut self.sums.wide[..n],
-            &self.rest[..n],
-            &mut self.membrane[..n],
-            &mut self.flags[..n],
-        );
-        let up = &self.threshold[..n];
-        match (self.leak, &self.threshold_neg) {
-            (Leak::Shift(k), None) => {
-                for i in 0..n {
-                    let x = ((sum[i] + i32::from(partial[i])) << shift) + rest[i];
-                    let v = membrane[i] + ((x - membrane[i]) >> k);
-                    let fire = i32::from(v >= up[i]);
-                    membrane[i] = v - fire * up[i];
-                    flags[i] = fire as i8;
-                    (sum[i], partial[i]) = (0, 0);
-                }
+        let (n, group) = (self.membrane.len(), self.group);
+        self.out.clear();
+        let leak = self.leak;
+        for first in (0..n).step_by(group) {
+            let len = group.min(n - first);
+            let range = first..first + len;
+            let rest = match &self.rest {
+                Rest::Channel(r) => &r[..len],
+                Rest::Neuron(r) => &r[range.clone()],
+            };
+            let neurons = TokenNeurons {
+                partial: &mut self.sums.partial[range.clone()],
+                rest,
+                membrane: &mut self.membrane[range.clone()],
+                up: &self.threshold[..len],
+                flags: &mut self.flags[..len],
+                shift: self.shift,
+            };
+            let (down, wide) = (
+                self.threshold_neg.as_deref(),
+                self.sums.wide.get_mut(range.clone()),
+            );
+            // One copy of the loop per leak form, neuron kind and sum width.
+            match leak {
+                Leak::Shift(k) => neurons.with_down(move |v, x| v + ((x - v) >> k), down, wide),
+                leak => neurons.with_down(move |v, x| leak.apply(v, x), down, wide),
             }
-            (leak, negative) => {
-                for i in 0..n {
-                    let x = ((sum[i] + i32::from(partial[i])) << shift) + rest[i];
-                    let v = leak.apply(membrane[i], x);
-                    let down = negative.as_ref().map_or(i32::MIN, |t| t[i]);
-                    let (f, reset) = if v >= up[i] {
-                        (1, up[i])
-                    } else if v <= down {
-                        (-1, down)
-                    } else {
-                        (0, 0)
-                    };
-                    membrane[i] = v - reset;
-                    flags[i] = f;
-                    (sum[i], partial[i]) = (0, 0);
-                }
-            }
+            push_flags(&self.flags[..len], first, &mut self.out);
         }
     }
 }
 
-/// Adds the row `w` times `value` into `sum`.
+/// One token's neurons in [`IntNeurons::update_pass`].
+struct TokenNeurons<'a> {
+    partial: &'a mut [i16],
+    rest: &'a [i32],
+    membrane: &'a mut [i32],
+    up: &'a [i32],
+    flags: &'a mut [i8],
+    shift: u32,
+}
+
+impl TokenNeurons<'_> {
+    /// [`TokenNeurons::pass`] for binary neurons (no `down` thresholds) or ternary ones.
+    #[inline(always)]
+    fn with_down(
+        self,
+        leak: impl Fn(i32, i32) -> i32,
+        down: Option<&[i32]>,
+        wide: Option<&mut [i32]>,
+    ) {
+        match down {
+            None => self.with_wide(leak, |_| i32::MIN, wide),
+            Some(down) => self.with_wide(leak, |i| down[i], wide),
+        }
+    }
+
+    /// [`TokenNeurons::pass`] with or without wide sums.
+    #[inline(always)]
+    fn with_wide(
+        self,
+        leak: impl Fn(i32, i32) -> i32,
+        down: impl Fn(usize) -> i32,
+        wide: Option<&mut [i32]>,
+    ) {
+        match wide {
+            None => self.pass(leak, down, |_| 0),
+            Some(wide) => self.pass(leak, down, |i| std::mem::take(&mut wide[i])),
+        }
+    }
+
+    /// The branch-free update with the leak `leak(v, x)`, negative threshold `down(i)`
+    /// (`i32::MIN`: binary) and `wide(i)`, which takes neuron i's wide sum.
+    #[inline(always)]
+    fn pass(
+        self,
+        leak: impl Fn(i32, i32) -> i32,
+        down: impl Fn(usize) -> i32,
+        mut wide: impl FnMut(usize) -> i32,
+    ) {
+        let n = self.flags.len();
+        let (partial, rest, membrane, up) = (
+            &mut self.partial[..n],
+            &self.rest[..n],
+            &mut self.membrane[..n],
+            &self.up[..n],
+        );
+        for i in 0..n {
+            let sum = wide(i) + i32::from(std::mem::take(&mut partial[i]));
+            let v = leak(membrane[i], (sum << self.shift) + rest[i]);
+            let (up, down) = (up[i], down(i));
+            let (fire, fire_down) = (v >= up, v < up && v <= down);
+            let reset = if fire {
+                up
+            } else if fire_down {
+                down
+            } else {
+                0
+            };
+            membrane[i] = v - reset;
+            self.flags[i] = i8::from(fire) - i8::from(fire_down);
+        }
+    }
+}
+
+/// Appends the nonzero `flags` (neurons `first..`) to `out`, read eight at a time as one word
+/// (most neurons are silent: a silent word costs one test), the set bytes of a word visited with
+/// `trailing_zeros`.
 #[inline(always)]
-fn add_row(sum: &mut [i16], w: &[i16], value: i8) {
+fn push_flags(flags: &[i8], first: usize, out: &mut Spikes) {
+    let (words, tail) = flags.as_chunks::<8>();
+    for (k, word) in words.iter().enumerate() {
+        let mut bits = u64::from_le_bytes(word.map(|f| f as u8));
+        while bits != 0 {
+            let b = (bits.trailing_zeros() / 8) as usize;
+            bits &= !(0xFF << (8 * b));
+            out.push((first + 8 * k + b) as u32, word[b]);
+        }
+    }
+    let at = first + words.len() * 8;
+    for (i, &f) in tail.iter().enumerate() {
+        if f != 0 {
+            out.push((at + i) as u32, f);
+        }
+    }
+}
+
+/// Adds the I8 row `w` times `value` into `sum` (sign-extended sixteen at a time with AVX2).
+#[inline(always)]
+fn add_row(sum: &mut [i16], w: &[i8], value: i8) {
     if value == 1 {
         for (s, &w) in sum.iter_mut().zip(w) {
-            *s += w;
+            *s += i16::from(w);
         }
     } else {
         let value = i16::from(value);
         for (s, &w) in sum.iter_mut().zip(w) {
-            *s += w * value;
+            *s += i16::from(w) * value;
         }
     }
 }
 
-/// A token-wise linear layer on I8 weights (held as i16), transposed to [in][out] so that an
-/// event adds one contiguous row: input event `token * in + c` adds row c into outputs
-/// `token * out ..`.
+/// A token-wise linear layer on I8 weights (kept as I8: the head's rows are read from memory at
+/// every event, and twice the bytes cost more than the sign extensions), transposed to
+/// [in][out] so that an event adds one contiguous row: input event `token * in + c` adds row c
+/// into outputs `token * out ..`.
 ///
 /// Its events add into i16 partial sums. Each output receives at most one event per input
 /// feature of its token, of magnitude at most `max_value`, so when `max_value * sum_c |w[o][c]|`
@@ -304,7 +420,7 @@ pub(crate) struct IntLinear {
     inputs: usize,
     outputs: usize,
     split: IndexSplit,
-    weights: Vec<i16>,
+    weights: Vec<i8>,
     max_value: u8,
     flush_every: Option<usize>,
 }
@@ -323,7 +439,7 @@ impl IntLinear {
         let mut weights = vec![0; weight.len()];
         for o in 0..outputs {
             for c in 0..inputs {
-                weights[c * outputs + o] = i16::from(weight[o * inputs + c]);
+                weights[c * outputs + o] = weight[o * inputs + c];
             }
         }
         let split =
@@ -363,14 +479,15 @@ impl IntLinear {
         self.inputs
     }
 
-    /// Whether the partial sums are flushed within a step (the bound does not fit i16).
-    #[cfg(test)]
-    fn flushes(&self) -> bool {
+    /// Whether the partial sums are flushed within a step (the bound does not fit i16): its
+    /// sums need wide ones.
+    pub(crate) fn flushes(&self) -> bool {
         self.flush_every.is_some()
     }
 
     simd_copies! {
-        /// Adds the rows of `events` into `sums`; returns the synaptic ops (out_features per event).
+        /// Adds the rows of `events` into `sums`; returns the synaptic ops (out_features per
+        /// event).
         pub(crate) fn scatter(&self, events: &Spikes, sums: &mut Sums) -> u64
             = scatter_avx2 => scatter_pass, by self.simd
     }
@@ -470,7 +587,7 @@ mod tests {
             for simd in Simd::available() {
                 let layer = IntLinear::new(simd, &weight, outputs, tokens, max_value).unwrap();
                 assert_eq!(layer.flushes(), flushes, "{inputs} inputs");
-                let mut sums = Sums::new(tokens * outputs);
+                let mut sums = Sums::new(tokens * outputs, flushes);
                 assert_eq!(
                     layer.scatter(&events, &mut sums),
                     events.len() as u64 * outputs as u64
@@ -493,16 +610,95 @@ mod tests {
         assert_eq!(out.value, [1, 1, 2, 1, 1]);
     }
 
+    /// Tokens of 48 channels in passes of 528 neurons (the last one shorter): per-channel
+    /// thresholds and rests, binary and ternary neurons, with and without wide sums and rests
+    /// per neuron, against the update written out neuron by neuron.
+    #[test]
+    fn neurons_in_groups_equal_the_update_per_neuron() {
+        let (channels, neurons) = (48, 48 * 25);
+        let hash = |seed: usize, i: usize| {
+            let z = (seed as u64 ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
+                .wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            (z ^ (z >> 29)) as i64
+        };
+        let up: Vec<i32> = (0..channels).map(|c| 40 + c as i32 * 3).collect();
+        let down: Vec<i32> = (0..channels).map(|c| -40 - c as i32).collect();
+        for (leak, ternary, wide, per_neuron) in [
+            (Leak::Shift(1), false, false, false),
+            (Leak::Shift(2), true, true, true),
+            (Leak::Multiplier(21_845), true, false, true),
+            (Leak::Shift(0), false, true, false),
+        ] {
+            let rest_of =
+                |i: usize| (hash(9, if per_neuron { i } else { i % channels }) % 64) as i32;
+            let rest = match per_neuron {
+                true => Rest::Neuron((0..neurons).map(rest_of).collect()),
+                false => Rest::Channel((0..channels).map(rest_of).collect()),
+            };
+            let negative = ternary.then_some(&down[..]);
+            let mut n = IntNeurons::new(
+                Simd::Portable,
+                (leak, 2),
+                (neurons, channels),
+                rest,
+                (&up, negative),
+                wide,
+            );
+            let mut membrane = vec![0i32; neurons];
+            for step in 0..3 {
+                let mut want = Spikes::default();
+                for (i, m) in membrane.iter_mut().enumerate() {
+                    let partial = (hash(step, i) % 100) as i16;
+                    let wide_sum = if wide {
+                        (hash(step + 7, i) % 50) as i32
+                    } else {
+                        0
+                    };
+                    n.sums.partial[i] = partial;
+                    if wide {
+                        n.sums.wide[i] = wide_sum;
+                    }
+                    let x = ((i32::from(partial) + wide_sum) << 2) + rest_of(i);
+                    let v = leak.apply(*m, x);
+                    let c = i % channels;
+                    *m = if v >= up[c] {
+                        want.push(i as u32, 1);
+                        v - up[c]
+                    } else if ternary && v <= down[c] {
+                        want.push(i as u32, -1);
+                        v - down[c]
+                    } else {
+                        v
+                    };
+                }
+                let what = format!("{leak:?} ternary {ternary} wide {wide} step {step}");
+                assert_eq!(n.fire(None), want.len() as u64, "{what}");
+                assert_eq!(
+                    (&n.out.index, &n.out.value),
+                    (&want.index, &want.value),
+                    "{what}"
+                );
+                assert_eq!(n.membrane, membrane, "{what}");
+                let cleared = n.sums.partial.iter().all(|&s| s == 0);
+                assert!(cleared && n.sums.wide.iter().all(|&s| s == 0), "{what}");
+                assert!(
+                    want.value.contains(&1) && (!ternary || want.value.contains(&-1)),
+                    "{what}: the spikes test nothing"
+                );
+            }
+        }
+    }
+
     #[test]
     fn ternary_neurons_fire_both_ways_with_subtractive_reset() {
         // Two neurons of one channel; threshold 4, negative threshold -8, tau 2, shift 0.
         let mut n = IntNeurons::new(
             Simd::Portable,
-            Leak::Shift(1),
-            0,
-            vec![0, 0],
-            &[4],
-            Some(&[-8]),
+            (Leak::Shift(1), 0),
+            (2, 1),
+            Rest::Channel(vec![0]),
+            (&[4], Some(&[-8])),
+            true,
         );
         n.sums.wide.copy_from_slice(&[9, -17]);
         assert_eq!(n.fire(None), 2);
@@ -519,11 +715,11 @@ mod tests {
     fn residual_is_added_for_one_step_only() {
         let mut n = IntNeurons::new(
             Simd::Portable,
-            Leak::Shift(0),
-            0,
-            vec![0, 0],
-            &[10, 10],
-            None,
+            (Leak::Shift(0), 0),
+            (2, 2),
+            Rest::Neuron(vec![0, 0]),
+            (&[10, 10], None),
+            false,
         );
         let residual = spikes(&[(1, 2)]);
         n.fire(Some((&residual, &[3, 5])));

@@ -15,7 +15,7 @@ mod raster;
 
 use attention::IntAttention;
 use encoder::IntEncoder;
-use layer::{IntLinear, IntNeurons, Spikes, Sums, merge_counts};
+use layer::{IntLinear, IntNeurons, Rest, Spikes, Sums, merge_counts};
 use raster::{MAX_STEPS, RasterConv, raster_spikes, step_events};
 
 use crate::attention::AttentionShape;
@@ -91,6 +91,17 @@ pub(crate) struct QuantNet {
     decoder: Option<(PopulationDecoder, usize)>,
 }
 
+/// The resting current of a token-wise linear layer's neurons.
+#[derive(Clone, Copy)]
+enum RestKind {
+    /// Its bias.
+    Bias,
+    /// Bias plus its positional term per token.
+    Positional,
+    /// Its bias, per neuron: a residual is added to it step by step.
+    Residual,
+}
+
 /// Reads a quantized model's tensors and builds its layers.
 struct Builder<'a> {
     simd: Simd,
@@ -104,41 +115,44 @@ impl Builder<'_> {
         Ok(self.store.i32(name)?)
     }
 
-    fn neurons(&self, layer: &str, rest: Vec<i32>) -> Result<IntNeurons, EngineError> {
-        let threshold = self.i32(&format!("{layer}.threshold"))?;
-        let negative = self.store.i32(&format!("{layer}.threshold_neg")).ok();
-        Ok(IntNeurons::new(
-            self.simd,
-            self.params.leak,
-            self.params.membrane_shift,
-            rest,
-            threshold,
-            negative,
-        ))
-    }
-
-    /// The token-wise linear layer `name` over `tokens` tokens (with its positional term if
-    /// `positional`) on inputs of magnitude at most `max_value`.
+    /// The token-wise linear layer `name` over `tokens` tokens on inputs of magnitude at most
+    /// `max_value`, with the resting currents `rest`.
     fn linear(
         &self,
         name: &str,
         (tokens, max_value): (usize, i8),
-        positional: bool,
+        rest: RestKind,
         layers: &mut Layers,
     ) -> Result<Synaptic, EngineError> {
         let bias = self.i32(&format!("{name}.bias"))?;
         let weight = self.store.i8(&format!("{name}.weight"))?;
         let kernel = IntLinear::new(self.simd, weight, bias.len(), tokens, max_value)?;
         let m = kernel.outputs();
-        let mut rest: Vec<i32> = (0..tokens * m).map(|i| bias[i % m]).collect();
-        if positional {
-            for (r, &p) in rest.iter_mut().zip(self.i32(&format!("{name}.pos"))?) {
-                *r += p;
+        let per_neuron = || (0..tokens * m).map(|i| bias[i % m]).collect::<Vec<_>>();
+        let rest = match rest {
+            RestKind::Bias => Rest::Channel(bias.to_vec()),
+            RestKind::Residual => Rest::Neuron(per_neuron()),
+            RestKind::Positional => {
+                let mut rest = per_neuron();
+                for (r, &p) in rest.iter_mut().zip(self.i32(&format!("{name}.pos"))?) {
+                    *r += p;
+                }
+                Rest::Neuron(rest)
             }
-        }
+        };
+        let threshold = self.i32(&format!("{name}.threshold"))?;
+        let negative = self.store.i32(&format!("{name}.threshold_neg")).ok();
+        let neurons = IntNeurons::new(
+            self.simd,
+            (self.params.leak, self.params.membrane_shift),
+            (tokens * m, m),
+            rest,
+            (threshold, negative),
+            kernel.flushes(),
+        );
         let dense = (tokens * kernel.inputs() * m) as u64;
         Ok(Synaptic {
-            neurons: self.neurons(name, rest)?,
+            neurons,
             layer: layers.register(name, tokens * m, dense),
             kernel,
         })
@@ -235,11 +249,11 @@ impl QuantNet {
             layers,
         )?;
         let (d, nq, nk) = (g.embed, g.lidar.tokens, g.bev.tokens);
-        let embed_bev = b.linear("embed.bev", (nk, 1), true, layers)?;
-        let embed_lidar = b.linear("embed.lidar", (nq, 1), true, layers)?;
-        let q = b.linear("attn.q", (nq, 1), false, layers)?;
-        let k = b.linear("attn.k", (nk, 1), false, layers)?;
-        let v = b.linear("attn.v", (nk, 1), false, layers)?;
+        let embed_bev = b.linear("embed.bev", (nk, 1), RestKind::Positional, layers)?;
+        let embed_lidar = b.linear("embed.lidar", (nq, 1), RestKind::Positional, layers)?;
+        let q = b.linear("attn.q", (nq, 1), RestKind::Bias, layers)?;
+        let k = b.linear("attn.k", (nk, 1), RestKind::Bias, layers)?;
+        let v = b.linear("attn.v", (nk, 1), RestKind::Bias, layers)?;
         let shape = AttentionShape {
             heads: g.heads,
             head_dim: g.head_dim,
@@ -254,20 +268,21 @@ impl QuantNet {
             params.score_threshold,
         );
         let score_layer = layers.register("attn.score", shape.score_neurons(), shape.dense_macs());
+        // O's sums are the attention's counts, in the wide sums.
         let o = IntNeurons::new(
             simd,
-            params.leak,
-            params.membrane_shift,
-            vec![0; nq * d],
-            &[params.value_threshold],
-            None,
+            (params.leak, params.membrane_shift),
+            (nq * d, d),
+            Rest::Channel(vec![0; d]),
+            (&[params.value_threshold], None),
+            true,
         );
         let o_layer = layers.register("attn.av", nq * d, shape.dense_macs());
-        let proj = b.linear("attn.o", (nq, 1), false, layers)?;
+        let proj = b.linear("attn.o", (nq, 1), RestKind::Bias, layers)?;
         // Its input is the residual R = Z + E2: counts up to 2.
-        let ffn1 = b.linear("ffn.1", (nq, 2), false, layers)?;
-        let ffn2 = b.linear("ffn.2", (nq, 1), false, layers)?;
-        let head = b.linear("head.hidden", (1, 1), false, layers)?;
+        let ffn1 = b.linear("ffn.1", (nq, 2), RestKind::Bias, layers)?;
+        let ffn2 = b.linear("ffn.2", (nq, 1), RestKind::Residual, layers)?;
+        let head = b.linear("head.hidden", (1, 1), RestKind::Bias, layers)?;
         let out_bias = b.i32("head.out.bias")?.to_vec();
         let out = IntLinear::new(simd, store.i8("head.out.weight")?, out_bias.len(), 1, 1)?;
         let out_layer = layers.register("head.out", 0, (out.inputs() * out.outputs()) as u64);
@@ -298,6 +313,7 @@ impl QuantNet {
         let pixel_of_byte = std::array::from_fn(|b| (b as f64 * bev_scale).round() as i32);
         bev.encoder.read_bytes(&pixel_of_byte, neuron.time_steps);
         let rows = out_bias.len();
+        let out_sums = Sums::new(rows, out.flushes());
         Ok(QuantNet {
             time_steps: neuron.time_steps,
             shift: params.membrane_shift,
@@ -322,7 +338,7 @@ impl QuantNet {
             head,
             out,
             out_bias,
-            out_sums: Sums::new(rows),
+            out_sums,
             out_layer,
             lambda: vec![0; rows],
             lambda_unit,
@@ -351,8 +367,12 @@ impl QuantNet {
             *p = i32::from(b);
         }
         for (p, &v) in self.lidar.encoder.pixels.iter_mut().zip(pseudo) {
-            // v is in [0, 1] after scaling (checked by the engine): the result is in 0..=2^16.
-            *p = (f64::from(v) * self.pseudo_unit).round() as i32;
+            // v is in [0, 1] after scaling (checked by the engine): x is in 0..=2^16.
+            let x = f64::from(v) * self.pseudo_unit;
+            // x.round() (half away from zero) without libm's `round`, which the portable build
+            // calls per pixel: for 0 <= x < 2^31 the truncation t is exact, and so is x - t.
+            let t = x as i32;
+            *p = t + i32::from(x - f64::from(t) >= 0.5);
         }
         self.begin_frame();
         for trunk in [&mut self.bev, &mut self.lidar] {
