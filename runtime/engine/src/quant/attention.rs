@@ -18,6 +18,8 @@ use spikedrive_model::Leak;
 
 use super::layer::Spikes;
 use crate::attention::{AttentionShape, AttentionStep, DENSE_ROW_COINCIDENCES};
+use crate::error::EngineError;
+use crate::events::IndexSplit;
 use crate::simd::Simd;
 
 /// The integer attention with its per-frame state.
@@ -25,6 +27,8 @@ use crate::simd::Simd;
 pub(crate) struct IntAttention {
     simd: Simd,
     shape: AttentionShape,
+    /// K event index -> (key, feature).
+    split: IndexSplit,
     leak: Leak,
     shift: u32,
     threshold: i32,
@@ -44,7 +48,9 @@ pub(crate) struct IntAttention {
     /// Per row: 1 + the step of its last visit, 0 at rest.
     row_step: Vec<u8>,
     scores: Vec<i32>,
-    /// Which neurons of the current row fired.
+    /// Which neurons of the current row fired, read by the trace: a dense row writes every
+    /// entry, a sparse row its spikes (all zero on entry while tracing: cleared at frame start
+    /// and by the trace as it reads them).
     fired: Vec<u8>,
     sparse: SparseRows,
 }
@@ -74,13 +80,17 @@ impl IntAttention {
         leak: Leak,
         shift: u32,
         threshold: i32,
-    ) -> IntAttention {
+    ) -> Result<IntAttention, EngineError> {
         let (d, nk, rows) = (shape.width(), shape.keys, shape.queries * shape.heads);
+        let split = IndexSplit::new(d, nk * d).ok_or_else(|| EngineError::Unsupported {
+            reason: format!("{nk} keys of {d} features: too many for u32 indices"),
+        })?;
         let largest = (shape.head_dim as i32) << shift;
         let defer = i64::from(leak.apply(threshold - 1, largest)) < 2 * i64::from(threshold);
-        IntAttention {
+        Ok(IntAttention {
             simd,
             shape,
+            split,
             leak,
             shift,
             threshold,
@@ -102,19 +112,20 @@ impl IntAttention {
                 last_update: vec![0; rows * nk],
                 candidates: vec![0; nk.div_ceil(64)],
             },
-        }
+        })
     }
 
     pub(crate) fn begin_frame(&mut self) {
         self.row_step.fill(0);
+        self.fired.fill(0);
         self.dense_rows = !self.defer || self.coincidences > DENSE_ROW_COINCIDENCES * self.visited;
         (self.visited, self.coincidences) = (0, 0);
     }
 
     simd_copies! {
         /// Step `t` (< 255): Q/K/V spikes (index token * D + feature) in; O's counts (queries x
-        /// D, zero on entry: the O neurons clear their sums after each step) out; score spikes into `trace` (index (i * heads + h) * keys + j), if
-        /// given.
+        /// D, zero on entry: the O neurons clear their sums after each step) out; score spikes
+        /// into `trace` (index (i * heads + h) * keys + j), if given.
         pub(crate) fn step(
             &mut self,
             t: usize,
@@ -140,7 +151,7 @@ impl IntAttention {
         );
         let words = self.sparse.key_words;
         for (index, value) in k.iter() {
-            let (j, c) = (index as usize / d, index as usize % d);
+            let (j, c) = self.split.split(index);
             self.k_columns[c * nk + j] = value;
             self.sparse.k_dense[index as usize] = value;
             self.sparse.k_mask[c * words + j / 64] |= 1 << (j % 64);
@@ -152,8 +163,10 @@ impl IntAttention {
         let mut out = AttentionStep::default();
         let mut cursor = 0;
         for row in 0..self.shape.queries * heads {
-            let start = cursor;
-            while cursor < q.len() && q.index[cursor] as usize / dh == row {
+            // Query events of row (i, h) have indices i * D + h * dh + f, f < dh, in ascending
+            // order: those below (row + 1) * dh; feature `index - base`.
+            let (start, base) = (cursor, (row / heads) * d);
+            while cursor < q.len() && (q.index[cursor] as usize) < (row + 1) * dh {
                 cursor += 1;
             }
             if cursor == start && self.defer {
@@ -162,7 +175,7 @@ impl IntAttention {
             let events = (&q.index[start..cursor], &q.value[start..cursor]);
             out.query_events += events.0.len() as u64;
             let coincidences = (events.0.iter())
-                .map(|&i| u64::from(self.k_count[i as usize % d]))
+                .map(|&i| u64::from(self.k_count[i as usize - base]))
                 .sum::<u64>();
             out.score_ops += coincidences;
             (self.visited, self.coincidences) =
@@ -175,19 +188,25 @@ impl IntAttention {
             out.score_updates += ((deferred.unwrap_or(0) + 1) * nk) as u64;
             let (i, h) = (row / heads, row % heads);
             let o_row = &mut o_counts[i * d + h * dh..][..dh];
+            let (features, values) = events;
+            let features = (features, base, values);
             if self.dense_rows {
-                self.dense_row(row, deferred, events, o_row, &mut out);
+                self.dense_row(row, deferred, features, o_row, &mut out);
             } else {
-                self.sparse_row(row, t, deferred.is_none(), events, o_row, &mut out);
+                self.sparse_row(row, t, deferred.is_none(), features, o_row, &mut out);
             }
             if let Some(trace) = trace.as_deref_mut() {
-                for j in (0..nk).filter(|&j| self.fired[j] != 0) {
-                    trace.push((row * nk + j) as u32, 1);
+                for (j, fired) in self.fired.iter_mut().enumerate() {
+                    if *fired != 0 {
+                        trace.push((row * nk + j) as u32, 1);
+                    }
+                    // Cleared for the next sparse row, which only sets its spikes.
+                    *fired = 0;
                 }
             }
         }
         for &index in &k.index {
-            let (j, c) = (index as usize / d, index as usize % d);
+            let (j, c) = self.split.split(index);
             self.k_columns[c * nk + j] = 0;
             self.sparse.k_dense[index as usize] = 0;
         }
@@ -207,14 +226,14 @@ impl IntAttention {
         &mut self,
         row: usize,
         deferred: Option<usize>,
-        (index, value): (&[u32], &[i8]),
+        (index, base, value): (&[u32], usize, &[i8]),
         o_row: &mut [i32],
         out: &mut AttentionStep,
     ) {
-        let (d, nk) = (self.shape.width(), self.shape.keys);
+        let nk = self.shape.keys;
         self.scores.fill(0);
         for (&i, &s) in index.iter().zip(value) {
-            let column = &self.k_columns[(i as usize % d) * nk..][..nk];
+            let column = &self.k_columns[(i as usize - base) * nk..][..nk];
             for (score, &kv) in self.scores.iter_mut().zip(column) {
                 *score += i32::from(s) * i32::from(kv);
             }
@@ -251,7 +270,7 @@ impl IntAttention {
         row: usize,
         t: usize,
         first: bool,
-        (index, value): (&[u32], &[i8]),
+        (index, base, value): (&[u32], usize, &[i8]),
         o_row: &mut [i32],
         out: &mut AttentionStep,
     ) {
@@ -263,12 +282,11 @@ impl IntAttention {
         }
         self.sparse.candidates.fill(0);
         for &i in index {
-            let mask = &self.sparse.k_mask[(i as usize % d) * words..][..words];
+            let mask = &self.sparse.k_mask[(i as usize - base) * words..][..words];
             for (c, &m) in self.sparse.candidates.iter_mut().zip(mask) {
                 *c |= m;
             }
         }
-        self.fired.fill(0);
         for w in 0..words {
             let mut bits = self.sparse.candidates[w];
             while bits != 0 {
@@ -276,7 +294,7 @@ impl IntAttention {
                 bits &= bits - 1;
                 let k_row = &self.sparse.k_dense[j * d..][..d];
                 let score: i32 = (index.iter().zip(value))
-                    .map(|(&i, &s)| i32::from(s) * i32::from(k_row[i as usize % d]))
+                    .map(|(&i, &s)| i32::from(s) * i32::from(k_row[i as usize - base]))
                     .sum();
                 let n = row * nk + j;
                 let mut v = match self.sparse.last_update[n] {

@@ -23,9 +23,12 @@ pub(crate) struct IntEncoder {
     /// BEV: the trains of every byte value, [channel][byte][function], for the model's steps:
     /// the degrees depend only on the byte, so the encoder is a table lookup.
     byte_trains: Option<Vec<u64>>,
-    /// Per channel, the last pixel encoded and its trains [channel][function].
+    /// With `byte_trains`: the spikes of all functions of each byte value, [channel][byte].
+    byte_spikes: Vec<u32>,
+    /// Per channel, the last pixel encoded, its trains [channel][function] and their spikes.
     last_pixel: Vec<i32>,
     last_trains: Vec<u64>,
+    last_spikes: Vec<u32>,
 }
 
 /// Fraction bits of pixels and degrees.
@@ -50,8 +53,10 @@ impl IntEncoder {
             threshold,
             pixels: vec![0; elements],
             byte_trains: None,
+            byte_spikes: Vec::new(),
             last_pixel: vec![0; channels],
             last_trains: vec![0; channels * count],
+            last_spikes: vec![0; channels],
         }
     }
 
@@ -68,6 +73,7 @@ impl IntEncoder {
                 }
             }
         }
+        self.byte_spikes = trains.chunks_exact(n).map(spikes_of).collect();
         self.byte_trains = Some(trains);
     }
 
@@ -80,8 +86,8 @@ impl IntEncoder {
     /// spike at step t, one u64 per neuron); returns the degrees computed (all of them by the
     /// definition of the count; a pixel equal to the previous one of its channel has the same
     /// degrees and trains, which are copied; a byte encoder looks them up, and `steps` must then
-    /// be the table's).
-    pub(crate) fn encode(&mut self, steps: usize, raster: &mut [u64]) -> u64 {
+    /// be the table's), and the spikes of the rasters.
+    pub(crate) fn encode(&mut self, steps: usize, raster: &mut [u64]) -> (u64, u64) {
         // The paper's three functions per channel have a copy (the trains of a pixel copied as
         // three words, not by a call to memcpy); `N` = 0: any count.
         match self.count {
@@ -92,7 +98,7 @@ impl IntEncoder {
 
     /// [`IntEncoder::encode`] for `N` functions per channel (0: `self.count`).
     #[inline(always)]
-    fn encode_with<const N: usize>(&mut self, steps: usize, raster: &mut [u64]) -> u64 {
+    fn encode_with<const N: usize>(&mut self, steps: usize, raster: &mut [u64]) -> (u64, u64) {
         let (n, c) = (if N == 0 { self.count } else { N }, self.channels);
         // The channel of pixel e is e % c, kept as a counter (a division per pixel costs more
         // than the rest of the lookup).
@@ -102,16 +108,23 @@ impl IntEncoder {
             ch = if ch + 1 == c { 0 } else { ch + 1 };
             this
         };
+        let degrees = (self.pixels.len() * n) as u64;
+        let mut spikes = 0;
         if let Some(trains) = &self.byte_trains {
             for (&b, rasters) in self.pixels.iter().zip(raster.chunks_exact_mut(n)) {
-                let from = (next_channel() * 256 + b as usize) * n;
-                rasters.copy_from_slice(&trains[from..from + n]);
+                let value = next_channel() * 256 + b as usize;
+                rasters.copy_from_slice(&trains[value * n..][..n]);
+                spikes += u64::from(self.byte_spikes[value]);
             }
-            return (self.pixels.len() * n) as u64;
+            return (degrees, spikes);
         }
         // The last pixel of each channel and its trains: copied from here, not from the raster
         // just written, whose reload would wait for the store.
-        let (last, last_trains) = (&mut self.last_pixel, &mut self.last_trains);
+        let (last, last_trains, last_spikes) = (
+            &mut self.last_pixel,
+            &mut self.last_trains,
+            &mut self.last_spikes,
+        );
         let trains_of = |ch: usize, p: i32, trains: &mut [u64]| {
             for (i, train_i) in trains.iter_mut().enumerate() {
                 let d = degree(self.triangles[ch * n + i], i64::from(p));
@@ -121,6 +134,7 @@ impl IntEncoder {
         for (ch, &p) in self.pixels.iter().take(c).enumerate() {
             last[ch] = p;
             trains_of(ch, p, &mut last_trains[ch * n..][..n]);
+            last_spikes[ch] = spikes_of(&last_trains[ch * n..][..n]);
         }
         for (&p, rasters) in self.pixels.iter().zip(raster.chunks_exact_mut(n)) {
             let ch = next_channel();
@@ -128,11 +142,18 @@ impl IntEncoder {
             if p != last[ch] {
                 last[ch] = p;
                 trains_of(ch, p, trains);
+                last_spikes[ch] = spikes_of(trains);
             }
             rasters.copy_from_slice(trains);
+            spikes += u64::from(last_spikes[ch]);
         }
-        (self.pixels.len() * n) as u64
+        (degrees, spikes)
     }
+}
+
+/// The spikes of a pixel's trains.
+fn spikes_of(trains: &[u64]) -> u32 {
+    trains.iter().map(|t| t.count_ones()).sum()
 }
 
 /// The spikes of an IF neuron with constant input `degree` over `steps` steps, as raster bits:
@@ -186,7 +207,7 @@ mod tests {
         let mut enc = IntEncoder::new(2, 1, 1, &[0, 4, 8], one);
         enc.pixels.copy_from_slice(&[3, 3]);
         let mut raster = [0; 2];
-        assert_eq!(enc.encode(4, &mut raster), 2);
+        assert_eq!(enc.encode(4, &mut raster), (2, 6));
         assert_eq!(
             raster,
             [0b1110, 0b1110],

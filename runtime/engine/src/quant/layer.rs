@@ -41,6 +41,22 @@ impl Spikes {
         self.value.clear();
     }
 
+    /// The spikes (value 1) of step `t` of a layer's `rasters` (bit t of one u64 per neuron).
+    pub(crate) fn set_step(&mut self, rasters: &[u64], t: usize) {
+        // Every neuron's index is written, the length advances past a spike: no branch per
+        // neuron (which mispredicts at a few percent firing).
+        self.index.clear();
+        self.index.resize(rasters.len(), 0);
+        let mut n = 0;
+        for (i, &r) in rasters.iter().enumerate() {
+            self.index[n] = i as u32;
+            n += (r >> t & 1) as usize;
+        }
+        self.index.truncate(n);
+        self.value.clear();
+        self.value.resize(n, 1);
+    }
+
     pub(crate) fn push(&mut self, index: u32, value: i8) {
         self.index.push(index);
         self.value.push(value);

@@ -16,7 +16,7 @@ mod raster;
 use attention::IntAttention;
 use encoder::IntEncoder;
 use layer::{IntLinear, IntNeurons, Rest, Spikes, Sums, merge_counts};
-use raster::{MAX_STEPS, RasterConv, raster_spikes, step_events};
+use raster::{MAX_STEPS, RasterConv, step_events};
 
 use crate::attention::AttentionShape;
 use crate::decoder::PopulationDecoder;
@@ -266,7 +266,7 @@ impl QuantNet {
             params.leak,
             params.membrane_shift,
             params.score_threshold,
-        );
+        )?;
         let score_layer = layers.register("attn.score", shape.score_neurons(), shape.dense_macs());
         // O's sums are the attention's counts, in the wide sums.
         let o = IntNeurons::new(
@@ -425,8 +425,7 @@ impl QuantNet {
         let tr = &mut trace;
         for trunk in [&mut self.bev, &mut self.lidar] {
             let last = trunk.convs.last().expect("a trunk has convs");
-            trunk.tokens.clear();
-            step_events(&last.raster, t, |i| trunk.tokens.push(i, 1));
+            trunk.tokens.set_step(&last.raster, t);
         }
         linear_step(
             &mut self.embed_bev,
@@ -549,9 +548,8 @@ fn trunk_frame(
     layers: &mut Layers,
     mut trace: Option<&mut Trace>,
 ) {
-    let degrees = trunk.encoder.encode(steps, &mut trunk.input);
+    let (degrees, mut input_spikes) = trunk.encoder.encode(steps, &mut trunk.input);
     layers[trunk.encoder_layer].counts.macs += degrees;
-    let mut input_spikes = raster_spikes(&trunk.input);
     booked(
         layers,
         trunk.encoder_layer,
@@ -568,11 +566,11 @@ fn trunk_frame(
         let (done, rest) = trunk.convs.split_at_mut(i);
         let input = done.last().map_or(&trunk.input, |prev| &prev.raster);
         let conv = &mut rest[0];
-        let ops = conv.kernel.fire_frame(input, steps, &mut conv.raster);
+        let (ops, spikes) = conv.kernel.fire_frame(input, steps, &mut conv.raster);
         let counts = &mut layers[conv.layer].counts;
         counts.input_events += input_spikes;
         counts.synaptic_ops += ops;
-        input_spikes = raster_spikes(&conv.raster);
+        input_spikes = spikes;
         booked(layers, conv.layer, conv.raster.len() * steps, input_spikes);
         record_rasters(trace.as_deref_mut(), conv.layer, steps, &conv.raster);
     }

@@ -226,13 +226,18 @@ impl RasterConv {
 
     simd_copies! {
         /// All `steps` (<= [`MAX_STEPS`]) of the frame: input rasters ([first][second][in]) in,
-        /// output rasters ([first][second][out], overwritten) out; returns the synaptic ops.
-        pub(crate) fn fire_frame(&mut self, input: &[u64], steps: usize, out: &mut [u64]) -> u64
-            = fire_frame_avx2 => fire_frame_pass, by self.simd
+        /// output rasters ([first][second][out], overwritten) out; returns the synaptic ops and
+        /// the output spikes.
+        pub(crate) fn fire_frame(
+            &mut self,
+            input: &[u64],
+            steps: usize,
+            out: &mut [u64],
+        ) -> (u64, u64) = fire_frame_avx2 => fire_frame_pass, by self.simd
     }
 
     #[inline(always)]
-    fn fire_frame_pass(&mut self, input: &[u64], steps: usize, out: &mut [u64]) -> u64 {
+    fn fire_frame_pass(&mut self, input: &[u64], steps: usize, out: &mut [u64]) -> (u64, u64) {
         let g = self.geometry;
         self.scratch.twins.build(input, &g);
         let (neurons, scratch) = (&self.neurons, &mut self.scratch);
@@ -284,7 +289,8 @@ struct Frame<'a, A, const L: usize> {
 }
 
 impl<A: Lane, const L: usize> Frame<'_, A, L> {
-    /// Every position: copied from a twin or computed; returns the synaptic ops.
+    /// Every position: copied from a twin or computed; returns the synaptic ops and the output
+    /// spikes.
     #[inline(always)]
     fn run(
         &self,
@@ -293,9 +299,9 @@ impl<A: Lane, const L: usize> Frame<'_, A, L> {
         out: &mut [u64],
         scratch: &mut Scratch,
         leak: impl Fn(i32, i32) -> i32 + Copy,
-    ) -> u64 {
+    ) -> (u64, u64) {
         let (co, width) = (self.g.out_channels, self.g.output[1]);
-        let mut ops = 0;
+        let (mut ops, mut spikes) = (0, 0);
         for ox in 0..self.g.output[0] {
             for oy in 0..width {
                 let p = ox * width + oy;
@@ -321,9 +327,14 @@ impl<A: Lane, const L: usize> Frame<'_, A, L> {
                     }
                 };
                 ops += scratch.ops[p];
+                let rasters = &out[p * co..][..co];
+                spikes += rasters
+                    .iter()
+                    .map(|r| u64::from(r.count_ones()))
+                    .sum::<u64>();
             }
         }
-        ops
+        (ops, spikes)
     }
 
     /// One position through all steps into its `out` rasters; returns its synaptic ops.
@@ -539,11 +550,6 @@ pub(crate) fn step_events(raster: &[u64], t: usize, mut push: impl FnMut(u32)) {
     }
 }
 
-/// Spikes of a layer's rasters over the frame.
-pub(crate) fn raster_spikes(raster: &[u64]) -> u64 {
-    raster.iter().map(|r| u64::from(r.count_ones())).sum()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -701,10 +707,12 @@ mod tests {
                             .unwrap();
                     assert_eq!(conv.narrow(), !heavy, "ci {ci} co {co}: lane choice");
                     let mut out = vec![u64::MAX; conv.output_len()];
-                    let ops = conv.fire_frame(&input, steps, &mut out);
+                    let (ops, spikes) = conv.fire_frame(&input, steps, &mut out);
                     let what = format!("ci {ci} co {co} {leak:?} {steps} steps {simd:?}");
                     assert_eq!(out, want, "{what}");
                     assert_eq!(ops, want_ops, "{what}");
+                    let want_spikes: u64 = want.iter().map(|r| u64::from(r.count_ones())).sum();
+                    assert_eq!(spikes, want_spikes, "{what}");
                 }
             }
         }
