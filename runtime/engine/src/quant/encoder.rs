@@ -9,6 +9,8 @@
 //! `v += degree; if v >= if_threshold { spike; v -= if_threshold }`; the trains of all steps are
 //! computed at once as spike rasters (`super::raster`).
 
+use super::raster::Word;
+
 /// One modality's encoder with its per-frame state.
 #[derive(Clone, Debug)]
 pub(crate) struct IntEncoder {
@@ -87,18 +89,22 @@ impl IntEncoder {
     /// definition of the count; a pixel equal to the previous one of its channel has the same
     /// degrees and trains, which are copied; a byte encoder looks them up, and `steps` must then
     /// be the table's), and the spikes of the rasters.
-    pub(crate) fn encode(&mut self, steps: usize, raster: &mut [u64]) -> (u64, u64) {
+    pub(crate) fn encode<W: Word>(&mut self, steps: usize, raster: &mut [W]) -> (u64, u64) {
         // The paper's three functions per channel have a copy (the trains of a pixel copied as
         // three words, not by a call to memcpy); `N` = 0: any count.
         match self.count {
-            3 => self.encode_with::<3>(steps, raster),
-            _ => self.encode_with::<0>(steps, raster),
+            3 => self.encode_with::<W, 3>(steps, raster),
+            _ => self.encode_with::<W, 0>(steps, raster),
         }
     }
 
     /// [`IntEncoder::encode`] for `N` functions per channel (0: `self.count`).
     #[inline(always)]
-    fn encode_with<const N: usize>(&mut self, steps: usize, raster: &mut [u64]) -> (u64, u64) {
+    fn encode_with<W: Word, const N: usize>(
+        &mut self,
+        steps: usize,
+        raster: &mut [W],
+    ) -> (u64, u64) {
         let (n, c) = (if N == 0 { self.count } else { N }, self.channels);
         // The channel of pixel e is e % c, kept as a counter (a division per pixel costs more
         // than the rest of the lookup).
@@ -113,7 +119,7 @@ impl IntEncoder {
         if let Some(trains) = &self.byte_trains {
             for (&b, rasters) in self.pixels.iter().zip(raster.chunks_exact_mut(n)) {
                 let value = next_channel() * 256 + b as usize;
-                rasters.copy_from_slice(&trains[value * n..][..n]);
+                copy_trains(rasters, &trains[value * n..][..n]);
                 spikes += u64::from(self.byte_spikes[value]);
             }
             return (degrees, spikes);
@@ -144,10 +150,18 @@ impl IntEncoder {
                 trains_of(ch, p, trains);
                 last_spikes[ch] = spikes_of(trains);
             }
-            rasters.copy_from_slice(trains);
+            copy_trains(rasters, trains);
             spikes += u64::from(last_spikes[ch]);
         }
         (degrees, spikes)
+    }
+}
+
+/// A pixel's `trains` into its `rasters` (of the same length, a few values).
+#[inline(always)]
+fn copy_trains<W: Word>(rasters: &mut [W], trains: &[u64]) {
+    for (r, &t) in rasters.iter_mut().zip(trains) {
+        *r = W::from_bits(t);
     }
 }
 
@@ -206,7 +220,7 @@ mod tests {
         // One pixel, one function; the degree is 3/4 of the threshold.
         let mut enc = IntEncoder::new(2, 1, 1, &[0, 4, 8], one);
         enc.pixels.copy_from_slice(&[3, 3]);
-        let mut raster = [0; 2];
+        let mut raster = [0u64; 2];
         assert_eq!(enc.encode(4, &mut raster), (2, 6));
         assert_eq!(
             raster,

@@ -16,7 +16,7 @@ mod raster;
 use attention::IntAttention;
 use encoder::IntEncoder;
 use layer::{IntLinear, IntNeurons, Rest, Spikes, Sums, merge_counts};
-use raster::{MAX_STEPS, RasterConv, step_events};
+use raster::{MAX_STEPS, RasterConv, Rasters, Word, step_events};
 
 use crate::attention::AttentionShape;
 use crate::decoder::PopulationDecoder;
@@ -48,9 +48,42 @@ struct IntTrunk {
     encoder: IntEncoder,
     encoder_layer: usize,
     /// The encoder's rasters of the frame.
-    input: Vec<u64>,
+    input: EncoderRasters,
     convs: Vec<TrunkConv>,
     tokens: Spikes,
+}
+
+/// An encoder's rasters: bytes when the frame's steps fit (an eighth of the memory for the
+/// trunk's largest layer), else u64 words.
+#[derive(Clone, Debug)]
+enum EncoderRasters {
+    Bytes(Vec<u8>),
+    Words(Vec<u64>),
+}
+
+impl EncoderRasters {
+    /// `len` rasters of `steps` steps.
+    fn new(len: usize, steps: usize) -> EncoderRasters {
+        if steps <= 8 {
+            EncoderRasters::Bytes(vec![0; len])
+        } else {
+            EncoderRasters::Words(vec![0; len])
+        }
+    }
+
+    fn len(&self) -> usize {
+        match self {
+            EncoderRasters::Bytes(r) => r.len(),
+            EncoderRasters::Words(r) => r.len(),
+        }
+    }
+
+    fn rasters(&self) -> Rasters<'_> {
+        match self {
+            EncoderRasters::Bytes(r) => Rasters::Bytes(r),
+            EncoderRasters::Words(r) => Rasters::Words(r),
+        }
+    }
 }
 
 /// The integer network with its preallocated per-frame state.
@@ -165,6 +198,12 @@ impl Builder<'_> {
         pixels: usize,
         layers: &mut Layers,
     ) -> Result<IntTrunk, EngineError> {
+        let steps = self
+            .model
+            .manifest()
+            .neuron
+            .as_ref()
+            .map_or(MAX_STEPS, |n| n.time_steps);
         let count = self.model.geometry().mf_count.unwrap_or(1);
         let encoder = IntEncoder::new(
             pixels,
@@ -195,7 +234,7 @@ impl Builder<'_> {
         }
         let last = convs.last().map_or(0, |c| c.raster.len());
         Ok(IntTrunk {
-            input: vec![0; encoder.neurons()],
+            input: EncoderRasters::new(encoder.neurons(), steps),
             encoder,
             encoder_layer,
             convs,
@@ -548,7 +587,10 @@ fn trunk_frame(
     layers: &mut Layers,
     mut trace: Option<&mut Trace>,
 ) {
-    let (degrees, mut input_spikes) = trunk.encoder.encode(steps, &mut trunk.input);
+    let (degrees, mut input_spikes) = match &mut trunk.input {
+        EncoderRasters::Bytes(r) => trunk.encoder.encode(steps, r),
+        EncoderRasters::Words(r) => trunk.encoder.encode(steps, r),
+    };
     layers[trunk.encoder_layer].counts.macs += degrees;
     booked(
         layers,
@@ -556,15 +598,16 @@ fn trunk_frame(
         trunk.input.len() * steps,
         input_spikes,
     );
-    record_rasters(
-        trace.as_deref_mut(),
-        trunk.encoder_layer,
-        steps,
-        &trunk.input,
-    );
+    let layer = trunk.encoder_layer;
+    match &trunk.input {
+        EncoderRasters::Bytes(r) => record_rasters(trace.as_deref_mut(), layer, steps, r),
+        EncoderRasters::Words(r) => record_rasters(trace.as_deref_mut(), layer, steps, r),
+    }
     for i in 0..trunk.convs.len() {
         let (done, rest) = trunk.convs.split_at_mut(i);
-        let input = done.last().map_or(&trunk.input, |prev| &prev.raster);
+        let input = done
+            .last()
+            .map_or(trunk.input.rasters(), |prev| Rasters::Words(&prev.raster));
         let conv = &mut rest[0];
         let (ops, spikes) = conv.kernel.fire_frame(input, steps, &mut conv.raster);
         let counts = &mut layers[conv.layer].counts;
@@ -577,7 +620,7 @@ fn trunk_frame(
 }
 
 /// Records a layer's rasters step by step in the trace, if tracing (which allocates anyway).
-fn record_rasters(trace: Option<&mut Trace>, layer: usize, steps: usize, raster: &[u64]) {
+fn record_rasters<W: Word>(trace: Option<&mut Trace>, layer: usize, steps: usize, raster: &[W]) {
     let Some(trace) = trace else {
         return;
     };

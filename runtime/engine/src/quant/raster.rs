@@ -27,7 +27,7 @@
 //! Counting follows the per-step definitions: synaptic ops are out channels per (input spike,
 //! valid tap), i.e. the popcounts of the receptive fields times out channels, copies included.
 
-use std::ops::{Add, BitAnd};
+use std::ops::{Add, BitAnd, BitOr, BitXor};
 
 use crate::error::EngineError;
 use crate::simd::Simd;
@@ -41,6 +41,37 @@ const CHUNK: usize = 8;
 
 /// Taps of a receptive field are numbered below this (24 bits beside a raster byte in a u32).
 const MAX_FAN_IN: usize = 1 << 24;
+
+/// A raster: bit t says "spike at step t". A layer's input may be bytes (frames of up to 8
+/// steps: the encoder's rasters, the largest, take an eighth of the memory) or u64 words.
+pub(crate) trait Word:
+    'static + Copy + Default + PartialEq + BitXor<Output = Self> + BitOr<Output = Self> + Into<u64>
+{
+    /// The raster of `bits` (no bits at or above this type's width).
+    fn from_bits(bits: u64) -> Self;
+}
+
+impl Word for u8 {
+    #[inline(always)]
+    fn from_bits(bits: u64) -> u8 {
+        debug_assert!(bits >> 8 == 0, "a byte raster holds eight steps");
+        bits as u8
+    }
+}
+
+impl Word for u64 {
+    #[inline(always)]
+    fn from_bits(bits: u64) -> u64 {
+        bits
+    }
+}
+
+/// The input rasters of a conv, of either width.
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum Rasters<'a> {
+    Bytes(&'a [u8]),
+    Words(&'a [u64]),
+}
 
 /// A lane of a layer's currents (i16 or i32).
 trait Lane: 'static + Copy + Default + Add<Output = Self> + BitAnd<Output = Self> + Into<i32> {
@@ -230,14 +261,23 @@ impl RasterConv {
         /// the output spikes.
         pub(crate) fn fire_frame(
             &mut self,
-            input: &[u64],
+            input: Rasters<'_>,
             steps: usize,
             out: &mut [u64],
         ) -> (u64, u64) = fire_frame_avx2 => fire_frame_pass, by self.simd
     }
 
     #[inline(always)]
-    fn fire_frame_pass(&mut self, input: &[u64], steps: usize, out: &mut [u64]) -> (u64, u64) {
+    fn fire_frame_pass(&mut self, input: Rasters<'_>, steps: usize, out: &mut [u64]) -> (u64, u64) {
+        match input {
+            Rasters::Bytes(input) => self.frame_on(input, steps, out),
+            Rasters::Words(input) => self.frame_on(input, steps, out),
+        }
+    }
+
+    /// [`RasterConv::fire_frame`] on input rasters of type `W`.
+    #[inline(always)]
+    fn frame_on<W: Word>(&mut self, input: &[W], steps: usize, out: &mut [u64]) -> (u64, u64) {
         let g = self.geometry;
         self.scratch.twins.build(input, &g);
         let (neurons, scratch) = (&self.neurons, &mut self.scratch);
@@ -292,9 +332,9 @@ impl<A: Lane, const L: usize> Frame<'_, A, L> {
     /// Every position: copied from a twin or computed; returns the synaptic ops and the output
     /// spikes.
     #[inline(always)]
-    fn run(
+    fn run<W: Word>(
         &self,
-        input: &[u64],
+        input: &[W],
         steps: usize,
         out: &mut [u64],
         scratch: &mut Scratch,
@@ -339,9 +379,9 @@ impl<A: Lane, const L: usize> Frame<'_, A, L> {
 
     /// One position through all steps into its `out` rasters; returns its synaptic ops.
     #[inline(always)]
-    fn position(
+    fn position<W: Word>(
         &self,
-        input: &[u64],
+        input: &[W],
         (ox, oy): (usize, usize),
         steps: usize,
         out: &mut [u64],
@@ -376,9 +416,9 @@ impl<A: Lane, const L: usize> Frame<'_, A, L> {
     /// `first` is nonzero into `taps` (field order, each `tap << 8 | byte`); returns how many and
     /// the chunk's spikes in the field.
     #[inline(always)]
-    fn collect(
+    fn collect<W: Word>(
         &self,
-        input: &[u64],
+        input: &[W],
         (ox, oy): (usize, usize),
         first: usize,
         taps: &mut [u32],
@@ -392,7 +432,7 @@ impl<A: Lane, const L: usize> Frame<'_, A, L> {
             let start = self.g.field_start(ox, oy, ky);
             let row = &input[start..start + row_len];
             for (tap, &raster) in (ky * row_len..).zip(row) {
-                let byte = (raster >> first) as u8;
+                let byte = (raster.into() >> first) as u8;
                 taps[n.min(last)] = (tap as u32) << 8 | u32::from(byte);
                 n += usize::from(byte != 0);
                 spikes += byte.count_ones();
@@ -473,25 +513,22 @@ impl Twins {
     /// The counts of this frame's `input` rasters. The trunk's input widths have a copy each
     /// (the comparison of a position's rasters unrolled).
     #[inline(always)]
-    fn build(&mut self, input: &[u64], g: &Geometry) {
+    fn build<W: Word>(&mut self, input: &[W], g: &Geometry) {
         match g.in_channels {
-            3 => self.build_fixed::<3>(input, g),
-            8 => self.build_fixed::<8>(input, g),
-            16 => self.build_fixed::<16>(input, g),
+            3 => self.build_fixed::<W, 3>(input, g),
+            8 => self.build_fixed::<W, 8>(input, g),
+            16 => self.build_fixed::<W, 16>(input, g),
             ci => self.build_with(g, |a, b| {
                 let (a, b) = (&input[a * ci..][..ci], &input[b * ci..][..ci]);
-                a.iter().zip(b).fold(0, |d, (x, y)| d | (x ^ y)) != 0
+                differs(a, b)
             }),
         }
     }
 
     #[inline(always)]
-    fn build_fixed<const CI: usize>(&mut self, input: &[u64], g: &Geometry) {
+    fn build_fixed<W: Word, const CI: usize>(&mut self, input: &[W], g: &Geometry) {
         let positions = input.as_chunks::<CI>().0;
-        self.build_with(g, |a, b| {
-            let (a, b) = (&positions[a], &positions[b]);
-            a.iter().zip(b).fold(0, |d, (x, y)| d | (x ^ y)) != 0
-        });
+        self.build_with(g, |a, b| differs(&positions[a], &positions[b]));
     }
 
     /// The counts with `differ(a, b)` telling whether input positions a and b differ.
@@ -541,10 +578,19 @@ impl Twins {
     }
 }
 
+/// Whether two positions' rasters differ (branch-free).
+#[inline(always)]
+fn differs<W: Word>(a: &[W], b: &[W]) -> bool {
+    a.iter()
+        .zip(b)
+        .fold(W::default(), |d, (&x, &y)| d | (x ^ y))
+        != W::default()
+}
+
 /// The events of step `t` of a layer's rasters into (index, 1) pairs via `push`.
-pub(crate) fn step_events(raster: &[u64], t: usize, mut push: impl FnMut(u32)) {
+pub(crate) fn step_events<W: Word>(raster: &[W], t: usize, mut push: impl FnMut(u32)) {
     for (i, &r) in raster.iter().enumerate() {
-        if r >> t & 1 != 0 {
+        if r.into() >> t & 1 != 0 {
             push(i as u32);
         }
     }
@@ -706,13 +752,22 @@ mod tests {
                         RasterConv::new((simd, leak, 8), &shape, &weight, &bias, &threshold)
                             .unwrap();
                     assert_eq!(conv.narrow(), !heavy, "ci {ci} co {co}: lane choice");
-                    let mut out = vec![u64::MAX; conv.output_len()];
-                    let (ops, spikes) = conv.fire_frame(&input, steps, &mut out);
-                    let what = format!("ci {ci} co {co} {leak:?} {steps} steps {simd:?}");
-                    assert_eq!(out, want, "{what}");
-                    assert_eq!(ops, want_ops, "{what}");
-                    let want_spikes: u64 = want.iter().map(|r| u64::from(r.count_ones())).sum();
-                    assert_eq!(spikes, want_spikes, "{what}");
+                    // Byte rasters too where they hold the steps.
+                    let bytes: Vec<u8> = input.iter().map(|&r| r as u8).collect();
+                    let mut inputs = vec![("words", Rasters::Words(&input))];
+                    if steps <= 8 {
+                        inputs.push(("bytes", Rasters::Bytes(&bytes)));
+                    }
+                    for (width, rasters) in inputs {
+                        let mut out = vec![u64::MAX; conv.output_len()];
+                        let (ops, spikes) = conv.fire_frame(rasters, steps, &mut out);
+                        let what =
+                            format!("ci {ci} co {co} {leak:?} {steps} steps {simd:?} {width}");
+                        assert_eq!(out, want, "{what}");
+                        assert_eq!(ops, want_ops, "{what}");
+                        let want_spikes: u64 = want.iter().map(|r| u64::from(r.count_ones())).sum();
+                        assert_eq!(spikes, want_spikes, "{what}");
+                    }
                 }
             }
         }
