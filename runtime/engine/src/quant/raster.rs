@@ -1,5 +1,6 @@
 //! A trunk convolution of a quantized network and its integer LIF neurons over all steps of a
-//! frame at once, on spike rasters: one u64 per neuron whose bit t says "spike at step t".
+//! frame at once, on spike rasters: one u64 per neuron whose bit t says "spike at step t" (the
+//! input may also be one byte per neuron when the frame has at most 8 steps, [`Word`]).
 //!
 //! The trunk depends on nothing after it, so each output position is visited once per frame, in
 //! chunks of up to eight steps (the bits of one raster byte). For a chunk, the taps (ky, kx, c) of
