@@ -182,6 +182,26 @@ fn a_general_tau_and_a_firing_attention_match_the_oracle() {
     }
 }
 
+/// Frames of more than eight steps: the encoders' rasters are u64 words, not bytes, and the
+/// trunk convolutions run chunks of eight steps and a remainder.
+#[test]
+fn frames_of_more_than_eight_steps_match_the_oracle() {
+    for (steps, seed) in [(9, 4), (12, 5), (17, 6)] {
+        let model = Model::random_with_gain(Variant::Fuzzy, &preset(0.5, steps, 2.0), seed, 3.0)
+            .unwrap()
+            .quantize(8, Granularity::Channel)
+            .unwrap();
+        let (bev, pseudo) = frame(&Engine::new(&model).unwrap(), seed, 30);
+        let inf = check_against_oracle(&model, &bev, &pseudo).unwrap();
+        let conv = inf.layers.iter().find(|l| l.name == "lidar.conv1").unwrap();
+        assert!(
+            conv.counts.spikes > 0,
+            "{steps} steps: {} silent",
+            conv.name
+        );
+    }
+}
+
 /// The shipped model, quantized at 8 bits per channel, on a frame of its size; its ledger has the
 /// f32 engine's layers with their sizes and dense costs, and the int8 energy figure.
 #[test]

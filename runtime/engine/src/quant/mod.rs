@@ -138,6 +138,8 @@ enum RestKind {
 /// Reads a quantized model's tensors and builds its layers.
 struct Builder<'a> {
     simd: Simd,
+    /// Time steps per frame.
+    steps: usize,
     model: &'a Model,
     store: &'a QuantTensors,
     params: &'a Quantization,
@@ -198,12 +200,6 @@ impl Builder<'_> {
         pixels: usize,
         layers: &mut Layers,
     ) -> Result<IntTrunk, EngineError> {
-        let steps = self
-            .model
-            .manifest()
-            .neuron
-            .as_ref()
-            .map_or(MAX_STEPS, |n| n.time_steps);
         let count = self.model.geometry().mf_count.unwrap_or(1);
         let encoder = IntEncoder::new(
             pixels,
@@ -234,7 +230,7 @@ impl Builder<'_> {
         }
         let last = convs.last().map_or(0, |c| c.raster.len());
         Ok(IntTrunk {
-            input: EncoderRasters::new(encoder.neurons(), steps),
+            input: EncoderRasters::new(encoder.neurons(), self.steps),
             encoder,
             encoder_layer,
             convs,
@@ -269,6 +265,7 @@ impl QuantNet {
         }
         let b = Builder {
             simd,
+            steps: neuron.time_steps,
             model,
             store,
             params,
