@@ -9,6 +9,8 @@
 //! `v += degree; if v >= if_threshold { spike; v -= if_threshold }`; the trains of all steps are
 //! computed at once as spike rasters (`super::raster`).
 
+use super::raster::Word;
+
 /// One modality's encoder with its per-frame state.
 #[derive(Clone, Debug)]
 pub(crate) struct IntEncoder {
@@ -23,6 +25,12 @@ pub(crate) struct IntEncoder {
     /// BEV: the trains of every byte value, [channel][byte][function], for the model's steps:
     /// the degrees depend only on the byte, so the encoder is a table lookup.
     byte_trains: Option<Vec<u64>>,
+    /// With `byte_trains`: the spikes of all functions of each byte value, [channel][byte].
+    byte_spikes: Vec<u32>,
+    /// Per channel, the last pixel encoded, its trains [channel][function] and their spikes.
+    last_pixel: Vec<i32>,
+    last_trains: Vec<u64>,
+    last_spikes: Vec<u32>,
 }
 
 /// Fraction bits of pixels and degrees.
@@ -47,6 +55,10 @@ impl IntEncoder {
             threshold,
             pixels: vec![0; elements],
             byte_trains: None,
+            byte_spikes: Vec::new(),
+            last_pixel: vec![0; channels],
+            last_trains: vec![0; channels * count],
+            last_spikes: vec![0; channels],
         }
     }
 
@@ -63,6 +75,7 @@ impl IntEncoder {
                 }
             }
         }
+        self.byte_spikes = trains.chunks_exact(n).map(spikes_of).collect();
         self.byte_trains = Some(trains);
     }
 
@@ -75,33 +88,86 @@ impl IntEncoder {
     /// spike at step t, one u64 per neuron); returns the degrees computed (all of them by the
     /// definition of the count; a pixel equal to the previous one of its channel has the same
     /// degrees and trains, which are copied; a byte encoder looks them up, and `steps` must then
-    /// be the table's).
-    pub(crate) fn encode(&mut self, steps: usize, raster: &mut [u64]) -> u64 {
-        let (n, c) = (self.count, self.channels);
-        if let Some(trains) = &self.byte_trains {
-            for (e, &b) in self.pixels.iter().enumerate() {
-                let from = ((e % c) * 256 + b as usize) * n;
-                raster[e * n..e * n + n].copy_from_slice(&trains[from..from + n]);
-            }
-            return (self.pixels.len() * n) as u64;
+    /// be the table's), and the spikes of the rasters.
+    pub(crate) fn encode<W: Word>(&mut self, steps: usize, raster: &mut [W]) -> (u64, u64) {
+        // The paper's three functions per channel have a copy (the trains of a pixel copied as
+        // three words, not by a call to memcpy); `N` = 0: any count.
+        match self.count {
+            3 => self.encode_with::<W, 3>(steps, raster),
+            _ => self.encode_with::<W, 0>(steps, raster),
         }
-        for e in 0..self.pixels.len() {
-            let row = e * n;
-            if e >= c && self.pixels[e] == self.pixels[e - c] {
-                // A few values: a loop, not a call to memmove.
-                for i in row..row + n {
-                    raster[i] = raster[i - c * n];
-                }
-                continue;
-            }
-            let p = i64::from(self.pixels[e]);
-            for i in 0..n {
-                let d = degree(self.triangles[(e % c) * n + i], p);
-                raster[row + i] = train(d, self.threshold, steps);
-            }
-        }
-        (self.pixels.len() * n) as u64
     }
+
+    /// [`IntEncoder::encode`] for `N` functions per channel (0: `self.count`).
+    #[inline(always)]
+    fn encode_with<W: Word, const N: usize>(
+        &mut self,
+        steps: usize,
+        raster: &mut [W],
+    ) -> (u64, u64) {
+        let (n, c) = (if N == 0 { self.count } else { N }, self.channels);
+        // The channel of pixel e is e % c, kept as a counter (a division per pixel costs more
+        // than the rest of the lookup).
+        let mut ch = 0;
+        let mut next_channel = || {
+            let this = ch;
+            ch = if ch + 1 == c { 0 } else { ch + 1 };
+            this
+        };
+        let degrees = (self.pixels.len() * n) as u64;
+        let mut spikes = 0;
+        if let Some(trains) = &self.byte_trains {
+            for (&b, rasters) in self.pixels.iter().zip(raster.chunks_exact_mut(n)) {
+                let value = next_channel() * 256 + b as usize;
+                copy_trains(rasters, &trains[value * n..][..n]);
+                spikes += u64::from(self.byte_spikes[value]);
+            }
+            return (degrees, spikes);
+        }
+        // The last pixel of each channel and its trains: copied from here, not from the raster
+        // just written, whose reload would wait for the store.
+        let (last, last_trains, last_spikes) = (
+            &mut self.last_pixel,
+            &mut self.last_trains,
+            &mut self.last_spikes,
+        );
+        let trains_of = |ch: usize, p: i32, trains: &mut [u64]| {
+            for (i, train_i) in trains.iter_mut().enumerate() {
+                let d = degree(self.triangles[ch * n + i], i64::from(p));
+                *train_i = train(d, self.threshold, steps);
+            }
+        };
+        for (ch, &p) in self.pixels.iter().take(c).enumerate() {
+            last[ch] = p;
+            trains_of(ch, p, &mut last_trains[ch * n..][..n]);
+            last_spikes[ch] = spikes_of(&last_trains[ch * n..][..n]);
+        }
+        for (&p, rasters) in self.pixels.iter().zip(raster.chunks_exact_mut(n)) {
+            let ch = next_channel();
+            let trains = &mut last_trains[ch * n..][..n];
+            if p != last[ch] {
+                last[ch] = p;
+                trains_of(ch, p, trains);
+                last_spikes[ch] = spikes_of(trains);
+            }
+            copy_trains(rasters, trains);
+            spikes += u64::from(last_spikes[ch]);
+        }
+        (degrees, spikes)
+    }
+}
+
+/// A pixel's `trains` into its `rasters` (of the same length, a few values).
+#[inline(always)]
+fn copy_trains<W: Word>(rasters: &mut [W], trains: &[u64]) {
+    for (r, &t) in rasters.iter_mut().zip(trains) {
+        *r = W::from_bits(t);
+    }
+}
+
+/// The spikes of a pixel's trains.
+fn spikes_of(trains: &[u64]) -> u32 {
+    trains.iter().map(|t| t.count_ones()).sum()
 }
 
 /// The spikes of an IF neuron with constant input `degree` over `steps` steps, as raster bits:
@@ -154,8 +220,8 @@ mod tests {
         // One pixel, one function; the degree is 3/4 of the threshold.
         let mut enc = IntEncoder::new(2, 1, 1, &[0, 4, 8], one);
         enc.pixels.copy_from_slice(&[3, 3]);
-        let mut raster = [0; 2];
-        assert_eq!(enc.encode(4, &mut raster), 2);
+        let mut raster = [0u64; 2];
+        assert_eq!(enc.encode(4, &mut raster), (2, 6));
         assert_eq!(
             raster,
             [0b1110, 0b1110],

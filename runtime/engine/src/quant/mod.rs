@@ -15,8 +15,8 @@ mod raster;
 
 use attention::IntAttention;
 use encoder::IntEncoder;
-use layer::{IntLinear, IntNeurons, Spikes, merge_counts};
-use raster::{MAX_STEPS, RasterConv, raster_spikes, step_events};
+use layer::{IntLinear, IntNeurons, Rest, Spikes, Sums, merge_counts};
+use raster::{MAX_STEPS, RasterConv, Rasters, Word, step_events};
 
 use crate::attention::AttentionShape;
 use crate::decoder::PopulationDecoder;
@@ -48,9 +48,42 @@ struct IntTrunk {
     encoder: IntEncoder,
     encoder_layer: usize,
     /// The encoder's rasters of the frame.
-    input: Vec<u64>,
+    input: EncoderRasters,
     convs: Vec<TrunkConv>,
     tokens: Spikes,
+}
+
+/// An encoder's rasters: bytes when the frame's steps fit (an eighth of the memory for the
+/// trunk's largest layer), else u64 words.
+#[derive(Clone, Debug)]
+enum EncoderRasters {
+    Bytes(Vec<u8>),
+    Words(Vec<u64>),
+}
+
+impl EncoderRasters {
+    /// `len` rasters of `steps` steps.
+    fn new(len: usize, steps: usize) -> EncoderRasters {
+        if steps <= 8 {
+            EncoderRasters::Bytes(vec![0; len])
+        } else {
+            EncoderRasters::Words(vec![0; len])
+        }
+    }
+
+    fn len(&self) -> usize {
+        match self {
+            EncoderRasters::Bytes(r) => r.len(),
+            EncoderRasters::Words(r) => r.len(),
+        }
+    }
+
+    fn rasters(&self) -> Rasters<'_> {
+        match self {
+            EncoderRasters::Bytes(r) => Rasters::Bytes(r),
+            EncoderRasters::Words(r) => Rasters::Words(r),
+        }
+    }
 }
 
 /// The integer network with its preallocated per-frame state.
@@ -81,7 +114,7 @@ pub(crate) struct QuantNet {
     head: Synaptic,
     out: IntLinear,
     out_bias: Vec<i32>,
-    out_sum: Vec<i32>,
+    out_sums: Sums,
     out_layer: usize,
     /// The head's output summed over the frame's steps, membrane units of `head.out`.
     lambda: Vec<i64>,
@@ -91,9 +124,22 @@ pub(crate) struct QuantNet {
     decoder: Option<(PopulationDecoder, usize)>,
 }
 
+/// The resting current of a token-wise linear layer's neurons.
+#[derive(Clone, Copy)]
+enum RestKind {
+    /// Its bias.
+    Bias,
+    /// Bias plus its positional term per token.
+    Positional,
+    /// Its bias, per neuron: a residual is added to it step by step.
+    Residual,
+}
+
 /// Reads a quantized model's tensors and builds its layers.
 struct Builder<'a> {
     simd: Simd,
+    /// Time steps per frame.
+    steps: usize,
     model: &'a Model,
     store: &'a QuantTensors,
     params: &'a Quantization,
@@ -104,41 +150,44 @@ impl Builder<'_> {
         Ok(self.store.i32(name)?)
     }
 
-    fn neurons(&self, layer: &str, rest: Vec<i32>) -> Result<IntNeurons, EngineError> {
-        let threshold = self.i32(&format!("{layer}.threshold"))?;
-        let negative = self.store.i32(&format!("{layer}.threshold_neg")).ok();
-        Ok(IntNeurons::new(
-            self.simd,
-            self.params.leak,
-            self.params.membrane_shift,
-            rest,
-            threshold,
-            negative,
-        ))
-    }
-
-    /// The token-wise linear layer `name` over `tokens` tokens (with its positional term if
-    /// `positional`).
+    /// The token-wise linear layer `name` over `tokens` tokens on inputs of magnitude at most
+    /// `max_value`, with the resting currents `rest`.
     fn linear(
         &self,
         name: &str,
-        tokens: usize,
-        positional: bool,
+        (tokens, max_value): (usize, i8),
+        rest: RestKind,
         layers: &mut Layers,
     ) -> Result<Synaptic, EngineError> {
         let bias = self.i32(&format!("{name}.bias"))?;
         let weight = self.store.i8(&format!("{name}.weight"))?;
-        let kernel = IntLinear::new(self.simd, weight, bias.len());
+        let kernel = IntLinear::new(self.simd, weight, bias.len(), tokens, max_value)?;
         let m = kernel.outputs();
-        let mut rest: Vec<i32> = (0..tokens * m).map(|i| bias[i % m]).collect();
-        if positional {
-            for (r, &p) in rest.iter_mut().zip(self.i32(&format!("{name}.pos"))?) {
-                *r += p;
+        let per_neuron = || (0..tokens * m).map(|i| bias[i % m]).collect::<Vec<_>>();
+        let rest = match rest {
+            RestKind::Bias => Rest::Channel(bias.to_vec()),
+            RestKind::Residual => Rest::Neuron(per_neuron()),
+            RestKind::Positional => {
+                let mut rest = per_neuron();
+                for (r, &p) in rest.iter_mut().zip(self.i32(&format!("{name}.pos"))?) {
+                    *r += p;
+                }
+                Rest::Neuron(rest)
             }
-        }
+        };
+        let threshold = self.i32(&format!("{name}.threshold"))?;
+        let negative = self.store.i32(&format!("{name}.threshold_neg")).ok();
+        let neurons = IntNeurons::new(
+            self.simd,
+            (self.params.leak, self.params.membrane_shift),
+            (tokens * m, m),
+            rest,
+            (threshold, negative),
+            kernel.flushes(),
+        );
         let dense = (tokens * kernel.inputs() * m) as u64;
         Ok(Synaptic {
-            neurons: self.neurons(name, rest)?,
+            neurons,
             layer: layers.register(name, tokens * m, dense),
             kernel,
         })
@@ -169,7 +218,7 @@ impl Builder<'_> {
                 self.store.i8(&tensor("weight"))?,
                 self.i32(&tensor("bias"))?,
                 self.i32(&tensor("threshold"))?,
-            );
+            )?;
             let n = kernel.output_len();
             let k2 = shape.kernel * shape.kernel;
             let dense = (n * shape.in_channels * k2) as u64;
@@ -181,7 +230,7 @@ impl Builder<'_> {
         }
         let last = convs.last().map_or(0, |c| c.raster.len());
         Ok(IntTrunk {
-            input: vec![0; encoder.neurons()],
+            input: EncoderRasters::new(encoder.neurons(), self.steps),
             encoder,
             encoder_layer,
             convs,
@@ -216,6 +265,7 @@ impl QuantNet {
         }
         let b = Builder {
             simd,
+            steps: neuron.time_steps,
             model,
             store,
             params,
@@ -235,11 +285,11 @@ impl QuantNet {
             layers,
         )?;
         let (d, nq, nk) = (g.embed, g.lidar.tokens, g.bev.tokens);
-        let embed_bev = b.linear("embed.bev", nk, true, layers)?;
-        let embed_lidar = b.linear("embed.lidar", nq, true, layers)?;
-        let q = b.linear("attn.q", nq, false, layers)?;
-        let k = b.linear("attn.k", nk, false, layers)?;
-        let v = b.linear("attn.v", nk, false, layers)?;
+        let embed_bev = b.linear("embed.bev", (nk, 1), RestKind::Positional, layers)?;
+        let embed_lidar = b.linear("embed.lidar", (nq, 1), RestKind::Positional, layers)?;
+        let q = b.linear("attn.q", (nq, 1), RestKind::Bias, layers)?;
+        let k = b.linear("attn.k", (nk, 1), RestKind::Bias, layers)?;
+        let v = b.linear("attn.v", (nk, 1), RestKind::Bias, layers)?;
         let shape = AttentionShape {
             heads: g.heads,
             head_dim: g.head_dim,
@@ -252,23 +302,25 @@ impl QuantNet {
             params.leak,
             params.membrane_shift,
             params.score_threshold,
-        );
+        )?;
         let score_layer = layers.register("attn.score", shape.score_neurons(), shape.dense_macs());
+        // O's sums are the attention's counts, in the wide sums.
         let o = IntNeurons::new(
             simd,
-            params.leak,
-            params.membrane_shift,
-            vec![0; nq * d],
-            &[params.value_threshold],
-            None,
+            (params.leak, params.membrane_shift),
+            (nq * d, d),
+            Rest::Channel(vec![0; d]),
+            (&[params.value_threshold], None),
+            true,
         );
         let o_layer = layers.register("attn.av", nq * d, shape.dense_macs());
-        let proj = b.linear("attn.o", nq, false, layers)?;
-        let ffn1 = b.linear("ffn.1", nq, false, layers)?;
-        let ffn2 = b.linear("ffn.2", nq, false, layers)?;
-        let head = b.linear("head.hidden", 1, false, layers)?;
+        let proj = b.linear("attn.o", (nq, 1), RestKind::Bias, layers)?;
+        // Its input is the residual R = Z + E2: counts up to 2.
+        let ffn1 = b.linear("ffn.1", (nq, 2), RestKind::Bias, layers)?;
+        let ffn2 = b.linear("ffn.2", (nq, 1), RestKind::Residual, layers)?;
+        let head = b.linear("head.hidden", (1, 1), RestKind::Bias, layers)?;
         let out_bias = b.i32("head.out.bias")?.to_vec();
-        let out = IntLinear::new(simd, store.i8("head.out.weight")?, out_bias.len());
+        let out = IntLinear::new(simd, store.i8("head.out.weight")?, out_bias.len(), 1, 1)?;
         let out_layer = layers.register("head.out", 0, (out.inputs() * out.outputs()) as u64);
         let unit = f64::from(1u32 << params.membrane_shift);
         let lambda_unit = store
@@ -297,6 +349,7 @@ impl QuantNet {
         let pixel_of_byte = std::array::from_fn(|b| (b as f64 * bev_scale).round() as i32);
         bev.encoder.read_bytes(&pixel_of_byte, neuron.time_steps);
         let rows = out_bias.len();
+        let out_sums = Sums::new(rows, out.flushes());
         Ok(QuantNet {
             time_steps: neuron.time_steps,
             shift: params.membrane_shift,
@@ -321,7 +374,7 @@ impl QuantNet {
             head,
             out,
             out_bias,
-            out_sum: vec![0; rows],
+            out_sums,
             out_layer,
             lambda: vec![0; rows],
             lambda_unit,
@@ -350,8 +403,12 @@ impl QuantNet {
             *p = i32::from(b);
         }
         for (p, &v) in self.lidar.encoder.pixels.iter_mut().zip(pseudo) {
-            // v is in [0, 1] after scaling (checked by the engine): the result is in 0..=2^16.
-            *p = (f64::from(v) * self.pseudo_unit).round() as i32;
+            // v is in [0, 1] after scaling (checked by the engine): x is in 0..=2^16.
+            let x = f64::from(v) * self.pseudo_unit;
+            // x.round() (half away from zero) without libm's `round`, which the portable build
+            // calls per pixel: for 0 <= x < 2^31 the truncation t is exact, and so is x - t.
+            let t = x as i32;
+            *p = t + i32::from(x - f64::from(t) >= 0.5);
         }
         self.begin_frame();
         for trunk in [&mut self.bev, &mut self.lidar] {
@@ -404,8 +461,7 @@ impl QuantNet {
         let tr = &mut trace;
         for trunk in [&mut self.bev, &mut self.lidar] {
             let last = trunk.convs.last().expect("a trunk has convs");
-            trunk.tokens.clear();
-            step_events(&last.raster, t, |i| trunk.tokens.push(i, 1));
+            trunk.tokens.set_step(&last.raster, t);
         }
         linear_step(
             &mut self.embed_bev,
@@ -480,7 +536,9 @@ impl QuantNet {
             &self.k.neurons.out,
             &self.v.neurons.out,
         );
-        let step = self.attention.step(t, inputs, &mut self.o.sum, score_trace);
+        let step = self
+            .attention
+            .step(t, inputs, &mut self.o.sums.wide, score_trace);
         let counts = &mut layers[self.score_layer].counts;
         counts.input_events += step.query_events;
         counts.synaptic_ops += step.score_ops;
@@ -501,19 +559,13 @@ impl QuantNet {
     /// `y_t = W_out G_t + b_out` in membrane units, summed into lambda.
     fn readout(&mut self, layers: &mut Layers) {
         let input = &self.head.neurons.out;
-        let ops = self.out.scatter(input, &mut self.out_sum);
+        let ops = self.out.scatter(input, &mut self.out_sums);
         let counts = &mut layers[self.out_layer].counts;
         counts.input_events += input.len() as u64;
         counts.synaptic_ops += ops;
         let shift = self.shift;
-        for ((l, s), &b) in self
-            .lambda
-            .iter_mut()
-            .zip(&mut self.out_sum)
-            .zip(&self.out_bias)
-        {
-            *l += i64::from((*s << shift) + b);
-            *s = 0;
+        for (i, (l, &b)) in self.lambda.iter_mut().zip(&self.out_bias).enumerate() {
+            *l += i64::from((self.out_sums.take(i) << shift) + b);
         }
     }
 }
@@ -532,37 +584,40 @@ fn trunk_frame(
     layers: &mut Layers,
     mut trace: Option<&mut Trace>,
 ) {
-    let degrees = trunk.encoder.encode(steps, &mut trunk.input);
+    let (degrees, mut input_spikes) = match &mut trunk.input {
+        EncoderRasters::Bytes(r) => trunk.encoder.encode(steps, r),
+        EncoderRasters::Words(r) => trunk.encoder.encode(steps, r),
+    };
     layers[trunk.encoder_layer].counts.macs += degrees;
-    let mut input_spikes = raster_spikes(&trunk.input);
     booked(
         layers,
         trunk.encoder_layer,
         trunk.input.len() * steps,
         input_spikes,
     );
-    record_rasters(
-        trace.as_deref_mut(),
-        trunk.encoder_layer,
-        steps,
-        &trunk.input,
-    );
+    let layer = trunk.encoder_layer;
+    match &trunk.input {
+        EncoderRasters::Bytes(r) => record_rasters(trace.as_deref_mut(), layer, steps, r),
+        EncoderRasters::Words(r) => record_rasters(trace.as_deref_mut(), layer, steps, r),
+    }
     for i in 0..trunk.convs.len() {
         let (done, rest) = trunk.convs.split_at_mut(i);
-        let input = done.last().map_or(&trunk.input, |prev| &prev.raster);
+        let input = done
+            .last()
+            .map_or(trunk.input.rasters(), |prev| Rasters::Words(&prev.raster));
         let conv = &mut rest[0];
-        let ops = conv.kernel.fire_frame(input, steps, &mut conv.raster);
+        let (ops, spikes) = conv.kernel.fire_frame(input, steps, &mut conv.raster);
         let counts = &mut layers[conv.layer].counts;
         counts.input_events += input_spikes;
         counts.synaptic_ops += ops;
-        input_spikes = raster_spikes(&conv.raster);
+        input_spikes = spikes;
         booked(layers, conv.layer, conv.raster.len() * steps, input_spikes);
         record_rasters(trace.as_deref_mut(), conv.layer, steps, &conv.raster);
     }
 }
 
 /// Records a layer's rasters step by step in the trace, if tracing (which allocates anyway).
-fn record_rasters(trace: Option<&mut Trace>, layer: usize, steps: usize, raster: &[u64]) {
+fn record_rasters<W: Word>(trace: Option<&mut Trace>, layer: usize, steps: usize, raster: &[W]) {
     let Some(trace) = trace else {
         return;
     };
@@ -582,7 +637,7 @@ fn linear_step(
     layers: &mut Layers,
     trace: Option<&mut Trace>,
 ) {
-    let ops = layer.kernel.scatter(input, &mut layer.neurons.sum);
+    let ops = layer.kernel.scatter(input, &mut layer.neurons.sums);
     let counts = &mut layers[layer.layer].counts;
     counts.input_events += input.len() as u64;
     counts.synaptic_ops += ops;
