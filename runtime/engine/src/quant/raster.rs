@@ -282,25 +282,10 @@ impl RasterConv {
         let g = self.geometry;
         self.scratch.twins.build(input, &g);
         let (neurons, scratch) = (&self.neurons, &mut self.scratch);
-        // One copy per lane type and leak form; the shift form is exact in i32 as in
-        // `IntNeurons::update`.
-        match (&self.rows, neurons.leak) {
-            (Rows::Narrow(rows), Leak::Shift(k)) => {
-                let frame = Frame { g, rows, neurons };
-                frame.run(input, steps, out, scratch, move |v, x| v + ((x - v) >> k))
-            }
-            (Rows::Narrow(rows), leak) => {
-                let frame = Frame { g, rows, neurons };
-                frame.run(input, steps, out, scratch, move |v, x| leak.apply(v, x))
-            }
-            (Rows::Wide(rows), Leak::Shift(k)) => {
-                let frame = Frame { g, rows, neurons };
-                frame.run(input, steps, out, scratch, move |v, x| v + ((x - v) >> k))
-            }
-            (Rows::Wide(rows), leak) => {
-                let frame = Frame { g, rows, neurons };
-                frame.run(input, steps, out, scratch, move |v, x| leak.apply(v, x))
-            }
+        // One copy per lane type and leak form (`Frame::run_with`).
+        match &self.rows {
+            Rows::Narrow(rows) => Frame { g, rows, neurons }.run_with(input, steps, out, scratch),
+            Rows::Wide(rows) => Frame { g, rows, neurons }.run_with(input, steps, out, scratch),
         }
     }
 }
@@ -330,6 +315,22 @@ struct Frame<'a, A, const L: usize> {
 }
 
 impl<A: Lane, const L: usize> Frame<'_, A, L> {
+    /// `run` with the neurons' leak as a closure of its own form: the shift form is exact in i32
+    /// as in `IntNeurons::update`.
+    #[inline(always)]
+    fn run_with<W: Word>(
+        &self,
+        input: &[W],
+        steps: usize,
+        out: &mut [u64],
+        scratch: &mut Scratch,
+    ) -> (u64, u64) {
+        match self.neurons.leak {
+            Leak::Shift(k) => self.run(input, steps, out, scratch, move |v, x| v + ((x - v) >> k)),
+            leak => self.run(input, steps, out, scratch, move |v, x| leak.apply(v, x)),
+        }
+    }
+
     /// Every position: copied from a twin or computed; returns the synaptic ops and the output
     /// spikes.
     #[inline(always)]
