@@ -1,0 +1,116 @@
+//! The tape against the graph formulation: degrees bit for bit, and every spiking network's
+//! gradients in f64 (a file of its own: it builds whole networks from `nets`, which uses the tape).
+
+use std::collections::BTreeMap;
+
+use spikedrive_model::{Preset, Variant};
+use tch::{Kind, nn};
+
+use super::*;
+use crate::export::{initial_model, load_into};
+use crate::nets::{NetSpec, QNet};
+use crate::rng::Rng;
+
+/// Frames of `n` images `[n, C, X, Y]` in [0, 1] (BEV-like multiples of 1/255), f64.
+fn frames(rng: &mut Rng, n: i64, shape: [i64; 3]) -> Tensor {
+    let len = (n * shape.iter().product::<i64>()) as usize;
+    let v: Vec<f64> = (0..len).map(|_| rng.below(256) as f64 / 255.0).collect();
+    Tensor::from_slice(&v).reshape([n, shape[0], shape[1], shape[2]])
+}
+
+/// The loss `sum(Q * w)` of one pass in f64 over four random frames of the `tiny` network of
+/// `variant`, and every parameter's gradient by name, through the graph or the tape.
+fn loss_and_gradients(variant: Variant, taped: bool) -> (f64, BTreeMap<String, Tensor>) {
+    let preset = Preset::by_name("tiny").unwrap();
+    let mut vs = nn::VarStore::new(Device::Cpu);
+    let net = QNet::new(&vs.root(), NetSpec::new(&preset, variant));
+    load_into(
+        &mut vs,
+        &initial_model(variant, &preset, 7, Some(6.0)).unwrap(),
+    )
+    .unwrap();
+    vs.double();
+    let spec = net.spec();
+    let mut rng = Rng::new(11);
+    let bev = frames(&mut rng, 4, spec.bev_input);
+    let pseudo = frames(&mut rng, 4, spec.lidar_input);
+    let w: Vec<f64> = (0..4 * spec.actions).map(|_| rng.uniform() - 0.5).collect();
+    let w = Tensor::from_slice(&w).reshape([4, spec.actions]);
+    let seeds = [1, 2, 3, 4];
+    let tape = Tape::new();
+    let q = match taped {
+        true => net.forward_taped(&bev, &pseudo, &seeds, &tape),
+        false => net.forward(&bev, &pseudo, &seeds),
+    };
+    let loss = (q * w).sum(Kind::Double);
+    match taped {
+        true => tape.backward(&loss),
+        false => loss.backward(),
+    }
+    let grads = vs.variables().into_iter().map(|(n, t)| (n, t.grad()));
+    (loss.double_value(&[]), grads.collect())
+}
+
+#[test]
+fn the_tape_gives_the_graph_gradients_through_every_spiking_network() {
+    for variant in [
+        Variant::Rate,
+        Variant::Fuzzy,
+        Variant::FuzzyNodec,
+        Variant::AnalogIn,
+        Variant::Gauss,
+    ] {
+        let (loss, want) = loss_and_gradients(variant, false);
+        let (taped_loss, got) = loss_and_gradients(variant, true);
+        assert_eq!(loss, taped_loss, "{variant:?}: the same forward pass");
+        let mut active = 0;
+        for (name, w) in &want {
+            let g = &got[name];
+            assert!(
+                g.defined() == w.defined(),
+                "{variant:?} {name}: gradient presence"
+            );
+            if !w.defined() {
+                continue;
+            }
+            let scale = w.abs().max().double_value(&[]);
+            let err = (g - w).abs().max().double_value(&[]);
+            assert!(
+                err <= 1e-10 * scale.max(1e-3),
+                "{variant:?} {name}: max error {err} of {scale}"
+            );
+            active += usize::from(scale > 0.0);
+        }
+        // Every layer learns: only a silent layer's weights may get no gradient.
+        assert!(
+            active * 10 >= want.len() * 9,
+            "{variant:?}: {active} of {} gradients nonzero",
+            want.len()
+        );
+        if variant.encoder().has_membership() {
+            for trunk in ["bev", "lidar"] {
+                let g = &got[&format!("enc.{trunk}.mf")];
+                let mf = g.abs().max().double_value(&[]);
+                assert!(
+                    mf > 0.0,
+                    "{variant:?}: the {trunk} membership functions learn"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn triangular_degrees_are_the_graph_formulation_bit_for_bit() {
+    let mut rng = Rng::new(5);
+    let pixels = frames(&mut rng, 3, [2, 5, 7]).to_kind(Kind::Float);
+    // Corners on the pixel grid (ties of rise and fall, degrees of exactly 0) and off it.
+    let corners = Tensor::from_slice(&[
+        0.0f32, 0.2, 0.4, -0.3, 0.3, 0.9, 0.5, 0.6, 1.2, 0.1, 0.45, 0.8, 0.2, 0.5, 0.8, 0.3, 0.35,
+        0.4,
+    ])
+    .reshape([2, 3, 3]);
+    let want = surrogate::triangular(&pixels, &corners);
+    let got = triangular_degrees::<f32>(&pixels, &corners);
+    assert!(got.equal(&want));
+}
