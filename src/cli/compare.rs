@@ -257,6 +257,8 @@ fn write_outputs(
     subjects: &[Subject],
     models: &[HeldOut],
 ) -> Result<()> {
+    // Before anything is written: regenerating tracked outputs must not mark the source dirty.
+    let commit = super::commit();
     let json = serde_json::json!({
         "episodes": args.episodes, "first_seed": args.seed, "models": models, "analysis": analysis,
     });
@@ -280,7 +282,7 @@ fn write_outputs(
             subjects,
             &Provenance {
                 command: &command_line(),
-                commit: &super::commit(),
+                commit: &commit,
                 figures: &figures,
             },
         );
