@@ -45,6 +45,29 @@ fn held_out_selected(report: &Value) -> &Value {
 }
 
 #[test]
+fn an_episode_of_eval_does_not_depend_on_the_episodes_before_it() {
+    // The rate encoder draws; its frame seeds follow (episode seed, step), not a counter over the run.
+    // A trained rate model, whose decisions do depend on the draws (a random tiny one's do not).
+    let rate =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("docs/runs/cpu-study/rate-cpu-s1/best");
+    let eval = |seed: &str, episodes: &str| {
+        json_of(
+            &bin()
+                .arg("eval")
+                .arg("--model")
+                .arg(&rate)
+                .args(["--seed", seed, "--episodes", episodes, "--json"])
+                .output()
+                .unwrap(),
+        )
+    };
+    let (four, alone) = (eval("100", "4"), eval("103", "1"));
+    for key in ["actions", "returns", "lengths"] {
+        assert_eq!(four[key][3], alone[key][0], "{key}");
+    }
+}
+
+#[test]
 fn compare_groups_models_by_variant_and_agrees_with_eval() {
     let s = Scratch::new("compare");
     let models = [
@@ -295,11 +318,48 @@ fn the_committed_results_are_reproduced_from_the_committed_runs() {
     );
     assert_eq!(fresh["analysis"], committed["analysis"]);
     assert_eq!(fresh["models"], committed["models"]);
+    for model in fresh["models"].as_array().unwrap() {
+        the_runtime_matches_the_training_record(&root, model);
+    }
     for csv in ["variants.csv", "tests.csv", "curves.csv"] {
         assert_eq!(
             std::fs::read_to_string(s.dir.join(csv)).unwrap(),
             std::fs::read_to_string(root.join("docs/results").join(csv)).unwrap(),
             "{csv}"
+        );
+    }
+}
+
+/// The runtime's held-out episodes of a run's selected model (`RUN/best`, an entry of the analysis'
+/// `models`) are the ones the training run recorded for that checkpoint in `heldout.jsonl`, episode
+/// by episode: the two evaluations seed the rate encoder alike (`episode_frame_seed`) and the engine
+/// decides as the training network does.
+fn the_runtime_matches_the_training_record(root: &std::path::Path, model: &Value) {
+    let name = model["model"].as_str().unwrap();
+    let run = root.join(name.strip_suffix("/best").expect("a run's selected model"));
+    let status: Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("status.json")).unwrap()).unwrap();
+    let step = &status["best"]["step"];
+    let heldout = std::fs::read_to_string(run.join("heldout.jsonl")).unwrap();
+    let record: Value = heldout
+        .lines()
+        .map(|l| serde_json::from_str::<Value>(l).unwrap())
+        .find(|r| &r["step"] == step)
+        .unwrap_or_else(|| panic!("{name}: no held-out record of step {step}"));
+    let returns = |v: &Value| -> Vec<f64> {
+        v["returns"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| r.as_f64().unwrap())
+            .collect()
+    };
+    let (runtime, training) = (returns(model), returns(&record));
+    assert_eq!(runtime.len(), training.len(), "{name}");
+    for (k, (a, b)) in runtime.iter().zip(&training).enumerate() {
+        assert!(
+            (a - b).abs() <= 1e-9,
+            "{name}: held-out episode {k} returns {a} in the runtime, {b} in training"
         );
     }
 }

@@ -14,8 +14,13 @@ compares the two cell for cell on scans recorded from the real env.
 
 Modes:
   (default)        --episodes N episodes on seeds --seed, --seed + 1, ... through a running daemon, one
-                   frame stream whose frame ids run on across episodes like `spikedrive eval`'s frame
-                   seeds; prints per episode the return, length, crash, mean speed and every action.
+                   frame stream per episode whose frame ids are the rate encoder's seeds of
+                   `spikedrive eval` (episode_frame_seed below); prints per episode the return, length,
+                   crash, mean speed and every action, and the grey this host's HighwayEnv gives the
+                   white lane markings (`white_grey`: 254 on the reference build, 255 on others).
+  --reference-white  maps the grey 255 of the lane markings to the reference build's 254 before
+                   publishing (the only palette entry that depends on the numpy build, docs/highway-v0.md
+                   section 10.1), which separates that rounding from everything else.
   --native BIN     also runs `BIN eval --json` on the same model and seeds and prints, per seed, whether
                    the episodes are identical (every action equal, returns within 1e-6) or the first step
                    where the actions differ, and both mean returns (table on stderr, JSON on stdout).
@@ -25,7 +30,7 @@ Modes:
                    pseudo-image at every --geometry.
 
 Usage: highway_bridge.py --model DIR [--service-prefix P] [--seed S] [--episodes N] [--frames N]
-       [--duration SEC] [--native SPIKEDRIVE] | --record-scans FILE --frames N [--geometry RxC:CELL ...]
+       [--duration SEC] [--native SPIKEDRIVE] [--reference-white] | --record-scans FILE --frames N [--geometry RxC:CELL ...]
 Needs: pip install highway-env==1.12.1 iceoryx2==0.10.0 (scripts/setup-python.sh).
 """
 
@@ -188,6 +193,24 @@ SHADOW_DECAY = 0.98
 EGO_SPEED_SCALE = 40.0
 # Vehicle body (highway_env/vehicle/kinematics.py, Vehicle.LENGTH / WIDTH).
 LENGTH, WIDTH = 5.0, 2.0
+# GrayscaleObservation's RGB weights (the bridge's config) and the lane markings' grey on the reference
+# numpy build (docs/highway-v0.md section 10.1).
+GREY_WEIGHTS = [0.299, 0.587, 0.114]
+REFERENCE_WHITE = 254
+# Stride of the rate encoder's per-episode frame seeds (runtime/engine/src/encoder.rs, episode_frame_seed).
+EPISODE_SEED_STRIDE = 0x100000001B3
+
+
+def episode_frame_seed(seed, step):
+    """The rate encoder's seed of decision `step` of the episode on `seed`, as `spikedrive eval` uses it."""
+    return (seed * EPISODE_SEED_STRIDE + step) % (1 << 64)
+
+
+def white_grey(shape):
+    """The grey this host's numpy gives a white pixel of a `shape` picture, the way GrayscaleObservation
+    converts (`np.dot` over RGB, then truncation to u8)."""
+    white = np.full((shape[0], shape[1], 3), 255, dtype=np.uint8)
+    return int(np.dot(white, GREY_WEIGHTS).clip(0, 255).astype(np.uint8)[0, 0])
 
 
 def axis(g, cell_index, d, cell):
@@ -294,7 +317,7 @@ def make_env(gym, sensors, policy_frequency, duration):
                     "type": "GrayscaleObservation",
                     "observation_shape": tuple(bev["size"]),
                     "stack_size": 1,
-                    "weights": [0.299, 0.587, 0.114],
+                    "weights": GREY_WEIGHTS,
                     "scaling": bev["scaling"],
                     "centering_position": [0.5, 0.5],
                 },
@@ -313,7 +336,7 @@ def make_env(gym, sensors, policy_frequency, duration):
 
 
 class DaemonLink:
-    """The frame publisher and decision subscriber of one bridge run: one stream, frame ids from 0."""
+    """The frame publisher and decision subscriber of one bridge run: a new stream per episode (`start_stream`)."""
 
     def __init__(self, iox2, prefix, wait_daemon, decision_timeout):
         self.iox2, self.decision_timeout = iox2, decision_timeout
@@ -330,10 +353,14 @@ class DaemonLink:
             if time.monotonic() > deadline:
                 raise SystemExit(f"highway_bridge: no daemon subscribed to {frames_name}")
             time.sleep(0.01)
-        self.stream_id = int.from_bytes(os.urandom(8), "little")
-        self.frame_id = 0
+        self.start_stream(0)
         self.counts = {"frames": 0, "decisions": 0, "rejected": 0, "unanswered": 0}
         self.latencies = []
+
+    def start_stream(self, first_frame_id):
+        """Starts a new frame stream (a fresh stream id) whose first frame gets `first_frame_id`."""
+        self.stream_id = int.from_bytes(os.urandom(8), "little")
+        self.frame_id = first_frame_id
 
     def publish(self, fill):
         """Sends one frame (`fill(frame)` writes its sensors) and returns the daemon's action for it."""
@@ -384,8 +411,9 @@ class DaemonLink:
 class Sensors:
     """The model's sensor geometry: its frame geometry, and the pseudo-image drawn from the env's scan."""
 
-    def __init__(self, manifest):
+    def __init__(self, manifest, reference_white=False):
         sensors = manifest["sensors"]
+        self.reference_white = reference_white
         self.bev, self.lidar, pseudo = sensors["bev"], sensors["lidar"], sensors["pseudo"]
         self.geometry = SensorGeometry(
             self.bev["size"][0], self.bev["size"][1], pseudo["size"][0], pseudo["size"][1], self.lidar["cells"],
@@ -408,7 +436,10 @@ class Sensors:
             k.vx, k.vy = float(ego.velocity[0]), float(ego.velocity[1])
             k.heading, k.speed = float(ego.heading), float(ego.speed)
             n_bev = self.bev["size"][0] * self.bev["size"][1]
-            np.ctypeslib.as_array(frame.bev)[:n_bev] = np.asarray(grey[-1], dtype=np.uint8).reshape(-1)
+            bev = np.ctypeslib.as_array(frame.bev)[:n_bev]
+            bev[:] = np.asarray(grey[-1], dtype=np.uint8).reshape(-1)
+            if self.reference_white:
+                bev[bev == 255] = REFERENCE_WHITE
             np.ctypeslib.as_array(frame.lidar)[: self.lidar["cells"]] = scan
             grid = self.pseudo.render(scan, ego.heading, ego.speed)
             np.ctypeslib.as_array(frame.pseudo)[: grid.size] = grid.reshape(-1)
@@ -419,6 +450,7 @@ class Sensors:
 def drive_episode(env, link, sensors, seed, max_frames):
     """One episode on `seed`, every action decided by the daemon; its return, length and actions."""
     obs, _ = env.reset(seed=seed)
+    link.start_stream(episode_frame_seed(seed, 0))
     episode = {"seed": seed, "return": 0.0, "length": 0, "done": False, "crashed": False, "actions": []}
     speed = 0.0
     while not episode["done"] and (max_frames is None or episode["length"] < max_frames):
@@ -555,6 +587,8 @@ def parse_args():
     parser.add_argument("--duration", type=float, default=None, help="episode length [s] (highway-v0: 40)")
     parser.add_argument("--native", metavar="SPIKEDRIVE",
                         help="compare every episode with `SPIKEDRIVE eval` of the same model and seeds")
+    parser.add_argument("--reference-white", action="store_true",
+                        help="publish the lane markings' grey 255 as the reference build's 254 (see above)")
     parser.add_argument("--record-scans", metavar="FILE",
                         help="no daemon: record LiDAR scans and pseudo-images of one episode (see above)")
     parser.add_argument("--geometry", type=parse_geometry, action="append",
@@ -585,7 +619,7 @@ def main():
 
     with open(os.path.join(args.model, "manifest.json"), encoding="utf-8") as f:
         manifest = json.load(f)
-    sensors = Sensors(manifest)
+    sensors = Sensors(manifest, args.reference_white)
     env = make_env(gym, manifest["sensors"], manifest["policy_frequency"], args.duration)
     if args.record_scans:
         pseudo = manifest["sensors"]["pseudo"]
@@ -604,6 +638,8 @@ def main():
             print(f"highway_bridge: episode {len(episodes)}/{args.episodes} (seed {seed}) return "
                   f"{episodes[-1]['return']:.4f}", file=sys.stderr, flush=True)
     summary = dict(link.counts)
+    summary["white_grey"] = white_grey(manifest["sensors"]["bev"]["size"])
+    summary["reference_white"] = args.reference_white
     summary["steps"] = sum(e["length"] for e in episodes)
     summary["mean_return"] = mean([e["return"] for e in episodes])
     summary["latency_us"] = {"p50": percentile(link.latencies, 0.5), "p99": percentile(link.latencies, 0.99),

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use serde_json::json;
-use spikedrive_engine::{Engine, FrameInput, Inference};
+use spikedrive_engine::{Engine, FrameInput, Inference, episode_frame_seed};
 use spikedrive_highway::{Action, Env};
 use spikedrive_model::{Model, Variant};
 use spikedrive_scene::{SensorRig, highway_config};
@@ -15,6 +15,12 @@ use crate::analysis::runs::ACTIONS;
 
 /// Arguments of `spikedrive eval`.
 #[derive(clap::Args, Debug)]
+#[command(
+    after_help = "Each episode is independent of the others: the rate encoder's seed for decision t of \
+    the episode on seed s is s * 0x100000001B3 + t (the training crate's held-out evaluation and \
+    tools/highway_bridge.py seed frames the same way), so `--seed 103 --episodes 1` drives the same \
+    episode as the fourth of `--seed 100 --episodes 4`."
+)]
 pub(crate) struct Args {
     /// Model folder (manifest.json + model.safetensors), e.g. RUN/best.
     #[arg(long, value_name = "DIR")]
@@ -105,7 +111,6 @@ pub(crate) fn evaluate(dir: &Path, first_seed: u64, episodes: u64) -> Result<Eva
         firing_rates: vec![],
     };
     let mut rates = LayerRates::default();
-    let mut frame = 0u64;
     for seed in first_seed..first_seed + episodes {
         env.reset(Some(seed));
         let (mut ret, mut speed, mut len) = (0.0, 0.0, 0u64);
@@ -115,13 +120,12 @@ pub(crate) fn evaluate(dir: &Path, first_seed: u64, episodes: u64) -> Result<Eva
             let input = FrameInput {
                 bev: &obs.bev,
                 pseudo: &obs.pseudo,
-                seed: frame,
+                seed: episode_frame_seed(seed, len),
             };
             let inference = engine.infer(&input)?;
             rates.add(inference);
             let action = inference.action;
             actions.push(u8::try_from(action).context("action index beyond u8")?);
-            frame += 1;
             let out = env.step(Action::ALL[action]);
             ret += out.reward;
             speed += out.info.speed;

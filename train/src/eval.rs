@@ -4,6 +4,7 @@
 //! seeds, every episode's seed, return, mean speed, crash, length and the count of each action taken.
 
 use serde::{Deserialize, Serialize};
+use spikedrive_engine::episode_frame_seed;
 use spikedrive_highway::{Action, Env, HighwayConfig};
 
 use crate::dqn::Dqn;
@@ -144,7 +145,7 @@ pub fn drive(
         }
         let seeds: Vec<u64> = alive
             .iter()
-            .map(|&i| frame_seed(first_seed + i as u64, stats[i].length))
+            .map(|&i| episode_frame_seed(first_seed + i as u64, stats[i].length))
             .collect();
         let actions = dqn.greedy(&bev, &pseudo, &seeds);
         let mut still = Vec::with_capacity(alive.len());
@@ -163,12 +164,6 @@ pub fn drive(
         alive = still;
     }
     Ok(stats)
-}
-
-/// Rate-encoder seed of decision `t` of the test episode on `seed` (any fixed map works; this one
-/// keeps frames of different episodes apart).
-fn frame_seed(seed: u64, t: u64) -> u64 {
-    seed.wrapping_mul(0x100_0000_01B3).wrapping_add(t)
 }
 
 #[cfg(test)]

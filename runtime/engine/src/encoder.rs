@@ -37,6 +37,21 @@ pub fn rate_uniform(seed: u64, stream: u64, step: u64, element: u64) -> f32 {
     (z >> 40) as f32 / (1u32 << 24) as f32
 }
 
+/// Multiplier of [`episode_frame_seed`]: the 64-bit FNV prime, so the seeds of two episodes' frames
+/// stay apart for any realistic episode length (2^40 decisions).
+const EPISODE_SEED_STRIDE: u64 = 0x100_0000_01B3;
+
+/// The rate encoder's seed for decision `step` (0-based) of the episode on `episode_seed`:
+/// `episode_seed * 0x100000001B3 + step`, wrapping. Evaluation (the training crate's and
+/// `spikedrive eval`) and the HighwayEnv bridge (`tools/highway_bridge.py`, as the frame ids of one
+/// stream per episode) all seed frames this way, so an episode's spikes depend on its own seed and
+/// step alone, not on which episodes were driven before it.
+pub fn episode_frame_seed(episode_seed: u64, step: u64) -> u64 {
+    episode_seed
+        .wrapping_mul(EPISODE_SEED_STRIDE)
+        .wrapping_add(step)
+}
+
 /// Which membership function family a bank holds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum MembershipKind {

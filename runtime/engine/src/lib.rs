@@ -64,7 +64,7 @@ mod quant;
 mod spiking;
 mod tensors;
 
-pub use encoder::rate_uniform;
+pub use encoder::{episode_frame_seed, rate_uniform};
 pub use error::EngineError;
 pub use ledger::{Energy, LayerOps, OpCounts, Trace};
 pub use network::{Engine, FrameInput, Inference, MAX_ACTIONS};
