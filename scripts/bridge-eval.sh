@@ -3,11 +3,13 @@
 # held-out seeds, beside the native simulator's `spikedrive eval` of the same model and seeds (the batch
 # comparison of docs/bridge.md). Writes OUT.json (every episode of both simulators, the agreement per
 # seed) and OUT.txt (the per-seed table), each atomically once the run is complete.
-#   usage: scripts/bridge-eval.sh MODEL OUT [FIRST_SEED [EPISODES]]     (defaults: 100, 50)
+#   usage: scripts/bridge-eval.sh MODEL OUT [FIRST_SEED [EPISODES [BRIDGE_OPTION...]]]  (defaults: 100, 50)
+# (bridge options, e.g. --reference-white, go to tools/highway_bridge.py as they are).
 # SPIKEDRIVE_BIN names the binary to use (default: target/release/spikedrive, built if absent).
 set -euo pipefail
-[ $# -ge 2 ] || { sed -n 2,7p "$0"; exit 2; }
+[ $# -ge 2 ] || { sed -n 2,8p "$0"; exit 2; }
 model=$1 out=$2 seed=${3:-100} episodes=${4:-50}
+shift $(($# < 4 ? $# : 4))
 root=$(cd "$(dirname "$0")/.." && pwd)
 py=$("$root/scripts/setup-python.sh")
 bin=${SPIKEDRIVE_BIN:-$root/target/release/spikedrive}
@@ -19,7 +21,7 @@ prefix="bridge-eval-$$"
 daemon=$!
 trap 'kill "$daemon" 2>/dev/null || true; wait "$daemon" 2>/dev/null || true; rm -f "$out.json.tmp" "$out.txt.tmp"' EXIT
 "$py" "$root/tools/highway_bridge.py" --model "$model" --service-prefix "$prefix" \
-    --seed "$seed" --episodes "$episodes" --native "$bin" >"$out.json.tmp" 2>"$out.txt.tmp"
+    --seed "$seed" --episodes "$episodes" --native "$bin" "$@" >"$out.json.tmp" 2>"$out.txt.tmp"
 sync "$out.json.tmp" "$out.txt.tmp"
 mv "$out.json.tmp" "$out.json"
 mv "$out.txt.tmp" "$out.txt"

@@ -13,7 +13,7 @@ use std::ffi::OsString;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
-use common::{Scratch, bin, finish, signal, u};
+use common::{Scratch, bin, finish, signal, succeeded, u};
 use serde_json::Value;
 use spikedrive_highway::sensors::{LidarConfig, PseudoImageConfig, PseudoImageSensor};
 use spikedrive_highway::vehicle::{Vehicle, VehicleKind};
@@ -208,12 +208,7 @@ fn native_eval(model: &Path, first: u64, episodes: u64) -> Value {
         ])
         .output()
         .expect("cannot run spikedrive eval");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("eval prints JSON")
+    serde_json::from_str(&succeeded(&out, "spikedrive eval")).expect("eval prints JSON")
 }
 
 #[test]
@@ -303,11 +298,7 @@ fn bridge_eval_script_writes_the_comparison_of_both_simulators() {
     .env("IOX2_LOG_LEVEL", "Error")
     .output()
     .unwrap();
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
+    succeeded(&run, "scripts/bridge-eval.sh");
     let json: Value =
         serde_json::from_slice(&std::fs::read(out.with_extension("json")).unwrap()).unwrap();
     assert_eq!(json["identical"], 1, "{json}");

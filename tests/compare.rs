@@ -7,7 +7,7 @@ mod common;
 
 use std::path::PathBuf;
 
-use common::{Scratch, bin};
+use common::{Scratch, bin, succeeded};
 use serde_json::Value;
 use spikedrive_model::{Model, Preset, Variant};
 
@@ -26,12 +26,7 @@ fn model(s: &Scratch, variant: Variant, seed: u64) -> PathBuf {
 }
 
 fn json_of(out: &std::process::Output) -> Value {
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap()
+    serde_json::from_str(&succeeded(out, "spikedrive")).unwrap()
 }
 
 /// The held-out table of the selected checkpoints.
@@ -304,11 +299,7 @@ fn the_committed_results_are_reproduced_from_the_committed_runs() {
         .arg(&s.dir)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    succeeded(&out, "spikedrive compare");
     let read = |p: PathBuf| -> Value {
         serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
     };

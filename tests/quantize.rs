@@ -9,42 +9,35 @@ mod common;
 
 use std::process::Stdio;
 
-use common::{Scratch, bin, finish, u};
+use common::{Scratch, bin, finish, succeeded, u};
 use serde_json::Value;
 use spikedrive_model::Model;
-
-fn stdout_of(out: &std::process::Output) -> String {
-    assert!(
-        out.status.success(),
-        "failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
 
 #[test]
 fn a_quantized_model_runs_in_infer_and_in_a_reported_drive() {
     let s = Scratch::new("quantize");
     let model = s.model();
     let out = s.dir.join("int6");
-    let text = stdout_of(
+    let text = succeeded(
         &bin()
             .args(["quantize", "--bits", "6"])
             .arg(&model)
             .arg(&out)
             .output()
             .unwrap(),
+        "spikedrive",
     );
     assert!(
         text.contains("6-bit (per-channel scales) fuzzy model"),
         "{text}"
     );
-    let text = stdout_of(
+    let text = succeeded(
         &bin()
             .args(["infer", "--random", "2", "--model"])
             .arg(&out)
             .output()
             .unwrap(),
+        "spikedrive",
     );
     assert!(text.contains("energy (int8)"), "{text}");
     let report = s.dir.join("report");
@@ -89,7 +82,7 @@ fn dequantized_writes_the_f32_model_of_the_rounded_values() {
     for (out, extra) in [(&q, None), (&f, Some("--dequantized"))] {
         let mut cmd = bin();
         cmd.args(["quantize", "--bits", "8"]).args(extra);
-        stdout_of(&cmd.arg(&model).arg(out).output().unwrap());
+        succeeded(&cmd.arg(&model).arg(out).output().unwrap(), "spikedrive");
     }
     let (q, f) = (Model::load(&q).unwrap(), Model::load(&f).unwrap());
     assert!(f.quantized().is_none() && q.quantized().is_some());
@@ -104,7 +97,7 @@ fn eval_reports_the_firing_rates_of_the_shipped_8_bit_model() {
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .output()
         .unwrap();
-    let v: Value = serde_json::from_str(&stdout_of(&out)).unwrap();
+    let v: Value = serde_json::from_str(&succeeded(&out, "spikedrive")).unwrap();
     let rates = v["firing_rates"].as_object().unwrap();
     for layer in ["enc.bev", "bev.conv1", "attn.q", "ffn.2", "head.hidden"] {
         let rate = rates[layer].as_f64().unwrap();
@@ -125,7 +118,7 @@ fn compare_keeps_a_quantized_model_apart_from_its_variant() {
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .output()
         .unwrap();
-    let text = stdout_of(&out);
+    let text = succeeded(&out, "spikedrive");
     let rows: Vec<&str> = text.lines().take(4).collect();
     assert!(
         rows.iter()
@@ -151,7 +144,7 @@ fn bad_bit_widths_variants_and_targets_are_refused() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("4..=8"));
     let gauss = s.dir.join("gauss");
-    stdout_of(
+    succeeded(
         &bin()
             .args([
                 "init-model",
@@ -165,6 +158,7 @@ fn bad_bit_widths_variants_and_targets_are_refused() {
             .arg(&gauss)
             .output()
             .unwrap(),
+        "spikedrive",
     );
     let out = bin()
         .args(["quantize", "--bits", "8"])

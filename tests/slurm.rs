@@ -14,7 +14,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use common::sweep::{self, EVAL_EVERY, STEPS};
-use common::{Scratch, bin};
+use common::{Scratch, bin, succeeded};
 use serde_json::Value;
 
 /// Bound of each wait on the cluster (the whole array takes well under a minute when healthy).
@@ -64,12 +64,7 @@ impl Cluster {
     /// Runs a client command; panics with its output when it fails.
     fn ok(&self, name: &str, args: &[&str]) -> String {
         let out = self.client(name).args(args).output().unwrap();
-        assert!(
-            out.status.success(),
-            "{name} {args:?}: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        String::from_utf8_lossy(&out.stdout).into_owned()
+        succeeded(&out, &format!("{name} {args:?}"))
     }
 }
 
@@ -149,12 +144,9 @@ fn sweep_job_array_survives_preemption_on_a_real_slurm() {
         .arg(&file)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let job = String::from_utf8_lossy(&out.stdout).trim().to_owned();
+    let job = succeeded(&out, "spikedrive sweep slurm --submit")
+        .trim()
+        .to_owned();
     assert!(
         job.parse::<u64>().is_ok(),
         "sweep slurm --submit printed {job:?}"

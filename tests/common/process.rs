@@ -27,6 +27,18 @@ pub(crate) fn bin() -> Command {
     cmd
 }
 
+/// The standard output of a finished command, as text; panics with `what` and its stderr if the
+/// command failed.
+pub(crate) fn succeeded(out: &std::process::Output, what: &str) -> String {
+    assert!(
+        out.status.success(),
+        "{what} failed ({}): {}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
 /// Starts `spikedrive <subcommand> --json` on `prefix` with `model` (`None`: the shipped model) and
 /// `extra` arguments, stdout and stderr captured for [`finish_within`].
 pub(crate) fn spawn(subcommand: &str, model: Option<&Path>, prefix: &str, extra: &[&str]) -> Child {
