@@ -6,7 +6,7 @@ use std::process::Output;
 
 use serde_json::Value;
 
-use super::bin;
+use super::{bin, succeeded};
 
 /// Training budget of every run.
 pub(crate) const STEPS: u64 = 200;
@@ -42,13 +42,7 @@ pub(crate) fn write(dir: &Path, name: &str) -> PathBuf {
 
 /// The stdout of a successful command as JSON; panics with its stderr otherwise.
 pub(crate) fn json(out: &Output) -> Value {
-    assert!(
-        out.status.success(),
-        "{}\n{}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap()
+    serde_json::from_str(&succeeded(out, "spikedrive")).unwrap()
 }
 
 /// `spikedrive sweep status FILE --json`.
