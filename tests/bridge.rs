@@ -12,8 +12,9 @@ mod common;
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
+use std::time::Duration;
 
-use common::{Scratch, bin, finish, signal, succeeded, u};
+use common::{Scratch, bin, finish, finish_within, signal, succeeded, u};
 use serde_json::Value;
 use spikedrive_highway::sensors::{LidarConfig, PseudoImageConfig, PseudoImageSensor};
 use spikedrive_highway::vehicle::{Vehicle, VehicleKind};
@@ -25,6 +26,10 @@ const SHIPPED: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/models/default");
 const IDENTITY_SEEDS: (u64, u64) = (100, 3);
 /// Identical episodes have returns within this (the bridge's own criterion too).
 const RETURN_TOLERANCE: f64 = 1e-6;
+/// Bound on one bridge run. highway-env steps at about two policy steps a second in Python, and the
+/// debug-build daemon and native evaluation add to that: three episodes took longer than the
+/// common 90 s bound on a 2-core host that was busy with other work.
+const BRIDGE_TIMEOUT: Duration = Duration::from_secs(600);
 
 /// The Python interpreter, or `None` (after saying so) outside CI when it is not configured.
 fn python(test: &str) -> Option<OsString> {
@@ -43,6 +48,11 @@ fn python(test: &str) -> Option<OsString> {
 }
 
 /// `highway_bridge.py --model MODEL ARGS...`, stdout and stderr captured for [`finish`].
+/// Waits for a bridge started by [`bridge`] and returns its JSON summary.
+fn finish_bridge(child: std::process::Child, what: &str) -> Value {
+    finish_within(child, what, BRIDGE_TIMEOUT)
+}
+
 fn bridge(python: &OsString, model: &Path, args: &[&str]) -> std::process::Child {
     Command::new(python)
         .arg(concat!(
@@ -68,7 +78,7 @@ fn real_highway_env_episode_is_answered_frame_by_frame() {
     let model = s.model();
     let daemon = s.daemon(&model, &[]);
     let args = ["--service-prefix", &s.prefix, "--duration", "3"];
-    let b = finish(bridge(&python, &model, &args), "highway bridge");
+    let b = finish_bridge(bridge(&python, &model, &args), "highway bridge");
     signal(&daemon, "-TERM");
     let d = finish(daemon, "daemon");
     let frames = u(&b, "frames");
@@ -155,7 +165,7 @@ fn bridge_pseudo_image_equals_the_rust_sensor_cell_for_cell() {
         "--geometry",
         "150x150:0.5",
     ];
-    let summary = finish(
+    let summary = finish_bridge(
         bridge(&python, Path::new(SHIPPED), &args),
         "bridge --record-scans",
     );
@@ -232,7 +242,7 @@ fn shipped_model_drives_the_same_episodes_in_highway_env_and_natively() {
         "--native",
         spikedrive,
     ];
-    let b = finish(bridge(&python, &model, &args), "highway bridge");
+    let b = finish_bridge(bridge(&python, &model, &args), "highway bridge");
     signal(&daemon, "-TERM");
     finish(daemon, "daemon");
     let native = native_eval(&model, first, episodes);

@@ -11,7 +11,7 @@ use std::process::Child;
 use std::time::Duration;
 
 #[allow(unused_imports)] // each test binary uses a different subset
-pub(crate) use process::{Monitor, bin, signal, succeeded};
+pub(crate) use process::{Monitor, bin, finish_within, signal, succeeded};
 use serde_json::Value;
 use spikedrive_ipc::decision::Decision;
 use spikedrive_ipc::services::ServiceNames;
