@@ -10,6 +10,7 @@
 
 mod attention;
 mod encoder;
+mod index;
 mod layer;
 mod raster;
 
@@ -213,7 +214,12 @@ impl Builder<'_> {
         for shape in &trunk.convs {
             let tensor = |kind: &str| format!("{}.{kind}", shape.name);
             let kernel = RasterConv::new(
-                (self.simd, self.params.leak, self.params.membrane_shift),
+                (
+                    self.simd,
+                    self.params.leak,
+                    self.params.membrane_shift,
+                    self.steps,
+                ),
                 shape,
                 self.store.i8(&tensor("weight"))?,
                 self.i32(&tensor("bias"))?,
