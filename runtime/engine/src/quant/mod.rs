@@ -10,7 +10,6 @@
 
 mod attention;
 mod encoder;
-mod index;
 mod layer;
 mod raster;
 
@@ -214,12 +213,7 @@ impl Builder<'_> {
         for shape in &trunk.convs {
             let tensor = |kind: &str| format!("{}.{kind}", shape.name);
             let kernel = RasterConv::new(
-                (
-                    self.simd,
-                    self.params.leak,
-                    self.params.membrane_shift,
-                    self.steps,
-                ),
+                (self.simd, self.params.leak, self.params.membrane_shift),
                 shape,
                 self.store.i8(&tensor("weight"))?,
                 self.i32(&tensor("bias"))?,

@@ -3,16 +3,15 @@
 //! input may also be one byte per neuron when the frame has at most 8 steps, [`Word`]).
 //!
 //! The trunk depends on nothing after it, so each output position is visited once per frame, in
-//! chunks of up to eight steps (the bits of one raster byte). The input's nonzero bytes of each
-//! chunk are indexed once per frame ([`ChunkIndex`]: those firing at every step of the chunk and
-//! the others, per position), so a receptive field's active taps are one range per kernel row.
-//! For a chunk, each tap that fires at every step adds its weight row once into a current shared
-//! by all steps; each other active tap adds its row into the current of every step, masked to
+//! chunks of up to eight steps (the bits of one raster byte). For a chunk, the taps (ky, kx, c) of
+//! the position's receptive field whose input fires at some step of the chunk are collected
+//! (branch-free: every tap is written, the count advances past a nonzero byte); then for each
+//! collected tap its weight row is added into the current of every step of the chunk, masked to
 //! zero at the steps where the input is silent, the currents of all steps held in registers; then
-//! the position's neurons advance through the chunk's steps in order. This runs the same integer
-//! additions as step by step, regrouped, plus additions of zero, and integer addition is
-//! associative while nothing overflows, so the currents, hence the spikes, are exactly those of
-//! one step at a time.
+//! the position's neurons advance through the chunk's steps in order. The masked adds run the same
+//! integer additions as step by step plus additions of zero, and integer addition is associative
+//! while nothing overflows, so the currents, hence the spikes, are exactly those of one step at a
+//! time.
 //!
 //! Currents are i16 where the layer's worst case allows: a step's current of output channel o is a
 //! sum of weights of distinct taps (inputs are spikes 0/1), so every partial sum lies within
@@ -31,7 +30,6 @@
 
 use std::ops::{Add, BitAnd, BitOr, BitXor};
 
-use super::index::{ChunkIndex, MAX_INPUT};
 use crate::error::EngineError;
 use crate::simd::Simd;
 use spikedrive_model::{ConvShape, Leak};
@@ -41,6 +39,9 @@ pub(crate) const MAX_STEPS: usize = 64;
 
 /// Steps of one chunk: the bits of one raster byte.
 const CHUNK: usize = 8;
+
+/// Taps of a receptive field are numbered below this (24 bits beside a raster byte in a u32).
+const MAX_FAN_IN: usize = 1 << 24;
 
 /// A raster: bit t says "spike at step t". A layer's input may be bytes (frames of up to 8
 /// steps: the encoder's rasters, the largest, take an eighth of the memory) or u64 words.
@@ -133,11 +134,11 @@ struct Geometry {
 }
 
 impl Geometry {
-    /// The input position of the first tap of kernel row `ky` of the field of (ox, oy); the row
-    /// is `kernel` contiguous positions.
+    /// Index of the first input raster of kernel row `ky` of the field of (ox, oy); the row is
+    /// `kernel * in_channels` contiguous rasters.
     #[inline(always)]
-    fn field_position(&self, ox: usize, oy: usize, ky: usize) -> usize {
-        (ox * self.stride + ky) * self.input[1] + oy * self.stride
+    fn field_start(&self, ox: usize, oy: usize, ky: usize) -> usize {
+        ((ox * self.stride + ky) * self.input[1] + oy * self.stride) * self.in_channels
     }
 }
 
@@ -164,8 +165,9 @@ pub(crate) struct RasterConv {
 /// Per-frame buffers of one conv.
 #[derive(Clone, Debug)]
 struct Scratch {
-    /// The input's index of each chunk of the frame's steps.
-    indexes: Vec<ChunkIndex>,
+    /// The collected taps of one position's chunk, `tap << 8 | raster byte` (one slot per tap of
+    /// a field, written branch-free).
+    taps: Vec<u32>,
     /// Membranes of one position, per padded channel.
     membrane: Vec<i32>,
     /// Synaptic ops of each position this frame.
@@ -174,10 +176,9 @@ struct Scratch {
 }
 
 impl RasterConv {
-    /// From a PyTorch-layout weight [out, in, kh, kw], the bias and thresholds per out channel,
-    /// for frames of `steps` (<= [`MAX_STEPS`]) steps.
+    /// From a PyTorch-layout weight [out, in, kh, kw], the bias and thresholds per out channel.
     pub(crate) fn new(
-        (simd, leak, shift, steps): (Simd, Leak, u32, usize),
+        (simd, leak, shift): (Simd, Leak, u32),
         shape: &ConvShape,
         weight: &[i8],
         bias: &[i32],
@@ -185,13 +186,11 @@ impl RasterConv {
     ) -> Result<RasterConv, EngineError> {
         let (ci, co, k) = (shape.in_channels, shape.out_channels, shape.kernel);
         let fan_in = ci * k * k;
-        let positions = shape.input[0] * shape.input[1];
-        let inputs = positions * ci;
-        if inputs >= MAX_INPUT {
+        if fan_in >= MAX_FAN_IN {
             return Err(EngineError::Unsupported {
                 reason: format!(
-                    "{}: {inputs} input neurons (the integer engine takes fewer than 2^24 per \
-                     conv)",
+                    "{}: {fan_in} taps per receptive field (the integer engine takes fewer than \
+                     2^24)",
                     shape.name
                 ),
             });
@@ -238,7 +237,7 @@ impl RasterConv {
                 threshold: pad(threshold, i32::MAX),
             },
             scratch: Scratch {
-                indexes: vec![ChunkIndex::new(inputs, positions); steps.div_ceil(CHUNK)],
+                taps: vec![0; fan_in],
                 membrane: vec![0; channels],
                 ops: vec![0; shape.output[0] * shape.output[1]],
                 twins: Twins::new(shape.input),
@@ -281,26 +280,12 @@ impl RasterConv {
     #[inline(always)]
     fn frame_on<W: Word>(&mut self, input: &[W], steps: usize, out: &mut [u64]) -> (u64, u64) {
         let g = self.geometry;
-        assert!(
-            steps.div_ceil(CHUNK) <= self.scratch.indexes.len(),
-            "{steps} steps: more than the conv was made for"
-        );
-        let scratch = &mut self.scratch;
-        let indexes = &mut scratch.indexes[..steps.div_ceil(CHUNK)];
-        for (index, first) in indexes.iter_mut().zip((0..steps).step_by(CHUNK)) {
-            index.begin(first, (steps - first).min(CHUNK));
-        }
-        // One pass over the input: the twin counts, and each chunk's index, whose positions
-        // equal to their left or upper partner are copies of it.
-        scratch.twins.build(input, &g, indexes);
-        for index in indexes.iter_mut() {
-            index.end(g.input[0] * g.input[1]);
-        }
+        self.scratch.twins.build(input, &g);
         let (neurons, scratch) = (&self.neurons, &mut self.scratch);
         // One copy per lane type and leak form (`Frame::run_with`).
         match &self.rows {
-            Rows::Narrow(rows) => Frame { g, rows, neurons }.run_with(steps, out, scratch),
-            Rows::Wide(rows) => Frame { g, rows, neurons }.run_with(steps, out, scratch),
+            Rows::Narrow(rows) => Frame { g, rows, neurons }.run_with(input, steps, out, scratch),
+            Rows::Wide(rows) => Frame { g, rows, neurons }.run_with(input, steps, out, scratch),
         }
     }
 }
@@ -333,18 +318,25 @@ impl<A: Lane, const L: usize> Frame<'_, A, L> {
     /// `run` with the neurons' leak as a closure of its own form: the shift form is exact in i32
     /// as in `IntNeurons::update`.
     #[inline(always)]
-    fn run_with(&self, steps: usize, out: &mut [u64], scratch: &mut Scratch) -> (u64, u64) {
+    fn run_with<W: Word>(
+        &self,
+        input: &[W],
+        steps: usize,
+        out: &mut [u64],
+        scratch: &mut Scratch,
+    ) -> (u64, u64) {
         match self.neurons.leak {
-            Leak::Shift(k) => self.run(steps, out, scratch, move |v, x| v + ((x - v) >> k)),
-            leak => self.run(steps, out, scratch, move |v, x| leak.apply(v, x)),
+            Leak::Shift(k) => self.run(input, steps, out, scratch, move |v, x| v + ((x - v) >> k)),
+            leak => self.run(input, steps, out, scratch, move |v, x| leak.apply(v, x)),
         }
     }
 
     /// Every position: copied from a twin or computed; returns the synaptic ops and the output
     /// spikes.
     #[inline(always)]
-    fn run(
+    fn run<W: Word>(
         &self,
+        input: &[W],
         steps: usize,
         out: &mut [u64],
         scratch: &mut Scratch,
@@ -373,8 +365,7 @@ impl<A: Lane, const L: usize> Frame<'_, A, L> {
                     }
                     None => {
                         let out = &mut out[p * co..(p + 1) * co];
-                        let (indexes, membrane) = (&scratch.indexes, &mut scratch.membrane);
-                        self.position(indexes, (ox, oy), steps, out, membrane, leak)
+                        self.position(input, (ox, oy), steps, out, scratch, leak)
                     }
                 };
                 ops += scratch.ops[p];
@@ -388,26 +379,27 @@ impl<A: Lane, const L: usize> Frame<'_, A, L> {
         (ops, spikes)
     }
 
-    /// One position through all steps into its `out` rasters, from the frame's chunk indexes;
-    /// returns its synaptic ops.
+    /// One position through all steps into its `out` rasters; returns its synaptic ops.
     #[inline(always)]
-    fn position(
+    fn position<W: Word>(
         &self,
-        indexes: &[ChunkIndex],
+        input: &[W],
         (ox, oy): (usize, usize),
         steps: usize,
         out: &mut [u64],
-        membrane: &mut [i32],
+        scratch: &mut Scratch,
         leak: impl Fn(i32, i32) -> i32 + Copy,
     ) -> u64 {
-        let membrane = membrane.as_chunks_mut::<L>().0;
+        let taps = &mut scratch.taps[..];
+        let membrane = scratch.membrane.as_chunks_mut::<L>().0;
         membrane.fill([0; L]);
         out.fill(0);
         let mut spikes = 0;
-        for (index, first) in indexes.iter().zip((0..steps).step_by(CHUNK)) {
-            let rows = (0..self.g.kernel).map(|ky| self.field_row(index, (ox, oy), ky));
-            spikes += u64::from(rows.map(|row| row.spikes).sum::<u32>());
-            let args = (index, (ox, oy), &mut *membrane, &mut *out, first, leak);
+        for first in (0..steps).step_by(CHUNK) {
+            let (n, chunk_spikes) = self.collect(input, (ox, oy), first, taps);
+            spikes += chunk_spikes;
+            let collected = &taps[..n];
+            let args = (collected, &mut *membrane, &mut *out, first, leak);
             match steps - first {
                 1 => self.chunk::<1>(args),
                 2 => self.chunk::<2>(args),
@@ -422,36 +414,43 @@ impl<A: Lane, const L: usize> Frame<'_, A, L> {
         spikes * self.g.out_channels as u64
     }
 
-    /// The index entries of kernel row `ky` of the field of (ox, oy), with the tap of the row's
-    /// first raster.
+    /// Collects the taps of the field of (ox, oy) whose raster byte of the chunk from step
+    /// `first` is nonzero into `taps` (field order, each `tap << 8 | byte`); returns how many and
+    /// the chunk's spikes in the field.
     #[inline(always)]
-    fn field_row<'i>(
+    fn collect<W: Word>(
         &self,
-        index: &'i ChunkIndex,
+        input: &[W],
         (ox, oy): (usize, usize),
-        ky: usize,
-    ) -> FieldRow<'i> {
-        let (k, ci) = (self.g.kernel, self.g.in_channels);
-        let position = self.g.field_position(ox, oy, ky);
-        let entries = index.row(position, position + k);
-        FieldRow {
-            full: entries.full,
-            partial: entries.partial,
-            spikes: entries.spikes,
-            // Tap of raster i: ky * k * ci + (i - position * ci), one wrapping add.
-            offset: (ky * k * ci).wrapping_sub(position * ci),
+        first: usize,
+        taps: &mut [u32],
+    ) -> (usize, u64) {
+        let row_len = self.g.kernel * self.g.in_channels;
+        // Every tap is written at slot n <= its own index (< the field's taps): `min` only tells
+        // the compiler so.
+        let last = taps.len() - 1;
+        let (mut n, mut spikes) = (0, 0);
+        for ky in 0..self.g.kernel {
+            let start = self.g.field_start(ox, oy, ky);
+            let row = &input[start..start + row_len];
+            for (tap, &raster) in (ky * row_len..).zip(row) {
+                let byte = (raster.into() >> first) as u8;
+                taps[n.min(last)] = (tap as u32) << 8 | u32::from(byte);
+                n += usize::from(byte != 0);
+                spikes += byte.count_ones();
+            }
         }
+        (n, u64::from(spikes))
     }
 
-    /// `S` steps from step `first` of the position (ox, oy): its field's entries in the chunk's
-    /// `index`, membranes (per block) carried, spikes into bits `first..first + S` of `out`.
+    /// `S` steps from step `first` of one position: the collected taps in, membranes
+    /// (per block) carried, spikes into bits `first..first + S` of `out`.
     #[inline(always)]
     #[allow(clippy::type_complexity)]
     fn chunk<const S: usize>(
         &self,
-        (index, (ox, oy), membrane, out, first, leak): (
-            &ChunkIndex,
-            (usize, usize),
+        (taps, membrane, out, first, leak): (
+            &[u32],
             &mut [[i32; L]],
             &mut [u64],
             usize,
@@ -463,26 +462,14 @@ impl<A: Lane, const L: usize> Frame<'_, A, L> {
         let threshold = self.neurons.threshold.as_chunks::<L>().0;
         let shift = self.neurons.shift;
         for (b, v) in membrane.iter_mut().enumerate() {
-            let row = |tap: usize| &self.rows[tap * blocks + b];
-            // The current of the inputs firing at every step, then row t: the others' at step
-            // first + t, one register each.
-            let mut every = [A::default(); L];
+            // Row t: this block's currents at step first + t, one register each.
             let mut current = [[A::default(); L]; S];
-            for ky in 0..self.g.kernel {
-                let field_row = self.field_row(index, (ox, oy), ky);
-                for &i in field_row.full {
-                    let w = row((i as usize).wrapping_add(field_row.offset));
-                    for (x, &w) in every.iter_mut().zip(w) {
-                        *x = *x + w;
-                    }
-                }
-                for &entry in field_row.partial {
-                    let w = row(((entry >> 8) as usize).wrapping_add(field_row.offset));
-                    let masks = A::step_masks(entry as u8);
-                    for (current, &mask) in current.iter_mut().zip(masks) {
-                        for (x, &w) in current.iter_mut().zip(w) {
-                            *x = *x + (w & mask);
-                        }
+            for &tap in taps {
+                let w = &self.rows[(tap >> 8) as usize * blocks + b];
+                let masks = A::step_masks(tap as u8);
+                for (current, &mask) in current.iter_mut().zip(masks) {
+                    for (x, &w) in current.iter_mut().zip(w) {
+                        *x = *x + (w & mask);
                     }
                 }
             }
@@ -490,7 +477,7 @@ impl<A: Lane, const L: usize> Frame<'_, A, L> {
             let mut fired = [0u8; L];
             for (t, current) in current.iter().enumerate() {
                 for o in 0..L {
-                    let x = ((every[o] + current[o]).into() << shift) + bias[o];
+                    let x = (current[o].into() << shift) + bias[o];
                     let u = leak(v[o], x);
                     let fire = u >= threshold[o];
                     v[o] = u - i32::from(fire) * threshold[o];
@@ -503,15 +490,6 @@ impl<A: Lane, const L: usize> Frame<'_, A, L> {
             }
         }
     }
-}
-
-/// One kernel row of a receptive field in a chunk's index: its entries, and the offset that
-/// turns a raster index into its tap.
-struct FieldRow<'a> {
-    full: &'a [u32],
-    partial: &'a [u32],
-    spikes: u32,
-    offset: usize,
 }
 
 /// Per input row x, per column y: the input positions before y in row x whose rasters differ
@@ -534,39 +512,30 @@ impl Twins {
         }
     }
 
-    /// The counts of this frame's `input` rasters, and each position p into every one of
-    /// `indexes` (begun) in order, as a copy of the position a stride to its left, else the one a
-    /// stride above, if its rasters equal p's. The trunk's input widths have a copy each (the
-    /// comparison of a position's rasters unrolled).
+    /// The counts of this frame's `input` rasters. The trunk's input widths have a copy each
+    /// (the comparison of a position's rasters unrolled).
     #[inline(always)]
-    fn build<W: Word>(&mut self, input: &[W], g: &Geometry, indexes: &mut [ChunkIndex]) {
+    fn build<W: Word>(&mut self, input: &[W], g: &Geometry) {
         match g.in_channels {
-            3 => self.build_fixed::<W, 3>(input, g, indexes),
-            8 => self.build_fixed::<W, 8>(input, g, indexes),
-            16 => self.build_fixed::<W, 16>(input, g, indexes),
-            ci => self.build_with(g, |p| &input[p * ci..][..ci], indexes),
+            3 => self.build_fixed::<W, 3>(input, g),
+            8 => self.build_fixed::<W, 8>(input, g),
+            16 => self.build_fixed::<W, 16>(input, g),
+            ci => self.build_with(g, |a, b| {
+                let (a, b) = (&input[a * ci..][..ci], &input[b * ci..][..ci]);
+                differs(a, b)
+            }),
         }
     }
 
     #[inline(always)]
-    fn build_fixed<W: Word, const CI: usize>(
-        &mut self,
-        input: &[W],
-        g: &Geometry,
-        indexes: &mut [ChunkIndex],
-    ) {
+    fn build_fixed<W: Word, const CI: usize>(&mut self, input: &[W], g: &Geometry) {
         let positions = input.as_chunks::<CI>().0;
-        self.build_with(g, |p| &positions[p], indexes);
+        self.build_with(g, |a, b| differs(&positions[a], &positions[b]));
     }
 
-    /// The counts with `rasters(p)` the rasters of input position p.
+    /// The counts with `differ(a, b)` telling whether input positions a and b differ.
     #[inline(always)]
-    fn build_with<'a, W: Word, R: AsRef<[W]> + ?Sized + 'a>(
-        &mut self,
-        g: &Geometry,
-        rasters: impl Fn(usize) -> &'a R,
-        indexes: &mut [ChunkIndex],
-    ) {
+    fn build_with(&mut self, g: &Geometry, differ: impl Fn(usize, usize) -> bool) {
         let ([h, w], s) = (g.input, g.stride);
         for x in 0..h {
             let (left, up) = (
@@ -577,18 +546,11 @@ impl Twins {
             for y in 0..w {
                 (left[y], up[y]) = (l, u);
                 let p = x * w + y;
-                let own = rasters(p).as_ref();
-                let same_left = y >= s && !differs(own, rasters(p - s).as_ref());
-                let same_up = x >= s && !differs(own, rasters(p - s * w).as_ref());
-                l += u32::from(y >= s && !same_left);
-                u += u32::from(x >= s && !same_up);
-                let source = match (same_left, same_up) {
-                    (true, _) => Some(p - s),
-                    (false, true) => Some(p - s * w),
-                    (false, false) => None,
-                };
-                for index in indexes.iter_mut() {
-                    index.position(p, own, source);
+                if y >= s {
+                    l += u32::from(differ(p, p - s));
+                }
+                if x >= s {
+                    u += u32::from(differ(p, p - s * w));
                 }
             }
             (left[w], up[w]) = (l, u);
@@ -789,7 +751,7 @@ mod tests {
                 );
                 for simd in Simd::available() {
                     let mut conv =
-                        RasterConv::new((simd, leak, 8, steps), &shape, &weight, &bias, &threshold)
+                        RasterConv::new((simd, leak, 8), &shape, &weight, &bias, &threshold)
                             .unwrap();
                     assert_eq!(conv.narrow(), !heavy, "ci {ci} co {co}: lane choice");
                     // Byte rasters too where they hold the steps.
@@ -823,7 +785,7 @@ mod tests {
         ] {
             let shape = shape(ci, 4, k, s, input);
             let conv = RasterConv::new(
-                (Simd::Portable, Leak::Shift(1), 8, 5),
+                (Simd::Portable, Leak::Shift(1), 8),
                 &shape,
                 &vec![1; 4 * ci * k * k],
                 &[0; 4],
@@ -833,11 +795,11 @@ mod tests {
             let g = conv.geometry;
             let input = rasters(&shape, 5, ci as u64, island);
             let mut twins = Twins::new(shape.input);
-            twins.build(&input, &g, &mut []);
+            twins.build(&input, &g);
             let field = |ox: usize, oy: usize| {
                 (0..k)
                     .flat_map(|ky| {
-                        let start = g.field_position(ox, oy, ky) * ci;
+                        let start = g.field_start(ox, oy, ky);
                         input[start..start + k * ci].to_vec()
                     })
                     .collect::<Vec<_>>()
