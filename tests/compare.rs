@@ -321,10 +321,17 @@ fn the_committed_results_are_reproduced_from_the_committed_runs() {
     }
 }
 
+/// Of 50 held-out episodes, at most this many may end differently in the runtime and in training.
+/// The engine's Q-values equal the training network's to about 1e-4, not bit for bit (other
+/// summation orders, and libtorch's batched evaluation), so a near-tie between two actions can fall
+/// either way: 1 of the first 1000 committed episodes does (fuzzy-nodec-cpu-s1, seed 114). A
+/// difference in how frames are seeded changes nearly every episode of a rate model.
+const EPISODES_APART_AT_MOST: usize = 2;
+
 /// The runtime's held-out episodes of a run's selected model (`RUN/best`, an entry of the analysis'
 /// `models`) are the ones the training run recorded for that checkpoint in `heldout.jsonl`, episode
-/// by episode: the two evaluations seed the rate encoder alike (`episode_frame_seed`) and the engine
-/// decides as the training network does.
+/// by episode but for [`EPISODES_APART_AT_MOST`]: the two evaluations seed the rate encoder alike
+/// (`episode_frame_seed`) and the engine decides as the training network does.
 fn the_runtime_matches_the_training_record(root: &std::path::Path, model: &Value) {
     let name = model["model"].as_str().unwrap();
     let run = root.join(name.strip_suffix("/best").expect("a run's selected model"));
@@ -347,10 +354,17 @@ fn the_runtime_matches_the_training_record(root: &std::path::Path, model: &Value
     };
     let (runtime, training) = (returns(model), returns(&record));
     assert_eq!(runtime.len(), training.len(), "{name}");
-    for (k, (a, b)) in runtime.iter().zip(&training).enumerate() {
-        assert!(
-            (a - b).abs() <= 1e-9,
-            "{name}: held-out episode {k} returns {a} in the runtime, {b} in training"
-        );
-    }
+    let apart: Vec<(usize, f64, f64)> = runtime
+        .iter()
+        .zip(&training)
+        .enumerate()
+        .filter(|(_, (a, b))| (*a - *b).abs() > 1e-9)
+        .map(|(k, (a, b))| (k, *a, *b))
+        .collect();
+    assert!(
+        apart.len() <= EPISODES_APART_AT_MOST,
+        "{name}: {} held-out episodes end differently in the runtime and in training \
+         (episode, runtime return, training return): {apart:?}",
+        apart.len()
+    );
 }
