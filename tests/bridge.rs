@@ -47,12 +47,12 @@ fn python(test: &str) -> Option<OsString> {
     python
 }
 
-/// `highway_bridge.py --model MODEL ARGS...`, stdout and stderr captured for [`finish`].
 /// Waits for a bridge started by [`bridge`] and returns its JSON summary.
 fn finish_bridge(child: std::process::Child, what: &str) -> Value {
     finish_within(child, what, BRIDGE_TIMEOUT)
 }
 
+/// `highway_bridge.py --model MODEL ARGS...`, stdout and stderr captured for [`finish_bridge`].
 fn bridge(python: &OsString, model: &Path, args: &[&str]) -> std::process::Child {
     Command::new(python)
         .arg(concat!(
