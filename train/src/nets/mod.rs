@@ -6,6 +6,7 @@
 //! [`surrogate`].
 
 pub mod ann;
+mod conv_grad;
 mod scan;
 pub mod spiking;
 pub mod surrogate;
@@ -138,6 +139,8 @@ fn tokens(input: [i64; 3], convs: &[ConvSize]) -> i64 {
 #[derive(Debug)]
 pub(crate) struct Trunk {
     pub(crate) convs: Vec<nn::Conv2D>,
+    /// Each convolution's stride (`nn::Conv2D` keeps its configuration private).
+    pub(crate) strides: Vec<i64>,
     pub(crate) embed: nn::Linear,
     pub(crate) pos: Tensor,
     /// Membership functions `[C, N, 3]` (fuzzy/gauss only).
@@ -306,6 +309,7 @@ fn trunk(
 ) -> Trunk {
     let mut in_ch = spec.conv1_in(input[0]);
     let mut layers = Vec::with_capacity(convs.len());
+    let strides = convs.iter().map(|c| c.stride as i64).collect();
     for (i, c) in convs.iter().enumerate() {
         let cfg = nn::ConvConfig {
             stride: c.stride as i64,
@@ -336,6 +340,7 @@ fn trunk(
     });
     Trunk {
         convs: layers,
+        strides,
         embed,
         pos,
         mf,

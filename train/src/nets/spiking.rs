@@ -13,7 +13,7 @@ use spikedrive_model::EncoderKind;
 
 use super::surrogate::{self, LifParams};
 use super::tape::Neurons;
-use super::{QNet, Trace, Trunk, conv_time, to_tokens};
+use super::{QNet, Trace, Trunk, to_tokens};
 
 /// Q-values `[B, actions]` for frames in [0, 1] (`bev`, `pseudo`: `[B, C, X, Y]` f32).
 /// `seeds` holds one rate-encoder seed per frame (used by `rate` only; see [`rate_noise`]). Where
@@ -129,8 +129,8 @@ fn trunk(
     record: &mut impl FnMut(&str, &Tensor),
 ) -> Tensor {
     let mut s = x.shallow_clone();
-    for (i, conv) in t.convs.iter().enumerate() {
-        s = neurons.lif(&conv_time(conv, &s), p, 1.0);
+    for (i, (conv, &stride)) in t.convs.iter().zip(&t.strides).enumerate() {
+        s = neurons.lif(&neurons.conv(conv, stride, &s), p, 1.0);
         record(&format!("{name}.conv{}", i + 1), &s);
     }
     let sz = s.size();

@@ -8,6 +8,9 @@
 //! [`scan::leaky_vjp`]), then lets autograd run the synaptic layer before it (convolutions, linears,
 //! attention products). The triangular membership functions are computed on host as well, and
 //! their gradient w.r.t. the corners (a, b, c) is reduced in one pass over the degrees' gradient.
+//! A convolution that reads a cut's spikes is cut too: autograd computes only its weights'
+//! gradient, and [`conv_input_grad`] the gradient of the spikes it read, which libtorch's strided
+//! backward computes slowly (docs/bench/train-profile.txt).
 //!
 //! The forward values are those of the graph formulation bit for bit (the same scans and the same
 //! IEEE operations for the membership degrees); the gradients are the same chain rule with sums in
@@ -15,8 +18,10 @@
 
 use std::cell::RefCell;
 
-use tch::{Device, Tensor};
+use tch::{Device, Tensor, nn};
 
+use super::conv_grad::conv_input_grad;
+use super::conv_time;
 use super::scan::{self, Real, host, host_mut};
 use super::surrogate::{self, LifParams};
 
@@ -45,6 +50,16 @@ enum Transpose {
     Identity,
     /// Triangular membership degrees of `pixels` (input: the corners `[C, N, 3]`).
     Triangular { pixels: Tensor, corners: Tensor },
+    /// A convolution over `[T, B, ...]` of the output of cut `read` (input: the convolution of the
+    /// detached spikes, on the graph for the weights only): the spikes' gradient by
+    /// [`conv_input_grad`], handed to that cut.
+    Conv {
+        read: usize,
+        weight: Tensor,
+        stride: i64,
+        /// The spikes' shape `[T, B, C, X, Y]`.
+        input: Vec<i64>,
+    },
 }
 
 impl Tape {
@@ -98,6 +113,23 @@ impl Tape {
         self.cut(corners, degrees, transpose)
     }
 
+    /// [`conv_time`] of `x`, cut here when `x` is the output of a cut of this tape (the spikes of
+    /// a population); `stride` is the convolution's.
+    pub(crate) fn conv(&self, conv: &nn::Conv2D, stride: i64, x: &Tensor) -> Tensor {
+        let read = self.cuts.borrow().iter().rposition(|c| same(&c.output, x));
+        let Some(read) = read.filter(|_| self.cuts_at(x)) else {
+            return conv_time(conv, x);
+        };
+        let y = conv_time(conv, &x.detach());
+        let transpose = Transpose::Conv {
+            read,
+            weight: conv.ws.detach(),
+            stride,
+            input: x.size(),
+        };
+        self.cut(&y, y.detach(), transpose)
+    }
+
     /// `a + b`, cut here when it needs a gradient (so that the two layers reading it do not share a
     /// graph node across cuts).
     pub(crate) fn join(&self, a: &Tensor, b: &Tensor) -> Tensor {
@@ -114,16 +146,32 @@ impl Tape {
     /// its turn comes.
     pub fn backward(self, loss: &Tensor) {
         loss.backward();
-        for cut in self.cuts.into_inner().into_iter().rev() {
-            let g = cut.output.grad();
-            if !g.defined() {
-                continue;
-            }
+        let cuts = self.cuts.into_inner();
+        // Gradients a later cut computed for an earlier cut's output outside autograd.
+        let mut handed: Vec<Option<Tensor>> = cuts.iter().map(|_| None).collect();
+        for (i, cut) in cuts.into_iter().enumerate().rev() {
+            let g = match (cut.output.grad(), handed[i].take()) {
+                (g, Some(h)) if g.defined() => g + h,
+                (_, Some(h)) => h,
+                (g, None) if g.defined() => g,
+                (_, None) => continue,
+            };
             let g = g.contiguous();
             let input_grad = match &cut.transpose {
                 Transpose::Leaky { gain, carry } => scan::leaky_vjp(&g, gain, carry),
                 Transpose::Constant { gain } => scan::constant_vjp(&g, gain),
                 Transpose::Identity => g,
+                Transpose::Conv {
+                    read,
+                    weight,
+                    stride,
+                    input,
+                } => {
+                    let gx = spikes_grad(&g, weight, *stride, input);
+                    let before = handed[*read].take();
+                    handed[*read] = Some(before.map_or(gx.shallow_clone(), |b| b + &gx));
+                    g
+                }
                 Transpose::Triangular { pixels, corners } => scan::by_kind(
                     corners,
                     || triangular_vjp::<f32>(pixels, corners, &g),
@@ -154,6 +202,19 @@ impl Tape {
         });
         output
     }
+}
+
+/// Whether `a` and `b` are the same tensor (storage, offset and shape).
+fn same(a: &Tensor, b: &Tensor) -> bool {
+    a.data_ptr() == b.data_ptr() && a.size() == b.size() && a.stride() == b.stride()
+}
+
+/// The gradient of a convolution's input spikes `[T, B, C, X, Y]` (`input`) for the gradient `g`
+/// `[T, B, O, X', Y']` of its output.
+fn spikes_grad(g: &Tensor, weight: &Tensor, stride: i64, input: &[i64]) -> Tensor {
+    let s = g.size();
+    let g = g.reshape([s[0] * s[1], s[2], s[3], s[4]]);
+    conv_input_grad(&g, weight, stride, [input[3], input[4]]).reshape(input)
 }
 
 /// Where a forward pass's neuron populations put their surrogate derivative.
@@ -187,6 +248,14 @@ impl Neurons<'_> {
         match self {
             Neurons::Graph => surrogate::if_encode(x, steps),
             Neurons::Tape(tape) => tape.if_encode(x, steps),
+        }
+    }
+
+    /// A convolution over `[T, B, ...]` ([`conv_time`]) with stride `stride`.
+    pub(crate) fn conv(self, conv: &nn::Conv2D, stride: i64, x: &Tensor) -> Tensor {
+        match self {
+            Neurons::Graph => conv_time(conv, x),
+            Neurons::Tape(tape) => tape.conv(conv, stride, x),
         }
     }
 
