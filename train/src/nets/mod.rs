@@ -7,6 +7,7 @@
 
 pub mod ann;
 mod conv_grad;
+mod encoded_conv;
 mod scan;
 pub mod spiking;
 pub mod surrogate;

@@ -28,20 +28,32 @@ pub(crate) fn forward(
 ) -> Tensor {
     let spec = &net.spec;
     let p = &spec.lif;
+    // The triangular encoder and the first convolutions run as one pass, unless the encoder's
+    // spikes are to be recorded.
+    let fused = trace.is_none() && spec.variant.encoder() == EncoderKind::Triangular;
     let mut record = |name: &str, t: &Tensor| {
         if let Some(tr) = trace.as_deref_mut() {
             tr.push((name.to_owned(), t.shallow_clone()));
         }
     };
-    let x1 = encode(net, &net.bev, bev, (seeds, 0), neurons);
-    let x2 = encode(net, &net.lidar, pseudo, (seeds, 1), neurons);
-    // The analog input is a current, not spikes: no encoder neurons to record.
-    if spec.variant.encoder() != EncoderKind::Analog {
-        record("enc.bev", &x1);
-        record("enc.lidar", &x2);
-    }
-    let e1 = trunk(&net.bev, "bev", &x1, (p, neurons), &mut record);
-    let e2 = trunk(&net.lidar, "lidar", &x2, (p, neurons), &mut record);
+    let c1 = first_conv(
+        net,
+        (&net.bev, "enc.bev"),
+        bev,
+        (seeds, 0),
+        (neurons, fused),
+        &mut record,
+    );
+    let c2 = first_conv(
+        net,
+        (&net.lidar, "enc.lidar"),
+        pseudo,
+        (seeds, 1),
+        (neurons, fused),
+        &mut record,
+    );
+    let e1 = trunk(&net.bev, "bev", &c1, (p, neurons), &mut record);
+    let e2 = trunk(&net.lidar, "lidar", &c2, (p, neurons), &mut record);
 
     let q = neurons.ternary_lif(&net.q.forward(&e2), p);
     record("attn.q", &q);
@@ -65,6 +77,29 @@ pub(crate) fn forward(
     record("head.hidden", &g);
     let y = net.head_out.forward(&g).sum_dim_intlist(0, false, g.kind());
     decode(net, &y)
+}
+
+/// The first convolution's output `[T, B, O, X', Y']` of trunk `t` for frames `x`: the encoder
+/// (its spikes recorded as `name`) and the convolution, or (`fused`, triangular encoder) the pass
+/// of [`Neurons::encoded_conv`] where it applies.
+fn first_conv(
+    net: &QNet,
+    (t, name): (&Trunk, &str),
+    x: &Tensor,
+    seeds: (&[u64], u64),
+    (neurons, fused): (Neurons, bool),
+    record: &mut impl FnMut(&str, &Tensor),
+) -> Tensor {
+    let conv = (&t.convs[0], t.strides[0]);
+    if fused && let Some(out) = neurons.encoded_conv(x, mf(t), conv, net.spec.steps) {
+        return out;
+    }
+    let spikes = encode(net, t, x, seeds, neurons);
+    // The analog input is a current, not spikes: no encoder neurons to record.
+    if net.spec.variant.encoder() != EncoderKind::Analog {
+        record(name, &spikes);
+    }
+    neurons.conv(conv.0, conv.1, &spikes)
 }
 
 /// The encoder's output `[T, B, C', X, Y]`: membership degrees through IF neurons, Bernoulli rate
@@ -120,16 +155,18 @@ fn mf(trunk: &Trunk) -> &Tensor {
         .expect("membership-function variants register enc.*.mf")
 }
 
-/// Conv trunk and embedding: LIF after every convolution, tokens, `E = LIF(W_e S + P)`.
+/// Conv trunk and embedding from the first convolution's output `first`: LIF after every
+/// convolution, tokens, `E = LIF(W_e S + P)`.
 fn trunk(
     t: &Trunk,
     name: &str,
-    x: &Tensor,
+    first: &Tensor,
     (p, neurons): (&LifParams, Neurons),
     record: &mut impl FnMut(&str, &Tensor),
 ) -> Tensor {
-    let mut s = x.shallow_clone();
-    for (i, (conv, &stride)) in t.convs.iter().zip(&t.strides).enumerate() {
+    let mut s = neurons.lif(first, p, 1.0);
+    record(&format!("{name}.conv1"), &s);
+    for (i, (conv, &stride)) in t.convs.iter().zip(&t.strides).enumerate().skip(1) {
         s = neurons.lif(&neurons.conv(conv, stride, &s), p, 1.0);
         record(&format!("{name}.conv{}", i + 1), &s);
     }

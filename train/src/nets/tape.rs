@@ -22,6 +22,7 @@ use tch::{Device, Tensor, nn};
 
 use super::conv_grad::conv_input_grad;
 use super::conv_time;
+use super::encoded_conv::{self, EncodedConv};
 use super::scan::{self, Real, host, host_mut};
 use super::surrogate::{self, LifParams};
 
@@ -33,8 +34,9 @@ pub struct Tape {
 
 /// One population (or membership layer) between two graph segments.
 struct Cut {
-    /// The input on the graph of the segment before the cut.
-    input: Tensor,
+    /// The input on the graph of the segment before the cut (none where that segment runs off
+    /// the graph and its transpose adds the parameters' gradients itself).
+    input: Option<Tensor>,
     /// The output: a leaf whose gradient collects that of every consumer.
     output: Tensor,
     transpose: Transpose,
@@ -59,6 +61,14 @@ enum Transpose {
         stride: i64,
         /// The spikes' shape `[T, B, C, X, Y]`.
         input: Vec<i64>,
+    },
+    /// The triangular encoder and first convolution of [`encoded_conv`]: the gradients of the
+    /// parameters (accumulated into them: weights, bias, membership corners).
+    EncodedConv {
+        conv: EncodedConv,
+        weight: Tensor,
+        bias: Option<Tensor>,
+        corners: Tensor,
     },
 }
 
@@ -130,6 +140,29 @@ impl Tape {
         self.cut(&y, y.detach(), transpose)
     }
 
+    /// [`encoded_conv`] of `pixels` with the membership corners `corners` and the convolution
+    /// `conv` (stride `stride`), cut here when the corners need a gradient.
+    pub(crate) fn encoded_conv(
+        &self,
+        pixels: &Tensor,
+        corners: &Tensor,
+        (conv, stride): (&nn::Conv2D, i64),
+        steps: i64,
+    ) -> Option<Tensor> {
+        if !self.cuts_at(corners) {
+            return None;
+        }
+        let fused = encoded_conv::forward(pixels, corners, (conv, stride), steps, true);
+        let output = fused.output.shallow_clone();
+        let transpose = Transpose::EncodedConv {
+            conv: fused,
+            weight: conv.ws.shallow_clone(),
+            bias: conv.bs.as_ref().map(Tensor::shallow_clone),
+            corners: corners.shallow_clone(),
+        };
+        Some(self.push(None, output, transpose))
+    }
+
     /// `a + b`, cut here when it needs a gradient (so that the two layers reading it do not share a
     /// graph node across cuts).
     pub(crate) fn join(&self, a: &Tensor, b: &Tensor) -> Tensor {
@@ -172,6 +205,21 @@ impl Tape {
                     handed[*read] = Some(before.map_or(gx.shallow_clone(), |b| b + &gx));
                     g
                 }
+                Transpose::EncodedConv {
+                    conv,
+                    weight,
+                    bias,
+                    corners,
+                } => {
+                    let [dw, db, dc] = conv.gradients(&g);
+                    let mut sum = weight.flatten(0, -1).dot(&dw.flatten(0, -1))
+                        + corners.flatten(0, -1).dot(&dc.flatten(0, -1));
+                    if let Some(b) = bias {
+                        sum += b.dot(&db);
+                    }
+                    sum.backward();
+                    continue;
+                }
                 Transpose::Triangular { pixels, corners } => scan::by_kind(
                     corners,
                     || triangular_vjp::<f32>(pixels, corners, &g),
@@ -181,6 +229,7 @@ impl Tape {
             // The segment before the cut, backpropagated from the gradient of <input, input_grad>
             // w.r.t. input (one pass forward, one backward).
             cut.input
+                .expect("a cut on the graph has its input")
                 .flatten(0, -1)
                 .dot(&input_grad.flatten(0, -1))
                 .backward();
@@ -194,14 +243,24 @@ impl Tape {
     }
 
     fn cut(&self, input: &Tensor, output: Tensor, transpose: Transpose) -> Tensor {
+        self.push(Some(input.shallow_clone()), output, transpose)
+    }
+
+    fn push(&self, input: Option<Tensor>, output: Tensor, transpose: Transpose) -> Tensor {
         let output = output.set_requires_grad(true);
         self.cuts.borrow_mut().push(Cut {
-            input: input.shallow_clone(),
+            input,
             output: output.shallow_clone(),
             transpose,
         });
         output
     }
+}
+
+/// Whether an op on `w` would be recorded on the graph (`w` needs a gradient and gradients are on,
+/// i.e. not inside `tch::no_grad`).
+fn tracked(w: &Tensor) -> bool {
+    w.view_as(w).requires_grad()
 }
 
 /// Whether `a` and `b` are the same tensor (storage, offset and shape).
@@ -259,6 +318,28 @@ impl Neurons<'_> {
         }
     }
 
+    /// The triangular encoder and the convolution `conv` in one pass ([`encoded_conv`]), where it
+    /// applies: on host, and off the graph or cut onto a tape; `None` where the caller runs the
+    /// encoder and the convolution themselves.
+    pub(crate) fn encoded_conv(
+        self,
+        pixels: &Tensor,
+        corners: &Tensor,
+        conv: (&nn::Conv2D, i64),
+        steps: i64,
+    ) -> Option<Tensor> {
+        if !surrogate::on_host(pixels) {
+            return None;
+        }
+        match self {
+            Neurons::Graph if !tracked(corners) && !tracked(&conv.0.ws) => {
+                Some(encoded_conv::forward(pixels, corners, conv, steps, false).output)
+            }
+            Neurons::Graph => None,
+            Neurons::Tape(tape) => tape.encoded_conv(pixels, corners, conv, steps),
+        }
+    }
+
     /// Triangular membership degrees ([`surrogate::triangular`]).
     pub(crate) fn triangular(self, pixels: &Tensor, corners: &Tensor) -> Tensor {
         match self {
@@ -284,7 +365,7 @@ fn membership_sizes(pixels: &Tensor, corners: &Tensor) -> [usize; 4] {
 
 /// The degrees of [`surrogate::triangular`] with the same IEEE operations per value: `(p - a) /
 /// (b - a)`, `(c - p) / (c - b)`, the smaller of the two, at least 0. Returns `[B, C*N, X, Y]`.
-fn triangular_degrees<R: Real>(pixels: &Tensor, corners: &Tensor) -> Tensor {
+pub(super) fn triangular_degrees<R: Real>(pixels: &Tensor, corners: &Tensor) -> Tensor {
     let [b, c, n, xy] = membership_sizes(pixels, corners);
     let s = pixels.size();
     let mut out = Tensor::empty([s[0], s[1] * n as i64, s[2], s[3]], (R::KIND, Device::Cpu));
@@ -319,7 +400,7 @@ fn corner<R: Real>(m: &[R], k: usize) -> [R; 3] {
 /// autograd's rules for the ops of [`surrogate::triangular`]: `minimum` splits a tie in half,
 /// `clamp_min(0)` passes the gradient where the degree before it is >= 0, a quotient `u / w` gives
 /// `g / w` to `u` and `-g u / w^2` to `w`. Sums over batch and pixels are taken in f64.
-fn triangular_vjp<R: Real>(pixels: &Tensor, corners: &Tensor, g: &Tensor) -> Tensor {
+pub(super) fn triangular_vjp<R: Real>(pixels: &Tensor, corners: &Tensor, g: &Tensor) -> Tensor {
     let [b, c, n, xy] = membership_sizes(pixels, corners);
     let (p, m, g) = (host::<R>(pixels), host::<R>(corners), host::<R>(g));
     let mut sums = vec![[0.0f64; 3]; c * n];

@@ -11,10 +11,15 @@ use crate::export::{initial_model, load_into};
 use crate::nets::{NetSpec, QNet};
 use crate::rng::Rng;
 
-/// Frames of `n` images `[n, C, X, Y]` in [0, 1] (BEV-like multiples of 1/255), f64.
-fn frames(rng: &mut Rng, n: i64, shape: [i64; 3]) -> Tensor {
+/// Frames of `n` images `[n, C, X, Y]` in [0, 1] (BEV-like multiples of 1/255), f64: as in the
+/// sensors' frames, most pixels (here 70 %) share one value, `background`; the others are random.
+fn frames(rng: &mut Rng, n: i64, shape: [i64; 3], background: u64) -> Tensor {
     let len = (n * shape.iter().product::<i64>()) as usize;
-    let v: Vec<f64> = (0..len).map(|_| rng.below(256) as f64 / 255.0).collect();
+    let mut pixel = || match rng.uniform() < 0.7 {
+        true => background,
+        false => rng.below(256),
+    };
+    let v: Vec<f64> = (0..len).map(|_| pixel() as f64 / 255.0).collect();
     Tensor::from_slice(&v).reshape([n, shape[0], shape[1], shape[2]])
 }
 
@@ -32,8 +37,9 @@ fn loss_and_gradients(variant: Variant, taped: bool) -> (f64, BTreeMap<String, T
     vs.double();
     let spec = net.spec();
     let mut rng = Rng::new(11);
-    let bev = frames(&mut rng, 4, spec.bev_input);
-    let pseudo = frames(&mut rng, 4, spec.lidar_input);
+    // The road's grey, and the pseudo-image's free cells.
+    let bev = frames(&mut rng, 4, spec.bev_input, 100);
+    let pseudo = frames(&mut rng, 4, spec.lidar_input, 0);
     let w: Vec<f64> = (0..4 * spec.actions).map(|_| rng.uniform() - 0.5).collect();
     let w = Tensor::from_slice(&w).reshape([4, spec.actions]);
     let seeds = [1, 2, 3, 4];
@@ -103,7 +109,7 @@ fn the_tape_gives_the_graph_gradients_through_every_spiking_network() {
 #[test]
 fn triangular_degrees_are_the_graph_formulation_bit_for_bit() {
     let mut rng = Rng::new(5);
-    let pixels = frames(&mut rng, 3, [2, 5, 7]).to_kind(Kind::Float);
+    let pixels = frames(&mut rng, 3, [2, 5, 7], 100).to_kind(Kind::Float);
     // Corners on the pixel grid (ties of rise and fall, degrees of exactly 0) and off it.
     let corners = Tensor::from_slice(&[
         0.0f32, 0.2, 0.4, -0.3, 0.3, 0.9, 0.5, 0.6, 1.2, 0.1, 0.45, 0.8, 0.2, 0.5, 0.8, 0.3, 0.35,

@@ -1,0 +1,532 @@
+//! The triangular fuzzy encoder and the trunk's first convolution in one pass over the pixels that
+//! differ from the frames' background.
+//!
+//! Most pixels of a frame share one value (the road's grey in the BEV, the free cells of the
+//! pseudo-image; docs/training.md, "Throughput"), and the encoder gives every pixel of one value the
+//! same membership degrees and IF spikes. With `v_bg` one value per input channel and `bg[t, c]`
+//! the spikes of a pixel of that value, the convolution of the spikes `S` is
+//! `conv(S) = conv(bg) + conv(S - bg)`: the first term is one value per step and output channel
+//! (no padding: every window lies inside the frame), the second a sum over the pixels that differ
+//! from `v_bg` (the events), each adding one kernel column per tap and differing spike. The result
+//! is exact whatever the background (it is each channel's most common value among sampled pixels);
+//! only the number of events depends on the choice. The gradients split the same way:
+//! - weights: `dW[o, c, ki, kj] = sum_t bg[t, c] G[t, o]` plus the events' terms, with `G[t, o]`
+//!   the output gradient summed over step t's frames and positions;
+//! - membership corners: each event pixel's spike gradient is gathered from the output gradient
+//!   and goes through the IF encoder's and the degrees' transposes as in [`super::tape`]; all the
+//!   background pixels together get the whole plane's spike gradient (`sum_o G[t, o]` times the
+//!   kernel's sum) less the events', through the background degree's transposes once.
+//!
+//! Degrees and spikes are computed by the same code as the dense encoder ([`triangular_degrees`],
+//! [`scan::scan`] with [`scan::IntegrateFire`]), so they are bit for bit the same; the convolution's
+//! sums run in another order.
+
+use std::collections::HashMap;
+
+use tch::{Device, Tensor, nn};
+
+use super::scan::{self, Real, by_kind, host, host_mut};
+use super::tape::{triangular_degrees, triangular_vjp};
+
+/// The first convolution's output and, where a gradient was asked for, what the gradient needs.
+pub(crate) struct EncodedConv {
+    /// `[T, B, O, OH, OW]`.
+    pub(crate) output: Tensor,
+    grad: Option<State>,
+}
+
+/// The forward pass's events and spikes, kept for [`EncodedConv::gradients`].
+struct State {
+    sizes: Sizes,
+    /// The background's pixel values `[1, C, 1, 1]`, spikes and IF gains `[T, C']`.
+    background: Tensor,
+    background_spikes: Tensor,
+    background_gains: Tensor,
+    /// Each event pixel's (frame, row, column), its values `[E, C, 1, 1]`, spikes and gains
+    /// `[T, E * C']`.
+    events: Vec<[u32; 3]>,
+    values: Tensor,
+    spikes: Tensor,
+    gains: Tensor,
+    weight: Tensor,
+    corners: Tensor,
+}
+
+/// Sizes: frames, steps, input channels C and membership functions N (C' = C N spike channels),
+/// output channels, frame, kernel, stride and output size (no padding, dilation 1, one group).
+#[derive(Clone, Copy)]
+struct Sizes {
+    steps: usize,
+    batch: usize,
+    channels: usize,
+    spike_channels: usize,
+    outputs: usize,
+    size: [usize; 2],
+    kernel: [usize; 2],
+    stride: usize,
+    out: [usize; 2],
+}
+
+impl Sizes {
+    fn out_plane(&self) -> usize {
+        self.out[0] * self.out[1]
+    }
+
+    /// The (tap, output index) pairs through which coordinate `y` of axis `a` reaches an output:
+    /// `y = stride * i + tap`.
+    fn taps(self, a: usize, y: usize) -> impl Iterator<Item = (usize, usize)> {
+        let (stride, kernel, out) = (self.stride, self.kernel[a], self.out[a]);
+        (y % stride..kernel.min(y + 1))
+            .step_by(stride)
+            .map(move |k| (k, (y - k) / stride))
+            .filter(move |&(_, i)| i < out)
+    }
+
+    /// Every (output column offset, weight column offset) an event at (y, x) touches, for
+    /// [`Sizes::taps`] on both axes, into `out` (cleared first).
+    fn windows_into(self, [y, x]: [usize; 2], out: &mut Vec<(usize, usize)>) {
+        out.clear();
+        out.extend(self.windows(y, x));
+    }
+
+    fn windows(self, y: usize, x: usize) -> impl Iterator<Item = (usize, usize)> {
+        let s = self;
+        s.taps(0, y).flat_map(move |(ki, i)| {
+            s.taps(1, x).map(move |(kj, j)| {
+                let at = (i * s.out[1] + j) * s.outputs;
+                let tap = (ki * s.kernel[1] + kj) * s.outputs;
+                (at, tap)
+            })
+        })
+    }
+}
+
+/// The triangular encoder (corners `[C, N, 3]`, `steps` IF steps) of `pixels` `[B, C, X, Y]`
+/// followed by the convolution `conv` of stride `stride`; keeps what the gradients need when
+/// `grad` is set. CPU tensors of one element type (f32 or f64).
+pub(crate) fn forward(
+    pixels: &Tensor,
+    corners: &Tensor,
+    (conv, stride): (&nn::Conv2D, i64),
+    steps: i64,
+    grad: bool,
+) -> EncodedConv {
+    let (ps, cs, ws) = (pixels.size(), corners.size(), conv.ws.size());
+    assert!(
+        ps.len() == 4 && cs.len() == 3 && ws.len() == 4 && ws[1] == cs[0] * cs[1],
+        "pixels [B, C, X, Y], corners [C, N, 3], weight [O, C N, KH, KW]"
+    );
+    let size = [ps[2] as usize, ps[3] as usize];
+    let kernel = [ws[2] as usize, ws[3] as usize];
+    let stride = stride as usize;
+    let sizes = Sizes {
+        steps: steps as usize,
+        batch: ps[0] as usize,
+        channels: ps[1] as usize,
+        spike_channels: ws[1] as usize,
+        outputs: ws[0] as usize,
+        size,
+        kernel,
+        stride,
+        out: [0, 1].map(|a| (size[a] - kernel[a]) / stride + 1),
+    };
+    let pixels = pixels.detach().contiguous();
+    let corners = corners.detach().contiguous();
+    let weight = conv.ws.detach().contiguous();
+    let bias = conv.bs.as_ref().map(|b| b.detach().contiguous());
+    let args = (&pixels, &corners, &weight, bias.as_ref());
+    by_kind(
+        &pixels,
+        || typed::<f32>(args, sizes, grad),
+        || typed::<f64>(args, sizes, grad),
+    )
+}
+
+type Args<'a> = (&'a Tensor, &'a Tensor, &'a Tensor, Option<&'a Tensor>);
+
+fn typed<R: Real>((pixels, corners, weight, bias): Args, s: Sizes, grad: bool) -> EncodedConv {
+    let px = host::<R>(pixels);
+    let bg_values = background_values(px, &s);
+    let background = Tensor::from_slice(&bg_values).reshape([1, s.channels as i64, 1, 1]);
+    let (background_spikes, background_gains) = encode::<R>(&background, corners, s.steps, grad);
+    let events = event_pixels(px, &bg_values, &s);
+    let values = event_values(px, &events, &s);
+    let (spikes, gains) = encode::<R>(&values, corners, s.steps, grad);
+    let w = host::<R>(weight);
+    let wt = taps_last(w, &s);
+    let (bg, sp) = (host::<R>(&background_spikes), host::<R>(&spikes));
+    // [T * B, OH, OW, O]: bias and background, then every differing spike's kernel columns.
+    let block = s.out_plane() * s.outputs;
+    let mut acc = vec![R::of(0.0); s.steps * s.batch * block];
+    let base = background_term(w, bias.map(host::<R>), bg, &s);
+    for (img, out) in acc.chunks_exact_mut(block).enumerate() {
+        let t = img / s.batch;
+        for column in out.chunks_exact_mut(s.outputs) {
+            column.copy_from_slice(&base[t * s.outputs..][..s.outputs]);
+        }
+    }
+    let ev = Events {
+        pixels: &events,
+        spikes: sp,
+        background: bg,
+    };
+    add_events(&mut acc, ev, &wt, &s);
+    let dims = [s.steps, s.batch, s.outputs, s.out[0], s.out[1]].map(|d| d as i64);
+    let mut output = Tensor::empty(dims, (R::KIND, Device::Cpu));
+    transpose_blocks(&acc, [s.out_plane(), s.outputs], host_mut::<R>(&mut output));
+    let grad = grad.then(|| State {
+        sizes: s,
+        background,
+        background_spikes,
+        background_gains: background_gains.expect("gains where a gradient is asked for"),
+        events,
+        values,
+        spikes,
+        gains: gains.expect("gains where a gradient is asked for"),
+        weight: weight.shallow_clone(),
+        corners: corners.shallow_clone(),
+    });
+    EncodedConv { output, grad }
+}
+
+/// The event pixels with their spikes `[T, E * C']` and the background's `[T, C']`.
+#[derive(Clone, Copy)]
+struct Events<'a, R> {
+    pixels: &'a [[u32; 3]],
+    spikes: &'a [R],
+    background: &'a [R],
+}
+
+/// Adds every differing spike's kernel columns to `acc` `[T * B, OH, OW, O]` (`wt`: the weights
+/// `[C', KH, KW, O]`).
+fn add_events<R: Real>(acc: &mut [R], events: Events<R>, wt: &[R], s: &Sizes) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: this CPU has AVX2, the only feature the copy is compiled for.
+        unsafe { add_events_avx2(acc, events, wt, s) };
+        return;
+    }
+    add_events_loops(acc, events, wt, s);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn add_events_avx2<R: Real>(acc: &mut [R], events: Events<R>, wt: &[R], s: &Sizes) {
+    add_events_loops(acc, events, wt, s);
+}
+
+#[inline(always)]
+fn add_events_loops<R: Real>(acc: &mut [R], ev: Events<R>, wt: &[R], s: &Sizes) {
+    let (events, sp, bg) = (ev.pixels, ev.spikes, ev.background);
+    let (cc, o, block) = (s.spike_channels, s.outputs, s.out_plane() * s.outputs);
+    let plane = wt.len() / cc;
+    let n = events.len();
+    let mut windows = Vec::new();
+    for (e, &[b, y, x]) in events.iter().enumerate() {
+        s.windows_into([y as usize, x as usize], &mut windows);
+        for t in 0..s.steps {
+            let out = &mut acc[(t * s.batch + b as usize) * block..][..block];
+            for c in 0..cc {
+                let d = sp[(t * n + e) * cc + c] - bg[t * cc + c];
+                if d == R::of(0.0) {
+                    continue;
+                }
+                let wc = &wt[c * plane..][..plane];
+                for &(at, tap) in &windows {
+                    for (dst, &w) in out[at..][..o].iter_mut().zip(&wc[tap..][..o]) {
+                        *dst = *dst + d * w;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Degrees and IF spikes `[T, E * C']` (and gains, with `grad`) of pixels `[E, C, 1, 1]`.
+fn encode<R: Real>(
+    values: &Tensor,
+    corners: &Tensor,
+    steps: usize,
+    grad: bool,
+) -> (Tensor, Option<Tensor>) {
+    let degrees = triangular_degrees::<R>(values, corners).flatten(0, -1);
+    let out = scan::scan::<R>(&degrees, steps as i64, true, grad, scan::IntegrateFire);
+    let gains = out.coefficients.map(|(gain, _)| gain);
+    (out.spikes, gains)
+}
+
+/// Pixels per sample of [`background_values`].
+const SAMPLE_EVERY: usize = 31;
+
+/// Per input channel, the most common value among every `SAMPLE_EVERY`-th pixel of the batch (the
+/// smallest on a tie, so the choice does not depend on hashing).
+fn background_values<R: Real>(px: &[R], s: &Sizes) -> Vec<R> {
+    let plane = s.size[0] * s.size[1];
+    (0..s.channels)
+        .map(|c| {
+            let mut counts: HashMap<u64, usize> = HashMap::new();
+            for b in 0..s.batch {
+                let p = &px[(b * s.channels + c) * plane..][..plane];
+                for &v in p.iter().step_by(SAMPLE_EVERY) {
+                    *counts.entry(v.to_f64().to_bits()).or_default() += 1;
+                }
+            }
+            let best = counts.into_iter().max_by(|a, b| {
+                a.1.cmp(&b.1)
+                    .then(f64::from_bits(b.0).total_cmp(&f64::from_bits(a.0)))
+            });
+            R::of(best.map_or(0.0, |(bits, _)| f64::from_bits(bits)))
+        })
+        .collect()
+}
+
+/// (frame, row, column) of every pixel where some channel differs from its background value.
+fn event_pixels<R: Real>(px: &[R], bg: &[R], s: &Sizes) -> Vec<[u32; 3]> {
+    let (plane, width) = (s.size[0] * s.size[1], s.size[1]);
+    let mut events = Vec::new();
+    for b in 0..s.batch {
+        let frame = &px[b * s.channels * plane..][..s.channels * plane];
+        for p in 0..plane {
+            if (0..s.channels).any(|c| frame[c * plane + p] != bg[c]) {
+                events.push([b, p / width, p % width].map(|v| v as u32));
+            }
+        }
+    }
+    events
+}
+
+/// The event pixels' values `[E, C, 1, 1]`.
+fn event_values<R: Real>(px: &[R], events: &[[u32; 3]], s: &Sizes) -> Tensor {
+    let (plane, width) = (s.size[0] * s.size[1], s.size[1]);
+    let mut v = Vec::with_capacity(events.len() * s.channels);
+    for &[b, y, x] in events {
+        for c in 0..s.channels {
+            v.push(px[(b as usize * s.channels + c) * plane + y as usize * width + x as usize]);
+        }
+    }
+    Tensor::from_slice(&v).reshape([events.len() as i64, s.channels as i64, 1, 1])
+}
+
+/// The weights `[O, C', KH, KW]` as `[C', KH, KW, O]`.
+fn taps_last<R: Real>(w: &[R], s: &Sizes) -> Vec<R> {
+    let mut wt = vec![R::of(0.0); w.len()];
+    transpose_blocks(w, [s.outputs, w.len() / s.outputs], &mut wt);
+    wt
+}
+
+/// `sum_{ki, kj} w[o, c, ki, kj]` as `[O, C']`.
+fn kernel_sums<R: Real>(w: &[R], s: &Sizes) -> Vec<R> {
+    let taps = s.kernel[0] * s.kernel[1];
+    w.chunks_exact(taps)
+        .map(|k| k.iter().fold(R::of(0.0), |a, &v| a + v))
+        .collect()
+}
+
+/// Per step and output channel, `bias[o] + sum_c bg[t, c] sum_{ki, kj} w[o, c, ki, kj]`, `[T, O]`.
+fn background_term<R: Real>(w: &[R], bias: Option<&[R]>, bg: &[R], s: &Sizes) -> Vec<R> {
+    let sums = kernel_sums(w, s);
+    let cc = s.spike_channels;
+    let mut base = vec![R::of(0.0); s.steps * s.outputs];
+    for t in 0..s.steps {
+        for o in 0..s.outputs {
+            let mut v = bias.map_or(R::of(0.0), |b| b[o]);
+            for c in 0..cc {
+                v = v + bg[t * cc + c] * sums[o * cc + c];
+            }
+            base[t * s.outputs + o] = v;
+        }
+    }
+    base
+}
+
+impl EncodedConv {
+    /// The gradients of the weights `[O, C', KH, KW]`, the bias `[O]` and the corners `[C, N, 3]`
+    /// for the gradient `g` `[T, B, O, OH, OW]` of the output.
+    pub(crate) fn gradients(&self, g: &Tensor) -> [Tensor; 3] {
+        let state = self
+            .grad
+            .as_ref()
+            .expect("an encoded convolution run for a gradient");
+        let g = g.contiguous();
+        by_kind(&g, || state.typed::<f32>(&g), || state.typed::<f64>(&g))
+    }
+}
+
+impl State {
+    fn typed<R: Real>(&self, g: &Tensor) -> [Tensor; 3] {
+        let s = &self.sizes;
+        let (cc, block) = (s.spike_channels, s.out_plane() * s.outputs);
+        // [T * B, OH, OW, O], and per step the sum over frames and positions.
+        let mut gt = vec![R::of(0.0); s.steps * s.batch * block];
+        transpose_blocks(host::<R>(g), [s.outputs, s.out_plane()], &mut gt);
+        let mut sums = vec![R::of(0.0); s.steps * s.outputs];
+        for (img, gi) in gt.chunks_exact(block).enumerate() {
+            let sum = &mut sums[img / s.batch * s.outputs..][..s.outputs];
+            for column in gi.chunks_exact(s.outputs) {
+                for (a, &v) in sum.iter_mut().zip(column) {
+                    *a = *a + v;
+                }
+            }
+        }
+        let w = host::<R>(&self.weight);
+        let wt = taps_last(w, s);
+        let plane = wt.len() / cc;
+        let (bg, sp) = (host::<R>(&self.background_spikes), host::<R>(&self.spikes));
+        let (bg_gain, gain) = (host::<R>(&self.background_gains), host::<R>(&self.gains));
+        let n = self.events.len();
+        // The weights' gradient [C', KH, KW, O]: background, then the differing spikes. The
+        // spikes' gradient of the event pixels through the IF transpose: [E, C'].
+        let mut dw = vec![R::of(0.0); wt.len()];
+        for t in 0..s.steps {
+            for c in 0..cc {
+                let on = bg[t * cc + c];
+                for tap in dw[c * plane..][..plane].chunks_exact_mut(s.outputs) {
+                    for (d, &v) in tap.iter_mut().zip(&sums[t * s.outputs..]) {
+                        *d = *d + on * v;
+                    }
+                }
+            }
+        }
+        let events = Events {
+            pixels: &self.events,
+            spikes: sp,
+            background: bg,
+        };
+        let (event_grad, event_sums) = event_gradients(events, gain, &gt, &wt, &mut dw, s);
+        // The background pixels' spike gradient, all of them together, through the IF transpose.
+        let ksum = kernel_sums(w, s);
+        let mut bg_grad = vec![R::of(0.0); cc];
+        for t in 0..s.steps {
+            for (c, bgc) in bg_grad.iter_mut().enumerate() {
+                let mut plane_sum = R::of(0.0);
+                for o in 0..s.outputs {
+                    plane_sum = plane_sum + sums[t * s.outputs + o] * ksum[o * cc + c];
+                }
+                let rest = plane_sum - event_sums[t * cc + c];
+                *bgc = *bgc + bg_gain[t * cc + c] * rest;
+            }
+        }
+        let shape = |k: usize| [k as i64, cc as i64, 1, 1];
+        let corners = triangular_vjp::<R>(
+            &self.values,
+            &self.corners,
+            &Tensor::from_slice(&event_grad).reshape(shape(n)),
+        ) + triangular_vjp::<R>(
+            &self.background,
+            &self.corners,
+            &Tensor::from_slice(&bg_grad).reshape(shape(1)),
+        );
+        let mut weight = Tensor::empty(self.weight.size(), (R::KIND, Device::Cpu));
+        transpose_blocks(
+            &dw,
+            [dw.len() / s.outputs, s.outputs],
+            host_mut::<R>(&mut weight),
+        );
+        let mut bias = vec![R::of(0.0); s.outputs];
+        for t in 0..s.steps {
+            for (b, &v) in bias.iter_mut().zip(&sums[t * s.outputs..]) {
+                *b = *b + v;
+            }
+        }
+        [weight, Tensor::from_slice(&bias), corners]
+    }
+}
+
+/// The events' part of the weights' gradient (added to `dw` `[C', KH, KW, O]`) and, per event
+/// pixel and spike channel, the spike gradient through the IF transpose (`gain`: the events' IF
+/// gains `[T, E * C']`), `[E, C']`; also, per step
+/// and spike channel, the events' spike gradient summed, `[T, C']`. `gt` is the output gradient
+/// `[T * B, OH, OW, O]`.
+fn event_gradients<R: Real>(
+    events: Events<R>,
+    gain: &[R],
+    gt: &[R],
+    wt: &[R],
+    dw: &mut [R],
+    s: &Sizes,
+) -> (Vec<R>, Vec<R>) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: this CPU has AVX2, the only feature the copy is compiled for.
+        return unsafe { event_gradients_avx2(events, gain, gt, wt, dw, s) };
+    }
+    event_gradients_loops(events, gain, gt, wt, dw, s)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn event_gradients_avx2<R: Real>(
+    events: Events<R>,
+    gain: &[R],
+    gt: &[R],
+    wt: &[R],
+    dw: &mut [R],
+    s: &Sizes,
+) -> (Vec<R>, Vec<R>) {
+    event_gradients_loops(events, gain, gt, wt, dw, s)
+}
+
+#[inline(always)]
+fn event_gradients_loops<R: Real>(
+    events: Events<R>,
+    gain: &[R],
+    gt: &[R],
+    wt: &[R],
+    dw: &mut [R],
+    s: &Sizes,
+) -> (Vec<R>, Vec<R>) {
+    let (cc, o, block) = (s.spike_channels, s.outputs, s.out_plane() * s.outputs);
+    let (sp, bg) = (events.spikes, events.background);
+    let events = events.pixels;
+    let plane = wt.len() / cc;
+    let n = events.len();
+    let mut event_grad = vec![R::of(0.0); n * cc];
+    let mut event_sums = vec![R::of(0.0); s.steps * cc];
+    let mut windows = Vec::new();
+    let mut acc = vec![R::of(0.0); o];
+    for (e, &[b, y, x]) in events.iter().enumerate() {
+        s.windows_into([y as usize, x as usize], &mut windows);
+        for t in 0..s.steps {
+            let gi = &gt[(t * s.batch + b as usize) * block..][..block];
+            for c in 0..cc {
+                let wc = &wt[c * plane..][..plane];
+                acc.fill(R::of(0.0));
+                for &(at, tap) in &windows {
+                    for ((a, &gv), &w) in acc.iter_mut().zip(&gi[at..][..o]).zip(&wc[tap..][..o]) {
+                        *a = gv.mul_add(w, *a);
+                    }
+                }
+                let spike_grad = acc.iter().fold(R::of(0.0), |a, &v| a + v);
+                let k = (t * n + e) * cc + c;
+                event_grad[e * cc + c] = event_grad[e * cc + c] + gain[k] * spike_grad;
+                event_sums[t * cc + c] = event_sums[t * cc + c] + spike_grad;
+                let d = sp[k] - bg[t * cc + c];
+                if d == R::of(0.0) {
+                    continue;
+                }
+                let dwc = &mut dw[c * plane..][..plane];
+                for &(at, tap) in &windows {
+                    for (dst, &gv) in dwc[tap..][..o].iter_mut().zip(&gi[at..][..o]) {
+                        *dst = *dst + d * gv;
+                    }
+                }
+            }
+        }
+    }
+    (event_grad, event_sums)
+}
+
+/// Every block of `rows * cols` values of `src`, a `[rows, cols]` matrix, into `dst` as
+/// `[cols, rows]`.
+fn transpose_blocks<R: Real>(src: &[R], [rows, cols]: [usize; 2], dst: &mut [R]) {
+    for (from, to) in src
+        .chunks_exact(rows * cols)
+        .zip(dst.chunks_exact_mut(rows * cols))
+    {
+        for (r, row) in from.chunks_exact(cols).enumerate() {
+            for (c, &v) in row.iter().enumerate() {
+                to[c * rows + r] = v;
+            }
+        }
+    }
+}
