@@ -446,15 +446,15 @@ fn event_gradients<R: Real>(
     s: &Sizes,
 ) -> (Vec<R>, Vec<R>) {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: this CPU has AVX2, the only feature the copy is compiled for.
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: this CPU has AVX2 and FMA, the only features the copy is compiled for.
         return unsafe { event_gradients_avx2(events, gain, gt, wt, dw, s) };
     }
     event_gradients_loops(events, gain, gt, wt, dw, s)
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
+#[target_feature(enable = "avx2,fma")]
 fn event_gradients_avx2<R: Real>(
     events: Events<R>,
     gain: &[R],
