@@ -10,11 +10,15 @@
 //! their gradient w.r.t. the corners (a, b, c) is reduced in one pass over the degrees' gradient.
 //! A convolution that reads a cut's spikes is cut too: autograd computes only its weights'
 //! gradient, and [`conv_input_grad`] the gradient of the spikes it read, which libtorch's strided
-//! backward computes slowly (docs/bench/train-profile.txt).
+//! backward computes slowly (docs/training.md, "Throughput"). The triangular encoder and the first
+//! convolution are one cut of their own, computed off the graph from the pixels that differ from
+//! the frames' background ([`encoded_conv`]), whose transpose adds the gradients of the weights,
+//! bias and corners itself.
 //!
-//! The forward values are those of the graph formulation bit for bit (the same scans and the same
-//! IEEE operations for the membership degrees); the gradients are the same chain rule with sums in
-//! another order (the tests compare both formulations through every variant's network in f64).
+//! The forward values are those of the graph formulation bit for bit but for the first
+//! convolutions' sums, which [`encoded_conv`] takes in another order (the same spikes where no
+//! membrane lies within rounding of a threshold); the gradients are the same chain rule with sums
+//! in another order (the tests compare both formulations through every variant's network in f64).
 
 use std::cell::RefCell;
 
