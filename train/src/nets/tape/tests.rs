@@ -11,21 +11,26 @@ use crate::export::{initial_model, load_into};
 use crate::nets::{NetSpec, QNet};
 use crate::rng::Rng;
 
-/// Frames of `n` images `[n, C, X, Y]` in [0, 1] (BEV-like multiples of 1/255), f64: as in the
-/// sensors' frames, most pixels (here 70 %) share one value, `background`; the others are random.
-fn frames(rng: &mut Rng, n: i64, shape: [i64; 3], background: u64) -> Tensor {
+/// Frames of `n` images `[n, C, X, Y]` in [0, 1] (BEV-like multiples of 1/255), f64: random, or,
+/// as in the sensors' frames, with most pixels (here 70 %) of one value, `background`.
+fn frames(rng: &mut Rng, n: i64, shape: [i64; 3], background: Option<u64>) -> Tensor {
     let len = (n * shape.iter().product::<i64>()) as usize;
-    let mut pixel = || match rng.uniform() < 0.7 {
-        true => background,
-        false => rng.below(256),
+    let mut pixel = || match background {
+        Some(v) if rng.uniform() < 0.7 => v,
+        _ => rng.below(256),
     };
     let v: Vec<f64> = (0..len).map(|_| pixel() as f64 / 255.0).collect();
     Tensor::from_slice(&v).reshape([n, shape[0], shape[1], shape[2]])
 }
 
 /// The loss `sum(Q * w)` of one pass in f64 over four random frames of the `tiny` network of
-/// `variant`, and every parameter's gradient by name, through the graph or the tape.
-fn loss_and_gradients(variant: Variant, taped: bool) -> (f64, BTreeMap<String, Tensor>) {
+/// `variant`, and every parameter's gradient by name, through the graph or the tape; `background`:
+/// whether most pixels share a value (the road's grey, the pseudo-image's free cells).
+fn loss_and_gradients(
+    variant: Variant,
+    taped: bool,
+    background: bool,
+) -> (f64, BTreeMap<String, Tensor>) {
     let preset = Preset::by_name("tiny").unwrap();
     let mut vs = nn::VarStore::new(Device::Cpu);
     let net = QNet::new(&vs.root(), NetSpec::new(&preset, variant));
@@ -37,9 +42,8 @@ fn loss_and_gradients(variant: Variant, taped: bool) -> (f64, BTreeMap<String, T
     vs.double();
     let spec = net.spec();
     let mut rng = Rng::new(11);
-    // The road's grey, and the pseudo-image's free cells.
-    let bev = frames(&mut rng, 4, spec.bev_input, 100);
-    let pseudo = frames(&mut rng, 4, spec.lidar_input, 0);
+    let bev = frames(&mut rng, 4, spec.bev_input, background.then_some(100));
+    let pseudo = frames(&mut rng, 4, spec.lidar_input, background.then_some(0));
     let w: Vec<f64> = (0..4 * spec.actions).map(|_| rng.uniform() - 0.5).collect();
     let w = Tensor::from_slice(&w).reshape([4, spec.actions]);
     let seeds = [1, 2, 3, 4];
@@ -66,42 +70,49 @@ fn the_tape_gives_the_graph_gradients_through_every_spiking_network() {
         Variant::AnalogIn,
         Variant::Gauss,
     ] {
-        let (loss, want) = loss_and_gradients(variant, false);
-        let (taped_loss, got) = loss_and_gradients(variant, true);
-        assert_eq!(loss, taped_loss, "{variant:?}: the same forward pass");
-        let mut active = 0;
-        for (name, w) in &want {
-            let g = &got[name];
-            assert!(
-                g.defined() == w.defined(),
-                "{variant:?} {name}: gradient presence"
-            );
-            if !w.defined() {
-                continue;
-            }
-            let scale = w.abs().max().double_value(&[]);
-            let err = (g - w).abs().max().double_value(&[]);
-            assert!(
-                err <= 1e-10 * scale.max(1e-3),
-                "{variant:?} {name}: max error {err} of {scale}"
-            );
-            active += usize::from(scale > 0.0);
+        for background in [false, true] {
+            check_tape(variant, background);
         }
-        // Every layer learns: only a silent layer's weights may get no gradient.
+    }
+}
+
+/// The tape's loss and gradients against the graph's for `variant` (see [`loss_and_gradients`]).
+fn check_tape(variant: Variant, background: bool) {
+    let (loss, want) = loss_and_gradients(variant, false, background);
+    let (taped_loss, got) = loss_and_gradients(variant, true, background);
+    assert_eq!(loss, taped_loss, "{variant:?}: the same forward pass");
+    let mut active = 0;
+    for (name, w) in &want {
+        let g = &got[name];
         assert!(
-            active * 10 >= want.len() * 9,
-            "{variant:?}: {active} of {} gradients nonzero",
-            want.len()
+            g.defined() == w.defined(),
+            "{variant:?} {name}: gradient presence"
         );
-        if variant.encoder().has_membership() {
-            for trunk in ["bev", "lidar"] {
-                let g = &got[&format!("enc.{trunk}.mf")];
-                let mf = g.abs().max().double_value(&[]);
-                assert!(
-                    mf > 0.0,
-                    "{variant:?}: the {trunk} membership functions learn"
-                );
-            }
+        if !w.defined() {
+            continue;
+        }
+        let scale = w.abs().max().double_value(&[]);
+        let err = (g - w).abs().max().double_value(&[]);
+        assert!(
+            err <= 1e-10 * scale.max(1e-3),
+            "{variant:?} {name}: max error {err} of {scale}"
+        );
+        active += usize::from(scale > 0.0);
+    }
+    // Every layer learns: only a silent layer's weights may get no gradient.
+    assert!(
+        active * 10 >= want.len() * 9,
+        "{variant:?}: {active} of {} gradients nonzero",
+        want.len()
+    );
+    if variant.encoder().has_membership() {
+        for trunk in ["bev", "lidar"] {
+            let g = &got[&format!("enc.{trunk}.mf")];
+            let mf = g.abs().max().double_value(&[]);
+            assert!(
+                mf > 0.0,
+                "{variant:?}: the {trunk} membership functions learn"
+            );
         }
     }
 }
@@ -109,7 +120,7 @@ fn the_tape_gives_the_graph_gradients_through_every_spiking_network() {
 #[test]
 fn triangular_degrees_are_the_graph_formulation_bit_for_bit() {
     let mut rng = Rng::new(5);
-    let pixels = frames(&mut rng, 3, [2, 5, 7], 100).to_kind(Kind::Float);
+    let pixels = frames(&mut rng, 3, [2, 5, 7], None).to_kind(Kind::Float);
     // Corners on the pixel grid (ties of rise and fall, degrees of exactly 0) and off it.
     let corners = Tensor::from_slice(&[
         0.0f32, 0.2, 0.4, -0.3, 0.3, 0.9, 0.5, 0.6, 1.2, 0.1, 0.45, 0.8, 0.2, 0.5, 0.8, 0.3, 0.35,
