@@ -392,7 +392,14 @@ impl State {
             spikes: sp,
             background: bg,
         };
-        let (event_grad, event_sums) = event_gradients(events, gain, &gt, &wt, &mut dw, s);
+        let input = EventGradients {
+            events,
+            gain,
+            gt: &gt,
+            wt: &wt,
+            sizes: s,
+        };
+        let (event_grad, event_sums) = event_gradients(input, &mut dw);
         // The background pixels' spike gradient, all of them together, through the IF transpose.
         let ksum = kernel_sums(w, s);
         let mut bg_grad = vec![R::of(0.0); cc];
@@ -432,49 +439,44 @@ impl State {
     }
 }
 
+/// What the events' gradients read: the events, their IF gains `[T, E * C']`, the output gradient
+/// `gt` `[T * B, OH, OW, O]` and the weights `wt` `[C', KH, KW, O]`.
+#[derive(Clone, Copy)]
+struct EventGradients<'a, R> {
+    events: Events<'a, R>,
+    gain: &'a [R],
+    gt: &'a [R],
+    wt: &'a [R],
+    sizes: &'a Sizes,
+}
+
 /// The events' part of the weights' gradient (added to `dw` `[C', KH, KW, O]`) and, per event
-/// pixel and spike channel, the spike gradient through the IF transpose (`gain`: the events' IF
-/// gains `[T, E * C']`), `[E, C']`; also, per step
-/// and spike channel, the events' spike gradient summed, `[T, C']`. `gt` is the output gradient
-/// `[T * B, OH, OW, O]`.
-fn event_gradients<R: Real>(
-    events: Events<R>,
-    gain: &[R],
-    gt: &[R],
-    wt: &[R],
-    dw: &mut [R],
-    s: &Sizes,
-) -> (Vec<R>, Vec<R>) {
+/// pixel and spike channel, the spike gradient through the IF transpose, `[E, C']`; also, per step
+/// and spike channel, the events' spike gradient summed, `[T, C']`.
+fn event_gradients<R: Real>(input: EventGradients<R>, dw: &mut [R]) -> (Vec<R>, Vec<R>) {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
         // SAFETY: this CPU has AVX2 and FMA, the only features the copy is compiled for.
-        return unsafe { event_gradients_avx2(events, gain, gt, wt, dw, s) };
+        return unsafe { event_gradients_avx2(input, dw) };
     }
-    event_gradients_loops(events, gain, gt, wt, dw, s)
+    event_gradients_loops(input, dw)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn event_gradients_avx2<R: Real>(
-    events: Events<R>,
-    gain: &[R],
-    gt: &[R],
-    wt: &[R],
-    dw: &mut [R],
-    s: &Sizes,
-) -> (Vec<R>, Vec<R>) {
-    event_gradients_loops(events, gain, gt, wt, dw, s)
+fn event_gradients_avx2<R: Real>(input: EventGradients<R>, dw: &mut [R]) -> (Vec<R>, Vec<R>) {
+    event_gradients_loops(input, dw)
 }
 
 #[inline(always)]
-fn event_gradients_loops<R: Real>(
-    events: Events<R>,
-    gain: &[R],
-    gt: &[R],
-    wt: &[R],
-    dw: &mut [R],
-    s: &Sizes,
-) -> (Vec<R>, Vec<R>) {
+fn event_gradients_loops<R: Real>(input: EventGradients<R>, dw: &mut [R]) -> (Vec<R>, Vec<R>) {
+    let EventGradients {
+        events,
+        gain,
+        gt,
+        wt,
+        sizes: s,
+    } = input;
     let (cc, o, block) = (s.spike_channels, s.outputs, s.out_plane() * s.outputs);
     let (sp, bg) = (events.spikes, events.background);
     let events = events.pixels;
