@@ -25,8 +25,8 @@ use std::collections::HashMap;
 
 use tch::{Device, Tensor, nn};
 
+use super::membership::{triangular_degrees, triangular_vjp};
 use super::scan::{self, Real, by_kind, host, host_mut};
-use super::tape::{triangular_degrees, triangular_vjp};
 
 /// The first convolution's output and, where a gradient was asked for, what the gradient needs.
 pub(crate) struct EncodedConv {

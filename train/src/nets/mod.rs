@@ -6,8 +6,9 @@
 //! [`surrogate`].
 
 pub mod ann;
-mod conv_grad;
+mod conv;
 mod encoded_conv;
+mod membership;
 mod scan;
 pub mod spiking;
 pub mod surrogate;
@@ -18,7 +19,7 @@ pub use tape::Tape;
 
 use spikedrive_model::{ConvSize, EncoderKind, Preset, Variant};
 use tch::Tensor;
-use tch::nn::{self, Module};
+use tch::nn;
 
 use surrogate::LifParams;
 
@@ -346,14 +347,6 @@ fn trunk(
         pos,
         mf,
     }
-}
-
-/// Runs a convolution over `[T, B, C, X, Y]` (the time axis folded into the batch).
-pub(crate) fn conv_time(c: &nn::Conv2D, x: &Tensor) -> Tensor {
-    let s = x.size();
-    let y = c.forward(&x.reshape([s[0] * s[1], s[2], s[3], s[4]]));
-    let o = y.size();
-    y.reshape([s[0], s[1], o[1], o[2], o[3]])
 }
 
 /// `[N, C, X, Y]` feature map to `[N, X*Y, C]` tokens in row-major order of (first, second).

@@ -4,7 +4,7 @@
 use std::collections::BTreeMap;
 
 use spikedrive_model::{Preset, Variant};
-use tch::{Kind, nn};
+use tch::{Device, Kind, nn};
 
 use super::*;
 use crate::export::{initial_model, load_into};

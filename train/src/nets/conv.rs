@@ -1,4 +1,5 @@
-//! The gradient of a convolution's input, computed on host for [`super::tape::Tape`].
+//! Convolutions over time-folded batches, and the gradient of a convolution's input computed on
+//! host for [`super::tape::Tape`].
 //!
 //! libtorch's CPU backward of a strided convolution with few input channels (oneDNN's strided
 //! backward-data kernel) is slow, and every trunk's first convolution reads the encoder's 3
@@ -8,9 +9,18 @@
 //! one group: the networks' convolutions), with the images of a block of the batch in the
 //! innermost axis, so that every multiply-add is a full vector over images.
 
-use tch::{Device, Tensor};
+use tch::nn::Module;
+use tch::{Device, Tensor, nn};
 
 use super::scan::{Real, by_kind, host, host_mut};
+
+/// Runs a convolution over `[T, B, C, X, Y]` (the time axis folded into the batch).
+pub(crate) fn conv_time(c: &nn::Conv2D, x: &Tensor) -> Tensor {
+    let s = x.size();
+    let y = c.forward(&x.reshape([s[0] * s[1], s[2], s[3], s[4]]));
+    let o = y.size();
+    y.reshape([s[0], s[1], o[1], o[2], o[3]])
+}
 
 /// Images per block: four AVX2 registers of f32.
 const BLOCK: usize = 32;
