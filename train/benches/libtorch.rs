@@ -1,11 +1,13 @@
-//! One network, three implementations, the same frames and core: the event-driven engine, the dense
+//! One network, four implementations, the same frames and core: the event-driven engine, the dense
 //! reference of the same maths (`runtime/engine/tests/engine_dense`: every neuron and connection
 //! every step, the oracle the engine's tests use) and libtorch's forward of the training crate's
 //! network (`spikedrive_train::nets::QNet` holding the model's weights through
 //! `spikedrive_train::import`; batch 1, one thread, no gradient, the input tensors built inside the
-//! timed call as the training loop builds them). Prints, per model, the ratios first, then
-//! p50/p99/max of each (thread-CPU and wall), and checks that libtorch's Q-values match the
-//! engine's.
+//! timed call as the training loop builds them), twice: as the training crate runs it (neuron
+//! recurrences and the fuzzy encoder's first layer in host loops, `QNet::forward`) and with every
+//! neuron update a tensor op, as a network written in PyTorch runs (`QNet::forward_per_op`).
+//! Prints, per model, the ratios first, then p50/p99/max of each (thread-CPU and wall), and checks
+//! that both libtorch forwards give the engine's Q-values.
 //!
 //! Models: the shipped one (`models/default`, `cpu` preset, trained); a `paper`-preset `fuzzy`
 //! model with the weights of `spikedrive init-model --variant fuzzy --preset paper --seed 4` (the
@@ -75,24 +77,14 @@ fn compare(name: &str, model: &Model, n: usize) -> anyhow::Result<()> {
     let frames = simulator_frames(m.policy_frequency, &m.sensors, n)?;
     let (engine, engine_q, rate, sops) = run_engine(model, &frames)?;
     let dense = run_dense(model, &frames);
-    let (torch, torch_q, process) = run_libtorch(model, &frames)?;
-    let worst = engine_q
-        .iter()
-        .flatten()
-        .zip(torch_q.iter().flatten())
-        .map(|(a, b)| (a - b).abs())
-        .fold(0f32, f32::max);
-    let greedy = |q: &[f32]| (0..q.len()).fold(0, |b, i| if q[i] > q[b] { i } else { b });
-    let agree = engine_q
-        .iter()
-        .zip(&torch_q)
-        .filter(|(a, b)| greedy(a) == greedy(b))
-        .count();
+    let (torch, torch_q, process) = run_libtorch(model, &frames, Forward::Training)?;
+    let (per_op, per_op_q, _) = run_libtorch(model, &frames, Forward::PerOp)?;
     let torch_thread_cpu: Duration = torch.iter().map(|t| t.0).sum();
     let rows = [
         ("event-driven engine", engine),
         ("dense reference", dense),
         ("libtorch forward", torch),
+        ("libtorch per-op", per_op),
     ]
     .map(|(label, t)| {
         let (mut cpu, mut wall): (Vec<_>, Vec<_>) = t.into_iter().unzip();
@@ -104,8 +96,9 @@ fn compare(name: &str, model: &Model, n: usize) -> anyhow::Result<()> {
         100.0 * rate
     );
     println!(
-        "  ratios of thread-CPU p50: libtorch / engine {:.1}x, dense reference / engine {:.1}x, libtorch / dense {:.2}x",
+        "  ratios of thread-CPU p50: libtorch / engine {:.1}x, libtorch per-op / engine {:.1}x, dense reference / engine {:.1}x, libtorch / dense {:.2}x",
         p50(2) / p50(0),
+        p50(3) / p50(0),
         p50(1) / p50(0),
         p50(2) / p50(1)
     );
@@ -124,16 +117,47 @@ fn compare(name: &str, model: &Model, n: usize) -> anyhow::Result<()> {
             ms(wall[2])
         );
     }
+    for (label, q) in [("libtorch", &torch_q), ("libtorch per-op", &per_op_q)] {
+        let (worst, agree) = agreement(&engine_q, q);
+        println!(
+            "  {label} vs engine: max |dQ| {worst:.2e}, greedy actions agree on {agree} of {n} frames"
+        );
+        anyhow::ensure!(
+            worst <= 1e-3 && agree == n,
+            "{label} and the engine disagree: this is not the same network"
+        );
+    }
     println!(
-        "  libtorch vs engine: max |dQ| {worst:.2e}, greedy actions agree on {agree} of {n} frames; \
-         libtorch's process CPU over its thread CPU {:.2} (1: no work on other threads)",
+        "  libtorch's process CPU over its thread CPU {:.2} (1: no work on other threads)",
         process.as_secs_f64() / torch_thread_cpu.as_secs_f64()
     );
-    anyhow::ensure!(
-        worst <= 1e-3 && agree == n,
-        "libtorch and the engine disagree: this is not the same network"
-    );
     Ok(())
+}
+
+/// The largest |dQ| between two runs' Q-values and on how many frames their greedy actions agree.
+fn agreement(a: &[Vec<f32>], b: &[Vec<f32>]) -> (f32, usize) {
+    let worst = a
+        .iter()
+        .flatten()
+        .zip(b.iter().flatten())
+        .map(|(x, y)| (x - y).abs())
+        .fold(0f32, f32::max);
+    let greedy = |q: &[f32]| (0..q.len()).fold(0, |b, i| if q[i] > q[b] { i } else { b });
+    let agree = a
+        .iter()
+        .zip(b)
+        .filter(|(x, y)| greedy(x) == greedy(y))
+        .count();
+    (worst, agree)
+}
+
+/// Which libtorch forward of the training network to time.
+#[derive(Clone, Copy)]
+enum Forward {
+    /// `QNet::forward`, as training and acting run it.
+    Training,
+    /// `QNet::forward_per_op`, as a network written in PyTorch runs.
+    PerOp,
 }
 
 /// The engine's times, Q-values, mean network firing rate and synaptic ops per frame.
@@ -181,16 +205,18 @@ fn run_dense(model: &Model, frames: &[Frame]) -> Times {
 fn run_libtorch(
     model: &Model,
     frames: &[Frame],
+    which: Forward,
 ) -> anyhow::Result<(Times, Vec<Vec<f32>>, Duration)> {
     let (_vs, net) = import(model, Device::Cpu)?;
     let spec = net.spec().clone();
     let forward = |(bev, pseudo, seed): &Frame| -> Vec<f32> {
         tch::no_grad(|| {
-            let q = net.forward(
-                &dqn::frames(bev, 1, spec.bev_input, Device::Cpu),
-                &dqn::images(pseudo, 1, spec.lidar_input, Device::Cpu),
-                &[*seed],
-            );
+            let bev = dqn::frames(bev, 1, spec.bev_input, Device::Cpu);
+            let pseudo = dqn::images(pseudo, 1, spec.lidar_input, Device::Cpu);
+            let q = match which {
+                Forward::Training => net.forward(&bev, &pseudo, &[*seed]),
+                Forward::PerOp => net.forward_per_op(&bev, &pseudo, &[*seed]),
+            };
             Vec::<f32>::try_from(q.to_kind(Kind::Float).flatten(0, -1))
                 .expect("Q-values convert to f32")
         })

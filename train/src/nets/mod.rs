@@ -255,6 +255,13 @@ impl QNet {
         self.forward_with(bev, pseudo, seeds, Neurons::Tape(tape))
     }
 
+    /// As [`QNet::forward`] with every neuron update a tensor op of its own, as a network written in
+    /// PyTorch runs (the same Q-values; slower on CPU): the libtorch baseline of the runtime's
+    /// benchmarks.
+    pub fn forward_per_op(&self, bev: &Tensor, pseudo: &Tensor, seeds: &[u64]) -> Tensor {
+        self.forward_with(bev, pseudo, seeds, Neurons::PerOp)
+    }
+
     fn forward_with(
         &self,
         bev: &Tensor,

@@ -195,7 +195,9 @@ fn flatten_mf(x: &Tensor) -> Tensor {
 /// The per-op autograd formulation of the neurons: each step's membrane update, spike and reset as
 /// graph nodes, the surrogate as `atan` itself. It runs where the tensors are not on the CPU (the
 /// scans work on host memory), and the unit tests check the scans against it.
-mod per_op {
+/// The per-op formulation: every step's membrane update, spike (with the arctangent surrogate on
+/// the graph) and reset as tensor ops.
+pub(crate) mod per_op {
     use std::f64::consts::PI;
 
     use tch::Tensor;
@@ -208,7 +210,7 @@ mod per_op {
         hard + (&smooth - smooth.detach())
     }
 
-    pub(super) fn leaky(x: &Tensor, p: &LifParams, scale: f64, ternary: bool) -> Tensor {
+    pub(crate) fn leaky(x: &Tensor, p: &LifParams, scale: f64, ternary: bool) -> Tensor {
         let mut v = x.get(0).zeros_like();
         let mut out = vec![];
         for xt in x.unbind(0) {
@@ -227,7 +229,7 @@ mod per_op {
         Tensor::stack(&out, 0)
     }
 
-    pub(super) fn if_encode(x: &Tensor, steps: i64) -> Tensor {
+    pub(crate) fn if_encode(x: &Tensor, steps: i64) -> Tensor {
         let mut v = x.zeros_like();
         let mut out = vec![];
         for _ in 0..steps {

@@ -287,6 +287,10 @@ pub(crate) enum Neurons<'a> {
     Graph,
     /// Cut onto a tape: the result backpropagates with [`Tape::backward`].
     Tape(&'a Tape),
+    /// Every neuron update, spike and reset a tensor op of its own, as a network written in
+    /// PyTorch runs ([`surrogate::per_op`]; what a CUDA device runs); the same spikes as the
+    /// others, slower on CPU. For comparisons with the runtime (`benches/libtorch.rs`).
+    PerOp,
 }
 
 impl Neurons<'_> {
@@ -295,6 +299,7 @@ impl Neurons<'_> {
         match self {
             Neurons::Graph => surrogate::lif(x, p, scale),
             Neurons::Tape(tape) => tape.leaky(x, p, scale, false),
+            Neurons::PerOp => surrogate::per_op::leaky(x, p, scale, false),
         }
     }
 
@@ -303,6 +308,7 @@ impl Neurons<'_> {
         match self {
             Neurons::Graph => surrogate::ternary_lif(x, p),
             Neurons::Tape(tape) => tape.leaky(x, p, 1.0, true),
+            Neurons::PerOp => surrogate::per_op::leaky(x, p, 1.0, true),
         }
     }
 
@@ -311,13 +317,14 @@ impl Neurons<'_> {
         match self {
             Neurons::Graph => surrogate::if_encode(x, steps),
             Neurons::Tape(tape) => tape.if_encode(x, steps),
+            Neurons::PerOp => surrogate::per_op::if_encode(x, steps),
         }
     }
 
     /// A convolution over `[T, B, ...]` ([`conv_time`]) with stride `stride`.
     pub(crate) fn conv(self, conv: &nn::Conv2D, stride: i64, x: &Tensor) -> Tensor {
         match self {
-            Neurons::Graph => conv_time(conv, x),
+            Neurons::Graph | Neurons::PerOp => conv_time(conv, x),
             Neurons::Tape(tape) => tape.conv(conv, stride, x),
         }
     }
@@ -339,7 +346,7 @@ impl Neurons<'_> {
             Neurons::Graph if !tracked(corners) && !tracked(&conv.0.ws) => {
                 Some(encoded_conv::forward(pixels, corners, conv, steps, false).output)
             }
-            Neurons::Graph => None,
+            Neurons::Graph | Neurons::PerOp => None,
             Neurons::Tape(tape) => tape.encoded_conv(pixels, corners, conv, steps),
         }
     }
@@ -347,7 +354,7 @@ impl Neurons<'_> {
     /// Triangular membership degrees ([`surrogate::triangular`]).
     pub(crate) fn triangular(self, pixels: &Tensor, corners: &Tensor) -> Tensor {
         match self {
-            Neurons::Graph => surrogate::triangular(pixels, corners),
+            Neurons::Graph | Neurons::PerOp => surrogate::triangular(pixels, corners),
             Neurons::Tape(tape) => tape.triangular(pixels, corners),
         }
     }
@@ -355,7 +362,7 @@ impl Neurons<'_> {
     /// The sum of two populations' spikes that two layers read.
     pub(crate) fn join(self, a: &Tensor, b: &Tensor) -> Tensor {
         match self {
-            Neurons::Graph => a + b,
+            Neurons::Graph | Neurons::PerOp => a + b,
             Neurons::Tape(tape) => tape.join(a, b),
         }
     }

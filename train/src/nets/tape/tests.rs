@@ -131,3 +131,40 @@ fn triangular_degrees_are_the_graph_formulation_bit_for_bit() {
     let got = triangular_degrees::<f32>(&pixels, &corners);
     assert!(got.equal(&want));
 }
+
+#[test]
+fn the_per_op_forward_gives_the_same_q_values() {
+    for variant in [
+        Variant::Rate,
+        Variant::Fuzzy,
+        Variant::FuzzyNodec,
+        Variant::AnalogIn,
+        Variant::Gauss,
+    ] {
+        let preset = Preset::by_name("tiny").unwrap();
+        let mut vs = nn::VarStore::new(Device::Cpu);
+        let net = QNet::new(&vs.root(), NetSpec::new(&preset, variant));
+        load_into(
+            &mut vs,
+            &initial_model(variant, &preset, 3, Some(6.0)).unwrap(),
+        )
+        .unwrap();
+        vs.double();
+        let spec = net.spec();
+        let mut rng = Rng::new(5);
+        let bev = frames(&mut rng, 4, spec.bev_input, Some(100));
+        let pseudo = frames(&mut rng, 4, spec.lidar_input, Some(0));
+        let seeds = [7, 8, 9, 10];
+        let (q, per_op) = tch::no_grad(|| {
+            (
+                net.forward(&bev, &pseudo, &seeds),
+                net.forward_per_op(&bev, &pseudo, &seeds),
+            )
+        });
+        let err = (&q - &per_op).abs().max().double_value(&[]);
+        assert!(
+            err < 1e-9,
+            "{variant:?}: the per-op forward differs by {err}"
+        );
+    }
+}
