@@ -532,3 +532,75 @@ fn transpose_blocks<R: Real>(src: &[R], [rows, cols]: [usize; 2], dst: &mut [R])
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use tch::{Kind, nn::Module};
+
+    use super::*;
+    use crate::nets::surrogate;
+
+    /// The dense path's output and gradients (weights, bias, corners) for `pixels`, and the
+    /// encoded pass's, in f64.
+    fn both(pixels: &Tensor) -> ([Tensor; 4], [Tensor; 4]) {
+        tch::manual_seed(1);
+        let mut vs = nn::VarStore::new(Device::Cpu);
+        let cfg = nn::ConvConfig {
+            stride: 2,
+            ..Default::default()
+        };
+        let conv = nn::conv2d(vs.root(), 6, 4, 3, cfg);
+        vs.double();
+        let corners = Tensor::from_slice(&[-0.5, 0.0, 0.5, 0.0, 0.5, 1.0, 0.5, 1.0, 1.5])
+            .reshape([1, 3, 3])
+            .repeat([2, 1, 1])
+            .set_requires_grad(true);
+        let steps = 4;
+        let spikes = surrogate::if_encode(&surrogate::triangular(pixels, &corners), steps);
+        let s = spikes.size();
+        let dense = conv.forward(&spikes.reshape([s[0] * s[1], s[2], s[3], s[4]]));
+        let dense = dense.reshape([s[0], s[1], -1, dense.size()[2], dense.size()[3]]);
+        let g = Tensor::randn(dense.size(), (Kind::Double, Device::Cpu));
+        (&dense * &g).sum(Kind::Double).backward();
+        let grads = |t: &Tensor| t.grad().detach().copy();
+        let want = [
+            dense.detach(),
+            grads(&conv.ws),
+            grads(conv.bs.as_ref().unwrap()),
+            grads(&corners),
+        ];
+        let fused = forward(pixels, &corners, (&conv, 2), steps, true);
+        let [dw, db, dc] = fused.gradients(&g);
+        ([fused.output, dw, db, dc], want)
+    }
+
+    fn check(pixels: Tensor, what: &str) {
+        let (got, want) = both(&pixels);
+        for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+            let err = (g - w).abs().max().double_value(&[]);
+            let scale = w.abs().max().double_value(&[]).max(1e-3);
+            assert!(
+                err <= 1e-10 * scale,
+                "{what}: part {i} off by {err} of {scale}"
+            );
+        }
+    }
+
+    #[test]
+    fn frames_of_one_value_and_frames_of_many_give_the_dense_results() {
+        let opts = (Kind::Double, Device::Cpu);
+        // Every pixel the background (no events), two channels.
+        check(Tensor::full([3, 2, 9, 11], 100.0 / 255.0, opts), "uniform");
+        // Every pixel its own value (all events).
+        check(Tensor::rand([3, 2, 9, 11], opts), "random");
+        // A background with some other values, and channels with different backgrounds.
+        let mask = Tensor::rand([3, 2, 9, 11], opts)
+            .lt(0.2)
+            .to_kind(Kind::Double);
+        let bg = Tensor::from_slice(&[0.0, 0.4]).reshape([1, 2, 1, 1]);
+        check(
+            &bg * (1.0 - &mask) + Tensor::rand([3, 2, 9, 11], opts) * &mask,
+            "mixed",
+        );
+    }
+}
