@@ -23,6 +23,31 @@ fn frames(rng: &mut Rng, n: i64, shape: [i64; 3], background: Option<u64>) -> Te
     Tensor::from_slice(&v).reshape([n, shape[0], shape[1], shape[2]])
 }
 
+/// Every spiking variant.
+fn spiking_variants() -> impl Iterator<Item = Variant> {
+    Variant::ALL.into_iter().filter(|v| v.is_spiking())
+}
+
+/// The `tiny` network of `variant` in f64 with `init-model` weights of `seed` (gain 6).
+fn tiny_net(variant: Variant, seed: u64) -> (nn::VarStore, QNet) {
+    let preset = Preset::by_name("tiny").unwrap();
+    let mut vs = nn::VarStore::new(Device::Cpu);
+    let net = QNet::new(&vs.root(), NetSpec::new(&preset, variant));
+    let init = initial_model(variant, &preset, seed, Some(6.0)).unwrap();
+    load_into(&mut vs, &init).unwrap();
+    vs.double();
+    (vs, net)
+}
+
+/// Four BEV frames and four pseudo-images for `spec`; `background`: whether most pixels share a
+/// value (the road's grey, the pseudo-image's free cells).
+fn tiny_frames(rng: &mut Rng, spec: &NetSpec, background: bool) -> (Tensor, Tensor) {
+    (
+        frames(rng, 4, spec.bev_input, background.then_some(100)),
+        frames(rng, 4, spec.lidar_input, background.then_some(0)),
+    )
+}
+
 /// The loss `sum(Q * w)` of one pass in f64 over four random frames of the `tiny` network of
 /// `variant`, and every parameter's gradient by name, through the graph or the tape; `background`:
 /// whether most pixels share a value (the road's grey, the pseudo-image's free cells).
@@ -31,19 +56,10 @@ fn loss_and_gradients(
     taped: bool,
     background: bool,
 ) -> (f64, BTreeMap<String, Tensor>) {
-    let preset = Preset::by_name("tiny").unwrap();
-    let mut vs = nn::VarStore::new(Device::Cpu);
-    let net = QNet::new(&vs.root(), NetSpec::new(&preset, variant));
-    load_into(
-        &mut vs,
-        &initial_model(variant, &preset, 7, Some(6.0)).unwrap(),
-    )
-    .unwrap();
-    vs.double();
+    let (vs, net) = tiny_net(variant, 7);
     let spec = net.spec();
     let mut rng = Rng::new(11);
-    let bev = frames(&mut rng, 4, spec.bev_input, background.then_some(100));
-    let pseudo = frames(&mut rng, 4, spec.lidar_input, background.then_some(0));
+    let (bev, pseudo) = tiny_frames(&mut rng, spec, background);
     let w: Vec<f64> = (0..4 * spec.actions).map(|_| rng.uniform() - 0.5).collect();
     let w = Tensor::from_slice(&w).reshape([4, spec.actions]);
     let seeds = [1, 2, 3, 4];
@@ -63,13 +79,7 @@ fn loss_and_gradients(
 
 #[test]
 fn the_tape_gives_the_graph_gradients_through_every_spiking_network() {
-    for variant in [
-        Variant::Rate,
-        Variant::Fuzzy,
-        Variant::FuzzyNodec,
-        Variant::AnalogIn,
-        Variant::Gauss,
-    ] {
+    for variant in spiking_variants() {
         for background in [false, true] {
             check_tape(variant, background);
         }
@@ -134,26 +144,10 @@ fn triangular_degrees_are_the_graph_formulation_bit_for_bit() {
 
 #[test]
 fn the_per_op_forward_gives_the_same_q_values() {
-    for variant in [
-        Variant::Rate,
-        Variant::Fuzzy,
-        Variant::FuzzyNodec,
-        Variant::AnalogIn,
-        Variant::Gauss,
-    ] {
-        let preset = Preset::by_name("tiny").unwrap();
-        let mut vs = nn::VarStore::new(Device::Cpu);
-        let net = QNet::new(&vs.root(), NetSpec::new(&preset, variant));
-        load_into(
-            &mut vs,
-            &initial_model(variant, &preset, 3, Some(6.0)).unwrap(),
-        )
-        .unwrap();
-        vs.double();
-        let spec = net.spec();
+    for variant in spiking_variants() {
+        let (_vs, net) = tiny_net(variant, 3);
         let mut rng = Rng::new(5);
-        let bev = frames(&mut rng, 4, spec.bev_input, Some(100));
-        let pseudo = frames(&mut rng, 4, spec.lidar_input, Some(0));
+        let (bev, pseudo) = tiny_frames(&mut rng, net.spec(), true);
         let seeds = [7, 8, 9, 10];
         let (q, per_op) = tch::no_grad(|| {
             (
