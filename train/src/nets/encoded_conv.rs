@@ -355,88 +355,112 @@ impl EncodedConv {
 impl State {
     fn typed<R: Real>(&self, g: &Tensor) -> [Tensor; 3] {
         let s = &self.sizes;
-        let (cc, block) = (s.spike_channels, s.out_plane() * s.outputs);
-        // [T * B, OH, OW, O], and per step the sum over frames and positions.
-        let mut gt = vec![R::of(0.0); s.steps * s.batch * block];
-        transpose_blocks(host::<R>(g), [s.outputs, s.out_plane()], &mut gt);
-        let mut sums = vec![R::of(0.0); s.steps * s.outputs];
-        for (img, gi) in gt.chunks_exact(block).enumerate() {
-            let sum = &mut sums[img / s.batch * s.outputs..][..s.outputs];
-            for column in gi.chunks_exact(s.outputs) {
-                for (a, &v) in sum.iter_mut().zip(column) {
-                    *a = *a + v;
-                }
-            }
-        }
+        let (gt, sums) = channels_last_with_sums(host::<R>(g), s);
         let w = host::<R>(&self.weight);
         let wt = taps_last(w, s);
-        let plane = wt.len() / cc;
-        let (bg, sp) = (host::<R>(&self.background_spikes), host::<R>(&self.spikes));
-        let (bg_gain, gain) = (host::<R>(&self.background_gains), host::<R>(&self.gains));
-        let n = self.events.len();
-        // The weights' gradient [C', KH, KW, O]: background, then the differing spikes. The
-        // spikes' gradient of the event pixels through the IF transpose: [E, C'].
-        let mut dw = vec![R::of(0.0); wt.len()];
-        for t in 0..s.steps {
-            for c in 0..cc {
-                let on = bg[t * cc + c];
-                for tap in dw[c * plane..][..plane].chunks_exact_mut(s.outputs) {
-                    for (d, &v) in tap.iter_mut().zip(&sums[t * s.outputs..]) {
-                        *d = *d + on * v;
-                    }
-                }
-            }
-        }
-        let events = Events {
-            pixels: &self.events,
-            spikes: sp,
-            background: bg,
-        };
+        let bg = host::<R>(&self.background_spikes);
+        let mut dw = background_weight_grad(bg, &sums, wt.len(), s);
         let input = EventGradients {
-            events,
-            gain,
+            events: Events {
+                pixels: &self.events,
+                spikes: host::<R>(&self.spikes),
+                background: bg,
+            },
+            gain: host::<R>(&self.gains),
             gt: &gt,
             wt: &wt,
             sizes: s,
         };
         let (event_grad, event_sums) = event_gradients(input, &mut dw);
-        // The background pixels' spike gradient, all of them together, through the IF transpose.
-        let ksum = kernel_sums(w, s);
-        let mut bg_grad = vec![R::of(0.0); cc];
-        for t in 0..s.steps {
-            for (c, bgc) in bg_grad.iter_mut().enumerate() {
-                let mut plane_sum = R::of(0.0);
-                for o in 0..s.outputs {
-                    plane_sum = plane_sum + sums[t * s.outputs + o] * ksum[o * cc + c];
-                }
-                let rest = plane_sum - event_sums[t * cc + c];
-                *bgc = *bgc + bg_gain[t * cc + c] * rest;
-            }
-        }
-        let shape = |k: usize| [k as i64, cc as i64, 1, 1];
+        let bg_grad = background_spike_grad(
+            (&sums, &event_sums),
+            &kernel_sums(w, s),
+            host::<R>(&self.background_gains),
+            s,
+        );
+        let cc = s.spike_channels as i64;
+        let n = self.events.len() as i64;
         let corners = triangular_vjp::<R>(
             &self.values,
             &self.corners,
-            &Tensor::from_slice(&event_grad).reshape(shape(n)),
+            &Tensor::from_slice(&event_grad).reshape([n, cc, 1, 1]),
         ) + triangular_vjp::<R>(
             &self.background,
             &self.corners,
-            &Tensor::from_slice(&bg_grad).reshape(shape(1)),
+            &Tensor::from_slice(&bg_grad).reshape([1, cc, 1, 1]),
         );
         let mut weight = Tensor::empty(self.weight.size(), (R::KIND, Device::Cpu));
-        transpose_blocks(
-            &dw,
-            [dw.len() / s.outputs, s.outputs],
-            host_mut::<R>(&mut weight),
-        );
+        let taps = dw.len() / s.outputs;
+        transpose_blocks(&dw, [taps, s.outputs], host_mut::<R>(&mut weight));
         let mut bias = vec![R::of(0.0); s.outputs];
-        for t in 0..s.steps {
-            for (b, &v) in bias.iter_mut().zip(&sums[t * s.outputs..]) {
+        for step in sums.chunks_exact(s.outputs) {
+            for (b, &v) in bias.iter_mut().zip(step) {
                 *b = *b + v;
             }
         }
         [weight, Tensor::from_slice(&bias), corners]
     }
+}
+
+/// The output gradient `g` `[T * B, O, OH, OW]` as `[T * B, OH, OW, O]`, and per step its sum over
+/// frames and positions, `[T, O]`.
+fn channels_last_with_sums<R: Real>(g: &[R], s: &Sizes) -> (Vec<R>, Vec<R>) {
+    let block = s.out_plane() * s.outputs;
+    let mut gt = vec![R::of(0.0); g.len()];
+    transpose_blocks(g, [s.outputs, s.out_plane()], &mut gt);
+    let mut sums = vec![R::of(0.0); s.steps * s.outputs];
+    for (img, gi) in gt.chunks_exact(block).enumerate() {
+        let sum = &mut sums[img / s.batch * s.outputs..][..s.outputs];
+        for column in gi.chunks_exact(s.outputs) {
+            for (a, &v) in sum.iter_mut().zip(column) {
+                *a = *a + v;
+            }
+        }
+    }
+    (gt, sums)
+}
+
+/// The background's part of the weights' gradient, `[C', KH, KW, O]` (`len` values): every tap of
+/// a spike channel gets, per step the background fires it, that step's output gradient sum.
+fn background_weight_grad<R: Real>(bg: &[R], sums: &[R], len: usize, s: &Sizes) -> Vec<R> {
+    let cc = s.spike_channels;
+    let plane = len / cc;
+    let mut dw = vec![R::of(0.0); len];
+    for (t, step) in sums.chunks_exact(s.outputs).enumerate() {
+        for c in 0..cc {
+            let on = bg[t * cc + c];
+            for tap in dw[c * plane..][..plane].chunks_exact_mut(s.outputs) {
+                for (d, &v) in tap.iter_mut().zip(step) {
+                    *d = *d + on * v;
+                }
+            }
+        }
+    }
+    dw
+}
+
+/// The spike gradient of all background pixels together, through the IF transpose (`gains` the
+/// background's `[T, C']`), `[C']`: per step, the whole plane's spike gradient (the output
+/// gradient sums `[T, O]` against the kernel sums `[O, C']`) less the events' (`[T, C']`).
+fn background_spike_grad<R: Real>(
+    (sums, event_sums): (&[R], &[R]),
+    ksum: &[R],
+    gains: &[R],
+    s: &Sizes,
+) -> Vec<R> {
+    let cc = s.spike_channels;
+    let mut grad = vec![R::of(0.0); cc];
+    for (t, step) in sums.chunks_exact(s.outputs).enumerate() {
+        for (c, gc) in grad.iter_mut().enumerate() {
+            let plane_sum = step
+                .iter()
+                .enumerate()
+                .fold(R::of(0.0), |a, (o, &v)| a + v * ksum[o * cc + c]);
+            let rest = plane_sum - event_sums[t * cc + c];
+            *gc = *gc + gains[t * cc + c] * rest;
+        }
+    }
+    grad
 }
 
 /// What the events' gradients read: the events, their IF gains `[T, E * C']`, the output gradient
