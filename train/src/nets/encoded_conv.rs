@@ -1,5 +1,5 @@
-//! The triangular fuzzy encoder and the trunk's first convolution in one pass over the pixels that
-//! differ from the frames' background.
+//! A membership encoder (triangular or Gaussian fuzzy sets) and the trunk's first convolution in
+//! one pass over the pixels that differ from the frames' background.
 //!
 //! Most pixels of a frame share one value (the road's grey in the BEV, the free cells of the
 //! pseudo-image; docs/training.md, "Throughput"), and the encoder gives every pixel of one value the
@@ -12,20 +12,20 @@
 //! only the number of events depends on the choice. The gradients split the same way:
 //! - weights: `dW[o, c, ki, kj] = sum_t bg[t, c] G[t, o]` plus the events' terms, with `G[t, o]`
 //!   the output gradient summed over step t's frames and positions;
-//! - membership corners: each event pixel's spike gradient is gathered from the output gradient
-//!   and goes through the IF encoder's and the degrees' transposes as in [`super::tape`]; all the
-//!   background pixels together get the whole plane's spike gradient (`sum_o G[t, o]` times the
-//!   kernel's sum) less the events', through the background degree's transposes once.
+//! - membership parameters: each event pixel's spike gradient is gathered from the output gradient
+//!   and goes through the IF encoder's transpose; all the background pixels together get the whole
+//!   plane's spike gradient (`sum_o G[t, o]` times the kernel's sum) less the events', through the
+//!   background's IF transpose once. Those degree gradients meet the degrees, which libtorch
+//!   computed for the event pixels and the background value only, on the graph.
 //!
-//! Degrees and spikes are computed by the same code as the dense encoder ([`triangular_degrees`],
-//! [`scan::scan`] with [`scan::IntegrateFire`]), so they are bit for bit the same; the convolution's
-//! sums run in another order.
+//! Degrees and spikes are computed by the same code as the dense encoder (the membership
+//! function's libtorch ops, [`scan::scan`] with [`scan::IntegrateFire`]); the convolution's sums
+//! run in another order.
 
 use std::collections::HashMap;
 
 use tch::{Device, Tensor, nn};
 
-use super::membership::{triangular_degrees, triangular_vjp};
 use super::scan::{self, Real, by_kind, host, host_mut};
 
 /// The first convolution's output and, where a gradient was asked for, what the gradient needs.
@@ -38,19 +38,27 @@ pub(crate) struct EncodedConv {
 /// The forward pass's events and spikes, kept for [`EncodedConv::gradients`].
 struct State {
     sizes: Sizes,
-    /// The background's pixel values `[1, C, 1, 1]`, spikes and IF gains `[T, C']`.
-    background: Tensor,
-    background_spikes: Tensor,
-    background_gains: Tensor,
-    /// Each event pixel's (frame, row, column), its values `[E, C, 1, 1]`, spikes and gains
+    /// The background's membership degrees `[1, C', 1, 1]` (on the graph of the membership
+    /// parameters), spikes and IF gains `[T, C']`.
+    background: Encoded,
+    /// Each event pixel's (frame, row, column), and its degrees `[E, C', 1, 1]`, spikes and gains
     /// `[T, E * C']`.
     events: Vec<[u32; 3]>,
-    values: Tensor,
-    spikes: Tensor,
-    gains: Tensor,
+    encoded: Encoded,
     weight: Tensor,
-    corners: Tensor,
 }
+
+/// Membership degrees of some pixels, on the graph where the membership parameters need a
+/// gradient, and their IF spikes and (for a gradient) gains `[T, pixels * C']`.
+struct Encoded {
+    degrees: Tensor,
+    spikes: Tensor,
+    gains: Option<Tensor>,
+}
+
+/// Membership degrees `[K, C N, 1, 1]` of pixels `[K, C, 1, 1]` for parameters `[C, N, 3]`
+/// (`surrogate::triangular`, `surrogate::gaussian`).
+pub(crate) type Membership = fn(&Tensor, &Tensor) -> Tensor;
 
 /// Sizes: frames, steps, input channels C and membership functions N (C' = C N spike channels),
 /// output channels, frame, kernel, stride and output size (no padding, dilation 1, one group).
@@ -101,12 +109,12 @@ impl Sizes {
     }
 }
 
-/// The triangular encoder (corners `[C, N, 3]`, `steps` IF steps) of `pixels` `[B, C, X, Y]`
-/// followed by the convolution `conv` of stride `stride`; keeps what the gradients need when
-/// `grad` is set. CPU tensors of one element type (f32 or f64).
+/// The membership encoder (`membership` with parameters `corners` `[C, N, 3]`, `steps` IF steps) of
+/// `pixels` `[B, C, X, Y]` followed by the convolution `conv` of stride `stride`; keeps what the
+/// gradients need when `grad` is set. CPU tensors of one element type (f32 or f64).
 pub(crate) fn forward(
     pixels: &Tensor,
-    corners: &Tensor,
+    (membership, corners): (Membership, &Tensor),
     (conv, stride): (&nn::Conv2D, i64),
     steps: i64,
     grad: bool,
@@ -131,10 +139,10 @@ pub(crate) fn forward(
         out: [0, 1].map(|a| (size[a] - kernel[a]) / stride + 1),
     };
     let pixels = pixels.detach().contiguous();
-    let corners = corners.detach().contiguous();
     let weight = conv.ws.detach().contiguous();
     let bias = conv.bs.as_ref().map(|b| b.detach().contiguous());
-    let args = (&pixels, &corners, &weight, bias.as_ref());
+    let encoder = |values: &Tensor| encode(values, (membership, corners), steps, grad);
+    let args: Args = (&pixels, &encoder, &weight, bias.as_ref());
     by_kind(
         &pixels,
         || typed::<f32>(args, sizes, grad),
@@ -142,19 +150,22 @@ pub(crate) fn forward(
     )
 }
 
-type Args<'a> = (&'a Tensor, &'a Tensor, &'a Tensor, Option<&'a Tensor>);
+type Args<'a> = (
+    &'a Tensor,
+    &'a dyn Fn(&Tensor) -> Encoded,
+    &'a Tensor,
+    Option<&'a Tensor>,
+);
 
-fn typed<R: Real>((pixels, corners, weight, bias): Args, s: Sizes, grad: bool) -> EncodedConv {
+fn typed<R: Real>((pixels, encoder, weight, bias): Args, s: Sizes, grad: bool) -> EncodedConv {
     let px = host::<R>(pixels);
     let bg_values = background_values(px, &s);
-    let background = Tensor::from_slice(&bg_values).reshape([1, s.channels as i64, 1, 1]);
-    let (background_spikes, background_gains) = encode::<R>(&background, corners, s.steps, grad);
+    let background = encoder(&Tensor::from_slice(&bg_values).reshape([1, s.channels as i64, 1, 1]));
     let events = event_pixels(px, &bg_values, &s);
-    let values = event_values(px, &events, &s);
-    let (spikes, gains) = encode::<R>(&values, corners, s.steps, grad);
+    let encoded = encoder(&event_values(px, &events, &s));
     let w = host::<R>(weight);
     let wt = taps_last(w, &s);
-    let (bg, sp) = (host::<R>(&background_spikes), host::<R>(&spikes));
+    let (bg, sp) = (host::<R>(&background.spikes), host::<R>(&encoded.spikes));
     // [T * B, OH, OW, O]: bias and background, then every differing spike's kernel columns.
     let block = s.out_plane() * s.outputs;
     let mut acc = vec![R::of(0.0); s.steps * s.batch * block];
@@ -177,14 +188,9 @@ fn typed<R: Real>((pixels, corners, weight, bias): Args, s: Sizes, grad: bool) -
     let grad = grad.then(|| State {
         sizes: s,
         background,
-        background_spikes,
-        background_gains: background_gains.expect("gains where a gradient is asked for"),
         events,
-        values,
-        spikes,
-        gains: gains.expect("gains where a gradient is asked for"),
+        encoded,
         weight: weight.shallow_clone(),
-        corners: corners.shallow_clone(),
     });
     EncodedConv { output, grad }
 }
@@ -242,17 +248,25 @@ fn add_events_loops<R: Real>(acc: &mut [R], ev: Events<R>, wt: &[R], s: &Sizes) 
     }
 }
 
-/// Degrees and IF spikes `[T, E * C']` (and gains, with `grad`) of pixels `[E, C, 1, 1]`.
-fn encode<R: Real>(
+/// Degrees (by libtorch, as the dense encoder computes them) and IF spikes of pixels `[K, C, 1, 1]`.
+fn encode(
     values: &Tensor,
-    corners: &Tensor,
-    steps: usize,
+    (membership, params): (Membership, &Tensor),
+    steps: i64,
     grad: bool,
-) -> (Tensor, Option<Tensor>) {
-    let degrees = triangular_degrees::<R>(values, corners).flatten(0, -1);
-    let out = scan::scan::<R>(&degrees, steps as i64, true, grad, scan::IntegrateFire);
-    let gains = out.coefficients.map(|(gain, _)| gain);
-    (out.spikes, gains)
+) -> Encoded {
+    let degrees = membership(values, params);
+    let flat = degrees.detach().contiguous().flatten(0, -1);
+    let out = scan::by_kind(
+        &flat,
+        || scan::scan::<f32>(&flat, steps, true, grad, scan::IntegrateFire),
+        || scan::scan::<f64>(&flat, steps, true, grad, scan::IntegrateFire),
+    );
+    Encoded {
+        degrees,
+        spikes: out.spikes,
+        gains: out.coefficients.map(|(gain, _)| gain),
+    }
 }
 
 /// Pixels per sample of [`background_values`].
@@ -340,8 +354,9 @@ fn background_term<R: Real>(w: &[R], bias: Option<&[R]>, bg: &[R], s: &Sizes) ->
 }
 
 impl EncodedConv {
-    /// The gradients of the weights `[O, C', KH, KW]`, the bias `[O]` and the corners `[C, N, 3]`
-    /// for the gradient `g` `[T, B, O, OH, OW]` of the output.
+    /// For the gradient `g` `[T, B, O, OH, OW]` of the output: the gradients of the weights
+    /// `[O, C', KH, KW]` and the bias `[O]`, and a scalar on the graph of the membership parameters
+    /// whose gradient is theirs (the degrees against their gradients).
     pub(crate) fn gradients(&self, g: &Tensor) -> [Tensor; 3] {
         let state = self
             .grad
@@ -358,15 +373,15 @@ impl State {
         let (gt, sums) = channels_last_with_sums(host::<R>(g), s);
         let w = host::<R>(&self.weight);
         let wt = taps_last(w, s);
-        let bg = host::<R>(&self.background_spikes);
+        let bg = host::<R>(&self.background.spikes);
         let mut dw = background_weight_grad(bg, &sums, wt.len(), s);
         let input = EventGradients {
             events: Events {
                 pixels: &self.events,
-                spikes: host::<R>(&self.spikes),
+                spikes: host::<R>(&self.encoded.spikes),
                 background: bg,
             },
-            gain: host::<R>(&self.gains),
+            gain: host::<R>(gains(&self.encoded)),
             gt: &gt,
             wt: &wt,
             sizes: s,
@@ -375,20 +390,12 @@ impl State {
         let bg_grad = background_spike_grad(
             (&sums, &event_sums),
             &kernel_sums(w, s),
-            host::<R>(&self.background_gains),
+            host::<R>(gains(&self.background)),
             s,
         );
-        let cc = s.spike_channels as i64;
-        let n = self.events.len() as i64;
-        let corners = triangular_vjp::<R>(
-            &self.values,
-            &self.corners,
-            &Tensor::from_slice(&event_grad).reshape([n, cc, 1, 1]),
-        ) + triangular_vjp::<R>(
-            &self.background,
-            &self.corners,
-            &Tensor::from_slice(&bg_grad).reshape([1, cc, 1, 1]),
-        );
+        let against =
+            |e: &Encoded, grad: &[R]| e.degrees.flatten(0, -1).dot(&Tensor::from_slice(grad));
+        let membership = against(&self.encoded, &event_grad) + against(&self.background, &bg_grad);
         let mut weight = Tensor::empty(self.weight.size(), (R::KIND, Device::Cpu));
         let taps = dw.len() / s.outputs;
         transpose_blocks(&dw, [taps, s.outputs], host_mut::<R>(&mut weight));
@@ -398,8 +405,15 @@ impl State {
                 *b = *b + v;
             }
         }
-        [weight, Tensor::from_slice(&bias), corners]
+        [weight, Tensor::from_slice(&bias), membership]
     }
+}
+
+/// The IF gains of a forward pass run for a gradient.
+fn gains(e: &Encoded) -> &Tensor {
+    e.gains
+        .as_ref()
+        .expect("gains where a gradient is asked for")
 }
 
 /// The output gradient `g` `[T * B, O, OH, OW]` as `[T * B, OH, OW, O]`, and per step its sum over
@@ -564,9 +578,10 @@ mod tests {
     use super::*;
     use crate::nets::surrogate;
 
-    /// The dense path's output and gradients (weights, bias, corners) for `pixels`, and the
-    /// encoded pass's, in f64.
-    fn both(pixels: &Tensor) -> ([Tensor; 4], [Tensor; 4]) {
+    /// The encoded pass's output and gradients (weights, bias, membership parameters) for
+    /// `pixels`, and the dense path's (libtorch's membership function, IF encoder, convolution),
+    /// in f64.
+    fn both(pixels: &Tensor, membership: Membership, params: &[f64]) -> ([Tensor; 4], [Tensor; 4]) {
         tch::manual_seed(1);
         let mut vs = nn::VarStore::new(Device::Cpu);
         let cfg = nn::ConvConfig {
@@ -575,38 +590,47 @@ mod tests {
         };
         let conv = nn::conv2d(vs.root(), 6, 4, 3, cfg);
         vs.double();
-        let corners = Tensor::from_slice(&[-0.5, 0.0, 0.5, 0.0, 0.5, 1.0, 0.5, 1.0, 1.5])
+        let mut mf = Tensor::from_slice(params)
             .reshape([1, 3, 3])
             .repeat([2, 1, 1])
             .set_requires_grad(true);
         let steps = 4;
-        let spikes = surrogate::if_encode(&surrogate::triangular(pixels, &corners), steps);
+        let spikes = surrogate::if_encode(&membership(pixels, &mf), steps);
         let s = spikes.size();
         let dense = conv.forward(&spikes.reshape([s[0] * s[1], s[2], s[3], s[4]]));
         let dense = dense.reshape([s[0], s[1], -1, dense.size()[2], dense.size()[3]]);
         let g = Tensor::randn(dense.size(), (Kind::Double, Device::Cpu));
         (&dense * &g).sum(Kind::Double).backward();
         let grads = |t: &Tensor| t.grad().detach().copy();
-        let want = [
-            dense.detach(),
-            grads(&conv.ws),
-            grads(conv.bs.as_ref().unwrap()),
-            grads(&corners),
-        ];
-        let fused = forward(pixels, &corners, (&conv, 2), steps, true);
-        let [dw, db, dc] = fused.gradients(&g);
-        ([fused.output, dw, db, dc], want)
+        let bias = conv.bs.as_ref().unwrap();
+        let want = [dense.detach(), grads(&conv.ws), grads(bias), grads(&mf)];
+        mf.zero_grad();
+        let fused = forward(pixels, (membership, &mf), (&conv, 2), steps, true);
+        let [dw, db, term] = fused.gradients(&g);
+        term.backward();
+        ([fused.output, dw, db, grads(&mf)], want)
     }
 
     fn check(pixels: Tensor, what: &str) {
-        let (got, want) = both(&pixels);
-        for (i, (g, w)) in got.iter().zip(&want).enumerate() {
-            let err = (g - w).abs().max().double_value(&[]);
-            let scale = w.abs().max().double_value(&[]).max(1e-3);
-            assert!(
-                err <= 1e-10 * scale,
-                "{what}: part {i} off by {err} of {scale}"
-            );
+        let triangles = [-0.5, 0.0, 0.5, 0.0, 0.5, 1.0, 0.5, 1.0, 1.5];
+        let gaussians = [0.0, 0.3, 0.0, 0.5, 0.2, 0.0, 1.0, 0.4, 0.0];
+        for (kind, membership, params) in [
+            (
+                "triangular",
+                surrogate::triangular as Membership,
+                &triangles,
+            ),
+            ("gaussian", surrogate::gaussian, &gaussians),
+        ] {
+            let (got, want) = both(&pixels, membership, params);
+            for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+                let err = (g - w).abs().max().double_value(&[]);
+                let scale = w.abs().max().double_value(&[]).max(1e-3);
+                assert!(
+                    err <= 1e-10 * scale,
+                    "{what}, {kind}: part {i} off by {err} of {scale}"
+                );
+            }
         }
     }
 

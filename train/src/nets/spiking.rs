@@ -11,6 +11,7 @@ use tch::nn::Module;
 use spikedrive_engine::rate_uniform;
 use spikedrive_model::EncoderKind;
 
+use super::encoded_conv::Membership;
 use super::surrogate::{self, LifParams};
 use super::tape::Neurons;
 use super::{QNet, Trace, Trunk, to_tokens};
@@ -28,9 +29,9 @@ pub(crate) fn forward(
 ) -> Tensor {
     let spec = &net.spec;
     let p = &spec.lif;
-    // The triangular encoder and the first convolutions run as one pass, unless the encoder's
+    // A membership encoder and the first convolutions run as one pass, unless the encoder's
     // spikes are to be recorded.
-    let fused = trace.is_none() && spec.variant.encoder() == EncoderKind::Triangular;
+    let fused = trace.is_none() && spec.variant.encoder().has_membership();
     let mut record = |name: &str, t: &Tensor| {
         if let Some(tr) = trace.as_deref_mut() {
             tr.push((name.to_owned(), t.shallow_clone()));
@@ -80,7 +81,7 @@ pub(crate) fn forward(
 }
 
 /// The first convolution's output `[T, B, O, X', Y']` of trunk `t` for frames `x`: the encoder
-/// (its spikes recorded as `name`) and the convolution, or (`fused`, triangular encoder) the pass
+/// (its spikes recorded as `name`) and the convolution, or (`fused`, membership encoders) the pass
 /// of [`Neurons::encoded_conv`] where it applies.
 fn first_conv(
     net: &QNet,
@@ -91,7 +92,11 @@ fn first_conv(
     record: &mut impl FnMut(&str, &Tensor),
 ) -> Tensor {
     let conv = (&t.convs[0], t.strides[0]);
-    if fused && let Some(out) = neurons.encoded_conv(x, mf(t), conv, net.spec.steps) {
+    let membership: Membership = match net.spec.variant.encoder() {
+        EncoderKind::Gaussian => surrogate::gaussian,
+        _ => surrogate::triangular,
+    };
+    if fused && let Some(out) = neurons.encoded_conv(x, (membership, mf(t)), conv, net.spec.steps) {
         return out;
     }
     let spikes = encode(net, t, x, seeds, neurons);

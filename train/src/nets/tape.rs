@@ -10,10 +10,10 @@
 //! their gradient w.r.t. the corners (a, b, c) is reduced in one pass over the degrees' gradient.
 //! A convolution that reads a cut's spikes is cut too: autograd computes only its weights'
 //! gradient, and [`conv_input_grad`] the gradient of the spikes it read, which libtorch's strided
-//! backward computes slowly (docs/training.md, "Throughput"). The triangular encoder and the first
+//! backward computes slowly (docs/training.md, "Throughput"). A membership encoder and the first
 //! convolution are one cut of their own, computed off the graph from the pixels that differ from
 //! the frames' background ([`encoded_conv`]), whose transpose adds the gradients of the weights,
-//! bias and corners itself.
+//! bias and membership parameters itself.
 //!
 //! The forward values are those of the graph formulation bit for bit but for the first
 //! convolutions' sums, which [`encoded_conv`] takes in another order (the same spikes where no
@@ -25,7 +25,7 @@ use std::cell::RefCell;
 use tch::{Tensor, nn};
 
 use super::conv::{conv_input_grad, conv_time};
-use super::encoded_conv::{self, EncodedConv};
+use super::encoded_conv::{self, EncodedConv, Membership};
 use super::membership::{triangular_degrees, triangular_vjp};
 use super::scan;
 use super::surrogate::{self, LifParams};
@@ -66,13 +66,12 @@ enum Transpose {
         /// The spikes' shape `[T, B, C, X, Y]`.
         input: Vec<i64>,
     },
-    /// The triangular encoder and first convolution of [`encoded_conv`]: the gradients of the
-    /// parameters (accumulated into them: weights, bias, membership corners).
+    /// The membership encoder and first convolution of [`encoded_conv`]: the gradients of the
+    /// parameters (accumulated into them: weights, bias, membership parameters).
     EncodedConv {
         conv: EncodedConv,
         weight: Tensor,
         bias: Option<Tensor>,
-        corners: Tensor,
     },
 }
 
@@ -144,25 +143,24 @@ impl Tape {
         self.cut(&y, y.detach(), transpose)
     }
 
-    /// [`encoded_conv`] of `pixels` with the membership corners `corners` and the convolution
-    /// `conv` (stride `stride`), cut here when the corners need a gradient.
+    /// [`encoded_conv`] of `pixels` with the membership function and its parameters `encoder` and
+    /// the convolution `conv` (stride `stride`), cut here when the parameters need a gradient.
     pub(crate) fn encoded_conv(
         &self,
         pixels: &Tensor,
-        corners: &Tensor,
-        (conv, stride): (&nn::Conv2D, i64),
+        encoder: (Membership, &Tensor),
+        conv: (&nn::Conv2D, i64),
         steps: i64,
     ) -> Option<Tensor> {
-        if !self.cuts_at(corners) {
+        if !self.cuts_at(encoder.1) {
             return None;
         }
-        let fused = encoded_conv::forward(pixels, corners, (conv, stride), steps, true);
+        let fused = encoded_conv::forward(pixels, encoder, conv, steps, true);
         let output = fused.output.shallow_clone();
         let transpose = Transpose::EncodedConv {
             conv: fused,
-            weight: conv.ws.shallow_clone(),
-            bias: conv.bs.as_ref().map(Tensor::shallow_clone),
-            corners: corners.shallow_clone(),
+            weight: conv.0.ws.shallow_clone(),
+            bias: conv.0.bs.as_ref().map(Tensor::shallow_clone),
         };
         Some(self.push(None, output, transpose))
     }
@@ -209,15 +207,9 @@ impl Tape {
                     handed[*read] = Some(before.map_or(gx.shallow_clone(), |b| b + &gx));
                     g
                 }
-                Transpose::EncodedConv {
-                    conv,
-                    weight,
-                    bias,
-                    corners,
-                } => {
-                    let [dw, db, dc] = conv.gradients(&g);
-                    let mut sum = weight.flatten(0, -1).dot(&dw.flatten(0, -1))
-                        + corners.flatten(0, -1).dot(&dc.flatten(0, -1));
+                Transpose::EncodedConv { conv, weight, bias } => {
+                    let [dw, db, membership] = conv.gradients(&g);
+                    let mut sum = weight.flatten(0, -1).dot(&dw.flatten(0, -1)) + membership;
                     if let Some(b) = bias {
                         sum += b.dot(&db);
                     }
@@ -329,13 +321,14 @@ impl Neurons<'_> {
         }
     }
 
-    /// The triangular encoder and the convolution `conv` in one pass ([`encoded_conv`]), where it
-    /// applies: on host, and off the graph or cut onto a tape; `None` where the caller runs the
-    /// encoder and the convolution themselves.
+    /// A membership encoder (`encoder`: the membership function and its parameters) and the
+    /// convolution `conv` in one pass ([`encoded_conv`]), where it applies: on host, and off the
+    /// graph or cut onto a tape; `None` where the caller runs the encoder and the convolution
+    /// themselves.
     pub(crate) fn encoded_conv(
         self,
         pixels: &Tensor,
-        corners: &Tensor,
+        encoder: (Membership, &Tensor),
         conv: (&nn::Conv2D, i64),
         steps: i64,
     ) -> Option<Tensor> {
@@ -343,11 +336,11 @@ impl Neurons<'_> {
             return None;
         }
         match self {
-            Neurons::Graph if !tracked(corners) && !tracked(&conv.0.ws) => {
-                Some(encoded_conv::forward(pixels, corners, conv, steps, false).output)
+            Neurons::Graph if !tracked(encoder.1) && !tracked(&conv.0.ws) => {
+                Some(encoded_conv::forward(pixels, encoder, conv, steps, false).output)
             }
             Neurons::Graph | Neurons::PerOp => None,
-            Neurons::Tape(tape) => tape.encoded_conv(pixels, corners, conv, steps),
+            Neurons::Tape(tape) => tape.encoded_conv(pixels, encoder, conv, steps),
         }
     }
 
