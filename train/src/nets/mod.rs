@@ -8,7 +8,6 @@
 pub mod ann;
 mod conv;
 mod encoded_conv;
-mod membership;
 mod scan;
 pub mod spiking;
 pub mod surrogate;

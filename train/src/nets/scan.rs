@@ -232,25 +232,6 @@ fn leaky_vjp_loop<R: Real>(g: &[R], gain: &[R], carry: &[R], steps: usize, out: 
     }
 }
 
-/// The transpose of the IF encoder's diagonal tangent: for the gradient `g` of its spikes
-/// `[T, ...]`, the gradient of its time-free input, `sum_t gain_t g_t`.
-pub(crate) fn constant_vjp(g: &Tensor, gain: &Tensor) -> Tensor {
-    fn typed<R: Real>(g: &Tensor, gain: &Tensor) -> Tensor {
-        let size = g.size();
-        let mut out = Tensor::zeros(&size[1..], (R::KIND, Device::Cpu));
-        let (g, gain) = (host::<R>(g), host::<R>(gain));
-        let o = host_mut::<R>(&mut out);
-        let n = o.len();
-        for (g, gain) in g.chunks_exact(n).zip(gain.chunks_exact(n)) {
-            for i in 0..n {
-                o[i] = o[i] + gain[i] * g[i];
-            }
-        }
-        out
-    }
-    by_kind(g, || typed::<f32>(g, gain), || typed::<f64>(g, gain))
-}
-
 /// Runs `f` on the element type of `x` (f32 or f64).
 pub(crate) fn by_kind<T>(x: &Tensor, f32: impl FnOnce() -> T, f64: impl FnOnce() -> T) -> T {
     match x.kind() {

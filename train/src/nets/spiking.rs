@@ -119,7 +119,7 @@ fn encode(
 ) -> Tensor {
     let steps = net.spec.steps;
     match net.spec.variant.encoder() {
-        EncoderKind::Triangular => neurons.if_encode(&neurons.triangular(x, mf(trunk)), steps),
+        EncoderKind::Triangular => neurons.if_encode(&surrogate::triangular(x, mf(trunk)), steps),
         EncoderKind::Gaussian => neurons.if_encode(&surrogate::gaussian(x, mf(trunk)), steps),
         EncoderKind::Rate => {
             let repeated = x.unsqueeze(0).expand([steps, -1, -1, -1, -1], false);

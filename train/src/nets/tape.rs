@@ -6,9 +6,7 @@
 //! spikes become a new leaf, the scan's coefficients are kept, and [`Tape::backward`] carries the
 //! gradient across each cut in one pass over host memory (the transpose of the tangent map,
 //! [`scan::leaky_vjp`]), then lets autograd run the synaptic layer before it (convolutions, linears,
-//! attention products). The triangular membership functions are computed on host as well, and
-//! their gradient w.r.t. the corners (a, b, c) is reduced in one pass over the degrees' gradient.
-//! A convolution that reads a cut's spikes is cut too: autograd computes only its weights'
+//! attention products). A convolution that reads a cut's spikes is cut too: autograd computes only its weights'
 //! gradient, and [`conv_input_grad`] the gradient of the spikes it read, which libtorch's strided
 //! backward computes slowly (docs/training.md, "Throughput"). A membership encoder and the first
 //! convolution are one cut of their own, computed off the graph from the pixels that differ from
@@ -26,7 +24,6 @@ use tch::{Tensor, nn};
 
 use super::conv::{conv_input_grad, conv_time};
 use super::encoded_conv::{self, EncodedConv, Membership};
-use super::membership::{triangular_degrees, triangular_vjp};
 use super::scan;
 use super::surrogate::{self, LifParams};
 
@@ -36,7 +33,7 @@ pub struct Tape {
     cuts: RefCell<Vec<Cut>>,
 }
 
-/// One population (or membership layer) between two graph segments.
+/// One population (or the encoder and first convolution) between two graph segments.
 struct Cut {
     /// The input on the graph of the segment before the cut (none where that segment runs off
     /// the graph and its transpose adds the parameters' gradients itself).
@@ -50,12 +47,8 @@ struct Cut {
 enum Transpose {
     /// A (ternary) LIF over `[T, ...]`: [`scan::leaky_vjp`].
     Leaky { gain: Tensor, carry: Tensor },
-    /// The IF encoder, whose input has no time axis: [`scan::constant_vjp`].
-    Constant { gain: Tensor },
     /// The output is the input (a sum of two populations that two layers read).
     Identity,
-    /// Triangular membership degrees of `pixels` (input: the corners `[C, N, 3]`).
-    Triangular { pixels: Tensor, corners: Tensor },
     /// A convolution over `[T, B, ...]` of the output of cut `read` (input: the convolution of the
     /// detached spikes, on the graph for the weights only): the spikes' gradient by
     /// [`conv_input_grad`], handed to that cut.
@@ -94,36 +87,6 @@ impl Tape {
             .coefficients
             .expect("a scan with a gradient has coefficients");
         self.cut(x, s.spikes, Transpose::Leaky { gain, carry })
-    }
-
-    /// [`surrogate::if_encode`], cut here when `x` needs a gradient.
-    pub(crate) fn if_encode(&self, x: &Tensor, steps: i64) -> Tensor {
-        if !self.cuts_at(x) {
-            return surrogate::if_encode(x, steps);
-        }
-        let s = surrogate::if_scan(x, steps);
-        let (gain, _) = s
-            .coefficients
-            .expect("a scan with a gradient has coefficients");
-        self.cut(x, s.spikes, Transpose::Constant { gain })
-    }
-
-    /// [`surrogate::triangular`] computed on host, cut here when the corners need a gradient.
-    pub(crate) fn triangular(&self, pixels: &Tensor, corners: &Tensor) -> Tensor {
-        if !self.cuts_at(corners) {
-            return surrogate::triangular(pixels, corners);
-        }
-        let (pixels, corners_now) = (pixels.detach().contiguous(), corners.detach().contiguous());
-        let degrees = scan::by_kind(
-            corners,
-            || triangular_degrees::<f32>(&pixels, &corners_now),
-            || triangular_degrees::<f64>(&pixels, &corners_now),
-        );
-        let transpose = Transpose::Triangular {
-            pixels,
-            corners: corners_now,
-        };
-        self.cut(corners, degrees, transpose)
     }
 
     /// [`conv_time`] of `x`, cut here when `x` is the output of a cut of this tape (the spikes of
@@ -194,7 +157,6 @@ impl Tape {
             let g = g.contiguous();
             let input_grad = match &cut.transpose {
                 Transpose::Leaky { gain, carry } => scan::leaky_vjp(&g, gain, carry),
-                Transpose::Constant { gain } => scan::constant_vjp(&g, gain),
                 Transpose::Identity => g,
                 Transpose::Conv {
                     read,
@@ -216,11 +178,6 @@ impl Tape {
                     sum.backward();
                     continue;
                 }
-                Transpose::Triangular { pixels, corners } => scan::by_kind(
-                    corners,
-                    || triangular_vjp::<f32>(pixels, corners, &g),
-                    || triangular_vjp::<f64>(pixels, corners, &g),
-                ),
             };
             // The segment before the cut, backpropagated from the gradient of <input, input_grad>
             // w.r.t. input (one pass forward, one backward).
@@ -307,8 +264,7 @@ impl Neurons<'_> {
     /// The IF encoder ([`surrogate::if_encode`]).
     pub(crate) fn if_encode(self, x: &Tensor, steps: i64) -> Tensor {
         match self {
-            Neurons::Graph => surrogate::if_encode(x, steps),
-            Neurons::Tape(tape) => tape.if_encode(x, steps),
+            Neurons::Graph | Neurons::Tape(_) => surrogate::if_encode(x, steps),
             Neurons::PerOp => surrogate::per_op::if_encode(x, steps),
         }
     }
@@ -341,14 +297,6 @@ impl Neurons<'_> {
             }
             Neurons::Graph | Neurons::PerOp => None,
             Neurons::Tape(tape) => tape.encoded_conv(pixels, encoder, conv, steps),
-        }
-    }
-
-    /// Triangular membership degrees ([`surrogate::triangular`]).
-    pub(crate) fn triangular(self, pixels: &Tensor, corners: &Tensor) -> Tensor {
-        match self {
-            Neurons::Graph | Neurons::PerOp => surrogate::triangular(pixels, corners),
-            Neurons::Tape(tape) => tape.triangular(pixels, corners),
         }
     }
 

@@ -1,5 +1,6 @@
-//! The tape against the graph formulation: degrees bit for bit, and every spiking network's
-//! gradients in f64 (a file of its own: it builds whole networks from `nets`, which uses the tape).
+//! The tape against the graph formulation (every spiking network's loss and gradients in f64) and
+//! the per-op forward's Q-values; a file of its own: it builds whole networks from `nets`, which
+//! uses the tape.
 
 use std::collections::BTreeMap;
 
@@ -125,21 +126,6 @@ fn check_tape(variant: Variant, background: bool) {
             );
         }
     }
-}
-
-#[test]
-fn triangular_degrees_are_the_graph_formulation_bit_for_bit() {
-    let mut rng = Rng::new(5);
-    let pixels = frames(&mut rng, 3, [2, 5, 7], None).to_kind(Kind::Float);
-    // Corners on the pixel grid (ties of rise and fall, degrees of exactly 0) and off it.
-    let corners = Tensor::from_slice(&[
-        0.0f32, 0.2, 0.4, -0.3, 0.3, 0.9, 0.5, 0.6, 1.2, 0.1, 0.45, 0.8, 0.2, 0.5, 0.8, 0.3, 0.35,
-        0.4,
-    ])
-    .reshape([2, 3, 3]);
-    let want = surrogate::triangular(&pixels, &corners);
-    let got = triangular_degrees::<f32>(&pixels, &corners);
-    assert!(got.equal(&want));
 }
 
 #[test]
