@@ -19,11 +19,13 @@ mkdir -p "$(dirname "$out")"
 prefix="bridge-eval-$$"
 "$bin" daemon --model "$model" --service-prefix "$prefix" --quiet &
 daemon=$!
-trap 'kill "$daemon" 2>/dev/null || true; wait "$daemon" 2>/dev/null || true; rm -f "$out.json.tmp" "$out.txt.tmp"' EXIT
+# Temporary files of this run only: a second run for the same OUT neither reads nor removes them.
+json_tmp="$out.json.$$.tmp" txt_tmp="$out.txt.$$.tmp"
+trap 'kill "$daemon" 2>/dev/null || true; wait "$daemon" 2>/dev/null || true; rm -f "$json_tmp" "$txt_tmp"' EXIT
 "$py" "$root/tools/highway_bridge.py" --model "$model" --service-prefix "$prefix" \
-    --seed "$seed" --episodes "$episodes" --native "$bin" "$@" >"$out.json.tmp" 2>"$out.txt.tmp"
-sync "$out.json.tmp" "$out.txt.tmp"
-mv "$out.json.tmp" "$out.json"
-mv "$out.txt.tmp" "$out.txt"
+    --seed "$seed" --episodes "$episodes" --native "$bin" "$@" >"$json_tmp" 2>"$txt_tmp"
+sync "$json_tmp" "$txt_tmp"
+mv "$json_tmp" "$out.json"
+mv "$txt_tmp" "$out.txt"
 sync "$(dirname "$out")"
 tail -n 4 "$out.txt"
