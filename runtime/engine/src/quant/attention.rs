@@ -16,7 +16,7 @@
 
 use spikedrive_model::Leak;
 
-use super::layer::Spikes;
+use super::layer::{Spikes, for_each_nonzero};
 use crate::attention::{AttentionShape, AttentionStep, DENSE_ROW_COINCIDENCES};
 use crate::error::EngineError;
 use crate::events::IndexSplit;
@@ -238,27 +238,42 @@ impl IntAttention {
                 *score += i32::from(s) * i32::from(kv);
             }
         }
+        // One copy of the row's neuron pass per leak form: the shift form in i32, not
+        // `Leak::apply`'s i64 (exact: an input is at most head_dim << shift in magnitude, and a
+        // membrane lies between its reset values and its inputs).
+        match self.leak {
+            Leak::Shift(k) => self.dense_neurons(row, deferred, move |v, x| v + ((x - v) >> k)),
+            leak => self.dense_neurons(row, deferred, move |v, x| leak.apply(v, x)),
+        }
+        for_each_nonzero(&self.fired[..nk], |j| self.attend(row, j, o_row, out));
+    }
+
+    /// The score neurons of a dense row on [`IntAttention::scores`], with the leak `leak(v, x)`:
+    /// the `deferred` zero-input leaks first (or rest, on the row's first visit), then a
+    /// branch-free pass over the row (vectorised) that writes [`IntAttention::fired`].
+    #[inline(always)]
+    fn dense_neurons(
+        &mut self,
+        row: usize,
+        deferred: Option<usize>,
+        leak: impl Fn(i32, i32) -> i32 + Copy,
+    ) {
+        let nk = self.shape.keys;
         let membrane = &mut self.membrane[row * nk..][..nk];
         match deferred {
             None => membrane.fill(0),
             Some(steps) => {
                 for v in membrane.iter_mut() {
-                    (0..steps).for_each(|_| *v = self.leak.apply(*v, 0));
+                    (0..steps).for_each(|_| *v = leak(*v, 0));
                 }
             }
         }
-        // A branch-free pass over the row (vectorised), then the rare spikes.
-        let (leak, shift, threshold) = (self.leak, self.shift, self.threshold);
+        let (shift, threshold) = (self.shift, self.threshold);
         for ((v, &score), f) in membrane.iter_mut().zip(&self.scores).zip(&mut self.fired) {
-            let x = leak.apply(*v, score << shift);
+            let x = leak(*v, score << shift);
             let fire = x >= threshold;
             *v = x - i32::from(fire) * threshold;
             *f = u8::from(fire);
-        }
-        for j in 0..nk {
-            if self.fired[j] != 0 {
-                self.attend(row, j, o_row, out);
-            }
         }
     }
 
@@ -327,6 +342,85 @@ impl IntAttention {
         for (o, &val) in o_row.iter_mut().zip(values) {
             *o += i32::from(val);
             out.value_ops += u64::from(val);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A deterministic draw in 0..n for (seed, i).
+    fn draw(seed: u64, i: usize, n: u64) -> u64 {
+        let z = (seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
+            .wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        (z ^ (z >> 31)) % n
+    }
+
+    /// `len` neurons firing with probability `percent` %, ternary (-1 one time in eight) or not.
+    fn spikes(seed: u64, len: usize, percent: u64, ternary: bool) -> Spikes {
+        let mut s = Spikes::default();
+        for i in 0..len {
+            if draw(seed, i, 100) < percent {
+                let negative = ternary && draw(seed ^ 7, i, 8) == 0;
+                s.push(i as u32, if negative { -1 } else { 1 });
+            }
+        }
+        s
+    }
+
+    /// Both row kernels on the same busy steps: the dense kernel (every key, one pass) and the
+    /// sparse one (candidate keys, deferred leaks per neuron) give the same O counts, score
+    /// spikes and counts at every step, for both leak forms and every compiled copy. The
+    /// engine's tests reach the dense kernel only on busy frames; this one forces it.
+    #[test]
+    fn dense_and_sparse_rows_agree() {
+        // 37 keys: not a multiple of the eight flags scanned as one word.
+        let shape = AttentionShape {
+            heads: 2,
+            head_dim: 4,
+            queries: 5,
+            keys: 37,
+        };
+        let d = shape.width();
+        for simd in Simd::available() {
+            // Thresholds low enough to fire, high enough for deferral to be exact.
+            for (leak, threshold, seed) in [
+                (Leak::Shift(1), 384, 1),
+                (Leak::Shift(2), 256, 2),
+                (Leak::Multiplier(21_845), 300, 3),
+            ] {
+                let mut kernels = [true, false].map(|dense| {
+                    let mut a = IntAttention::new(simd, shape, leak, 8, threshold).unwrap();
+                    assert!(
+                        a.defer,
+                        "{leak:?}: deferral must be exact for the sparse rows"
+                    );
+                    a.begin_frame();
+                    a.dense_rows = dense;
+                    a
+                });
+                let mut fired = 0;
+                for t in 0..6 {
+                    let step_seed = seed * 100 + t as u64;
+                    // Rows of some steps stay silent (their leaks are deferred).
+                    let q = spikes(step_seed, shape.queries * d, 15 + 50 * (t as u64 % 2), true);
+                    let k = spikes(step_seed ^ 11, shape.keys * d, 60, true);
+                    let v = spikes(step_seed ^ 13, shape.keys * d, 50, false);
+                    let results = kernels.each_mut().map(|a| {
+                        let mut o = vec![0; shape.queries * d];
+                        let mut trace = Spikes::default();
+                        let step = a.step(t, (&q, &k, &v), &mut o, Some(&mut trace));
+                        (step, o, trace.index)
+                    });
+                    let what = format!("{simd:?} {leak:?} step {t}");
+                    assert_eq!(results[0].0, results[1].0, "{what}: counts");
+                    assert_eq!(results[0].1, results[1].1, "{what}: O counts");
+                    assert_eq!(results[0].2, results[1].2, "{what}: score spikes");
+                    fired += results[0].0.score_spikes;
+                }
+                assert!(fired > 20, "{leak:?}: {fired} score spikes test too little");
+            }
         }
     }
 }
