@@ -231,10 +231,19 @@ impl IntAttention {
         out: &mut AttentionStep,
     ) {
         let nk = self.shape.keys;
-        self.scores.fill(0);
-        for (&i, &s) in index.iter().zip(value) {
-            let column = &self.k_columns[(i as usize - base) * nk..][..nk];
-            for (score, &kv) in self.scores.iter_mut().zip(column) {
+        // The first event's column is written, the others added (no pass to clear the row).
+        let column = |i: u32| &self.k_columns[(i as usize - base) * nk..][..nk];
+        match index.first() {
+            None => self.scores.fill(0),
+            Some(&i) => {
+                let s = i32::from(value[0]);
+                for (score, &kv) in self.scores.iter_mut().zip(column(i)) {
+                    *score = s * i32::from(kv);
+                }
+            }
+        }
+        for (&i, &s) in index.iter().zip(value).skip(1) {
+            for (score, &kv) in self.scores.iter_mut().zip(column(i)) {
                 *score += i32::from(s) * i32::from(kv);
             }
         }
