@@ -157,7 +157,7 @@ impl IntAttention {
             self.sparse.k_mask[c * words + j / 64] |= 1 << (j % 64);
             self.k_count[c] += 1;
         }
-        for &index in &v.index {
+        for &index in v.indices() {
             self.v_dense[index as usize] = 1;
         }
         let mut out = AttentionStep::default();
@@ -166,13 +166,13 @@ impl IntAttention {
             // Query events of row (i, h) have indices i * D + h * dh + f, f < dh, in ascending
             // order: those below (row + 1) * dh; feature `index - base`.
             let (start, base) = (cursor, (row / heads) * d);
-            while cursor < q.len() && (q.index[cursor] as usize) < (row + 1) * dh {
+            while cursor < q.len() && (q.indices()[cursor] as usize) < (row + 1) * dh {
                 cursor += 1;
             }
             if cursor == start && self.defer {
                 continue;
             }
-            let events = (&q.index[start..cursor], &q.value[start..cursor]);
+            let events = (&q.indices()[start..cursor], &q.values()[start..cursor]);
             out.query_events += events.0.len() as u64;
             let coincidences = (events.0.iter())
                 .map(|&i| u64::from(self.k_count[i as usize - base]))
@@ -205,13 +205,13 @@ impl IntAttention {
                 }
             }
         }
-        for &index in &k.index {
+        for &index in k.indices() {
             let (j, c) = self.split.split(index);
             self.k_columns[c * nk + j] = 0;
             self.sparse.k_dense[index as usize] = 0;
         }
         self.sparse.k_mask.fill(0);
-        for &index in &v.index {
+        for &index in v.indices() {
             self.v_dense[index as usize] = 0;
         }
         self.k_count.fill(0);
@@ -420,7 +420,7 @@ mod tests {
                         let mut o = vec![0; shape.queries * d];
                         let mut trace = Spikes::default();
                         let step = a.step(t, (&q, &k, &v), &mut o, Some(&mut trace));
-                        (step, o, trace.index)
+                        (step, o, trace.indices().to_vec())
                     });
                     let what = format!("{simd:?} {leak:?} step {t}");
                     assert_eq!(results[0].0, results[1].0, "{what}: counts");

@@ -20,54 +20,94 @@ use crate::simd::Simd;
 use spikedrive_model::Leak;
 
 /// The nonzero outputs of a layer in one step: ascending indices with small integer values
-/// (spikes +1 / -1, residual counts 1 or 2).
+/// (spikes +1 / -1, residual counts 1 or 2). The events are the first `len` entries of `index`
+/// and `value`, which only grow: a layer's list, once as long as the layer, is written in place
+/// frame after frame without length updates per event.
 #[derive(Clone, Debug, Default)]
 pub(crate) struct Spikes {
-    pub(crate) index: Vec<u32>,
-    pub(crate) value: Vec<i8>,
+    index: Vec<u32>,
+    value: Vec<i8>,
+    len: usize,
 }
 
 impl Spikes {
     /// An empty list holding up to `capacity` events without allocating.
     pub(crate) fn with_capacity(capacity: usize) -> Spikes {
         Spikes {
-            index: Vec::with_capacity(capacity),
-            value: Vec::with_capacity(capacity),
+            index: vec![0; capacity],
+            value: vec![0; capacity],
+            len: 0,
         }
     }
 
     pub(crate) fn clear(&mut self) {
-        self.index.clear();
-        self.value.clear();
+        self.len = 0;
+    }
+
+    /// Room for `more` events after the current ones.
+    fn reserve(&mut self, more: usize) {
+        let need = self.len + more;
+        if self.index.len() < need {
+            self.index.resize(need, 0);
+            self.value.resize(need, 0);
+        }
     }
 
     /// The spikes (value 1) of step `t` of a layer's `rasters` (bit t of one u64 per neuron).
     pub(crate) fn set_step(&mut self, rasters: &[u64], t: usize) {
         // Every neuron's index is written, the length advances past a spike: no branch per
         // neuron (which mispredicts at a few percent firing).
-        self.index.clear();
-        self.index.resize(rasters.len(), 0);
+        self.clear();
+        self.reserve(rasters.len());
+        let (index, value) = (&mut self.index[..rasters.len()], &mut self.value[..]);
         let mut n = 0;
         for (i, &r) in rasters.iter().enumerate() {
-            self.index[n] = i as u32;
+            index[n.min(i)] = i as u32;
             n += (r >> t & 1) as usize;
         }
-        self.index.truncate(n);
-        self.value.clear();
-        self.value.resize(n, 1);
+        value[..n].fill(1);
+        self.len = n;
+    }
+
+    /// Appends one event per nonzero entry of `flags` (values -1, 0, +1), with index
+    /// `first + position`; `first` lies above every index held.
+    pub(crate) fn push_flags(&mut self, flags: &[i8], first: usize) {
+        self.reserve(flags.len());
+        // Locals, so the loop keeps the length in a register.
+        let (index, value) = (&mut self.index[..], &mut self.value[..]);
+        let mut n = self.len;
+        for_each_nonzero(flags, |i| {
+            (index[n], value[n]) = ((first + i) as u32, flags[i]);
+            n += 1;
+        });
+        self.len = n;
     }
 
     pub(crate) fn push(&mut self, index: u32, value: i8) {
-        self.index.push(index);
-        self.value.push(value);
+        self.reserve(1);
+        (self.index[self.len], self.value[self.len]) = (index, value);
+        self.len += 1;
     }
 
     pub(crate) fn len(&self) -> usize {
-        self.index.len()
+        self.len
+    }
+
+    /// The events' indices, ascending.
+    pub(crate) fn indices(&self) -> &[u32] {
+        &self.index[..self.len]
+    }
+
+    /// The events' values.
+    pub(crate) fn values(&self) -> &[i8] {
+        &self.value[..self.len]
     }
 
     pub(crate) fn iter(&self) -> impl Iterator<Item = (u32, i8)> + '_ {
-        self.index.iter().copied().zip(self.value.iter().copied())
+        self.indices()
+            .iter()
+            .copied()
+            .zip(self.values().iter().copied())
     }
 
     /// The events as (index, value as f32) pairs, for the trace.
@@ -81,22 +121,22 @@ pub(crate) fn merge_counts(a: &Spikes, b: &Spikes, out: &mut Spikes) {
     out.clear();
     let (mut i, mut j) = (0, 0);
     while i < a.len() || j < b.len() {
-        let (ia, ib) = (a.index.get(i), b.index.get(j));
+        let (ia, ib) = (a.indices().get(i), b.indices().get(j));
         match (ia, ib) {
             (Some(x), Some(y)) if x == y => {
-                out.push(*x, a.value[i] + b.value[j]);
+                out.push(*x, a.values()[i] + b.values()[j]);
                 (i, j) = (i + 1, j + 1);
             }
             (Some(x), Some(y)) if x < y => {
-                out.push(*x, a.value[i]);
+                out.push(*x, a.values()[i]);
                 i += 1;
             }
             (Some(x), None) => {
-                out.push(*x, a.value[i]);
+                out.push(*x, a.values()[i]);
                 i += 1;
             }
             (_, Some(y)) => {
-                out.push(*y, b.value[j]);
+                out.push(*y, b.values()[j]);
                 j += 1;
             }
             (None, None) => unreachable!("the loop runs while one list has events"),
@@ -305,7 +345,7 @@ impl IntNeurons {
                 Leak::Shift(k) => neurons.with_down(move |v, x| v + ((x - v) >> k), down, wide),
                 leak => neurons.with_down(move |v, x| leak.apply(v, x), down, wide),
             }
-            push_flags(&self.flags[..len], first, &mut self.out);
+            self.out.push_flags(&self.flags[..len], first);
         }
     }
 }
@@ -381,12 +421,6 @@ impl TokenNeurons<'_> {
             self.flags[i] = i8::from(fire) - i8::from(fire_down);
         }
     }
-}
-
-/// Appends the nonzero `flags` (neurons `first..`) to `out`.
-#[inline(always)]
-fn push_flags(flags: &[i8], first: usize, out: &mut Spikes) {
-    for_each_nonzero(flags, |i| out.push((first + i) as u32, flags[i]));
 }
 
 /// A flag of one byte, zero when unset.
@@ -537,7 +571,10 @@ impl IntLinear {
     fn scatter_pass(&self, events: &Spikes, sums: &mut Sums) -> u64 {
         let m = self.outputs;
         let every = self.flush_every.unwrap_or(usize::MAX);
-        let batches = events.index.chunks(every).zip(events.value.chunks(every));
+        let batches = events
+            .indices()
+            .chunks(every)
+            .zip(events.values().chunks(every));
         for (index, value) in batches {
             for (&index, &value) in index.iter().zip(value) {
                 debug_assert!(
@@ -647,8 +684,8 @@ mod tests {
             &spikes(&[(0, 1), (4, 1), (10, 1)]),
             &mut out,
         );
-        assert_eq!(out.index, [0, 1, 4, 9, 10]);
-        assert_eq!(out.value, [1, 1, 2, 1, 1]);
+        assert_eq!(out.indices(), [0, 1, 4, 9, 10]);
+        assert_eq!(out.values(), [1, 1, 2, 1, 1]);
     }
 
     /// Tokens of 48 channels in passes of 528 neurons (the last one shorter): per-channel
@@ -715,15 +752,15 @@ mod tests {
                 let what = format!("{leak:?} ternary {ternary} wide {wide} step {step}");
                 assert_eq!(n.fire(None), want.len() as u64, "{what}");
                 assert_eq!(
-                    (&n.out.index, &n.out.value),
-                    (&want.index, &want.value),
+                    (n.out.indices(), n.out.values()),
+                    (want.indices(), want.values()),
                     "{what}"
                 );
                 assert_eq!(n.membrane, membrane, "{what}");
                 let cleared = n.sums.partial.iter().all(|&s| s == 0);
                 assert!(cleared && n.sums.wide.iter().all(|&s| s == 0), "{what}");
                 assert!(
-                    want.value.contains(&1) && (!ternary || want.value.contains(&-1)),
+                    want.values().contains(&1) && (!ternary || want.values().contains(&-1)),
                     "{what}: the spikes test nothing"
                 );
             }
@@ -745,7 +782,7 @@ mod tests {
         assert_eq!(n.fire(None), 2);
         // v = 0 + floor(9 / 2) = 4 -> fires, 0; v = floor(-17 / 2) = -9 -> fires, -1.
         assert_eq!(
-            (n.out.index.clone(), n.out.value.clone()),
+            (n.out.indices().to_vec(), n.out.values().to_vec()),
             (vec![0, 1], vec![1, -1])
         );
         assert_eq!(n.membrane, [0, -1]);
@@ -765,7 +802,7 @@ mod tests {
         let residual = spikes(&[(1, 2)]);
         n.fire(Some((&residual, &[3, 5])));
         assert_eq!(n.membrane, [0, 10 - 10]);
-        assert_eq!(n.out.index, [1]);
+        assert_eq!(n.out.indices(), [1]);
         n.fire(None);
         assert_eq!(n.membrane, [0, 0], "the rest current went back to the bias");
     }
