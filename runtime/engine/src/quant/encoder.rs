@@ -8,6 +8,13 @@
 //! (integer division rounding toward zero, in i64). Each step every IF neuron does
 //! `v += degree; if v >= if_threshold { spike; v -= if_threshold }`; the trains of all steps are
 //! computed at once as spike rasters (`super::raster`).
+//!
+//! A pixel's trains depend on its value only, so both encoders look them up: the BEV's per byte
+//! value, the pseudo-image's per value of a window of pixel values made at load
+//! ([`PixelTable`]: value -> class, the class's trains), outside it they are computed.
+
+use std::collections::HashMap;
+use std::ops::RangeInclusive;
 
 use super::raster::Word;
 
@@ -27,6 +34,8 @@ pub(crate) struct IntEncoder {
     byte_trains: Option<Vec<u64>>,
     /// With `byte_trains`: the spikes of all functions of each byte value, [channel][byte].
     byte_spikes: Vec<u32>,
+    /// Otherwise, the trains of the pixel values of a window, if tabled.
+    table: Option<PixelTable>,
     /// Per channel, the last pixel encoded, its trains [channel][function] and their spikes.
     last_pixel: Vec<i32>,
     last_trains: Vec<u64>,
@@ -56,6 +65,7 @@ impl IntEncoder {
             pixels: vec![0; elements],
             byte_trains: None,
             byte_spikes: Vec::new(),
+            table: None,
             last_pixel: vec![0; channels],
             last_trains: vec![0; channels * count],
             last_spikes: vec![0; channels],
@@ -79,6 +89,15 @@ impl IntEncoder {
         self.byte_trains = Some(trains);
     }
 
+    /// Tables the trains of `steps` steps of the pixel values in `window` (the values the frames
+    /// hold, e.g. `0..=2^16`), unless the window has more than [`MAX_TABLE`] values or their
+    /// trains more than 2^16 distinct tuples; other values are still computed.
+    pub(crate) fn tabulate(&mut self, window: RangeInclusive<i32>, steps: usize) {
+        self.table = PixelTable::new(&self.triangles, self.count, window, |d| {
+            train(d, self.threshold, steps)
+        });
+    }
+
     /// IF neurons (= the first conv's input elements).
     pub(crate) fn neurons(&self) -> usize {
         self.pixels.len() * self.count
@@ -86,9 +105,10 @@ impl IntEncoder {
 
     /// The spike rasters of all `steps` (<= 64) of this frame's pixels into `raster` (bit t =
     /// spike at step t, one u64 per neuron); returns the degrees computed (all of them by the
-    /// definition of the count; a pixel equal to the previous one of its channel has the same
-    /// degrees and trains, which are copied; a byte encoder looks them up, and `steps` must then
-    /// be the table's), and the spikes of the rasters.
+    /// definition of the count; a byte encoder, and a tabled one for the values in its window,
+    /// look the trains up, and `steps` must then be the table's; otherwise a pixel equal to the
+    /// previous one of its channel has the same trains, which are copied), and the spikes of the
+    /// rasters.
     pub(crate) fn encode<W: Word>(&mut self, steps: usize, raster: &mut [W]) -> (u64, u64) {
         // The paper's three functions per channel have a copy (the trains of a pixel copied as
         // three words, not by a call to memcpy); `N` = 0: any count.
@@ -124,36 +144,129 @@ impl IntEncoder {
             }
             return (degrees, spikes);
         }
-        // The last pixel of each channel and its trains: copied from here, not from the raster
-        // just written, whose reload would wait for the store.
+        // Without a table, the trains of pixel p of channel ch into `trains`; returns their
+        // spikes.
+        let computed = |ch: usize, p: i32, trains: &mut [u64]| {
+            for (i, train_i) in trains.iter_mut().enumerate() {
+                let d = degree(self.triangles[ch * n + i], i64::from(p));
+                *train_i = train(d, self.threshold, steps);
+            }
+            spikes_of(trains)
+        };
         let (last, last_trains, last_spikes) = (
             &mut self.last_pixel,
             &mut self.last_trains,
             &mut self.last_spikes,
         );
-        let trains_of = |ch: usize, p: i32, trains: &mut [u64]| {
-            for (i, train_i) in trains.iter_mut().enumerate() {
-                let d = degree(self.triangles[ch * n + i], i64::from(p));
-                *train_i = train(d, self.threshold, steps);
+        if let Some(table) = &self.table {
+            // Branch-free but for a value outside the window (computed into `last_trains`).
+            for (&p, rasters) in self.pixels.iter().zip(raster.chunks_exact_mut(n)) {
+                let ch = next_channel();
+                let (trains, train_spikes) = match table.class(ch, p) {
+                    Some(k) => (&table.trains[k * n..][..n], table.spikes[k]),
+                    None => {
+                        let trains = &mut last_trains[ch * n..][..n];
+                        let s = computed(ch, p, trains);
+                        (&*trains, s)
+                    }
+                };
+                copy_trains(rasters, trains);
+                spikes += u64::from(train_spikes);
             }
-        };
+            return (degrees, spikes);
+        }
+        // The last pixel of each channel and its trains: copied from here, not from the raster
+        // just written, whose reload would wait for the store.
         for (ch, &p) in self.pixels.iter().take(c).enumerate() {
             last[ch] = p;
-            trains_of(ch, p, &mut last_trains[ch * n..][..n]);
-            last_spikes[ch] = spikes_of(&last_trains[ch * n..][..n]);
+            last_spikes[ch] = computed(ch, p, &mut last_trains[ch * n..][..n]);
         }
         for (&p, rasters) in self.pixels.iter().zip(raster.chunks_exact_mut(n)) {
             let ch = next_channel();
             let trains = &mut last_trains[ch * n..][..n];
             if p != last[ch] {
                 last[ch] = p;
-                trains_of(ch, p, trains);
-                last_spikes[ch] = spikes_of(trains);
+                last_spikes[ch] = computed(ch, p, trains);
             }
             copy_trains(rasters, trains);
             spikes += u64::from(last_spikes[ch]);
         }
         (degrees, spikes)
+    }
+}
+
+/// Most pixel values a [`PixelTable`] holds per channel.
+const MAX_TABLE: usize = (1 << 17) + 1;
+
+/// The trains of every pixel value of a window, per channel: the value's class (the index of its
+/// tuple of N trains among the distinct tuples), and per class the trains and their spikes.
+#[derive(Clone, Debug)]
+struct PixelTable {
+    /// The window's first value and its number of values.
+    first: i32,
+    len: usize,
+    /// [channel][value - first].
+    class: Vec<u16>,
+    /// [class][function].
+    trains: Vec<u64>,
+    /// [class]: the spikes of its trains.
+    spikes: Vec<u32>,
+}
+
+impl PixelTable {
+    /// The table of `count` functions per channel of `triangles` over `window`, with `train_of`
+    /// the train of a degree; `None` if the window or the classes are too many.
+    fn new(
+        triangles: &[[i64; 3]],
+        count: usize,
+        window: RangeInclusive<i32>,
+        train_of: impl Fn(i32) -> u64,
+    ) -> Option<PixelTable> {
+        let first = *window.start();
+        let len = usize::try_from(i64::from(*window.end()) - i64::from(first) + 1).ok()?;
+        if len > MAX_TABLE || count == 0 {
+            return None;
+        }
+        let mut classes: HashMap<Vec<u64>, u16> = HashMap::new();
+        let (mut class, mut trains) = (
+            Vec::with_capacity(len * triangles.len() / count),
+            Vec::new(),
+        );
+        for channel in triangles.chunks_exact(count) {
+            for p in window.clone() {
+                let tuple: Vec<u64> = channel
+                    .iter()
+                    .map(|&t| train_of(degree(t, i64::from(p))))
+                    .collect();
+                let next = u16::try_from(classes.len()).ok();
+                let id = match classes.get(&tuple) {
+                    Some(&id) => id,
+                    None => {
+                        let id = next?;
+                        trains.extend_from_slice(&tuple);
+                        classes.insert(tuple, id);
+                        id
+                    }
+                };
+                class.push(id);
+            }
+        }
+        let spikes = trains.chunks_exact(count).map(spikes_of).collect();
+        Some(PixelTable {
+            first,
+            len,
+            class,
+            trains,
+            spikes,
+        })
+    }
+
+    /// The class of value `p` of channel `ch`, if in the window.
+    #[inline(always)]
+    fn class(&self, ch: usize, p: i32) -> Option<usize> {
+        // p - first modulo 2^32 is below `len` (< 2^32) exactly when p is in the window.
+        let i = p.wrapping_sub(self.first) as u32 as usize;
+        (i < self.len).then(|| usize::from(self.class[ch * self.len + i]))
     }
 }
 
@@ -212,6 +325,57 @@ mod tests {
         assert_eq!(degree(t, one + 1), 0);
         // Rounding toward zero: 1/3 of the way up.
         assert_eq!(degree([0, 3, 6], 1), (one / 3) as i32);
+    }
+
+    #[test]
+    fn tabled_trains_equal_the_computed_ones_at_every_value() {
+        let one = 1 << 16;
+        // Two channels: the paper's partition of [0, 1] (units of 2^-16), and narrow, uneven,
+        // overlapping triangles, some reaching outside the window.
+        let mf = [
+            [
+                -one / 2,
+                0,
+                one / 2,
+                0,
+                one / 2,
+                one,
+                one / 2,
+                one,
+                3 * one / 2,
+            ],
+            [5, 6, 9, 100, 40_000, 40_003, -7, one - 3, one + 20],
+        ]
+        .concat();
+        for (steps, threshold) in [(5, one), (8, one / 3 + 1), (13, 3 * one), (64, one - 1)] {
+            let window = -3..=one + 2;
+            let pixels: Vec<i32> = (-10..one + 10).flat_map(|p| [p, p]).collect();
+            let mut tabled = IntEncoder::new(pixels.len(), 2, 3, &mf, threshold);
+            tabled.tabulate(window.clone(), steps);
+            let table = tabled.table.as_ref().expect("a table");
+            assert_eq!((table.first, table.len), (-3, one as usize + 6));
+            let mut computed = tabled.clone();
+            computed.table = None;
+            for enc in [&mut tabled, &mut computed] {
+                enc.pixels.copy_from_slice(&pixels);
+            }
+            let (mut want, mut got) = (vec![0u64; 3 * pixels.len()], vec![0u64; 3 * pixels.len()]);
+            let counts = tabled.encode(steps, &mut got);
+            assert_eq!(counts, computed.encode(steps, &mut want), "{steps} steps");
+            assert_eq!(got, want, "{steps} steps");
+            assert!(want.contains(&0) && want.iter().any(|&r| r.count_ones() > 1));
+        }
+    }
+
+    #[test]
+    fn windows_too_large_are_not_tabled() {
+        let mut enc = IntEncoder::new(1, 1, 1, &[0, 4, 8], 1 << 16);
+        enc.tabulate(0..=MAX_TABLE as i32 - 1, 5);
+        assert!(enc.table.is_some());
+        enc.tabulate(0..=MAX_TABLE as i32, 5);
+        assert!(enc.table.is_none());
+        enc.tabulate(i32::MIN..=i32::MAX, 5);
+        assert!(enc.table.is_none());
     }
 
     #[test]

@@ -278,7 +278,7 @@ impl QuantNet {
             pixels(m.sensors.bev.size, m.sensors.bev.channels),
             layers,
         )?;
-        let lidar = b.trunk(
+        let mut lidar = b.trunk(
             &g.lidar,
             "lidar",
             pixels(m.sensors.pseudo.size, m.sensors.pseudo.channels),
@@ -348,6 +348,10 @@ impl QuantNet {
         // BEV byte b is the pixel round(b * bev_input_scale * 2^16).
         let pixel_of_byte = std::array::from_fn(|b| (b as f64 * bev_scale).round() as i32);
         bev.encoder.read_bytes(&pixel_of_byte, neuron.time_steps);
+        // Pseudo-image pixels are in 0..=2^16 (values in [0, 1] after scaling).
+        lidar
+            .encoder
+            .tabulate(0..=input_unit as i32, neuron.time_steps);
         let rows = out_bias.len();
         let out_sums = Sums::new(rows, out.flushes());
         Ok(QuantNet {

@@ -48,11 +48,16 @@ const MAX_FAN_IN: usize = 1 << 24;
 pub(crate) trait Word:
     'static + Copy + Default + PartialEq + BitXor<Output = Self> + BitOr<Output = Self> + Into<u64>
 {
+    /// Steps a raster holds.
+    const BITS: u32;
+
     /// The raster of `bits` (no bits at or above this type's width).
     fn from_bits(bits: u64) -> Self;
 }
 
 impl Word for u8 {
+    const BITS: u32 = 8;
+
     #[inline(always)]
     fn from_bits(bits: u64) -> u8 {
         debug_assert!(bits >> 8 == 0, "a byte raster holds eight steps");
@@ -61,6 +66,8 @@ impl Word for u8 {
 }
 
 impl Word for u64 {
+    const BITS: u32 = 64;
+
     #[inline(always)]
     fn from_bits(bits: u64) -> u64 {
         bits
@@ -170,8 +177,9 @@ struct Scratch {
     taps: Vec<u32>,
     /// Membranes of one position, per padded channel.
     membrane: Vec<i32>,
-    /// Synaptic ops of each position this frame.
+    /// Synaptic ops and output spikes of each position this frame (a twin's are copied).
     ops: Vec<u64>,
+    spikes: Vec<u64>,
     twins: Twins,
 }
 
@@ -240,6 +248,7 @@ impl RasterConv {
                 taps: vec![0; fan_in],
                 membrane: vec![0; channels],
                 ops: vec![0; shape.output[0] * shape.output[1]],
+                spikes: vec![0; shape.output[0] * shape.output[1]],
                 twins: Twins::new(shape.input),
             },
         })
@@ -355,25 +364,22 @@ impl<A: Lane, const L: usize> Frame<'_, A, L> {
                 } else {
                     None
                 };
-                scratch.ops[p] = match twin {
+                (scratch.ops[p], scratch.spikes[p]) = match twin {
                     Some(q) => {
                         // A few values: a loop, not a call to memmove.
                         for o in 0..co {
                             out[p * co + o] = out[q * co + o];
                         }
-                        scratch.ops[q]
+                        (scratch.ops[q], scratch.spikes[q])
                     }
                     None => {
                         let out = &mut out[p * co..(p + 1) * co];
-                        self.position(input, (ox, oy), steps, out, scratch, leak)
+                        let ops = self.position(input, (ox, oy), steps, out, scratch, leak);
+                        (ops, out.iter().map(|r| u64::from(r.count_ones())).sum())
                     }
                 };
                 ops += scratch.ops[p];
-                let rasters = &out[p * co..][..co];
-                spikes += rasters
-                    .iter()
-                    .map(|r| u64::from(r.count_ones()))
-                    .sum::<u64>();
+                spikes += scratch.spikes[p];
             }
         }
         (ops, spikes)
@@ -497,10 +503,15 @@ impl<A: Lane, const L: usize> Frame<'_, A, L> {
 /// positions that have one; [rows][columns + 1]. Two horizontally adjacent output fields are
 /// equal exactly when none of the later field's positions differs from its left-hand partner,
 /// which is one difference of prefix counts per kernel row.
+///
+/// Positions whose rasters fit a u32 (the encoder's three bytes) are compared by key.
 #[derive(Clone, Debug)]
 struct Twins {
     left: Vec<u32>,
     up: Vec<u32>,
+    /// Per input position, its rasters in one u32 when they fit: equal exactly when the rasters
+    /// are, one comparison instead of one per channel.
+    keys: Vec<u32>,
 }
 
 impl Twins {
@@ -509,6 +520,7 @@ impl Twins {
         Twins {
             left: vec![0; len],
             up: vec![0; len],
+            keys: vec![0; input[0] * input[1]],
         }
     }
 
@@ -517,6 +529,7 @@ impl Twins {
     #[inline(always)]
     fn build<W: Word>(&mut self, input: &[W], g: &Geometry) {
         match g.in_channels {
+            3 if W::BITS == 8 => self.build_keyed::<W, 3>(input, g),
             3 => self.build_fixed::<W, 3>(input, g),
             8 => self.build_fixed::<W, 8>(input, g),
             16 => self.build_fixed::<W, 16>(input, g),
@@ -525,6 +538,18 @@ impl Twins {
                 differs(a, b)
             }),
         }
+    }
+
+    /// The counts of `CI` channels of rasters whose bits fit a key.
+    #[inline(always)]
+    fn build_keyed<W: Word, const CI: usize>(&mut self, input: &[W], g: &Geometry) {
+        debug_assert!(CI as u32 * W::BITS <= u32::BITS);
+        let mut keys = std::mem::take(&mut self.keys);
+        for (k, position) in keys.iter_mut().zip(input.as_chunks::<CI>().0) {
+            *k = key::<W>(position);
+        }
+        self.build_with(g, |a, b| keys[a] != keys[b]);
+        self.keys = keys;
     }
 
     #[inline(always)]
@@ -578,6 +603,14 @@ impl Twins {
             row[oy * s + k] == row[oy * s]
         })
     }
+}
+
+/// The key of one position's rasters (channel c in bits `c * W::BITS..`; they must fit a u32).
+#[inline(always)]
+fn key<W: Word>(rasters: &[W]) -> u32 {
+    // `checked_shl`: the copy for u64 rasters is never called, but compiled.
+    let fold = |k: u32, &r: &W| k.checked_shl(W::BITS).unwrap_or(0) | r.into() as u32;
+    rasters.iter().rev().fold(0, fold)
 }
 
 /// Whether two positions' rasters differ (branch-free).
@@ -776,6 +809,22 @@ mod tests {
     }
 
     #[test]
+    fn keys_tell_every_bit_of_every_channel_apart() {
+        let position = [0x15u8, 0x2a, 0x3f];
+        let mut seen = vec![key(&position)];
+        for c in 0..3 {
+            for bit in 0..8 {
+                let mut other = position;
+                other[c] ^= 1 << bit;
+                seen.push(key(&other));
+            }
+        }
+        seen.sort_unstable();
+        seen.dedup();
+        assert_eq!(seen.len(), 1 + 3 * 8);
+    }
+
+    #[test]
     fn twins_are_exactly_the_equal_fields() {
         for (ci, k, s, input, island) in [
             (3, 7, 3, [29, 32], 60),
@@ -796,6 +845,10 @@ mod tests {
             let input = rasters(&shape, 5, ci as u64, island);
             let mut twins = Twins::new(shape.input);
             twins.build(&input, &g);
+            // The same rasters as bytes (three channels: compared by key).
+            let bytes: Vec<u8> = input.iter().map(|&r| r as u8).collect();
+            let mut byte_twins = Twins::new(shape.input);
+            byte_twins.build(&bytes, &g);
             let field = |ox: usize, oy: usize| {
                 (0..k)
                     .flat_map(|ky| {
@@ -809,8 +862,11 @@ mod tests {
                 for oy in 0..shape.output[1] {
                     let l = oy > 0 && field(ox, oy) == field(ox, oy - 1);
                     let u = ox > 0 && field(ox, oy) == field(ox - 1, oy);
-                    assert_eq!(twins.left_twin(&g, ox, oy), l, "({ox}, {oy}) left");
-                    assert_eq!(twins.up_twin(&g, ox, oy), u, "({ox}, {oy}) up");
+                    for (twins, width) in [(&twins, "words"), (&byte_twins, "bytes")] {
+                        let at = format!("ci {ci} ({ox}, {oy}) {width}");
+                        assert_eq!(twins.left_twin(&g, ox, oy), l, "{at} left");
+                        assert_eq!(twins.up_twin(&g, ox, oy), u, "{at} up");
+                    }
                     (left, up) = (left + usize::from(l), up + usize::from(u));
                 }
             }
