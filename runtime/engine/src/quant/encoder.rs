@@ -159,6 +159,7 @@ impl IntEncoder {
             &mut self.last_spikes,
         );
         if let Some(table) = &self.table {
+            let table = table.lookup();
             // Branch-free but for a value outside the window (computed into `last_trains`).
             for (&p, rasters) in self.pixels.iter().zip(raster.chunks_exact_mut(n)) {
                 let ch = next_channel();
@@ -261,9 +262,33 @@ impl PixelTable {
         })
     }
 
+    /// The table as a value (its slices in registers: the encoder's byte stores could
+    /// otherwise alias the table's fields, reloaded after each one).
+    fn lookup(&self) -> Lookup<'_> {
+        Lookup {
+            first: self.first,
+            len: self.len,
+            class: &self.class,
+            trains: &self.trains,
+            spikes: &self.spikes,
+        }
+    }
+}
+
+/// [`PixelTable`]'s fields, borrowed.
+#[derive(Clone, Copy)]
+struct Lookup<'a> {
+    first: i32,
+    len: usize,
+    class: &'a [u16],
+    trains: &'a [u64],
+    spikes: &'a [u32],
+}
+
+impl Lookup<'_> {
     /// The class of value `p` of channel `ch`, if in the window.
     #[inline(always)]
-    fn class(&self, ch: usize, p: i32) -> Option<usize> {
+    fn class(self, ch: usize, p: i32) -> Option<usize> {
         // p - first modulo 2^32 is below `len` (< 2^32) exactly when p is in the window.
         let i = p.wrapping_sub(self.first) as u32 as usize;
         (i < self.len).then(|| usize::from(self.class[ch * self.len + i]))
