@@ -62,6 +62,7 @@ impl Spikes {
         let (index, value) = (&mut self.index[..rasters.len()], &mut self.value[..]);
         let mut n = 0;
         for (i, &r) in rasters.iter().enumerate() {
+            // n <= i: `min` only tells the compiler so.
             index[n.min(i)] = i as u32;
             n += (r >> t & 1) as usize;
         }
@@ -119,24 +120,24 @@ impl Spikes {
 /// R = Z + E2 as spike counts: merges two ascending lists of binary spikes, summing equal indices.
 pub(crate) fn merge_counts(a: &Spikes, b: &Spikes, out: &mut Spikes) {
     out.clear();
+    let ((ai, av), (bi, bv)) = ((a.indices(), a.values()), (b.indices(), b.values()));
     let (mut i, mut j) = (0, 0);
-    while i < a.len() || j < b.len() {
-        let (ia, ib) = (a.indices().get(i), b.indices().get(j));
-        match (ia, ib) {
+    while i < ai.len() || j < bi.len() {
+        match (ai.get(i), bi.get(j)) {
             (Some(x), Some(y)) if x == y => {
-                out.push(*x, a.values()[i] + b.values()[j]);
+                out.push(*x, av[i] + bv[j]);
                 (i, j) = (i + 1, j + 1);
             }
             (Some(x), Some(y)) if x < y => {
-                out.push(*x, a.values()[i]);
+                out.push(*x, av[i]);
                 i += 1;
             }
             (Some(x), None) => {
-                out.push(*x, a.values()[i]);
+                out.push(*x, av[i]);
                 i += 1;
             }
             (_, Some(y)) => {
-                out.push(*y, b.values()[j]);
+                out.push(*y, bv[j]);
                 j += 1;
             }
             (None, None) => unreachable!("the loop runs while one list has events"),
