@@ -77,7 +77,10 @@ const SPIN_BEFORE_NS: u64 = 500_000;
 /// ...until this long after it, then sleep in the WaitSet.
 const SPIN_AFTER_NS: u64 = 3_000_000;
 /// Time between the end of the warming decisions and the frame's expected arrival, on top of their
-/// expected duration: this, or a quarter of that duration if more.
+/// expected duration. Short, because the caches cool down even while the daemon spins: with a
+/// quarter of the warming's duration instead (2 ms at the `paper` preset) the cold-frame penalty
+/// there was 1.40x-1.44x, with this 1.13x-1.19x, and no more frames arrived during warming
+/// (docs/bench/README.md, "Cold frames").
 const WARM_MARGIN_NS: u64 = 500_000;
 /// Recent arrivals the clock looks at.
 const ARRIVALS: usize = 8;
@@ -173,7 +176,7 @@ impl Plan {
             return None;
         }
         let (expected_ns, period) = (clock.expected_ns()?, clock.period_ns()?);
-        let lead = warming_ns + WARM_MARGIN_NS.max(warming_ns / 4);
+        let lead = warming_ns + WARM_MARGIN_NS;
         let warm_at_ns = (levers.warm > 0 && 2 * lead <= period).then(|| expected_ns - lead);
         let spin_ns = levers.spin.then(|| {
             // At most a quarter of the period on each side, for high frame rates.
@@ -320,11 +323,11 @@ mod tests {
         assert_eq!(p.expected_ns, 200 * MS);
         assert_eq!(
             p.warm_at_ns,
-            Some(190 * MS),
-            "8 ms of warming + a quarter of it"
+            Some(191 * MS + MS / 2),
+            "8 ms of warming + the margin"
         );
         assert_eq!(p.spin_ns, Some((199 * MS + MS / 2, 203 * MS)));
-        assert_eq!(p.start_ns(), 190 * MS);
+        assert_eq!(p.start_ns(), 191 * MS + MS / 2);
         assert_eq!(p.end_ns(), 203 * MS);
     }
 
@@ -332,7 +335,7 @@ mod tests {
     fn no_lever_no_plan_and_warming_is_dropped_when_it_would_fill_the_period() {
         let c = clock(&[0, 100 * MS]);
         assert_eq!(Plan::next(Anticipation::OFF, &c, 0), None);
-        let spin_only = Plan::next(Anticipation::ON, &c, 45 * MS).unwrap();
+        let spin_only = Plan::next(Anticipation::ON, &c, 50 * MS).unwrap();
         assert_eq!(spin_only.warm_at_ns, None);
         let warm = Anticipation {
             warm: 1,
