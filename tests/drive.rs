@@ -51,6 +51,11 @@ fn drive_json_summary_covers_every_frame() {
             && latency["p99"].as_f64() >= latency["p50"].as_f64()
     );
     assert!(latency["max"].as_f64() >= latency["p99"].as_f64());
+    assert_eq!(
+        u(&v["tick_to_send_us"], "count"),
+        40,
+        "every frame's tick-to-send is booked: {v}"
+    );
     assert!(v["sops_per_frame"].as_f64().unwrap() > 0.0, "{v}");
     assert_eq!(u(&v["daemon"], "decisions"), 40);
     // One process, two time-critical threads: each reports what it got.

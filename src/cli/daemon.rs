@@ -133,6 +133,7 @@ pub(crate) fn print_summary(s: &DaemonSummary) {
         ("transport", &s.transport_us),
         ("frame->decision", &s.frame_to_decision_us),
         ("inference", &s.inference_us),
+        ("warming->frame", &s.warm_to_frame_us),
     ] {
         println!(
             "  {what:<16} p50 {:>9.1} us  p90 {:>9.1} us  p99 {:>9.1} us  max {:>9.1} us",

@@ -167,6 +167,11 @@ pub(crate) fn print_summary(s: &DriveSummary) {
         "  frame->decision p50 {:.1} us  p99 {:.1} us  max {:.1} us",
         l.p50, l.p99, l.max
     );
+    let t = &s.tick_to_send_us;
+    println!(
+        "  tick->send p50 {:.1} us  p99 {:.1} us  max {:.1} us (wake-up, simulator step, rendering)",
+        t.p50, t.p99, t.max
+    );
     println!("  synaptic ops per frame: {:.0}", s.sops_per_frame);
     match s.mean_return {
         Some(r) => println!("  episodes: {} completed, mean return {r:.3}", s.episodes),

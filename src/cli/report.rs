@@ -334,6 +334,13 @@ pub(crate) fn run(args: Args) -> anyhow::Result<()> {
             report.cold_to_hot_p50,
             report.cold_to_hot_p99
         );
+        let gap = &report.daemon.warm_to_frame_us;
+        if gap.count > 0 {
+            println!(
+                "warming -> frame arrival (the caches cool in between): p50 {:.0} us p99 {:.0} us over {} frames",
+                gap.p50, gap.p99, gap.count
+            );
+        }
     }
     Ok(())
 }

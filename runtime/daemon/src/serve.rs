@@ -168,6 +168,9 @@ pub struct DaemonSummary {
     pub frame_to_decision_us: LatencySummary,
     /// Time inside the policy [µs].
     pub inference_us: LatencySummary,
+    /// From the end of a complete warming to the arrival of the next frame [µs]: the time in which
+    /// the caches cool again (`crate::anticipate`); empty when warming is off.
+    pub warm_to_frame_us: LatencySummary,
     /// Mean synaptic ops per OK decision.
     pub sops_per_frame: f64,
     /// Time the warm-up on synthetic frames took [µs].
@@ -232,6 +235,7 @@ struct Counters {
     transport: Histogram,
     frame_to_decision: Histogram,
     inference: Histogram,
+    warm_to_frame: Histogram,
     tracker: StreamTracker,
     memory: MemoryUse,
 }
@@ -250,6 +254,7 @@ impl Counters {
             transport: Histogram::default(),
             frame_to_decision: Histogram::default(),
             inference: Histogram::default(),
+            warm_to_frame: Histogram::default(),
             tracker: StreamTracker::default(),
             memory: MemoryUse::default(),
         }
@@ -274,6 +279,7 @@ impl Counters {
             transport_us: self.transport.summary_us(),
             frame_to_decision_us: self.frame_to_decision.summary_us(),
             inference_us: self.inference.summary_us(),
+            warm_to_frame_us: self.warm_to_frame.summary_us(),
             sops_per_frame: if self.decisions == 0 {
                 0.0
             } else {
@@ -332,6 +338,8 @@ pub struct Daemon<P: Policy> {
     /// the next warming is expected to take.
     last_inference_ns: u64,
     last_warming_ns: Option<u64>,
+    /// When the last complete warming ended, until the next frame arrives.
+    warm_ended_ns: Option<u64>,
     anticipated: AnticipationCounts,
 }
 
@@ -359,6 +367,7 @@ impl<P: Policy> Daemon<P> {
             last_frame: None,
             last_inference_ns: 0,
             last_warming_ns: None,
+            warm_ended_ns: None,
             anticipated: AnticipationCounts::default(),
         }
     }
@@ -537,7 +546,9 @@ impl<P: Policy> Daemon<P> {
             }
             let _ = self.policy.decide(frame);
         }
-        self.last_warming_ns = Some(monotonic_ns() - start);
+        let end = monotonic_ns();
+        self.last_warming_ns = Some(end - start);
+        self.warm_ended_ns = Some(end);
         self.anticipated.warms += 1;
         Ok(true)
     }
@@ -570,6 +581,11 @@ impl<P: Policy> Daemon<P> {
         let Some((sample, receive_ns)) = newest else {
             return Ok(true);
         };
+        if let Some(end) = self.warm_ended_ns.take() {
+            self.counters
+                .warm_to_frame
+                .record(receive_ns.saturating_sub(end));
+        }
         let decision = self.decide(sample.payload(), receive_ns);
         let sent = iox("loan", decisions.publisher.loan_uninit())?;
         let mut decision = decision;

@@ -106,6 +106,10 @@ fn drive(levers: Anticipation, tag: &str) -> (Vec<Decision>, u64) {
     }
     let summary = daemon.join().unwrap().unwrap();
     assert_eq!(summary.anticipation, levers);
+    assert_eq!(
+        summary.warm_to_frame_us.count, summary.anticipated.warms,
+        "every complete warming is followed by one frame, whose wait is booked"
+    );
     (answers, summary.anticipated.warms)
 }
 

@@ -72,6 +72,9 @@ pub struct DriveSummary {
     pub counts: FrameCounts,
     /// Capture to decision received by the publisher [µs].
     pub latency_us: LatencySummary,
+    /// From each frame's tick on the publisher's clock to its send [µs]: the wake-up, the
+    /// simulator's step, rendering and recording. Its spread is the arrival jitter the daemon sees.
+    pub tick_to_send_us: LatencySummary,
     /// Mean synaptic ops per OK decision.
     pub sops_per_frame: f64,
     /// Episodes completed (crash or time limit).
@@ -150,6 +153,8 @@ pub struct Counters {
     pub counts: FrameCounts,
     /// Capture-to-decision-received latency of the OK decisions [ns].
     pub latency: Histogram,
+    /// From each frame's tick to its send [ns].
+    pub tick_to_send: Histogram,
     /// Synaptic ops summed over the OK decisions.
     pub sops: u128,
     /// Episodes completed (crash or time limit).
@@ -277,7 +282,7 @@ impl Publisher {
             if !self.await_decision(&node, &decisions, None, next_due)? {
                 break;
             }
-            let Some(Published { reward, action }) = self.publish(&frames, k)? else {
+            let Some(Published { reward, action }) = self.publish(&frames, k, next_due)? else {
                 break;
             };
             k += 1;
@@ -314,12 +319,14 @@ impl Publisher {
         self.finish()
     }
 
-    /// Advances the source, renders frame `k` into a loaned sample and sends it. Returns `None` at the
-    /// end of a replay, else the reward of any policy step that ended and the action being driven.
+    /// Advances the source, renders frame `k` (due at `tick`) into a loaned sample and sends it.
+    /// Returns `None` at the end of a replay, else the reward of any policy step that ended and the
+    /// action being driven.
     fn publish(
         &mut self,
         frames: &Sender<SensorFrame>,
         k: u64,
+        tick: Instant,
     ) -> anyhow::Result<Option<Published>> {
         let mut published = Published::default();
         if let Source::Sim(sim) = &mut self.source {
@@ -368,6 +375,9 @@ impl Publisher {
         }
         self.expect_decision(k, frame.header.episode, frame.header.capture_ns);
         frame.header.publish_ns = monotonic_ns();
+        self.counters
+            .tick_to_send
+            .record(tick.elapsed().as_nanos() as u64);
         // SAFETY: zeroed_in_place initialised every byte of the payload before rendering.
         unsafe { sample.assume_init() }
             .send()
@@ -487,6 +497,7 @@ impl Publisher {
         Ok(DriveSummary {
             counts: c.counts,
             latency_us: c.latency.summary_us(),
+            tick_to_send_us: c.tick_to_send.summary_us(),
             sops_per_frame: c.sops_per_frame(),
             episodes: c.episodes,
             mean_return: (c.episodes > 0).then(|| c.returns / c.episodes as f64),
