@@ -5,11 +5,18 @@
 //! iceoryx2 from this thread on a fixed clock, 10 Hz by default) serves simulator frames in blocks
 //! that rotate through its levers against cold frames (none, spin, 1-3 warming decisions without
 //! and with spinning;
-//! `runtime/daemon/src/anticipate.rs`), with a hot loop between them: the same frames back to back
-//! through the same `Policy::decide` call, after one untimed pass. Every block serves the same
-//! frames; a block's first two frames (before the daemon knows the period) are not counted. For
-//! each arm: the policy's time per frame, thread-CPU and wall, p50/p99/max, and its p50 over the hot
-//! loop's (the cold-frame penalty; goal 1.1x at most).
+//! `runtime/daemon/src/anticipate.rs`), with a hot loop before and after every block: the same
+//! frames back to back through the same `Policy::decide` call, after one untimed pass. Every block
+//! serves the same frames; a block's first two frames (before the daemon knows the period) are not
+//! counted. For each arm: the policy's time per frame, thread-CPU and wall, p50/p99/max, and its
+//! p50 over the hot loop's (the cold-frame penalty; goal 1.1x at most), pooled over the run and per
+//! block against the two hot loops beside it: the speed of a shared host drifts within minutes
+//! (docs/bench/README.md, "Cold frames"), and the per-block ratio compares times taken seconds
+//! apart.
+//!
+//! The frames are simulator frames under IDLE by default; `--recording FILE` takes them from a
+//! recorded drive instead (`spikedrive report` writes `drive.rec`, `spikedrive drive --record`),
+//! skipping `--skip N` frames first: the frames a model's own driving produces.
 //!
 //! `heavy`: frames by content (simulator frames, uniform noise per sensor and on both, all at the
 //! maximum, a checkerboard, all zero) back to back through the engine, each frame's best of
@@ -25,7 +32,7 @@
 //! `--no-realtime` keeps the normal scheduling).
 //!
 //! `cargo bench --bench latency [-- cold|heavy] [--shipped|--paper] [--rounds N] [--block N]
-//! [--rate HZ] [--no-realtime]`. Not part of CI.
+//! [--rate HZ] [--no-realtime] [--recording FILE [--skip N]]`. Not part of CI.
 
 #[path = "common/bench.rs"]
 mod bench;
@@ -39,6 +46,7 @@ use bench::{Frame, host, load_average, ms, quantiles, simulator_frames, timed};
 use spikedrive_daemon::anticipate::AnticipationCounts;
 use spikedrive_daemon::serve::{Policy, PolicyOutput};
 use spikedrive_daemon::{Anticipation, Daemon, DaemonConfig, EnginePolicy};
+use spikedrive_drive::recording::Replay;
 use spikedrive_engine::{Engine, EngineError, FrameInput};
 use spikedrive_ipc::frame::{SensorFrame, SensorGeometry};
 use spikedrive_ipc::services::{self, ServiceNames};
@@ -62,6 +70,8 @@ struct Options {
     block: u64,
     rate: f64,
     realtime: bool,
+    recording: Option<std::path::PathBuf>,
+    skip: usize,
 }
 
 fn options() -> Options {
@@ -74,6 +84,8 @@ fn options() -> Options {
         block: 30,
         rate: 10.0,
         realtime: true,
+        recording: None,
+        skip: 0,
     };
     let args: Vec<String> = std::env::args().skip(1).collect();
     let mut it = args.iter();
@@ -88,6 +100,8 @@ fn options() -> Options {
             "--block" => o.block = value("--block").parse().expect("--block N"),
             "--rate" => o.rate = value("--rate").parse().expect("--rate HZ"),
             "--no-realtime" => o.realtime = false,
+            "--recording" => o.recording = Some(value("--recording").into()),
+            "--skip" => o.skip = value("--skip").parse().expect("--skip N"),
             _ => {} // cargo bench passes --bench
         }
     }
@@ -214,6 +228,8 @@ struct Arm {
     /// Send to decision of each counted frame.
     latency: Vec<Duration>,
     counts: AnticipationCounts,
+    /// Each block's thread-CPU p50 over the mean of the hot loops' p50 just before and after it.
+    block_ratios: Vec<f64>,
 }
 
 /// One block: a fresh daemon with `levers` serves `frames` at the benchmark's rate; adds what it
@@ -306,27 +322,83 @@ const fn levers(warm: u32, spin: bool) -> Anticipation {
     Anticipation { warm, spin }
 }
 
+/// The thread-CPU p50 of `times`.
+fn cpu_p50(times: &[(Duration, Duration)]) -> Duration {
+    split_quantiles(&times.to_vec())[0][0]
+}
+
+/// The frames of `o.recording` (after `o.skip`), at most one block, if a recording is given.
+fn recorded_frames(
+    o: &Options,
+    geometry: SensorGeometry,
+) -> anyhow::Result<Option<Vec<Box<SensorFrame>>>> {
+    let Some(path) = &o.recording else {
+        return Ok(None);
+    };
+    let mut replay = Replay::open(path)?;
+    anyhow::ensure!(
+        replay.geometry() == geometry,
+        "{} was recorded for other sensors than this model's",
+        path.display()
+    );
+    let mut frames = vec![];
+    for k in 0.. {
+        let mut f = SensorFrame::boxed_zeroed();
+        if frames.len() as u64 == o.block || !replay.next_into(&mut f)? {
+            break;
+        }
+        if k >= o.skip {
+            f.header.frame_id = frames.len() as u64 + 1;
+            frames.push(f);
+        }
+    }
+    anyhow::ensure!(
+        frames.len() as u64 > UNCOUNTED,
+        "{} holds too few frames after --skip {}",
+        path.display(),
+        o.skip
+    );
+    Ok(Some(frames))
+}
+
 fn cold(name: &str, model: &Model, frames: &[Frame], o: &Options) -> anyhow::Result<()> {
     let geometry = SensorGeometry::of_model(&model.manifest().sensors)?;
-    let frames = sensor_frames(geometry, frames);
+    let recorded = recorded_frames(o, geometry)?;
+    let source = match &o.recording {
+        Some(path) => format!(
+            "{} frames of {} (after {})",
+            o.block,
+            path.display(),
+            o.skip
+        ),
+        None => "simulator frames under IDLE".to_owned(),
+    };
+    let frames = recorded.unwrap_or_else(|| sensor_frames(geometry, frames));
     let (mut first, mut hot) = (Times::new(), Times::new());
     let mut arms = vec![Arm::default(); ARMS.len()];
-    let hot_loop = |first: &mut Times, hot: &mut Times| -> anyhow::Result<()> {
+    let mut hot_loop = || -> anyhow::Result<Duration> {
         let [a, b] = hot_block(model, &frames)?;
+        let p50 = cpu_p50(&b);
         first.extend(a);
         hot.extend(b);
-        Ok(())
+        Ok(p50)
     };
+    let mut hot_before = hot_loop()?;
     for round in 0..o.rounds {
-        hot_loop(&mut first, &mut hot)?;
         for (i, (_, levers)) in ARMS.iter().enumerate() {
             let tag = format!("{round}-{i}");
-            daemon_block(model, &frames, *levers, o, &tag, &mut arms[i])?;
+            let arm = &mut arms[i];
+            let from = arm.times.len();
+            daemon_block(model, &frames, *levers, o, &tag, arm)?;
+            let hot_after = hot_loop()?;
+            let beside = (hot_before + hot_after) / 2;
+            arm.block_ratios
+                .push(cpu_p50(&arm.times[from..]).as_secs_f64() / beside.as_secs_f64());
+            hot_before = hot_after;
         }
-        hot_loop(&mut first, &mut hot)?;
     }
     println!(
-        "\ncold frames: {name}; {} Hz, {} rounds of {} frames per arm ({} counted), arms alternating, {}; load average {}",
+        "\ncold frames: {name}; {source}; {} Hz, {} rounds of {} frames per arm ({} counted), arms alternating, {}; load average {}",
         o.rate,
         o.rounds,
         o.block,
@@ -339,8 +411,9 @@ fn cold(name: &str, model: &Model, frames: &[Frame], o: &Options) -> anyhow::Res
         load_average()
     );
     println!(
-        "  {:<22} {:>8} {:>8} | {:>9} {:>9} {:>9} | {:>9} {:>9} {:>9} | {:>8} {:>8} | {:>5} {:>5} {:>5}",
+        "  {:<22} {:>20} | {:>8} {:>8} | {:>9} {:>9} {:>9} | {:>9} {:>9} {:>9} | {:>8} {:>8} | {:>5} {:>5} {:>5}",
         "policy time per frame",
+        "blocks: median [range]",
         "cpu/hot",
         "wall/hot",
         "cpu p50",
@@ -367,7 +440,7 @@ fn cold(name: &str, model: &Model, frames: &[Frame], o: &Options) -> anyhow::Res
         row(label, &split_quantiles(&arm.times), &hot_q, Some(arm));
     }
     println!(
-        "  [ms]; s->d: send to decision; warms: frames warmed for; spun: frames caught spinning; cut: frames that arrived during warming"
+        "  [ms]; blocks: each block's cpu p50 over the hot loops' just before and after it; s->d: send to decision; warms: frames warmed for; spun: frames caught spinning; cut: frames that arrived during warming"
     );
     Ok(())
 }
@@ -380,6 +453,17 @@ fn split_quantiles(times: &Times) -> [[Duration; 3]; 2] {
 
 fn row(label: &str, q: &[[Duration; 3]; 2], hot: &[[Duration; 3]; 2], arm: Option<&Arm>) {
     let over = |a: Duration, b: Duration| a.as_secs_f64() / b.as_secs_f64();
+    let blocks = arm.map_or(String::new(), |a| {
+        let mut r = a.block_ratios.clone();
+        r.sort_by(f64::total_cmp);
+        match (r.first(), r.last()) {
+            (Some(lo), Some(hi)) => {
+                let median = (r[(r.len() - 1) / 2] + r[r.len() / 2]) / 2.0;
+                format!("{median:.2}x [{lo:.2}-{hi:.2}]")
+            }
+            _ => String::new(),
+        }
+    });
     let counts = arm.map_or(String::new(), |a| {
         let [p50, p99, _] = quantiles(&mut a.latency.clone());
         let c = a.counts;
@@ -393,7 +477,7 @@ fn row(label: &str, q: &[[Duration; 3]; 2], hot: &[[Duration; 3]; 2], arm: Optio
         )
     });
     println!(
-        "  {label:<22} {:>7.2}x {:>7.2}x | {:>9} {:>9} {:>9} | {:>9} {:>9} {:>9}{counts}",
+        "  {label:<22} {blocks:>20} | {:>7.2}x {:>7.2}x | {:>9} {:>9} {:>9} | {:>9} {:>9} {:>9}{counts}",
         over(q[0][0], hot[0][0]),
         over(q[1][0], hot[1][0]),
         ms(q[0][0]),
