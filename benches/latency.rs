@@ -4,9 +4,10 @@
 //! `cold`: the daemon's loop (`spikedrive_daemon::Daemon` on its own thread; frames over real
 //! iceoryx2 from this thread on a fixed clock, 10 Hz by default) serves simulator frames in blocks
 //! that rotate through its levers against cold frames (none, spin, 1-3 warming decisions without
-//! and with spinning;
+//! and with spinning, two with spinning after a lead of 10, 20 and 40 ms of polling;
 //! `runtime/daemon/src/anticipate.rs`), with a hot loop before and after every block: the same
-//! frames back to back through the same `Policy::decide` call, after one untimed pass. Every block
+//! frames back to back through the same `Policy::decide` call, after [`HOT_SETTLE`] on the warm-up
+//! frames (a shorter hot loop measures a core just woken from idle). Every block
 //! serves the same frames; a block's first two frames (before the daemon knows the period) are not
 //! counted. For each arm: the policy's time per frame, thread-CPU and wall, p50/p99/max, and its
 //! p50 over the hot loop's (the cold-frame penalty; goal 1.1x at most), pooled over the run and per
@@ -56,6 +57,11 @@ use spikedrive_model::{Model, Preset, Variant};
 const PRIORITY: i32 = 50;
 /// Frames a block's daemon serves before the counted ones: the period is known from the second on.
 const UNCOUNTED: u64 = 2;
+/// How long the hot loop runs on the daemon's warm-up frames before its timed passes. The thread
+/// slept through the daemon block before; a core that has just woken runs slower for a while (the
+/// host's power management: docs/bench/README.md, "Cold frames"), and a hot loop of 28 frames
+/// (14 ms at the cpu preset) measured that wake-up instead of the steady state.
+const HOT_SETTLE: Duration = Duration::from_millis(300);
 /// Passes over each content's frames in `heavy`; each frame's best counts.
 const HEAVY_PASSES: usize = 3;
 /// Noise frames per noisy content.
@@ -287,12 +293,15 @@ fn daemon_block(
     Ok(())
 }
 
-/// The hot loop: a fresh policy, warmed up as the daemon's is, on the counted frames back to back,
-/// twice; the times of the first pass (each frame seen for the first time) and of the second (the
-/// same frames replayed, as `benches/engine.rs` replays its frames).
+/// The hot loop: a fresh policy, warmed up as the daemon's is for at least [`HOT_SETTLE`], on the
+/// counted frames back to back, twice; the times of the first pass (each frame seen for the first
+/// time) and of the second (the same frames replayed, as `benches/engine.rs` replays its frames).
 fn hot_block(model: &Model, frames: &[Box<SensorFrame>]) -> anyhow::Result<[Times; 2]> {
     let mut policy = EnginePolicy::new(model)?;
-    policy.warm_up()?;
+    let start = Instant::now();
+    while start.elapsed() < HOT_SETTLE {
+        policy.warm_up()?;
+    }
     let counted = &frames[UNCOUNTED as usize..];
     let mut pass = || -> anyhow::Result<Times> {
         counted
@@ -307,19 +316,26 @@ fn hot_block(model: &Model, frames: &[Box<SensorFrame>]) -> anyhow::Result<[Time
 }
 
 /// The daemon's configurations, in the order each round runs them.
-const ARMS: [(&str, Anticipation); 8] = [
+const ARMS: [(&str, Anticipation); 11] = [
     ("daemon, no lever", Anticipation::OFF),
-    ("daemon, spin", levers(0, true)),
-    ("daemon, warm 1", levers(1, false)),
-    ("daemon, warm 1 + spin", levers(1, true)),
-    ("daemon, warm 2", levers(2, false)),
-    ("daemon, warm 2 + spin", levers(2, true)),
-    ("daemon, warm 3", levers(3, false)),
-    ("daemon, warm 3 + spin", levers(3, true)),
+    ("daemon, spin", levers(0, true, 0)),
+    ("daemon, warm 1", levers(1, false, 0)),
+    ("daemon, warm 1 + spin", levers(1, true, 0)),
+    ("daemon, warm 2", levers(2, false, 0)),
+    ("daemon, warm 2 + spin", levers(2, true, 0)),
+    ("daemon, warm 3", levers(3, false, 0)),
+    ("daemon, warm 3 + spin", levers(3, true, 0)),
+    ("w2 + spin, lead 10 ms", levers(2, true, 10)),
+    ("w2 + spin, lead 20 ms", levers(2, true, 20)),
+    ("w2 + spin, lead 40 ms", levers(2, true, 40)),
 ];
 
-const fn levers(warm: u32, spin: bool) -> Anticipation {
-    Anticipation { warm, spin }
+const fn levers(warm: u32, spin: bool, lead_ms: u32) -> Anticipation {
+    Anticipation {
+        warm,
+        spin,
+        lead_us: lead_ms * 1000,
+    }
 }
 
 /// The thread-CPU p50 of `times`.

@@ -84,6 +84,23 @@ pub(crate) struct AnticipationArgs {
     /// time (sleep in the WaitSet until it arrives instead).
     #[arg(long)]
     pub(crate) no_spin: bool,
+    /// Poll the frame channel for this many milliseconds before the warming starts, so the core is
+    /// busy before the work: a core woken from idle can run slower for some milliseconds (host
+    /// power management). Costs that much CPU time per frame; at most half the frame period.
+    #[arg(long, value_name = "MS", default_value_t = 0.0, value_parser = lead_ms)]
+    pub(crate) lead_ms: f64,
+}
+
+/// A `--lead-ms` value: 0 to 1000 ms.
+fn lead_ms(s: &str) -> Result<f64, String> {
+    let ms: f64 = s
+        .parse()
+        .map_err(|e| format!("{s:?} is not a number: {e}"))?;
+    if (0.0..=1000.0).contains(&ms) {
+        Ok(ms)
+    } else {
+        Err(format!("{ms} ms is outside 0..=1000"))
+    }
 }
 
 impl AnticipationArgs {
@@ -92,6 +109,7 @@ impl AnticipationArgs {
         Anticipation {
             warm: if self.no_warm { 0 } else { self.warm_passes },
             spin: !self.no_spin,
+            lead_us: (self.lead_ms * 1000.0).round() as u32,
         }
     }
 }

@@ -31,6 +31,12 @@ pub struct Anticipation {
     pub warm: u32,
     /// Poll the frame channel instead of sleeping around the time the next frame is due.
     pub spin: bool,
+    /// Poll the channel for this long [µs] before the warming starts (before the spin window
+    /// without warming), so the core is busy before the work: a core woken from idle runs slower
+    /// for some milliseconds on the host measured (docs/bench/README.md, "Cold frames"). It costs
+    /// this much CPU time per frame (at most half the period is used); 0 (the default) keeps the
+    /// core free until the warming.
+    pub lead_us: u32,
 }
 
 impl Anticipation {
@@ -38,11 +44,13 @@ impl Anticipation {
     pub const ON: Anticipation = Anticipation {
         warm: DEFAULT_WARM_PASSES,
         spin: true,
+        lead_us: 0,
     };
     /// Neither: the daemon sleeps in its WaitSet until a frame arrives.
     pub const OFF: Anticipation = Anticipation {
         warm: 0,
         spin: false,
+        lead_us: 0,
     };
 
     /// Whether either lever is on.
@@ -79,8 +87,8 @@ const SPIN_AFTER_NS: u64 = 3_000_000;
 /// Time between the end of the warming decisions and the frame's expected arrival, on top of their
 /// expected duration. Short, because the caches cool down even while the daemon spins: with a
 /// quarter of the warming's duration instead (2 ms at the `paper` preset) the cold-frame penalty
-/// there was 1.40x-1.44x, with this 1.13x-1.19x, and no more frames arrived during warming
-/// (docs/bench/README.md, "Cold frames").
+/// there was 1.40x-1.44x, with this 1.12x-1.19x in the same benchmark, and no more frames arrived
+/// during warming (docs/bench/README.md, "Cold frames").
 const WARM_MARGIN_NS: u64 = 500_000;
 /// Recent arrivals the clock looks at.
 const ARRIVALS: usize = 8;
@@ -164,6 +172,8 @@ pub struct Plan {
     pub warm_at_ns: Option<u64>,
     /// The spin window (`None`: sleep until the frame arrives).
     pub spin_ns: Option<(u64, u64)>,
+    /// How long before the warming (or the spin window) polling starts ([`Anticipation::lead_us`]).
+    pub lead_ns: u64,
 }
 
 impl Plan {
@@ -176,8 +186,8 @@ impl Plan {
             return None;
         }
         let (expected_ns, period) = (clock.expected_ns()?, clock.period_ns()?);
-        let lead = warming_ns + WARM_MARGIN_NS;
-        let warm_at_ns = (levers.warm > 0 && 2 * lead <= period).then(|| expected_ns - lead);
+        let ahead = warming_ns + WARM_MARGIN_NS;
+        let warm_at_ns = (levers.warm > 0 && 2 * ahead <= period).then(|| expected_ns - ahead);
         let spin_ns = levers.spin.then(|| {
             // At most a quarter of the period on each side, for high frame rates.
             let before = SPIN_BEFORE_NS.min(period / 4);
@@ -188,17 +198,23 @@ impl Plan {
             expected_ns,
             warm_at_ns,
             spin_ns,
+            lead_ns: (u64::from(levers.lead_us) * 1000).min(period / 2),
         })
     }
 
-    /// The first moment something is to be done.
-    pub fn start_ns(&self) -> u64 {
+    /// When the work starts: the warming, else the spin window.
+    pub fn work_ns(&self) -> u64 {
         match (self.warm_at_ns, self.spin_ns) {
             (Some(w), Some((s, _))) => w.min(s),
             (Some(w), None) => w,
             (None, Some((s, _))) => s,
             (None, None) => self.expected_ns,
         }
+    }
+
+    /// The first moment something is to be done: the lead's polling before the work.
+    pub fn start_ns(&self) -> u64 {
+        self.work_ns().saturating_sub(self.lead_ns)
     }
 
     /// When the plan is over: the end of the spin window, or the expected arrival.
@@ -332,6 +348,29 @@ mod tests {
     }
 
     #[test]
+    fn a_lead_starts_polling_before_the_work_for_at_most_half_the_period() {
+        let c = clock(&[0, 100 * MS]);
+        let levers = |lead_us| Anticipation {
+            lead_us,
+            ..Anticipation::ON
+        };
+        let p = Plan::next(levers(20_000), &c, 8 * MS).unwrap();
+        assert_eq!(p.work_ns(), 191 * MS + MS / 2, "the warming moves not");
+        assert_eq!(p.start_ns(), 171 * MS + MS / 2);
+        let spin_only = Anticipation {
+            warm: 0,
+            ..levers(5_000)
+        };
+        let p = Plan::next(spin_only, &c, 0).unwrap();
+        assert_eq!(
+            (p.work_ns(), p.start_ns()),
+            (199 * MS + MS / 2, 194 * MS + MS / 2)
+        );
+        let p = Plan::next(levers(90_000), &c, 8 * MS).unwrap();
+        assert_eq!(p.start_ns(), 141 * MS + MS / 2, "half of the 100 ms period");
+    }
+
+    #[test]
     fn no_lever_no_plan_and_warming_is_dropped_when_it_would_fill_the_period() {
         let c = clock(&[0, 100 * MS]);
         assert_eq!(Plan::next(Anticipation::OFF, &c, 0), None);
@@ -340,6 +379,7 @@ mod tests {
         let warm = Anticipation {
             warm: 1,
             spin: false,
+            lead_us: 0,
         };
         assert_eq!(Plan::next(warm, &c, 60 * MS), None);
         let p = Plan::next(warm, &c, 2 * MS).unwrap();

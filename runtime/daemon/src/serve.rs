@@ -495,7 +495,7 @@ impl<P: Policy> Daemon<P> {
             return Ok(true);
         }
         self.plan = None;
-        if let Some(served) = self.poll_until(frames, decisions, plan.start_ns())? {
+        if let Some(served) = self.poll_until(frames, decisions, plan.work_ns())? {
             return Ok(served);
         }
         if plan.warm_at_ns.is_some() && monotonic_ns() < plan.expected_ns && !self.warm(frames)? {

@@ -1,7 +1,7 @@
 //! Warming and spinning change no decision: the shipped model's policy gives the same Q-values,
 //! actions and op counts on a sequence of frames whether or not it decided on the previous frame
 //! again in between (what warming does), and the real daemon over real iceoryx2 sends the same
-//! decisions with its levers on as with them off.
+//! decisions with its levers on (with and without a lead of polling) as with them off.
 
 mod common;
 
@@ -117,9 +117,15 @@ fn drive(levers: Anticipation, tag: &str) -> (Vec<Decision>, u64) {
 fn the_daemon_sends_the_same_decisions_with_and_without_warming_and_spinning() {
     let (off, warms_off) = drive(Anticipation::OFF, "off");
     let (on, warms_on) = drive(Anticipation::ON, "on");
+    let lead = Anticipation {
+        lead_us: 5_000,
+        ..Anticipation::ON
+    };
+    let (led, warms_led) = drive(lead, "lead");
     assert_eq!(warms_off, 0);
     assert!(warms_on > 0, "the daemon warmed before some frame");
-    for (a, b) in off.iter().zip(&on) {
+    assert!(warms_led > 0, "the daemon warmed after its lead");
+    for (a, b) in off.iter().zip(&on).chain(off.iter().zip(&led)) {
         assert_eq!(
             (a.q, a.action, a.ops),
             (b.q, b.action, b.ops),
