@@ -93,6 +93,13 @@ pub struct DriveSummary {
     pub thread_usage: ThreadUsage,
 }
 
+/// How much earlier than `until` [`Publisher::await_decision`] stops sleeping on the decision
+/// listener: the listener's timeout ended up to 10 ms late (frames left 0-10 ms after their tick,
+/// p50 6.8 ms: docs/bench/README.md, "Cold frames"), so the last stretch before a tick is slept in
+/// short steps of [`FINE_STEP`] instead; a decision arriving then is booked at most one step late.
+const LISTENER_SLACK: Duration = Duration::from_millis(12);
+const FINE_STEP: Duration = Duration::from_micros(200);
+
 /// One line of live status, handed to the caller after every frame.
 #[derive(Clone, Copy)]
 pub struct Status<'a> {
@@ -484,7 +491,12 @@ impl Publisher {
             if node.wait(Duration::ZERO).is_err() {
                 return Ok(false);
             }
-            decisions.wait(left.min(Duration::from_millis(100)))?;
+            match left.checked_sub(LISTENER_SLACK) {
+                Some(coarse) if !coarse.is_zero() => {
+                    decisions.wait(coarse.min(Duration::from_millis(100)))?
+                }
+                _ => std::thread::sleep(left.min(FINE_STEP)),
+            }
         }
     }
 
