@@ -12,6 +12,8 @@
 //!   shortly after, so the core stays awake; past that window the daemon sleeps in its WaitSet
 //!   again, so a stalled publisher costs at most one short window per expected frame. (Warming alone
 //!   polls too, for at most a millisecond before it starts: the WaitSet wakes to the millisecond.)
+//! - **lead** (off by default): poll the channel for a set time before the warming, so the core is
+//!   busy before the work ([`Anticipation::lead_us`]).
 //!
 //! [`Anticipation`] says which of the two a daemon does; [`ArrivalClock`] predicts the next arrival;
 //! [`Plan`] is the schedule for one expected frame; [`LastFrame`] holds the copy warming decides on.
@@ -355,7 +357,7 @@ mod tests {
             ..Anticipation::ON
         };
         let p = Plan::next(levers(20_000), &c, 8 * MS).unwrap();
-        assert_eq!(p.work_ns(), 191 * MS + MS / 2, "the warming moves not");
+        assert_eq!(p.work_ns(), 191 * MS + MS / 2, "the warming does not move");
         assert_eq!(p.start_ns(), 171 * MS + MS / 2);
         let spin_only = Anticipation {
             warm: 0,
