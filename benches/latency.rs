@@ -2,7 +2,7 @@
 //! frames.
 //!
 //! `cold`: the daemon's loop (`spikedrive_daemon::Daemon` on its own thread; frames over real
-//! iceoryx2 from this thread on a fixed clock, 10 Hz by default) serves simulator frames in blocks
+//! iceoryx2 from this thread on a fixed clock, 10 Hz by default) serves frames in blocks
 //! that rotate through its levers against cold frames (none, spin, 1-3 warming decisions without
 //! and with spinning, two with spinning after a lead of 10, 20 and 40 ms of polling;
 //! `runtime/daemon/src/anticipate.rs`), with a hot loop before and after every block: the same
@@ -15,8 +15,9 @@
 //! (docs/bench/README.md, "Cold frames"), and the per-block ratio compares times taken seconds
 //! apart.
 //!
-//! The frames are simulator frames under IDLE by default; `--recording FILE` takes them from a
-//! recorded drive instead (`spikedrive report` writes `drive.rec`, `spikedrive drive --record`),
+//! The frames are those the drive's publisher renders at the benchmark's rate, the ego under IDLE
+//! (`spikedrive_drive::sim::Simulation`: consecutive frames 0.1 s of simulated time apart at 10 Hz,
+//! as on board); `--recording FILE` takes them from a recorded drive instead (`spikedrive report` writes `drive.rec`, `spikedrive drive --record`),
 //! skipping `--skip N` frames first: the frames a model's own driving produces.
 //!
 //! `heavy`: frames by content (simulator frames, uniform noise per sensor and on both, all at the
@@ -48,10 +49,12 @@ use spikedrive_daemon::anticipate::AnticipationCounts;
 use spikedrive_daemon::serve::{Policy, PolicyOutput};
 use spikedrive_daemon::{Anticipation, Daemon, DaemonConfig, EnginePolicy};
 use spikedrive_drive::recording::Replay;
+use spikedrive_drive::sim::Simulation;
 use spikedrive_engine::{Engine, EngineError, FrameInput};
 use spikedrive_ipc::frame::{SensorFrame, SensorGeometry};
 use spikedrive_ipc::services::{self, ServiceNames};
 use spikedrive_model::{Model, Preset, Variant};
+use spikedrive_scene::highway_config;
 
 /// SCHED_FIFO priority of the daemon's and this thread (the CLI's default).
 const PRIORITY: i32 = 50;
@@ -161,11 +164,11 @@ fn main() -> anyhow::Result<()> {
     }
     for (name, model) in models(&o)? {
         let m = model.manifest();
-        let frames = simulator_frames(m.policy_frequency, &m.sensors, o.block as usize)?;
         if o.cold {
-            cold(name, &model, &frames, &o)?;
+            cold(name, &model, &o)?;
         }
         if o.heavy {
+            let frames = simulator_frames(m.policy_frequency, &m.sensors, o.block as usize)?;
             heavy(name, &model, &frames)?;
         }
     }
@@ -209,19 +212,20 @@ impl Policy for TimedPolicy {
     }
 }
 
-/// `frames` as sensor frames of `geometry` with ids 1, 2, ...
-fn sensor_frames(geometry: SensorGeometry, frames: &[Frame]) -> Vec<Box<SensorFrame>> {
-    frames
-        .iter()
-        .enumerate()
-        .map(|(k, (bev, pseudo, _))| {
+/// `o.block` frames as the drive's publisher renders them at the benchmark's rate (at 10 Hz 0.1 s
+/// of simulated time apart; the ego under IDLE, since no decision goes back), ids 1, 2, ...
+fn driven_frames(model: &Model, o: &Options) -> anyhow::Result<Vec<Box<SensorFrame>>> {
+    let m = model.manifest();
+    let config = highway_config(m.policy_frequency)?;
+    let mut sim = Simulation::new(config, &m.sensors, o.rate, 0)?;
+    (0..o.block)
+        .map(|k| {
+            sim.advance(|| None);
             let mut f = SensorFrame::boxed_zeroed();
-            f.start(geometry);
+            sim.render(&mut f)?;
             f.header.stream_id = 0x1a7e;
-            f.header.frame_id = k as u64 + 1;
-            f.bev[..bev.len()].copy_from_slice(bev);
-            f.pseudo[..pseudo.len()].copy_from_slice(pseudo);
-            f
+            f.header.frame_id = k + 1;
+            Ok(f)
         })
         .collect()
 }
@@ -377,7 +381,7 @@ fn recorded_frames(
     Ok(Some(frames))
 }
 
-fn cold(name: &str, model: &Model, frames: &[Frame], o: &Options) -> anyhow::Result<()> {
+fn cold(name: &str, model: &Model, o: &Options) -> anyhow::Result<()> {
     let geometry = SensorGeometry::of_model(&model.manifest().sensors)?;
     let recorded = recorded_frames(o, geometry)?;
     let source = match &o.recording {
@@ -387,9 +391,12 @@ fn cold(name: &str, model: &Model, frames: &[Frame], o: &Options) -> anyhow::Res
             path.display(),
             o.skip
         ),
-        None => "simulator frames under IDLE".to_owned(),
+        None => "driven frames under IDLE".to_owned(),
     };
-    let frames = recorded.unwrap_or_else(|| sensor_frames(geometry, frames));
+    let frames = match recorded {
+        Some(frames) => frames,
+        None => driven_frames(model, o)?,
+    };
     let (mut first, mut hot) = (Times::new(), Times::new());
     let mut arms = vec![Arm::default(); ARMS.len()];
     let mut hot_loop = || -> anyhow::Result<Duration> {
