@@ -344,7 +344,7 @@ const fn levers(warm: u32, spin: bool, lead_ms: u32) -> Anticipation {
 
 /// The thread-CPU p50 of `times`.
 fn cpu_p50(times: &[(Duration, Duration)]) -> Duration {
-    split_quantiles(&times.to_vec())[0][0]
+    split_quantiles(times)[0][0]
 }
 
 /// The frames of `o.recording` (after `o.skip`), at most one block, if a recording is given.
@@ -469,7 +469,7 @@ fn cold(name: &str, model: &Model, o: &Options) -> anyhow::Result<()> {
 }
 
 /// Thread-CPU and wall p50/p99/max.
-fn split_quantiles(times: &Times) -> [[Duration; 3]; 2] {
+fn split_quantiles(times: &[(Duration, Duration)]) -> [[Duration; 3]; 2] {
     let (mut cpu, mut wall): (Vec<_>, Vec<_>) = times.iter().copied().unzip();
     [quantiles(&mut cpu), quantiles(&mut wall)]
 }

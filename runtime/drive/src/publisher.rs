@@ -96,8 +96,9 @@ pub struct DriveSummary {
 /// How much earlier than `until` [`Publisher::await_decision`] stops sleeping on the decision
 /// listener: the listener's timeout ended up to 10 ms late (frames left 0-10 ms after their tick,
 /// p50 6.8 ms: docs/bench/README.md, "Cold frames"), so the last stretch before a tick is slept in
-/// short steps of [`FINE_STEP`] instead; a decision arriving then is booked at most one step late.
+/// short steps of [`FINE_STEP`] instead.
 const LISTENER_SLACK: Duration = Duration::from_millis(12);
+/// One sleep of that last stretch: about the most a decision arriving in it is booked late.
 const FINE_STEP: Duration = Duration::from_micros(200);
 
 /// One line of live status, handed to the caller after every frame.
