@@ -4,7 +4,7 @@
 //! `cold`: the daemon's loop (`spikedrive_daemon::Daemon` on its own thread; frames over real
 //! iceoryx2 from this thread on a fixed clock, 10 Hz by default) serves frames in blocks
 //! that rotate through its levers against cold frames (none, spin, 1-3 warming decisions without
-//! and with spinning, two with spinning after a lead of 10, 20 and 40 ms of polling;
+//! and with spinning, two with spinning after a lead: 40 ms of polling, 20 and 40 ms of warming;
 //! `runtime/daemon/src/anticipate.rs`), with a hot loop before and after every block: the same
 //! frames back to back through the same `Policy::decide` call, after [`HOT_SETTLE`] on the warm-up
 //! frames (a shorter hot loop measures a core just woken from idle). Every block
@@ -47,7 +47,7 @@ use std::time::{Duration, Instant};
 use bench::{Frame, host, load_average, ms, quantiles, simulator_frames, timed};
 use spikedrive_daemon::anticipate::AnticipationCounts;
 use spikedrive_daemon::serve::{Policy, PolicyOutput};
-use spikedrive_daemon::{Anticipation, Daemon, DaemonConfig, EnginePolicy};
+use spikedrive_daemon::{Anticipation, Daemon, DaemonConfig, EnginePolicy, LeadBy};
 use spikedrive_drive::recording::Replay;
 use spikedrive_drive::sim::Simulation;
 use spikedrive_engine::{Engine, EngineError, FrameInput};
@@ -238,6 +238,9 @@ struct Arm {
     /// Send to decision of each counted frame.
     latency: Vec<Duration>,
     counts: AnticipationCounts,
+    /// CPU time of the serving threads [µs] and their wall time serving [µs].
+    cpu_us: u64,
+    serving_us: f64,
     /// Each block's thread-CPU p50 over the mean of the hot loops' p50 just before and after it.
     block_ratios: Vec<f64>,
 }
@@ -294,6 +297,8 @@ fn daemon_block(
     c.warms += a.warms;
     c.caught_spinning += a.caught_spinning;
     c.caught_warming += a.caught_warming;
+    arm.cpu_us += summary.thread_usage.cpu_us;
+    arm.serving_us += summary.serving_us;
     Ok(())
 }
 
@@ -329,9 +334,9 @@ const ARMS: [(&str, Anticipation); 11] = [
     ("daemon, warm 2 + spin", levers(2, true, 0)),
     ("daemon, warm 3", levers(3, false, 0)),
     ("daemon, warm 3 + spin", levers(3, true, 0)),
-    ("w2 + spin, lead 10 ms", levers(2, true, 10)),
-    ("w2 + spin, lead 20 ms", levers(2, true, 20)),
-    ("w2 + spin, lead 40 ms", levers(2, true, 40)),
+    ("lead 40 ms polling", lead(40, LeadBy::Poll)),
+    ("lead 20 ms warming", lead(20, LeadBy::Warm)),
+    ("lead 40 ms warming", lead(40, LeadBy::Warm)),
 ];
 
 const fn levers(warm: u32, spin: bool, lead_ms: u32) -> Anticipation {
@@ -339,6 +344,15 @@ const fn levers(warm: u32, spin: bool, lead_ms: u32) -> Anticipation {
         warm,
         spin,
         lead_us: lead_ms * 1000,
+        lead_by: LeadBy::Warm,
+    }
+}
+
+/// The default levers (2 warming decisions + spinning) after a lead.
+const fn lead(ms: u32, by: LeadBy) -> Anticipation {
+    Anticipation {
+        lead_by: by,
+        ..levers(2, true, ms)
     }
 }
 
@@ -434,7 +448,7 @@ fn cold(name: &str, model: &Model, o: &Options) -> anyhow::Result<()> {
         load_average()
     );
     println!(
-        "  {:<22} {:>20} | {:>8} {:>8} | {:>9} {:>9} {:>9} | {:>9} {:>9} {:>9} | {:>8} {:>8} | {:>5} {:>5} {:>5}",
+        "  {:<22} {:>20} | {:>8} {:>8} | {:>9} {:>9} {:>9} | {:>9} {:>9} {:>9} | {:>8} {:>8} | {:>5} {:>5} {:>5} {:>6}",
         "policy time per frame",
         "blocks: median [range]",
         "cpu/hot",
@@ -449,7 +463,8 @@ fn cold(name: &str, model: &Model, o: &Options) -> anyhow::Result<()> {
         "s->d p99",
         "warms",
         "spun",
-        "cut"
+        "cut",
+        "core"
     );
     let hot_q = split_quantiles(&hot);
     row("hot loop, replayed", &hot_q, &hot_q, None);
@@ -463,7 +478,7 @@ fn cold(name: &str, model: &Model, o: &Options) -> anyhow::Result<()> {
         row(label, &split_quantiles(&arm.times), &hot_q, Some(arm));
     }
     println!(
-        "  [ms]; blocks: each block's cpu p50 over the hot loops' just before and after it; s->d: send to decision; warms: frames warmed for; spun: frames caught spinning; cut: frames that arrived during warming"
+        "  [ms]; blocks: each block's cpu p50 over the hot loops' just before and after it; s->d: send to decision; warms: frames warmed for; spun: frames caught spinning; cut: frames that arrived during warming; core: the serving thread's CPU time over its time serving; lead: 2 warms + spin after it"
     );
     Ok(())
 }
@@ -491,12 +506,13 @@ fn row(label: &str, q: &[[Duration; 3]; 2], hot: &[[Duration; 3]; 2], arm: Optio
         let [p50, p99, _] = quantiles(&mut a.latency.clone());
         let c = a.counts;
         format!(
-            " | {:>8} {:>8} | {:>5} {:>5} {:>5}",
+            " | {:>8} {:>8} | {:>5} {:>5} {:>5} {:>5.1}%",
             ms(p50),
             ms(p99),
             c.warms,
             c.caught_spinning,
-            c.caught_warming
+            c.caught_warming,
+            100.0 * a.cpu_us as f64 / a.serving_us.max(1.0)
         )
     });
     println!(

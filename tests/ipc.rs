@@ -71,7 +71,19 @@ fn hundred_frames_are_answered_once_in_order() {
             "one sample in 100 frames"
         );
         assert!(v["thread_usage"]["involuntary_switches"].is_u64(), "{v}");
+        assert!(
+            v["thread_usage"]["cpu_us"].as_u64().is_some_and(|c| c > 0),
+            "{v}"
+        );
     }
+    let (cpu_us, serving_us) = (
+        d["thread_usage"]["cpu_us"].as_f64().unwrap(),
+        d["serving_us"].as_f64().unwrap(),
+    );
+    assert!(
+        0.0 < cpu_us && cpu_us <= serving_us,
+        "the serving thread's CPU time within its time serving: {cpu_us} of {serving_us} us"
+    );
 }
 
 /// `--realtime` was either granted in full or its refusals say why.

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use spikedrive_daemon::EnginePolicy;
 use spikedrive_daemon::anticipate::DEFAULT_WARM_PASSES;
-use spikedrive_daemon::{Anticipation, Daemon, DaemonConfig, DaemonSummary};
+use spikedrive_daemon::{Anticipation, Daemon, DaemonConfig, DaemonSummary, LeadBy};
 use spikedrive_ipc::host::{MEMORY_WARMUP_FRAMES, MemoryUse};
 use spikedrive_ipc::services::{DEFAULT_PREFIX, ServiceNames};
 use spikedrive_model::Model;
@@ -84,11 +84,26 @@ pub(crate) struct AnticipationArgs {
     /// time (sleep in the WaitSet until it arrives instead).
     #[arg(long)]
     pub(crate) no_spin: bool,
-    /// Poll the frame channel for this many milliseconds before the warming starts, so the core is
-    /// busy before the work: a core woken from idle can run slower for some milliseconds (host
-    /// power management). Costs that much CPU time per frame; at most half the frame period.
+    /// Keep the core busy for this many milliseconds before the warming starts (see --lead-by): on
+    /// the hosts measured the engine ran slower until it had worked for some tens of milliseconds
+    /// after idling (docs/bench/README.md, "Cold frames"). Costs that much CPU time per frame (the
+    /// summary counts the lead's decisions); at most half the frame period.
     #[arg(long, value_name = "MS", default_value_t = 0.0, value_parser = lead_ms)]
     pub(crate) lead_ms: f64,
+    /// What the lead does: `warm` decides on the last frame again and again (results discarded,
+    /// as warming: no decision changes), `poll` polls the frame channel.
+    #[arg(long, value_name = "HOW", default_value = "warm", requires = "lead_ms")]
+    pub(crate) lead_by: LeadArg,
+}
+
+/// `--lead-by` values.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub(crate) enum LeadArg {
+    /// Decisions on the last frame.
+    #[default]
+    Warm,
+    /// Polling the frame channel.
+    Poll,
 }
 
 /// A `--lead-ms` value: 0 to 1000 ms.
@@ -110,6 +125,10 @@ impl AnticipationArgs {
             warm: if self.no_warm { 0 } else { self.warm_passes },
             spin: !self.no_spin,
             lead_us: (self.lead_ms * 1000.0).round() as u32,
+            lead_by: match self.lead_by {
+                LeadArg::Warm => LeadBy::Warm,
+                LeadArg::Poll => LeadBy::Poll,
+            },
         }
     }
 }
@@ -169,7 +188,32 @@ pub(crate) fn print_summary(s: &DaemonSummary) {
         a.spins,
         a.caught_spinning
     );
+    print_core_use(s);
     print_memory("daemon", &s.memory);
+}
+
+/// Prints the serving thread's CPU time over its time serving, and what the lead did.
+pub(crate) fn print_core_use(s: &DaemonSummary) {
+    let (levers, a) = (s.anticipation, s.anticipated);
+    let cpu = s.thread_usage.cpu_us as f64;
+    if s.serving_us > 0.0 {
+        println!(
+            "  daemon serving thread: {:.2} s of CPU in {:.2} s ({:.1} % of a core)",
+            cpu / 1e6,
+            s.serving_us / 1e6,
+            100.0 * cpu / s.serving_us
+        );
+    }
+    if levers.lead_us > 0 {
+        let how = match levers.lead_by {
+            LeadBy::Warm => format!("warming ({} decisions)", a.lead_decisions),
+            LeadBy::Poll => "polling".to_string(),
+        };
+        println!(
+            "  lead: {:.1} ms before the warming, {how}",
+            f64::from(levers.lead_us) / 1e3
+        );
+    }
 }
 
 /// Prints a process's resident memory after warm-up and at the last sample, and their ratio.

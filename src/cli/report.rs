@@ -341,6 +341,7 @@ pub(crate) fn run(args: Args) -> anyhow::Result<()> {
                 gap.p50, gap.p99, gap.count
             );
         }
+        super::daemon::print_core_use(report.daemon);
     }
     Ok(())
 }

@@ -12,10 +12,13 @@
 //!   shortly after, so the core stays awake; past that window the daemon sleeps in its WaitSet
 //!   again, so a stalled publisher costs at most one short window per expected frame. (Warming alone
 //!   polls too, for at most a millisecond before it starts: the WaitSet wakes to the millisecond.)
-//! - **lead** (off by default): poll the channel for a set time before the warming, so the core is
-//!   busy before the work ([`Anticipation::lead_us`]).
+//! - **lead** (off by default): keep the core busy for a set time before the warming, by deciding on
+//!   the last frame again and again ([`LeadBy::Warm`]) or by polling the channel ([`LeadBy::Poll`])
+//!   ([`Anticipation::lead_us`]). On the host measured, the engine ran as fast as in a back-to-back
+//!   loop only after some tens of milliseconds of its own work; polling that long did not do it
+//!   (docs/bench/README.md, "Cold frames").
 //!
-//! [`Anticipation`] says which of the two a daemon does; [`ArrivalClock`] predicts the next arrival;
+//! [`Anticipation`] says which of them a daemon does; [`ArrivalClock`] predicts the next arrival;
 //! [`Plan`] is the schedule for one expected frame; [`LastFrame`] holds the copy warming decides on.
 
 use serde::Serialize;
@@ -33,12 +36,26 @@ pub struct Anticipation {
     pub warm: u32,
     /// Poll the frame channel instead of sleeping around the time the next frame is due.
     pub spin: bool,
-    /// Poll the channel for this long [µs] before the warming starts (before the spin window
-    /// without warming), so the core is busy before the work: a core woken from idle runs slower
-    /// for some milliseconds on the host measured (docs/bench/README.md, "Cold frames"). It costs
-    /// this much CPU time per frame (at most half the period is used); 0 (the default) keeps the
-    /// core free until the warming.
+    /// Keep the core busy for this long [µs] before the warming starts (before the spin window
+    /// without warming), in the way [`Anticipation::lead_by`] says: on the host measured the engine
+    /// ran slower for some tens of milliseconds of its own work after the core had idled
+    /// (docs/bench/README.md, "Cold frames"). It costs this much CPU time per frame (at most half
+    /// the period is used); 0 (the default) keeps the core free until the warming.
     pub lead_us: u32,
+    /// What the daemon does during the lead.
+    pub lead_by: LeadBy,
+}
+
+/// How the daemon keeps its core busy during [`Anticipation::lead_us`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LeadBy {
+    /// Decide on the copy of the last frame again until the next decision would run into the
+    /// warming (results discarded, as for warming); polls instead until a frame was kept.
+    #[default]
+    Warm,
+    /// Poll the frame channel.
+    Poll,
 }
 
 impl Anticipation {
@@ -47,12 +64,14 @@ impl Anticipation {
         warm: DEFAULT_WARM_PASSES,
         spin: true,
         lead_us: 0,
+        lead_by: LeadBy::Warm,
     };
     /// Neither: the daemon sleeps in its WaitSet until a frame arrives.
     pub const OFF: Anticipation = Anticipation {
         warm: 0,
         spin: false,
         lead_us: 0,
+        lead_by: LeadBy::Warm,
     };
 
     /// Whether either lever is on.
@@ -78,8 +97,11 @@ pub struct AnticipationCounts {
     /// millisecond before warming (the WaitSet wakes to the millisecond, so the daemon asks to wake a
     /// millisecond early and polls for the rest); the others arrived while it slept or warmed.
     pub caught_spinning: u64,
-    /// Frames that arrived while the daemon was warming (it stopped warming and served them).
+    /// Frames that arrived while the daemon was warming, in the lead or after it (it stopped
+    /// warming and served them).
     pub caught_warming: u64,
+    /// Decisions made during leads ([`LeadBy::Warm`]), results discarded.
+    pub lead_decisions: u64,
 }
 
 /// Spin from this long before the frame is due...
@@ -174,7 +196,7 @@ pub struct Plan {
     pub warm_at_ns: Option<u64>,
     /// The spin window (`None`: sleep until the frame arrives).
     pub spin_ns: Option<(u64, u64)>,
-    /// How long before the warming (or the spin window) polling starts ([`Anticipation::lead_us`]).
+    /// How long before the warming (or the spin window) the lead starts ([`Anticipation::lead_us`]).
     pub lead_ns: u64,
 }
 
@@ -214,7 +236,7 @@ impl Plan {
         }
     }
 
-    /// The first moment something is to be done: the lead's polling before the work.
+    /// The first moment something is to be done: the lead before the work.
     pub fn start_ns(&self) -> u64 {
         self.work_ns().saturating_sub(self.lead_ns)
     }
@@ -350,7 +372,7 @@ mod tests {
     }
 
     #[test]
-    fn a_lead_starts_polling_before_the_work_for_at_most_half_the_period() {
+    fn a_lead_starts_before_the_work_for_at_most_half_the_period() {
         let c = clock(&[0, 100 * MS]);
         let levers = |lead_us| Anticipation {
             lead_us,
@@ -381,7 +403,7 @@ mod tests {
         let warm = Anticipation {
             warm: 1,
             spin: false,
-            lead_us: 0,
+            ..Anticipation::OFF
         };
         assert_eq!(Plan::next(warm, &c, 60 * MS), None);
         let p = Plan::next(warm, &c, 2 * MS).unwrap();

@@ -7,7 +7,7 @@ pub mod anticipate;
 mod engine_policy;
 pub mod serve;
 
-pub use anticipate::Anticipation;
+pub use anticipate::{Anticipation, LeadBy};
 pub use engine_policy::{EnginePolicy, EnginePolicyError};
 pub use serve::{
     Daemon, DaemonConfig, DaemonError, DaemonSummary, Policy, PolicyOutput, StopReason,

@@ -28,7 +28,7 @@ use spikedrive_ipc::monotonic_ns;
 use spikedrive_ipc::services::{self, Receiver, Sender, ServiceError, ServiceNames};
 use spikedrive_ipc::stats::{Histogram, LatencySummary};
 
-use crate::anticipate::{Anticipation, AnticipationCounts, ArrivalClock, LastFrame, Plan};
+use crate::anticipate::{Anticipation, AnticipationCounts, ArrivalClock, LastFrame, LeadBy, Plan};
 
 /// What a policy computes for one valid frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -179,8 +179,12 @@ pub struct DaemonSummary {
     pub realtime: Option<RealtimeOutcome>,
     /// Resident memory after the warm-up frames and at the end.
     pub memory: MemoryUse,
-    /// Page faults and preemptions of the serving thread from its first wait to the summary.
+    /// Page faults, preemptions and CPU time of the serving thread from its first wait to the
+    /// summary.
     pub thread_usage: ThreadUsage,
+    /// Wall time from the serving thread's first wait to the summary [µs]: with
+    /// `thread_usage.cpu_us`, the share of a core the daemon used (warming and spinning included).
+    pub serving_us: f64,
     /// The levers pulled before each expected frame.
     pub anticipation: Anticipation,
     /// How often they were pulled.
@@ -289,6 +293,7 @@ impl Counters {
             realtime: None,
             memory: self.memory,
             thread_usage: ThreadUsage::default(),
+            serving_us: 0.0,
             anticipation: Anticipation::OFF,
             anticipated: AnticipationCounts::default(),
         }
@@ -326,8 +331,9 @@ pub struct Daemon<P: Policy> {
     counters: Counters,
     warm_up_ns: u64,
     realtime: Option<RealtimeOutcome>,
-    /// The serving thread's counters when serving began.
+    /// The serving thread's counters when serving began, and the time (CLOCK_MONOTONIC).
     serving_from: ThreadUsage,
+    serving_from_ns: u64,
     /// Arrivals of the frames served, for the next one's expected time.
     clock: ArrivalClock,
     /// What to do before the next frame, until it is done or the frame has come.
@@ -362,6 +368,7 @@ impl<P: Policy> Daemon<P> {
             warm_up_ns: 0,
             realtime: None,
             serving_from: ThreadUsage::default(),
+            serving_from_ns: 0,
             clock: ArrivalClock::default(),
             plan: None,
             last_frame: None,
@@ -382,7 +389,9 @@ impl<P: Policy> Daemon<P> {
             .warm_up()
             .map_err(|e| DaemonError::WarmUp(e.to_string()))?;
         self.warm_up_ns = monotonic_ns() - start;
-        self.last_frame = (self.config.anticipation.warm > 0).then(LastFrame::new);
+        let levers = self.config.anticipation;
+        let warms_in_lead = levers.lead_us > 0 && levers.lead_by == LeadBy::Warm;
+        self.last_frame = (levers.warm > 0 || warms_in_lead).then(LastFrame::new);
         let Some(priority) = self.config.realtime else {
             return Ok(());
         };
@@ -400,6 +409,7 @@ impl<P: Policy> Daemon<P> {
             warm_up_us: self.warm_up_ns as f64 / 1000.0,
             realtime: self.realtime.clone(),
             thread_usage: ThreadUsage::now().since(self.serving_from),
+            serving_us: monotonic_ns().saturating_sub(self.serving_from_ns) as f64 / 1000.0,
             anticipation: self.config.anticipation,
             anticipated: self.anticipated,
             ..self.counters.summary(stopped_by)
@@ -423,6 +433,7 @@ impl<P: Policy> Daemon<P> {
         )?;
         let tick_guard = iox("WaitSet interval", waitset.attach_interval(SAFETY_TICK))?;
         self.serving_from = ThreadUsage::now();
+        self.serving_from_ns = monotonic_ns();
         let mut failure = None;
         let mut stop = None;
         let shutdown = self.config.shutdown.clone();
@@ -495,6 +506,9 @@ impl<P: Policy> Daemon<P> {
             return Ok(true);
         }
         self.plan = None;
+        if let Some(served) = self.lead(frames, decisions, plan.work_ns())? {
+            return Ok(served);
+        }
         if let Some(served) = self.poll_until(frames, decisions, plan.work_ns())? {
             return Ok(served);
         }
@@ -507,6 +521,43 @@ impl<P: Policy> Daemon<P> {
         };
         self.anticipated.spins += 1;
         Ok(self.poll_until(frames, decisions, until)?.unwrap_or(true))
+    }
+
+    /// The lead by warming ([`LeadBy::Warm`]): decisions on the copy of the last frame, results
+    /// discarded, while the next one (expected to take as long as the last inference) would end
+    /// before `until_ns`, the start of the work. A frame that arrives meanwhile is served after the
+    /// decision under way; returns what [`Daemon::serve_pending`] returned then, else `None` (the
+    /// caller polls the rest of the lead).
+    fn lead(
+        &mut self,
+        frames: &Receiver<SensorFrame>,
+        decisions: &Sender<Decision>,
+        until_ns: u64,
+    ) -> Result<Option<bool>, DaemonError> {
+        if self.config.anticipation.lead_by != LeadBy::Warm {
+            return Ok(None);
+        }
+        let Some(frame) = self.last_frame.as_ref().and_then(LastFrame::get) else {
+            return Ok(None);
+        };
+        let shutdown = self.config.shutdown.as_ref();
+        let mut arrived = false;
+        while monotonic_ns() + self.last_inference_ns < until_ns {
+            if shutdown.is_some_and(|f| f.load(Ordering::Acquire)) {
+                break;
+            }
+            if iox("has_samples", frames.subscriber.has_samples())? {
+                arrived = true;
+                break;
+            }
+            let _ = self.policy.decide(frame);
+            self.anticipated.lead_decisions += 1;
+        }
+        if !arrived {
+            return Ok(None);
+        }
+        self.anticipated.caught_warming += 1;
+        self.serve_pending(frames, decisions).map(Some)
     }
 
     /// Polls the frame channel until `deadline_ns` (or a shutdown request, which the next WaitSet wait

@@ -1,7 +1,8 @@
 //! Warming and spinning change no decision: the shipped model's policy gives the same Q-values,
 //! actions and op counts on a sequence of frames whether or not it decided on the previous frame
 //! again in between (what warming does), and the real daemon over real iceoryx2 sends the same
-//! decisions with its levers on (with and without a lead of polling) as with them off.
+//! decisions with its levers on (without a lead, with a lead of polling and with one of warming) as
+//! with them off.
 
 mod common;
 
@@ -9,9 +10,10 @@ use std::time::Duration;
 
 use common::exchange::exchange;
 
+use spikedrive_daemon::anticipate::AnticipationCounts;
 use spikedrive_daemon::anticipate::DEFAULT_WARM_PASSES;
 use spikedrive_daemon::serve::Policy;
-use spikedrive_daemon::{Anticipation, Daemon, DaemonConfig, EnginePolicy};
+use spikedrive_daemon::{Anticipation, Daemon, DaemonConfig, EnginePolicy, LeadBy};
 use spikedrive_ipc::decision::{Decision, DecisionStatus};
 use spikedrive_ipc::frame::{SensorFrame, SensorGeometry};
 use spikedrive_ipc::services::{self, ServiceNames};
@@ -69,8 +71,8 @@ fn deciding_on_the_last_frame_again_changes_no_later_decision() {
 }
 
 /// Serves [`FRAMES`] frames at [`PERIOD`] through a daemon with `levers`; returns its decisions and
-/// how often it warmed.
-fn drive(levers: Anticipation, tag: &str) -> (Vec<Decision>, u64) {
+/// what its levers did.
+fn drive(levers: Anticipation, tag: &str) -> (Vec<Decision>, AnticipationCounts) {
     let model = shipped();
     let policy = EnginePolicy::new(&model).unwrap();
     let geometry = policy.geometry();
@@ -110,22 +112,38 @@ fn drive(levers: Anticipation, tag: &str) -> (Vec<Decision>, u64) {
         summary.warm_to_frame_us.count, summary.anticipated.warms,
         "every complete warming is followed by one frame, whose wait is booked"
     );
-    (answers, summary.anticipated.warms)
+    (answers, summary.anticipated)
 }
 
 #[test]
 fn the_daemon_sends_the_same_decisions_with_and_without_warming_and_spinning() {
-    let (off, warms_off) = drive(Anticipation::OFF, "off");
-    let (on, warms_on) = drive(Anticipation::ON, "on");
-    let lead = Anticipation {
-        lead_us: 5_000,
+    let (off, off_counts) = drive(Anticipation::OFF, "off");
+    let (on, on_counts) = drive(Anticipation::ON, "on");
+    let lead = |lead_by| Anticipation {
+        lead_us: 15_000,
+        lead_by,
         ..Anticipation::ON
     };
-    let (led, warms_led) = drive(lead, "lead");
-    assert_eq!(warms_off, 0);
-    assert!(warms_on > 0, "the daemon warmed before some frame");
-    assert!(warms_led > 0, "the daemon warmed after its lead");
-    for (a, b) in off.iter().zip(&on).chain(off.iter().zip(&led)) {
+    let (polled, polled_counts) = drive(lead(LeadBy::Poll), "lead-poll");
+    let (warmed, warmed_counts) = drive(lead(LeadBy::Warm), "lead-warm");
+    assert_eq!(off_counts.warms, 0);
+    for (counts, what) in [(on_counts, "no lead"), (polled_counts, "polling lead")] {
+        assert!(
+            counts.warms > 0,
+            "{what}: the daemon warmed before some frame"
+        );
+        assert_eq!(counts.lead_decisions, 0, "{what}: no decisions in a lead");
+    }
+    assert!(warmed_counts.warms > 0, "the daemon warmed after its leads");
+    assert!(
+        warmed_counts.lead_decisions > 0,
+        "the daemon decided during its leads"
+    );
+    let with_levers = [&on, &polled, &warmed];
+    for (a, b) in with_levers
+        .iter()
+        .flat_map(|run| off.iter().zip(run.iter()))
+    {
         assert_eq!(
             (a.q, a.action, a.ops),
             (b.q, b.action, b.ops),

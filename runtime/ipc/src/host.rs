@@ -151,6 +151,8 @@ pub struct ThreadUsage {
     pub major_faults: u64,
     /// Times the scheduler took the CPU from the runnable thread (`ru_nivcsw`).
     pub involuntary_switches: u64,
+    /// CPU time the thread ran, user and system [µs] (`ru_utime + ru_stime`).
+    pub cpu_us: u64,
 }
 
 impl ThreadUsage {
@@ -163,10 +165,14 @@ impl ThreadUsage {
             return ThreadUsage::default();
         }
         let count = |v: libc::c_long| u64::try_from(v).unwrap_or(0);
+        let micros = |t: libc::timeval| {
+            u64::try_from(t.tv_sec).unwrap_or(0) * 1_000_000 + u64::try_from(t.tv_usec).unwrap_or(0)
+        };
         ThreadUsage {
             minor_faults: count(usage.ru_minflt),
             major_faults: count(usage.ru_majflt),
             involuntary_switches: count(usage.ru_nivcsw),
+            cpu_us: micros(usage.ru_utime) + micros(usage.ru_stime),
         }
     }
 
@@ -178,6 +184,7 @@ impl ThreadUsage {
             involuntary_switches: self
                 .involuntary_switches
                 .saturating_sub(earlier.involuntary_switches),
+            cpu_us: self.cpu_us.saturating_sub(earlier.cpu_us),
         }
     }
 }
