@@ -249,7 +249,7 @@ impl RasterConv {
                 membrane: vec![0; channels],
                 ops: vec![0; shape.output[0] * shape.output[1]],
                 spikes: vec![0; shape.output[0] * shape.output[1]],
-                twins: Twins::new(shape.input),
+                twins: Twins::new(shape.input, ci),
             },
         })
     }
@@ -510,17 +510,22 @@ struct Twins {
     left: Vec<u32>,
     up: Vec<u32>,
     /// Per input position, its rasters in one u32 when they fit: equal exactly when the rasters
-    /// are, one comparison instead of one per channel.
+    /// are, one comparison instead of one per channel (allocated for inputs of
+    /// [`KEYED_CHANNELS`] channels only).
     keys: Vec<u32>,
 }
 
+/// Channels of the inputs whose byte rasters are compared by key (the encoders' three).
+const KEYED_CHANNELS: usize = 3;
+
 impl Twins {
-    fn new(input: [usize; 2]) -> Twins {
+    fn new(input: [usize; 2], in_channels: usize) -> Twins {
         let len = input[0] * (input[1] + 1);
+        let keyed = in_channels == KEYED_CHANNELS;
         Twins {
             left: vec![0; len],
             up: vec![0; len],
-            keys: vec![0; input[0] * input[1]],
+            keys: vec![0; if keyed { input[0] * input[1] } else { 0 }],
         }
     }
 
@@ -529,7 +534,7 @@ impl Twins {
     #[inline(always)]
     fn build<W: Word>(&mut self, input: &[W], g: &Geometry) {
         match g.in_channels {
-            3 if W::BITS == 8 => self.build_keyed::<W, 3>(input, g),
+            KEYED_CHANNELS if W::BITS == 8 => self.build_keyed::<W, KEYED_CHANNELS>(input, g),
             3 => self.build_fixed::<W, 3>(input, g),
             8 => self.build_fixed::<W, 8>(input, g),
             16 => self.build_fixed::<W, 16>(input, g),
@@ -843,11 +848,11 @@ mod tests {
             .unwrap();
             let g = conv.geometry;
             let input = rasters(&shape, 5, ci as u64, island);
-            let mut twins = Twins::new(shape.input);
+            let mut twins = Twins::new(shape.input, ci);
             twins.build(&input, &g);
             // The same rasters as bytes (three channels: compared by key).
             let bytes: Vec<u8> = input.iter().map(|&r| r as u8).collect();
-            let mut byte_twins = Twins::new(shape.input);
+            let mut byte_twins = Twins::new(shape.input, ci);
             byte_twins.build(&bytes, &g);
             let field = |ox: usize, oy: usize| {
                 (0..k)
