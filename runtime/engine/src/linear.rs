@@ -11,6 +11,7 @@
 use crate::error::EngineError;
 use crate::events::{Events, IndexSplit, Scatter, add_row};
 use crate::neuron::Lif;
+use crate::pages::Rows;
 use crate::simd::Simd;
 use crate::tensors::{Weights, expect_len};
 
@@ -21,7 +22,7 @@ pub(crate) struct EventLinear {
     out_features: usize,
     tokens: usize,
     /// [in][out].
-    weights: Vec<f32>,
+    weights: Rows<f32>,
     /// Resting current per output: [tokens][out].
     rest: Vec<f32>,
     feature_split: IndexSplit,
@@ -74,7 +75,7 @@ impl EventLinear {
             });
         }
         let in_features = weight.len() / out_features;
-        let weights = transpose(weight, out_features, in_features);
+        let weights = Rows::new(transpose(weight, out_features, in_features));
         let mut rest: Vec<f32> = bias.repeat(tokens);
         if let Some(pos) = pos {
             expect_len(name, "pos", pos.len(), tokens * out_features)?;

@@ -16,6 +16,7 @@
 
 use crate::error::EngineError;
 use crate::events::IndexSplit;
+use crate::pages::Rows;
 use crate::simd::Simd;
 use spikedrive_model::Leak;
 
@@ -496,7 +497,7 @@ pub(crate) struct IntLinear {
     inputs: usize,
     outputs: usize,
     split: IndexSplit,
-    weights: Vec<i8>,
+    weights: Rows<i8>,
     max_value: u8,
     flush_every: Option<usize>,
 }
@@ -541,7 +542,7 @@ impl IntLinear {
             inputs,
             outputs,
             split,
-            weights,
+            weights: Rows::new(weights),
             max_value: max_value.unsigned_abs(),
             flush_every,
         })
