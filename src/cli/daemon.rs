@@ -85,9 +85,9 @@ pub(crate) struct AnticipationArgs {
     #[arg(long)]
     pub(crate) no_spin: bool,
     /// Keep the core busy for this many milliseconds before the warming starts (see --lead-by): on
-    /// the hosts measured the engine ran slower until it had worked for some tens of milliseconds
-    /// after idling (docs/bench/README.md, "Cold frames"). Costs that much CPU time per frame (the
-    /// summary counts the lead's decisions); at most half the frame period.
+    /// the AMD EPYC VM measured, 40 ms brought a frame to about its back-to-back time in most runs
+    /// and 20 ms did not (docs/bench/README.md, "Cold frames"). Costs that much CPU time per frame
+    /// (the summary prints the serving thread's share of a core); at most half the frame period.
     #[arg(long, value_name = "MS", default_value_t = 0.0, value_parser = lead_ms)]
     pub(crate) lead_ms: f64,
     /// What the lead does: `warm` decides on the last frame again and again (results discarded,

@@ -14,9 +14,9 @@
 //!   polls too, for at most a millisecond before it starts: the WaitSet wakes to the millisecond.)
 //! - **lead** (off by default): keep the core busy for a set time before the warming, by deciding on
 //!   the last frame again and again ([`LeadBy::Warm`]) or by polling the channel ([`LeadBy::Poll`])
-//!   ([`Anticipation::lead_us`]). On the host measured, the engine ran as fast as in a back-to-back
-//!   loop only after some tens of milliseconds of its own work; polling that long did not do it
-//!   (docs/bench/README.md, "Cold frames").
+//!   ([`Anticipation::lead_us`]). On the host measured, a 40 ms lead brought frames to about the
+//!   time of a back-to-back loop, 20 ms did not; in a one-thread probe only warming did, in the
+//!   daemon's benchmark both ways did (docs/bench/README.md, "Cold frames").
 //!
 //! [`Anticipation`] says which of them a daemon does; [`ArrivalClock`] predicts the next arrival;
 //! [`Plan`] is the schedule for one expected frame; [`LastFrame`] holds the copy warming decides on.
@@ -38,7 +38,7 @@ pub struct Anticipation {
     pub spin: bool,
     /// Keep the core busy for this long [µs] before the warming starts (before the spin window
     /// without warming), in the way [`Anticipation::lead_by`] says: on the host measured the engine
-    /// ran slower for some tens of milliseconds of its own work after the core had idled
+    /// ran slower after the core had idled until it had been busy for some tens of milliseconds
     /// (docs/bench/README.md, "Cold frames"). It costs this much CPU time per frame (at most half
     /// the period is used); 0 (the default) keeps the core free until the warming.
     pub lead_us: u32,
