@@ -1,9 +1,10 @@
 //! Large weight arrays in transparent huge pages. An event-driven layer reads the weight rows of
 //! its input events in the order the events come, so the rows of a large layer (the `paper`
-//! head's 512 x 5408 weights: 11 MB as f32) lie on thousands of 4 KiB pages and most rows cost a
-//! TLB miss, a nested page walk under a hypervisor. In 2 MiB pages a handful of entries cover
-//! them: 4-15 % less time per frame at the `paper` preset's busy end on the development VM, none
-//! at its calibrated gain (docs/bench/engine-ab.txt, "Huge pages for large weight arrays").
+//! head's 512 x 5408 weights: 11 MB as f32) lie on thousands of 4 KiB pages, more than the TLB
+//! holds, and a row can cost a page walk (a nested one under a hypervisor); in 2 MiB pages a
+//! handful of entries cover them. Measured: 1-15 % less time per frame (p50, six rounds) at the
+//! `paper` preset's busy end on the development VM, none at its calibrated gain
+//! (docs/bench/engine-ab.txt, "Huge pages for large weight arrays").
 //!
 //! [`Rows::new`] keeps an array of at least [`HUGE_MIN`] bytes in an allocation aligned to
 //! [`HUGE_PAGE`], advised `MADV_HUGEPAGE` before it is written (Linux with transparent huge pages
