@@ -61,9 +61,9 @@ const PRIORITY: i32 = 50;
 /// Frames a block's daemon serves before the counted ones: the period is known from the second on.
 const UNCOUNTED: u64 = 2;
 /// How long the hot loop runs on the daemon's warm-up frames before its timed passes. The thread
-/// slept through the daemon block before; a core that has just woken runs slower for a while (the
-/// host's power management: docs/bench/README.md, "Cold frames"), and a hot loop of 28 frames
-/// (14 ms at the cpu preset) measured that wake-up instead of the steady state.
+/// slept through the daemon block before; on the host measured the engine runs slower after idling
+/// until it has been busy for tens of milliseconds (docs/bench/README.md, "Cold frames"), and a hot
+/// loop of 28 frames (14 ms at the cpu preset) measured that instead of the steady state.
 const HOT_SETTLE: Duration = Duration::from_millis(300);
 /// Passes over each content's frames in `heavy`; each frame's best counts.
 const HEAVY_PASSES: usize = 3;

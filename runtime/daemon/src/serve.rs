@@ -534,25 +534,17 @@ impl<P: Policy> Daemon<P> {
         decisions: &Sender<Decision>,
         until_ns: u64,
     ) -> Result<Option<bool>, DaemonError> {
-        if self.config.anticipation.lead_by != LeadBy::Warm {
+        let kept = self.last_frame.as_ref().and_then(LastFrame::get).is_some();
+        if self.config.anticipation.lead_by != LeadBy::Warm || !kept {
             return Ok(None);
         }
-        let Some(frame) = self.last_frame.as_ref().and_then(LastFrame::get) else {
-            return Ok(None);
-        };
-        let shutdown = self.config.shutdown.as_ref();
-        let mut arrived = false;
-        while monotonic_ns() + self.last_inference_ns < until_ns {
-            if shutdown.is_some_and(|f| f.load(Ordering::Acquire)) {
-                break;
+        let deadline_ns = until_ns.saturating_sub(self.last_inference_ns);
+        let arrived = self.frame_before(frames, deadline_ns, |d| {
+            if let Some(frame) = d.last_frame.as_ref().and_then(LastFrame::get) {
+                let _ = d.policy.decide(frame);
+                d.anticipated.lead_decisions += 1;
             }
-            if iox("has_samples", frames.subscriber.has_samples())? {
-                arrived = true;
-                break;
-            }
-            let _ = self.policy.decide(frame);
-            self.anticipated.lead_decisions += 1;
-        }
+        })?;
         if !arrived {
             return Ok(None);
         }
@@ -560,27 +552,41 @@ impl<P: Policy> Daemon<P> {
         self.serve_pending(frames, decisions).map(Some)
     }
 
-    /// Polls the frame channel until `deadline_ns` (or a shutdown request, which the next WaitSet wait
-    /// sees): serves a frame that arrives and returns what [`Daemon::serve_pending`] returned, or
-    /// `None` when none came.
+    /// Polls the frame channel until `deadline_ns`: serves a frame that arrives and returns what
+    /// [`Daemon::serve_pending`] returned, or `None` when none came.
     fn poll_until(
         &mut self,
         frames: &Receiver<SensorFrame>,
         decisions: &Sender<Decision>,
         deadline_ns: u64,
     ) -> Result<Option<bool>, DaemonError> {
+        if !self.frame_before(frames, deadline_ns, |_| core::hint::spin_loop())? {
+            return Ok(None);
+        }
+        self.anticipated.caught_spinning += 1;
+        self.serve_pending(frames, decisions).map(Some)
+    }
+
+    /// Until `deadline_ns` or a shutdown request (which the next WaitSet wait sees): checks the
+    /// frame channel and, while nothing has come, runs `between` once (a spin hint, a decision).
+    /// Returns whether a frame arrived.
+    fn frame_before(
+        &mut self,
+        frames: &Receiver<SensorFrame>,
+        deadline_ns: u64,
+        mut between: impl FnMut(&mut Self),
+    ) -> Result<bool, DaemonError> {
         let shutdown = self.config.shutdown.clone();
         while monotonic_ns() < deadline_ns {
             if shutdown.as_ref().is_some_and(|f| f.load(Ordering::Acquire)) {
                 break;
             }
             if iox("has_samples", frames.subscriber.has_samples())? {
-                self.anticipated.caught_spinning += 1;
-                return self.serve_pending(frames, decisions).map(Some);
+                return Ok(true);
             }
-            core::hint::spin_loop();
+            between(self);
         }
-        Ok(None)
+        Ok(false)
     }
 
     /// Decides on the copy of the last frame as often as configured and discards the results (errors
