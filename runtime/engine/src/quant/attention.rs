@@ -13,6 +13,12 @@
 //! membrane below the threshold `th` that takes the largest input `X = dh << shift` reaches at
 //! most `leak(th - 1, X)` (the leak is monotone in both), so we require that to be below `2 th`;
 //! otherwise every row is visited every step.
+//!
+//! The score membranes and a dense row's scores are i16 where that is exact (sixteen lanes to a
+//! vector, half the bytes of the membranes, which outgrow the second-level cache at the paper's
+//! sizes), i32 otherwise ([`Lanes`]).
+
+use std::ops::{Add, Mul, Shl, Shr, Sub};
 
 use spikedrive_model::Leak;
 
@@ -43,16 +49,169 @@ pub(crate) struct IntAttention {
     k_count: Vec<u32>,
     /// V of this step, dense [keys][D].
     v_dense: Vec<u8>,
-    /// Score membranes [(i, h)][keys].
-    membrane: Vec<i32>,
+    /// Score membranes [(i, h)][keys] and a dense row's scores.
+    lanes: Lanes,
     /// Per row: 1 + the step of its last visit, 0 at rest.
     row_step: Vec<u8>,
-    scores: Vec<i32>,
     /// Which neurons of the current row fired, read by the trace: a dense row writes every
     /// entry, a sparse row its spikes (all zero on entry while tracing: cleared at frame start
     /// and by the trace as it reads them).
     fired: Vec<u8>,
     sparse: SparseRows,
+}
+
+/// An integer type of score membranes and scores (i16 or i32): the arithmetic of the dense
+/// row kernel, which the compiler vectorises in lanes of this type.
+trait Lane:
+    Copy
+    + Default
+    + PartialOrd
+    + From<i8>
+    + Add<Output = Self>
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + Shl<u32, Output = Self>
+    + Shr<u32, Output = Self>
+{
+    /// `v` in this type; the caller's bound makes it fit.
+    fn narrow(v: i32) -> Self;
+    fn widen(self) -> i32;
+}
+
+impl Lane for i16 {
+    #[inline(always)]
+    fn narrow(v: i32) -> i16 {
+        debug_assert!(i16::try_from(v).is_ok(), "{v} outside the i16 bound");
+        v as i16
+    }
+
+    #[inline(always)]
+    fn widen(self) -> i32 {
+        i32::from(self)
+    }
+}
+
+impl Lane for i32 {
+    #[inline(always)]
+    fn narrow(v: i32) -> i32 {
+        v
+    }
+
+    #[inline(always)]
+    fn widen(self) -> i32 {
+        self
+    }
+}
+
+/// The score membranes [(i, h)][keys] and one dense row's scores [keys], in i16 when the leak is
+/// a shift (`Narrow`'s second field, the shift k of `v + ((x - v) >> k)`) and every value the
+/// kernels compute fits i16, else in i32. The bound: with inputs `|x| <= X = head_dim << shift`
+/// and a membrane starting at 0, a leak lands between membrane and input and a reset (only at
+/// or above the threshold > 0) moves toward 0, so `|v| <= X` and `|x - v| <= 2 X`; i16 when
+/// `2 (X + threshold)` fits.
+#[derive(Clone, Debug)]
+enum Lanes {
+    Narrow(RowLanes<i16>, u32),
+    Wide(RowLanes<i32>),
+}
+
+#[derive(Clone, Debug)]
+struct RowLanes<T> {
+    membrane: Vec<T>,
+    scores: Vec<T>,
+}
+
+impl<T: Lane> RowLanes<T> {
+    fn new(rows: usize, keys: usize) -> RowLanes<T> {
+        RowLanes {
+            membrane: vec![T::default(); rows * keys],
+            scores: vec![T::default(); keys],
+        }
+    }
+
+    /// The dense kernel's arithmetic on `row`: scores every key from the row's Q events
+    /// (`index - base` is the feature of K's column in `k_columns`, [D][keys]), catches up the
+    /// row's `deferred` zero-input leaks (`None`: the row is at rest), then advances every
+    /// neuron one step (leak `leak(v, x)`, input `score << shift`, threshold) in one
+    /// branch-free pass (vectorised) that writes `fired`; returns the number of spikes.
+    #[inline(always)]
+    fn dense_row(
+        &mut self,
+        row: usize,
+        deferred: Option<usize>,
+        (index, base, value): (&[u32], usize, &[i8]),
+        k_columns: &[i8],
+        (leak, shift, threshold): (impl Fn(T, T) -> T + Copy, u32, T),
+        fired: &mut [u8],
+    ) -> u32 {
+        let nk = fired.len();
+        let column = |i: u32| &k_columns[(i as usize - base) * nk..][..nk];
+        let scores = &mut self.scores[..nk];
+        // The first event's column is written, the others added (no pass to clear the row).
+        match index.first() {
+            None => scores.fill(T::default()),
+            Some(&i) => {
+                let s = T::from(value[0]);
+                for (score, &kv) in scores.iter_mut().zip(column(i)) {
+                    *score = s * T::from(kv);
+                }
+            }
+        }
+        for (&i, &s) in index.iter().zip(value).skip(1) {
+            let s = T::from(s);
+            for (score, &kv) in scores.iter_mut().zip(column(i)) {
+                *score = *score + s * T::from(kv);
+            }
+        }
+        let membrane = &mut self.membrane[row * nk..][..nk];
+        match deferred {
+            None => membrane.fill(T::default()),
+            Some(steps) => {
+                for _ in 0..steps {
+                    for v in membrane.iter_mut() {
+                        *v = leak(*v, T::default());
+                    }
+                }
+            }
+        }
+        let mut spikes = 0u32;
+        for ((v, &score), f) in membrane.iter_mut().zip(&*scores).zip(fired) {
+            let x = leak(*v, score << shift);
+            let fire = x >= threshold;
+            *v = if fire { x - threshold } else { x };
+            *f = u8::from(fire);
+            spikes += u32::from(fire);
+        }
+        spikes
+    }
+}
+
+impl Lanes {
+    fn new(rows: usize, keys: usize, leak: Leak, largest: i32, threshold: i32) -> Lanes {
+        let fits = 2 * (i64::from(largest) + i64::from(threshold)) <= i64::from(i16::MAX);
+        match leak {
+            Leak::Shift(k) if fits && k < 15 => Lanes::Narrow(RowLanes::new(rows, keys), k),
+            _ => Lanes::Wide(RowLanes::new(rows, keys)),
+        }
+    }
+
+    /// Score neuron `n`'s membrane.
+    #[inline(always)]
+    fn membrane(&self, n: usize) -> i32 {
+        match self {
+            Lanes::Narrow(l, _) => l.membrane[n].widen(),
+            Lanes::Wide(l) => l.membrane[n],
+        }
+    }
+
+    /// Sets score neuron `n`'s membrane to `v` (within the bound of [`Lanes`]).
+    #[inline(always)]
+    fn set_membrane(&mut self, n: usize, v: i32) {
+        match self {
+            Lanes::Narrow(l, _) => l.membrane[n] = i16::narrow(v),
+            Lanes::Wide(l) => l.membrane[n] = v,
+        }
+    }
 }
 
 /// The sparse row kernel's state: it visits only the keys whose score can be nonzero (the union
@@ -87,6 +246,7 @@ impl IntAttention {
         })?;
         let largest = (shape.head_dim as i32) << shift;
         let defer = i64::from(leak.apply(threshold - 1, largest)) < 2 * i64::from(threshold);
+        let lanes = Lanes::new(rows, nk, leak, largest, threshold);
         Ok(IntAttention {
             simd,
             shape,
@@ -101,9 +261,8 @@ impl IntAttention {
             k_columns: vec![0; d * nk],
             k_count: vec![0; d],
             v_dense: vec![0; nk * d],
-            membrane: vec![0; rows * nk],
+            lanes,
             row_step: vec![0; rows],
-            scores: vec![0; nk],
             fired: vec![0; nk],
             sparse: SparseRows {
                 key_words: nk.div_ceil(64),
@@ -150,11 +309,15 @@ impl IntAttention {
             self.shape.heads,
         );
         let words = self.sparse.key_words;
+        // K in the layout of this frame's row kernel only.
         for (index, value) in k.iter() {
             let (j, c) = self.split.split(index);
-            self.k_columns[c * nk + j] = value;
-            self.sparse.k_dense[index as usize] = value;
-            self.sparse.k_mask[c * words + j / 64] |= 1 << (j % 64);
+            if self.dense_rows {
+                self.k_columns[c * nk + j] = value;
+            } else {
+                self.sparse.k_dense[index as usize] = value;
+                self.sparse.k_mask[c * words + j / 64] |= 1 << (j % 64);
+            }
             self.k_count[c] += 1;
         }
         for &index in v.indices() {
@@ -207,10 +370,15 @@ impl IntAttention {
         }
         for &index in k.indices() {
             let (j, c) = self.split.split(index);
-            self.k_columns[c * nk + j] = 0;
-            self.sparse.k_dense[index as usize] = 0;
+            if self.dense_rows {
+                self.k_columns[c * nk + j] = 0;
+            } else {
+                self.sparse.k_dense[index as usize] = 0;
+            }
         }
-        self.sparse.k_mask.fill(0);
+        if !self.dense_rows {
+            self.sparse.k_mask.fill(0);
+        }
         for &index in v.indices() {
             self.v_dense[index as usize] = 0;
         }
@@ -218,71 +386,43 @@ impl IntAttention {
         out
     }
 
-    /// Every neuron of `row`: catches up its `deferred` leaks (`None`: the row is at rest),
-    /// scores every key from the row's Q events and advances every neuron one step, marking
-    /// `fired`.
+    /// Every neuron of `row` ([`RowLanes::dense_row`] in this model's lanes), then O's counts
+    /// from the keys that fired.
     #[inline(always)]
     fn dense_row(
         &mut self,
         row: usize,
         deferred: Option<usize>,
-        (index, base, value): (&[u32], usize, &[i8]),
+        features: (&[u32], usize, &[i8]),
         o_row: &mut [i32],
         out: &mut AttentionStep,
     ) {
         let nk = self.shape.keys;
-        // The first event's column is written, the others added (no pass to clear the row).
-        let column = |i: u32| &self.k_columns[(i as usize - base) * nk..][..nk];
-        match index.first() {
-            None => self.scores.fill(0),
-            Some(&i) => {
-                let s = i32::from(value[0]);
-                for (score, &kv) in self.scores.iter_mut().zip(column(i)) {
-                    *score = s * i32::from(kv);
-                }
-            }
-        }
-        for (&i, &s) in index.iter().zip(value).skip(1) {
-            for (score, &kv) in self.scores.iter_mut().zip(column(i)) {
-                *score += i32::from(s) * i32::from(kv);
-            }
-        }
-        // One copy of the row's neuron pass per leak form: the shift form in i32, not
-        // `Leak::apply`'s i64 (exact: an input is at most head_dim << shift in magnitude, and a
-        // membrane lies between its reset values and its inputs).
-        match self.leak {
-            Leak::Shift(k) => self.dense_neurons(row, deferred, move |v, x| v + ((x - v) >> k)),
-            leak => self.dense_neurons(row, deferred, move |v, x| leak.apply(v, x)),
-        }
-        for_each_nonzero(&self.fired[..nk], |j| self.attend(row, j, o_row, out));
-    }
-
-    /// The score neurons of a dense row on [`IntAttention::scores`], with the leak `leak(v, x)`:
-    /// the `deferred` zero-input leaks first (or rest, on the row's first visit), then a
-    /// branch-free pass over the row (vectorised) that writes [`IntAttention::fired`].
-    #[inline(always)]
-    fn dense_neurons(
-        &mut self,
-        row: usize,
-        deferred: Option<usize>,
-        leak: impl Fn(i32, i32) -> i32 + Copy,
-    ) {
-        let nk = self.shape.keys;
-        let membrane = &mut self.membrane[row * nk..][..nk];
-        match deferred {
-            None => membrane.fill(0),
-            Some(steps) => {
-                for v in membrane.iter_mut() {
-                    (0..steps).for_each(|_| *v = leak(*v, 0));
-                }
-            }
-        }
+        let (columns, fired) = (&self.k_columns[..], &mut self.fired[..nk]);
         let (shift, threshold) = (self.shift, self.threshold);
-        for ((v, &score), f) in membrane.iter_mut().zip(&self.scores).zip(&mut self.fired) {
-            let x = leak(*v, score << shift);
-            let fire = x >= threshold;
-            *v = x - i32::from(fire) * threshold;
-            *f = u8::from(fire);
+        // One copy of the row's pass per lane type and leak form; the shift form in i16 or i32,
+        // not `Leak::apply`'s i64 (exact by the bound of `Lanes`).
+        let spikes = match (&mut self.lanes, self.leak) {
+            (Lanes::Narrow(lanes, k), _) => {
+                let k = *k;
+                let leak = move |v: i16, x: i16| v + ((x - v) >> k);
+                let neuron = (leak, shift, i16::narrow(threshold));
+                lanes.dense_row(row, deferred, features, columns, neuron, fired)
+            }
+            (Lanes::Wide(lanes), Leak::Shift(k)) => {
+                let leak = move |v: i32, x: i32| v + ((x - v) >> k);
+                let neuron = (leak, shift, threshold);
+                lanes.dense_row(row, deferred, features, columns, neuron, fired)
+            }
+            (Lanes::Wide(lanes), leak) => {
+                let leak = move |v, x| leak.apply(v, x);
+                let neuron = (leak, shift, threshold);
+                lanes.dense_row(row, deferred, features, columns, neuron, fired)
+            }
+        };
+        // Most rows of a step do not fire: their flags are not scanned.
+        if spikes > 0 {
+            for_each_nonzero(&self.fired[..nk], |j| self.attend(row, j, o_row, out));
         }
     }
 
@@ -324,7 +464,7 @@ impl IntAttention {
                 let mut v = match self.sparse.last_update[n] {
                     0 => 0,
                     l => {
-                        let mut v = self.membrane[n];
+                        let mut v = self.lanes.membrane(n);
                         (0..t - usize::from(l)).for_each(|_| v = self.leak.apply(v, 0));
                         v
                     }
@@ -336,7 +476,7 @@ impl IntAttention {
                     self.fired[j] = 1;
                     self.attend(row, j, o_row, out);
                 }
-                self.membrane[n] = v;
+                self.lanes.set_membrane(n, v);
             }
         }
     }
@@ -378,10 +518,11 @@ mod tests {
         s
     }
 
-    /// Both row kernels on the same busy steps: the dense kernel (every key, one pass) and the
-    /// sparse one (candidate keys, deferred leaks per neuron) give the same O counts, score
-    /// spikes and counts at every step, for both leak forms and every compiled copy. The
-    /// engine's tests reach the dense kernel only on busy frames; this one forces it.
+    /// Both row kernels on the same busy steps, each in i16 lanes (where the leak is a shift)
+    /// and in i32 lanes: the dense kernel (every key, one pass) and the sparse one (candidate
+    /// keys, deferred leaks per neuron) give the same O counts, score spikes and counts at every
+    /// step, for both leak forms and every compiled copy. The engine's tests reach the dense
+    /// kernel only on busy frames; this one forces it.
     #[test]
     fn dense_and_sparse_rows_agree() {
         // 37 keys: not a multiple of the eight flags scanned as one word.
@@ -399,12 +540,19 @@ mod tests {
                 (Leak::Shift(2), 256, 2),
                 (Leak::Multiplier(21_845), 300, 3),
             ] {
-                let mut kernels = [true, false].map(|dense| {
+                let kinds = [(true, false), (false, false), (true, true), (false, true)];
+                let mut kernels = kinds.map(|(dense, wide)| {
                     let mut a = IntAttention::new(simd, shape, leak, 8, threshold).unwrap();
                     assert!(
                         a.defer,
                         "{leak:?}: deferral must be exact for the sparse rows"
                     );
+                    let narrow = matches!(a.lanes, Lanes::Narrow(..));
+                    assert_eq!(narrow, matches!(leak, Leak::Shift(_)), "{leak:?}: lanes");
+                    if wide {
+                        a.lanes =
+                            Lanes::Wide(RowLanes::new(shape.queries * shape.heads, shape.keys));
+                    }
                     a.begin_frame();
                     a.dense_rows = dense;
                     a
@@ -422,10 +570,12 @@ mod tests {
                         let step = a.step(t, (&q, &k, &v), &mut o, Some(&mut trace));
                         (step, o, trace.indices().to_vec())
                     });
-                    let what = format!("{simd:?} {leak:?} step {t}");
-                    assert_eq!(results[0].0, results[1].0, "{what}: counts");
-                    assert_eq!(results[0].1, results[1].1, "{what}: O counts");
-                    assert_eq!(results[0].2, results[1].2, "{what}: score spikes");
+                    for (kind, result) in kinds.iter().zip(&results).skip(1) {
+                        let what = format!("{simd:?} {leak:?} step {t}, (dense, wide) {kind:?}");
+                        assert_eq!(results[0].0, result.0, "{what}: counts");
+                        assert_eq!(results[0].1, result.1, "{what}: O counts");
+                        assert_eq!(results[0].2, result.2, "{what}: score spikes");
+                    }
                     fired += results[0].0.score_spikes;
                 }
                 assert!(fired > 20, "{leak:?}: {fired} score spikes test too little");
