@@ -369,17 +369,30 @@ impl SpikingAttention {
             None => membrane.fill(0.0),
             Some(steps) => (0..steps).for_each(|_| self.lif.leak(membrane)),
         }
-        // Integer scores, exact in f32 in any order.
+        // Integer scores, exact in f32 in any order. The first event's column is written, the
+        // others added (no pass to clear the row); a score of -0.0 (a zero K entry times -1)
+        // instead of 0.0 leaves the LIF update unchanged: x - v is the same for both zeros when
+        // v != 0, and v + (-0.0 - 0.0) * beta is 0.0 when v is 0.0.
         let dense = &mut self.dense;
-        dense.scores.fill(0.0);
-        for (&i, &s) in index.iter().zip(value) {
-            let column = &dense.k_columns[(i as usize % d) * nk..][..nk];
-            add_row::<false>(&mut dense.scores, column, s);
+        let column = |i: u32| &dense.k_columns[(i as usize % d) * nk..][..nk];
+        match (index.first(), value.first()) {
+            (Some(&i), Some(&s)) => {
+                for (score, &k) in dense.scores.iter_mut().zip(column(i)) {
+                    *score = k * s;
+                }
+            }
+            _ => dense.scores.fill(0.0),
+        }
+        for (&i, &s) in index.iter().zip(value).skip(1) {
+            add_row::<false>(&mut dense.scores, column(i), s);
         }
         self.lif
             .update_pass(membrane, &dense.scores, &mut dense.flags);
         dense.spikes.clear();
-        dense.spikes.push_flags(&dense.flags, 0);
+        // Most rows of a step do not fire: an OR over the flags (vectorised) skips their scan.
+        if dense.flags.iter().fold(0, |any, &f| any | f) != 0 {
+            dense.spikes.push_flags(self.simd, &dense.flags, 0);
+        }
         let o_row = &mut o_current[self.o_range(row)];
         for &j in self.dense.spikes.indices() {
             self.attend_key(row, j as usize, o_row, out, trace.as_deref_mut());

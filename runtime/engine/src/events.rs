@@ -6,13 +6,16 @@
 //! layer. Consumers multiply each weight row by the value; for spike values this is exact (a sign
 //! flip or a doubling), so the accumulate-only result equals the dense product bit for bit.
 
+use crate::pack::{LOW_BITS, PACK_SLACK, pack_words};
+use crate::simd::Simd;
+
 /// A preallocated list of events. Pushing never allocates as long as at most `capacity()` events
 /// are pushed between two [`Events::clear`] calls; every producer in the engine pushes at most one
 /// event per neuron of its layer, and the list is sized to that neuron count.
 ///
-/// The buffers are allocated at their full length once and `len` marks the events held, so a push
-/// is a plain store into the next slot (no capacity test and growth path of `Vec::push` on the
-/// hot path of [`Events::push_flags`]).
+/// The buffers are allocated at their full length once (plus the slack of the vector packing,
+/// [`PACK_SLACK`]) and `len` marks the events held, so a push is a plain store into the next slot
+/// (no capacity test and growth path of `Vec::push` on the hot path of [`Events::push_flags`]).
 #[derive(Clone, Debug)]
 pub(crate) struct Events {
     /// `index[..len]` are the events; the rest is scratch of the same length as `value`.
@@ -27,8 +30,8 @@ impl Events {
     /// An empty list that holds up to `capacity` events without allocating.
     pub(crate) fn with_capacity(capacity: usize) -> Events {
         Events {
-            index: vec![0; capacity],
-            value: vec![0.0; capacity],
+            index: vec![0; capacity + PACK_SLACK],
+            value: vec![0.0; capacity + PACK_SLACK],
             len: 0,
             non_unit: 0,
         }
@@ -45,7 +48,7 @@ impl Events {
     /// buffers (an allocation) rather than failing.
     pub(crate) fn push(&mut self, index: u32, value: f32) {
         debug_assert!(
-            self.len < self.index.len(),
+            self.len < self.capacity(),
             "event list over its load-time capacity"
         );
         debug_assert!(
@@ -70,9 +73,10 @@ impl Events {
     }
 
     /// Appends one event per nonzero entry of `flags` (values -1, 0 or +1), with index
-    /// `base + position` and the flag as value; `base` must lie above every index held.
-    pub(crate) fn push_flags(&mut self, flags: &[i8], base: u32) {
-        self.push_words(flags, base, |chunk| {
+    /// `base + position` and the flag as value, in the copy `simd` selects; `base` must lie above
+    /// every index held.
+    pub(crate) fn push_flags(&mut self, simd: Simd, flags: &[i8], base: u32) {
+        self.push_words(simd, flags, base, |chunk| {
             u64::from_le_bytes(chunk.map(|f| f as u8))
         });
     }
@@ -80,22 +84,19 @@ impl Events {
     /// Appends one event of value 1 per entry of `raster` (one byte per neuron, bit j = a spike
     /// at step j of a chunk) whose bit `step` (< 8) is set, with index `base + position`; `base`
     /// must lie above every index held.
-    pub(crate) fn push_raster_step(&mut self, raster: &[u8], step: u32, base: u32) {
+    pub(crate) fn push_raster_step(&mut self, simd: Simd, raster: &[u8], step: u32, base: u32) {
         debug_assert!(step < 8, "a raster byte holds eight steps");
-        self.push_words(raster, base, |chunk| {
+        self.push_words(simd, raster, base, |chunk| {
             (u64::from_le_bytes(*chunk) >> step) & LOW_BITS
         });
     }
 
-    /// Appends the events of `bytes`, read eight at a time as flag words by `word` (byte k of
-    /// the word: 0x00 silent, 0x01 a +1 event, 0xFF a -1 event, for entry k of the eight).
-    ///
-    /// A silent stretch of eight costs one compare, and in a stretch with spikes the set bits are
-    /// visited with `trailing_zeros`, so the work is proportional to the spikes and the only
-    /// branch is the loop over them (a test per neuron mispredicts often at 5-30% firing).
+    /// Appends the events of `bytes`, read eight at a time as flag words by `word`
+    /// ([`pack_words`]).
     #[inline(always)]
     fn push_words<B: Copy + Default>(
         &mut self,
+        simd: Simd,
         bytes: &[B],
         base: u32,
         word: impl Fn(&[B; 8]) -> u64,
@@ -104,36 +105,14 @@ impl Events {
             bytes.is_empty() || self.indices().last().is_none_or(|&last| last < base),
             "events out of order"
         );
-        let (words, rest) = bytes.as_chunks::<8>();
-        let mut padded = [B::default(); 8];
-        padded[..rest.len()].copy_from_slice(rest);
-        if self.len + bytes.len() > self.index.len() {
+        if self.len + bytes.len() + PACK_SLACK > self.index.len() {
             // Fewer free slots than entries (a list sized below its producer): the growing path.
-            for (k, chunk) in words.iter().chain([&padded]).enumerate() {
-                let w = word(chunk);
-                for b in 0..8 {
-                    let flag = (w >> (8 * b)) as u8 as i8;
-                    if flag != 0 {
-                        self.push(base + (8 * k + b) as u32, f32::from(flag));
-                    }
-                }
-            }
-            return;
+            let grown = self.len + bytes.len() + PACK_SLACK;
+            self.index.resize(grown, 0);
+            self.value.resize(grown, 0.0);
         }
-        // Locals, so the loop keeps the length in a register instead of reloading `self`.
-        let (index, value) = (&mut self.index[..], &mut self.value[..]);
-        let (mut len, mut negative) = (self.len, 0);
-        let mut offset = base;
-        for chunk in words {
-            // One 8-byte load.
-            let w = word(chunk);
-            if w != 0 {
-                negative += push_word(w, offset, &mut index[len..], &mut value[len..], &mut len);
-            }
-            offset += 8;
-        }
-        let w = word(&padded);
-        negative += push_word(w, offset, &mut index[len..], &mut value[len..], &mut len);
+        let lists = (&mut self.index[..], &mut self.value[..]);
+        let (len, negative) = pack_words(simd, bytes, base, word, lists, self.len);
         self.len = len;
         self.non_unit += negative;
     }
@@ -156,7 +135,7 @@ impl Events {
 
     /// Events held without reallocation.
     pub(crate) fn capacity(&self) -> usize {
-        self.index.len()
+        self.index.len() - PACK_SLACK
     }
 
     /// The event indices, ascending.
@@ -187,35 +166,6 @@ impl Events {
         dense
     }
 }
-
-/// Writes the events of eight flags packed little-endian in `word` (flag k in byte k, index
-/// `base + k`) to the front of `index` / `value` (room for eight), advances `len` by their number
-/// and returns how many are negative. A flag byte is 0x00, 0x01 (+1) or 0xFF (-1): bit 0 of a
-/// byte says "spike", bit 1 "negative".
-#[inline(always)]
-fn push_word(word: u64, base: u32, index: &mut [u32], value: &mut [f32], len: &mut usize) -> usize {
-    // Ternary layers only; binary ones skip the (software, on baseline x86-64) popcount.
-    let negative = (word >> 1) & LOW_BITS;
-    let negative = if negative == 0 {
-        0
-    } else {
-        negative.count_ones() as usize
-    };
-    let mut spikes = word & LOW_BITS;
-    let mut n = 0;
-    while spikes != 0 {
-        let k = spikes.trailing_zeros() / 8;
-        index[n] = base + k;
-        value[n] = f32::from((word >> (8 * k)) as i8);
-        n += 1;
-        spikes &= spikes - 1;
-    }
-    *len += n;
-    negative
-}
-
-/// Bit 0 of each byte of a word.
-const LOW_BITS: u64 = 0x0101_0101_0101_0101;
 
 /// The spikes held in a raster (one byte per neuron, one bit per step): its set bits.
 pub(crate) fn raster_spikes(raster: &[u8]) -> u64 {
@@ -293,10 +243,13 @@ mod tests {
 
     #[test]
     fn empty_flags_push_nothing() {
-        let mut ev = Events::with_capacity(4);
-        ev.push_flags(&[], 0);
-        ev.push_flags(&[0; 17], 5);
-        assert!(ev.is_empty());
+        for simd in Simd::available() {
+            let mut ev = Events::with_capacity(4);
+            ev.push_flags(simd, &[], 0);
+            // More entries than slots: the growing path.
+            ev.push_flags(simd, &[0; 17], 5);
+            assert!(ev.is_empty());
+        }
     }
 
     #[test]
@@ -306,29 +259,55 @@ mod tests {
         flags[7] = -1;
         flags[8] = 1;
         flags[18] = 1;
-        let mut ev = Events::with_capacity(19);
-        ev.push_flags(&flags, 100);
-        assert_eq!(ev.indices(), &[100, 107, 108, 118]);
-        assert_eq!(ev.values(), &[1.0, -1.0, 1.0, 1.0]);
-        assert_eq!(ev.to_dense(120)[107], -1.0);
+        for simd in Simd::available() {
+            let mut ev = Events::with_capacity(19);
+            ev.push_flags(simd, &flags, 100);
+            assert_eq!(ev.indices(), &[100, 107, 108, 118], "{simd:?}");
+            assert_eq!(ev.values(), &[1.0, -1.0, 1.0, 1.0], "{simd:?}");
+            assert_eq!(ev.to_dense(120)[107], -1.0);
+        }
     }
 
     #[test]
     fn negative_flags_mark_the_list_non_unit_in_words_and_remainder() {
-        for at in [3usize, 17] {
-            let mut flags = [0i8; 19];
-            flags[at] = -1;
-            flags[at + 1] = 1;
-            let mut ev = Events::with_capacity(19);
-            ev.push_flags(&flags, 0);
-            assert!(!ev.all_unit());
-            assert_eq!(ev.values(), &[-1.0, 1.0]);
-            assert_eq!(ev.indices(), &[at as u32, at as u32 + 1]);
+        for simd in Simd::available() {
+            for at in [3usize, 17] {
+                let mut flags = [0i8; 19];
+                flags[at] = -1;
+                flags[at + 1] = 1;
+                let mut ev = Events::with_capacity(19);
+                ev.push_flags(simd, &flags, 0);
+                assert!(!ev.all_unit());
+                assert_eq!(ev.values(), &[-1.0, 1.0]);
+                assert_eq!(ev.indices(), &[at as u32, at as u32 + 1]);
+            }
+            let mut ev = Events::with_capacity(9);
+            ev.push_flags(simd, &[1; 9], 0);
+            assert!(ev.all_unit());
+            assert_eq!(ev.len(), 9);
         }
-        let mut ev = Events::with_capacity(9);
-        ev.push_flags(&[1; 9], 0);
-        assert!(ev.all_unit());
-        assert_eq!(ev.len(), 9);
+    }
+
+    /// A raster step's spikes, in both copies, after events already held.
+    #[test]
+    fn raster_steps_push_their_bit() {
+        let raster: Vec<u8> = (0..29u8).map(|i| i.wrapping_mul(37)).collect();
+        for simd in Simd::available() {
+            for step in 0..8 {
+                let mut ev = Events::with_capacity(30);
+                ev.push(0, 1.0);
+                ev.push_raster_step(simd, &raster, step, 1);
+                let expect: Vec<u32> = std::iter::once(0)
+                    .chain(
+                        (raster.iter().enumerate())
+                            .filter(|&(_, &r)| r >> step & 1 == 1)
+                            .map(|(i, _)| i as u32 + 1),
+                    )
+                    .collect();
+                assert_eq!(ev.indices(), &expect[..], "{simd:?} step {step}");
+                assert!(ev.all_unit());
+            }
+        }
     }
 
     #[test]

@@ -254,7 +254,7 @@ impl EventLinear {
                 }
             }
             lif.update_pass(v, current, flags);
-            out.push_flags(flags, (first * fo) as u32);
+            out.push_flags(block.simd, flags, (first * fo) as u32);
         }
         TokenStep {
             synaptic_ops: (input.len() * fo) as u64,

@@ -125,7 +125,7 @@ impl Lif {
     ) -> u64 {
         let before = out.len();
         self.update(simd, v, x, flags);
-        out.push_flags(flags, base);
+        out.push_flags(simd, flags, base);
         (out.len() - before) as u64
     }
 

@@ -167,6 +167,8 @@ struct TrunkNet {
     convs: Vec<ConvLayer>,
     /// The last conv's spikes at one step: the embedding's input.
     tokens: Events,
+    /// The copy of the token packing to run.
+    simd: Simd,
 }
 
 impl TrunkNet {
@@ -254,7 +256,8 @@ impl TrunkNet {
     fn load_tokens(&mut self, j: usize) {
         let last = self.convs.last().expect("a trunk has at least one conv");
         self.tokens.clear();
-        self.tokens.push_raster_step(&last.raster, j as u32, 0);
+        self.tokens
+            .push_raster_step(self.simd, &last.raster, j as u32, 0);
     }
 }
 
@@ -267,7 +270,7 @@ fn record_raster(trace: Option<&mut Trace>, layer: usize, t0: usize, steps: usiz
     let mut events = Events::with_capacity(raster.len());
     for j in 0..steps {
         events.clear();
-        events.push_raster_step(raster, j as u32, 0);
+        events.push_raster_step(Simd::Portable, raster, j as u32, 0);
         trace.record(layer, t0 + j, &events);
     }
 }
@@ -645,6 +648,7 @@ fn build_trunk(
         analog_current,
         tokens: Events::with_capacity(last.output_len()),
         convs,
+        simd,
     })
 }
 

@@ -507,7 +507,9 @@ impl EventConv {
         let mut touched = 0;
         for t in 0..steps {
             scratch.events.clear();
-            scratch.events.push_raster_step(input, t as u32, 0);
+            scratch
+                .events
+                .push_raster_step(scratch.simd, input, t as u32, 0);
             self.reset_current(&mut scratch.current);
             touched += self.scatter(&scratch.events, &mut scratch.current);
             lif.update_raster(membrane, &scratch.current, out, t);
@@ -626,7 +628,7 @@ mod tests {
         let mut touched = 0;
         for t in 0..steps {
             let mut ev = Events::with_capacity(input.len());
-            ev.push_raster_step(input, t as u32, 0);
+            ev.push_raster_step(Simd::Portable, input, t as u32, 0);
             conv.reset_current(&mut current);
             touched += conv.scatter(&ev, &mut current);
             lif.update(Simd::Portable, v, &current, &mut flags);

@@ -16,6 +16,7 @@
 
 use crate::error::EngineError;
 use crate::events::IndexSplit;
+use crate::pack::{PACK_SLACK, pack_words};
 use crate::pages::Rows;
 use crate::simd::Simd;
 use spikedrive_model::Leak;
@@ -72,17 +73,12 @@ impl Spikes {
     }
 
     /// Appends one event per nonzero entry of `flags` (values -1, 0, +1), with index
-    /// `first + position`; `first` lies above every index held.
-    pub(crate) fn push_flags(&mut self, flags: &[i8], first: usize) {
-        self.reserve(flags.len());
-        // Locals, so the loop keeps the length in a register.
-        let (index, value) = (&mut self.index[..], &mut self.value[..]);
-        let mut n = self.len;
-        for_each_nonzero(flags, |i| {
-            (index[n], value[n]) = ((first + i) as u32, flags[i]);
-            n += 1;
-        });
-        self.len = n;
+    /// `first + position`, in the copy `simd` selects; `first` lies above every index held.
+    pub(crate) fn push_flags(&mut self, simd: Simd, flags: &[i8], first: usize) {
+        self.reserve(flags.len() + PACK_SLACK);
+        let word = |w: &[i8; 8]| u64::from_le_bytes(w.map(|f| f as u8));
+        let lists = (&mut self.index[..], &mut self.value[..]);
+        (self.len, _) = pack_words(simd, flags, first as u32, word, lists, self.len);
     }
 
     pub(crate) fn push(&mut self, index: u32, value: i8) {
@@ -347,7 +343,7 @@ impl IntNeurons {
                 Leak::Shift(k) => neurons.with_down(move |v, x| v + ((x - v) >> k), down, wide),
                 leak => neurons.with_down(move |v, x| leak.apply(v, x), down, wide),
             }
-            self.out.push_flags(&self.flags[..len], first);
+            self.out.push_flags(self.simd, &self.flags[..len], first);
         }
     }
 }

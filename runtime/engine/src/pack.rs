@@ -1,0 +1,284 @@
+//! Packing flag bytes into event lists: the events of a layer's step are the nonzero entries of
+//! its flags (0 silent, +1 or -1 a spike, one byte per neuron), written as (index, value) pairs to
+//! the end of a list, ascending.
+//!
+//! Both event lists (the f32 engine's `Events`, the integer engine's `Spikes`) pack through
+//! [`pack_words`]. Its portable copy visits the set bytes of each eight-byte word with
+//! `trailing_zeros`, one branch per spike and per word; at the 5-30 % firing of the paper preset
+//! about every second word holds a spike, so those branches mispredict often, and the scan cost
+//! more than the neuron update it follows (docs/bench/engine-ab.txt). The AVX2 copy has no branch
+//! per word: eight flags at a time, the set lanes' positions come from a table indexed by the
+//! word's mask of nonzero bytes, and one shuffle packs the values, one vector store writes eight
+//! indices and eight values (those past the spikes are overwritten by the next word or lie beyond
+//! the list's length).
+
+#[cfg(target_arch = "x86_64")]
+use std::arch::x86_64::{
+    __m128i, _mm_cmpeq_epi8, _mm_cvtsi64_si128, _mm_movemask_epi8, _mm_set1_epi8,
+    _mm_setzero_si128, _mm_shuffle_epi8, _mm_storel_epi64, _mm256_add_epi32, _mm256_cvtepi8_epi32,
+    _mm256_cvtepi32_ps, _mm256_cvtepu8_epi32, _mm256_set1_epi32, _mm256_storeu_ps,
+    _mm256_storeu_si256,
+};
+
+use crate::simd::Simd;
+
+/// Slots a list must hold beyond its events for [`pack_words`]' vector stores: the last word's
+/// store writes eight, whatever its spikes.
+pub(crate) const PACK_SLACK: usize = 8;
+
+/// A list's value type: the flag's value as a number.
+pub(crate) trait PackValue: Copy {
+    fn from_flag(flag: i8) -> Self;
+
+    /// Stores the eight flag bytes in the low half of `flags` as eight values at `at`.
+    ///
+    /// # Safety
+    /// `at` is valid for writing eight values; the CPU has AVX2.
+    #[cfg(target_arch = "x86_64")]
+    unsafe fn store8(flags: __m128i, at: *mut Self);
+}
+
+impl PackValue for i8 {
+    #[inline(always)]
+    fn from_flag(flag: i8) -> i8 {
+        flag
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    unsafe fn store8(flags: __m128i, at: *mut i8) {
+        // SAFETY: the caller's promise: eight bytes writable at `at`.
+        unsafe { _mm_storel_epi64(at.cast(), flags) }
+    }
+}
+
+impl PackValue for f32 {
+    #[inline(always)]
+    fn from_flag(flag: i8) -> f32 {
+        f32::from(flag)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    unsafe fn store8(flags: __m128i, at: *mut f32) {
+        // SAFETY: the caller's promises: eight f32 writable at `at`, AVX2.
+        unsafe { _mm256_storeu_ps(at, _mm256_cvtepi32_ps(_mm256_cvtepi8_epi32(flags))) }
+    }
+}
+
+/// For each mask of eight lanes, the positions of its set lanes, ascending, one per byte from
+/// the lowest (the remaining bytes 0).
+#[cfg(target_arch = "x86_64")]
+static LANES: [u64; 256] = lane_table();
+
+#[cfg(target_arch = "x86_64")]
+const fn lane_table() -> [u64; 256] {
+    let mut table = [0; 256];
+    let mut mask = 0;
+    while mask < 256 {
+        let (mut lane, mut n, mut packed) = (0, 0, 0u64);
+        while lane < 8 {
+            if mask & (1 << lane) != 0 {
+                packed |= (lane as u64) << (8 * n);
+                n += 1;
+            }
+            lane += 1;
+        }
+        table[mask] = packed;
+        mask += 1;
+    }
+    table
+}
+
+/// Appends the events of `bytes` to `index[..len]` / `value[..len]`: the entries read eight at a
+/// time by `word` as flag words (byte k of the word: 0x00 silent, 0x01 a +1 event, 0xFF a -1
+/// event, for entry k of the eight), entry i with index `base + i`. `index` and `value` must
+/// have room for `len + bytes.len()` events plus [`PACK_SLACK`]. Returns the new length and the
+/// number of -1 events appended.
+#[inline(always)]
+pub(crate) fn pack_words<B: Copy + Default, V: PackValue>(
+    simd: Simd,
+    bytes: &[B],
+    base: u32,
+    word: impl Fn(&[B; 8]) -> u64,
+    (index, value): (&mut [u32], &mut [V]),
+    len: usize,
+) -> (usize, usize) {
+    let room = len + bytes.len() + PACK_SLACK;
+    assert!(
+        index.len() >= room && value.len() >= room,
+        "event list without room for {} entries and the packing slack",
+        bytes.len()
+    );
+    let (words, rest) = bytes.as_chunks::<8>();
+    let mut padded = [B::default(); 8];
+    padded[..rest.len()].copy_from_slice(rest);
+    let words = words.iter().chain((!rest.is_empty()).then_some(&padded));
+    let words = words.map(word);
+    match simd {
+        Simd::Portable => pack_portable(words, base, index, value, len),
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `Simd::Avx2` is only made on a CPU with AVX2, BMI1 and POPCNT; the room for
+        // every word's eight slots was checked above (each word adds at most eight events).
+        Simd::Avx2 => unsafe { pack_avx2(words, base, index, value, len) },
+    }
+}
+
+/// [`pack_words`]' portable loop: per word, its set bytes by `trailing_zeros`.
+#[inline(always)]
+fn pack_portable<V: PackValue>(
+    words: impl Iterator<Item = u64>,
+    base: u32,
+    index: &mut [u32],
+    value: &mut [V],
+    mut len: usize,
+) -> (usize, usize) {
+    let mut negative = 0;
+    for (k, w) in words.enumerate() {
+        if w == 0 {
+            continue;
+        }
+        // Ternary layers only; binary ones skip the (software, on baseline x86-64) popcount.
+        let minus = (w >> 1) & LOW_BITS;
+        if minus != 0 {
+            negative += minus.count_ones() as usize;
+        }
+        let mut spikes = w & LOW_BITS;
+        while spikes != 0 {
+            let b = spikes.trailing_zeros() / 8;
+            index[len] = base + 8 * k as u32 + b;
+            value[len] = V::from_flag((w >> (8 * b)) as u8 as i8);
+            len += 1;
+            spikes &= spikes - 1;
+        }
+    }
+    (len, negative)
+}
+
+/// [`pack_words`]' AVX2 loop: eight flags per step without a branch.
+///
+/// # Safety
+/// The CPU has AVX2, BMI1 and POPCNT; `index` and `value` have room for eight slots past every
+/// length the loop reaches before its last word, i.e. `len + 8 * words` slots.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,bmi1,popcnt")]
+unsafe fn pack_avx2<V: PackValue>(
+    words: impl Iterator<Item = u64>,
+    base: u32,
+    index: &mut [u32],
+    value: &mut [V],
+    mut len: usize,
+) -> (usize, usize) {
+    let mut negative = 0;
+    let (index, value) = (index.as_mut_ptr(), value.as_mut_ptr());
+    let (zero, minus_one) = (_mm_setzero_si128(), _mm_set1_epi8(-1));
+    for (k, w) in words.enumerate() {
+        let flags = _mm_cvtsi64_si128(w as i64);
+        let silent = _mm_movemask_epi8(_mm_cmpeq_epi8(flags, zero)) as u32;
+        let set = !silent & 0xFF;
+        let minus = _mm_movemask_epi8(_mm_cmpeq_epi8(flags, minus_one)) as u32 & 0xFF;
+        let lanes = _mm_cvtsi64_si128(LANES[set as usize] as i64);
+        let offset = _mm256_set1_epi32((base + 8 * k as u32) as i32);
+        let indices = _mm256_add_epi32(_mm256_cvtepu8_epi32(lanes), offset);
+        // SAFETY: the caller's room: eight slots from `len` (at most 8 k events so far).
+        unsafe {
+            _mm256_storeu_si256(index.add(len).cast(), indices);
+            V::store8(_mm_shuffle_epi8(flags, lanes), value.add(len));
+        }
+        len += set.count_ones() as usize;
+        negative += minus.count_ones() as usize;
+    }
+    (len, negative)
+}
+
+/// Bit 0 of each byte of a word.
+pub(crate) const LOW_BITS: u64 = 0x0101_0101_0101_0101;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A deterministic draw in 0..n for (seed, i).
+    fn draw(seed: u64, i: usize, n: u64) -> u64 {
+        let z = (seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
+            .wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        (z ^ (z >> 31)) % n
+    }
+
+    /// Every copy packs the same events as a plain filter, for lengths around the word size,
+    /// densities from silent to full, both value types, after events already held.
+    #[test]
+    fn every_copy_packs_the_nonzero_flags_in_order() {
+        for len in [0, 1, 7, 8, 9, 16, 37, 64, 100] {
+            for percent in [0, 5, 30, 70, 100] {
+                let seed = (len * 101 + percent) as u64;
+                let flags: Vec<i8> = (0..len)
+                    .map(|i| match draw(seed, i, 100) < percent as u64 {
+                        false => 0,
+                        true if draw(seed ^ 3, i, 4) == 0 => -1,
+                        true => 1,
+                    })
+                    .collect();
+                let held = 3;
+                let expect: Vec<(u32, i8)> = (0..held as u32)
+                    .map(|i| (i, 1))
+                    .chain(
+                        (flags.iter().enumerate())
+                            .filter(|&(_, &f)| f != 0)
+                            .map(|(i, &f)| (50 + i as u32, f)),
+                    )
+                    .collect();
+                let negatives = flags.iter().filter(|&&f| f == -1).count();
+                for simd in Simd::available() {
+                    let room = held + len + PACK_SLACK;
+                    let (mut index, mut value) = (vec![0u32; room], vec![0f32; room]);
+                    for i in 0..held {
+                        (index[i], value[i]) = (i as u32, 1.0);
+                    }
+                    let word = |w: &[i8; 8]| u64::from_le_bytes(w.map(|f| f as u8));
+                    let lists = (&mut index[..], &mut value[..]);
+                    let (n, minus) = pack_words(simd, &flags, 50, word, lists, held);
+                    let got: Vec<(u32, i8)> = (index[..n].iter().zip(&value[..n]))
+                        .map(|(&i, &v)| (i, v as i8))
+                        .collect();
+                    let what = format!("{simd:?} len {len} at {percent} %");
+                    assert_eq!(got, expect, "{what}");
+                    assert_eq!(minus, negatives, "{what}: negatives");
+                    let mut bytes = vec![0i8; room];
+                    let lists = (&mut index[..], &mut bytes[..]);
+                    let (n8, minus8) = pack_words(simd, &flags, 50, word, lists, held);
+                    assert_eq!((n8, minus8), (n, minus), "{what}: i8 values");
+                    assert_eq!(
+                        &bytes[held..n],
+                        &flags_nonzero(&flags)[..],
+                        "{what}: i8 values"
+                    );
+                }
+            }
+        }
+    }
+
+    fn flags_nonzero(flags: &[i8]) -> Vec<i8> {
+        flags.iter().copied().filter(|&f| f != 0).collect()
+    }
+
+    #[test]
+    fn a_list_without_room_is_refused() {
+        let result = std::panic::catch_unwind(|| {
+            let (mut index, mut value) = (vec![0u32; 10], vec![0i8; 10]);
+            let word = |w: &[i8; 8]| u64::from_le_bytes(w.map(|f| f as u8));
+            pack_words(
+                Simd::Portable,
+                &[1; 4],
+                0,
+                word,
+                (&mut index, &mut value),
+                0,
+            )
+        });
+        assert!(
+            result.is_err(),
+            "10 slots hold 4 entries but not the slack of 8"
+        );
+    }
+}
