@@ -39,9 +39,10 @@
 //!
 //! Kernels: `encoder`, `conv` (per-step scatter) and `conv::raster` (a chunk of steps with its
 //! LIF neurons), `linear`, `attention`, `neuron`, `decoder`. Their shared pieces: `events` (event
-//! lists, the `Scatter` trait), `pack` (flag bytes into event lists), `tensors` (lookup and length checks), `simd` (the one choice of
-//! vector copies), `pages` (large weight arrays in huge pages), `error`. Networks: `spiking`, `ann` and `quant` (the integer network of
-//! quantized models, with its own kernels; docs/quantization.md), assembled by `network` (the
+//! lists, the `Scatter` trait), `pack` (flag bytes into event lists), `tensors` (lookup and
+//! length checks), `simd` (the one choice of vector copies), `pages` (large weight arrays in huge
+//! pages), `error`. Networks: `spiking`, `ann` and `quant` (the integer network of quantized
+//! models, with its own kernels; docs/quantization.md), assembled by `network` (the
 //! [`Engine`]); every layer books its counts and spikes into `ledger`. Imports run one way
 //! (networks import kernels and the ledger, kernels import `neuron` and the shared pieces, nothing
 //! imports a network), so no two files import each other (`tools/module_graph.py
