@@ -567,30 +567,101 @@ impl IntLinear {
 
     #[inline(always)]
     fn scatter_pass(&self, events: &Spikes, sums: &mut Sums) -> u64 {
-        let m = self.outputs;
         let every = self.flush_every.unwrap_or(usize::MAX);
         let batches = events
             .indices()
             .chunks(every)
             .zip(events.values().chunks(every));
         for (index, value) in batches {
-            for (&index, &value) in index.iter().zip(value) {
-                debug_assert!(
-                    value.unsigned_abs() <= self.max_value,
-                    "input beyond the bound"
-                );
-                let (token, c) = self.split.split(index);
-                add_row(
-                    &mut sums.partial[token * m..][..m],
-                    &self.weights[c * m..][..m],
-                    value,
-                );
-            }
+            debug_assert!(
+                value.iter().all(|v| v.unsigned_abs() <= self.max_value),
+                "input beyond the bound"
+            );
+            self.add_batch(index, value, &mut sums.partial);
             if self.flush_every.is_some() {
                 sums.flush();
             }
         }
-        (events.len() * m) as u64
+        (events.len() * self.outputs) as u64
+    }
+
+    /// Adds the rows of the events (`index`, `value`) into the partial sums. With AVX2 and rows
+    /// of 16 to 128 outputs in whole 16-lane blocks (the presets' token layers but the head), a
+    /// token's events (consecutive, as indices ascend) add into sums held in registers, loaded
+    /// and stored once per token: event after event through memory, each add waited for the
+    /// store of the one before to the same sums.
+    #[inline(always)]
+    fn add_batch(&self, index: &[u32], value: &[i8], partial: &mut [i16]) {
+        let m = self.outputs;
+        #[cfg(target_arch = "x86_64")]
+        if self.simd == Simd::Avx2 && matches!(m, 16 | 32 | 64 | 128) {
+            // SAFETY: `Simd::Avx2` is only made on a CPU with AVX2; each kernel is the one of
+            // the layer's width.
+            unsafe {
+                match m {
+                    16 => self.add_tokens_avx2::<1>(index, value, partial),
+                    32 => self.add_tokens_avx2::<2>(index, value, partial),
+                    64 => self.add_tokens_avx2::<4>(index, value, partial),
+                    _ => self.add_tokens_avx2::<8>(index, value, partial),
+                }
+            }
+            return;
+        }
+        for (&index, &value) in index.iter().zip(value) {
+            let (token, c) = self.split.split(index);
+            add_row(
+                &mut partial[token * m..][..m],
+                &self.weights[c * m..][..m],
+                value,
+            );
+        }
+    }
+
+    /// [`IntLinear::add_batch`] for rows of `16 * K` outputs: per token, its `K` blocks of sums
+    /// in registers while its events' rows (sign-extended, times the value) are added.
+    ///
+    /// # Safety
+    /// The CPU has AVX2, and `16 * K` is the layer's output width.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn add_tokens_avx2<const K: usize>(
+        &self,
+        index: &[u32],
+        value: &[i8],
+        partial: &mut [i16],
+    ) {
+        use std::arch::x86_64::{
+            __m256i, _mm_loadu_si128, _mm256_add_epi16, _mm256_cvtepi8_epi16, _mm256_loadu_si256,
+            _mm256_mullo_epi16, _mm256_set1_epi16, _mm256_storeu_si256,
+        };
+        let (m, inputs) = (16 * K, self.inputs);
+        debug_assert_eq!(m, self.outputs, "rows of another width");
+        let mut e = 0;
+        while e < index.len() {
+            let (token, _) = self.split.split(index[e]);
+            let end = ((token + 1) * inputs) as u32;
+            let sum = &mut partial[token * m..][..m];
+            // SAFETY: every access is to a block of 16 inside `sum` or inside a weight row of
+            // m = 16 K bytes (unaligned loads and stores).
+            unsafe {
+                let mut acc: [__m256i; K] =
+                    std::array::from_fn(|k| _mm256_loadu_si256(sum[16 * k..].as_ptr().cast()));
+                while let Some(&i) = index.get(e).filter(|&&i| i < end) {
+                    let c = i as usize - token * inputs;
+                    let row = &self.weights[c * m..][..m];
+                    let v = _mm256_set1_epi16(i16::from(value[e]));
+                    for (k, acc) in acc.iter_mut().enumerate() {
+                        let w =
+                            _mm256_cvtepi8_epi16(_mm_loadu_si128(row[16 * k..].as_ptr().cast()));
+                        *acc = _mm256_add_epi16(*acc, _mm256_mullo_epi16(w, v));
+                    }
+                    e += 1;
+                }
+                for (k, acc) in acc.iter().enumerate() {
+                    _mm256_storeu_si256(sum[16 * k..].as_mut_ptr().cast(), *acc);
+                }
+            }
+        }
     }
 }
 
@@ -630,11 +701,16 @@ mod tests {
         // (inputs, outputs, tokens, max value, weight of output 0, flushes): a small fan-in that
         // fits i16; a large one whose output 0 reaches 600 * 127 (flushed every 258 events); the
         // residual counts of 2 that halve that.
+        // Widths 16, 32, 64 and 128 run the AVX2 kernel of sums in registers per token (with
+        // flushes between batches that split a token's events: 600 inputs at 64 and 128).
         for (inputs, outputs, tokens, max_value, heavy, flushes) in [
             (32, 24, 3, 1, 127, false),
             (600, 20, 1, 1, 127, true),
             (200, 40, 2, 2, 127, true),
             (128, 16, 2, 2, 100, false),
+            (32, 32, 5, 2, 127, false),
+            (600, 64, 2, 1, 127, true),
+            (600, 128, 3, 1, 127, true),
         ] {
             let weight: Vec<i8> = (0..inputs * outputs)
                 .map(|i| match i < inputs {
@@ -650,26 +726,33 @@ mod tests {
                     }
                 })
                 .collect();
-            // Every input of every token fires (value max_value, every seventh -1).
-            let mut events = Spikes::default();
-            for i in 0..tokens * inputs {
-                events.push(i as u32, if i % 7 == 6 { -1 } else { max_value });
-            }
-            let want = dense_sums(&weight, outputs, &events);
-            assert!(
-                flushes == want.iter().any(|s| s.abs() > i64::from(i16::MAX)),
-                "{inputs} inputs: the case does not test the flush"
-            );
-            for simd in Simd::available() {
-                let layer = IntLinear::new(simd, &weight, outputs, tokens, max_value).unwrap();
-                assert_eq!(layer.flushes(), flushes, "{inputs} inputs");
-                let mut sums = Sums::new(tokens * outputs, flushes);
-                assert_eq!(
-                    layer.scatter(&events, &mut sums),
-                    events.len() as u64 * outputs as u64
-                );
-                let got: Vec<i64> = (0..want.len()).map(|i| i64::from(sums.take(i))).collect();
-                assert_eq!(got, want, "{inputs} inputs, {simd:?}");
+            // Every input of every token fires (value max_value, every seventh -1), or with
+            // token 1 silent and gaps.
+            for sparse in [false, true] {
+                let mut events = Spikes::default();
+                for i in 0..tokens * inputs {
+                    let silent = sparse && (i / inputs == 1 || i % 3 == 0);
+                    if !silent {
+                        events.push(i as u32, if i % 7 == 6 { -1 } else { max_value });
+                    }
+                }
+                let want = dense_sums(&weight, outputs, &events);
+                let what = format!("{inputs} x {outputs}, sparse {sparse}");
+                if !sparse {
+                    let wide = want.iter().any(|s| s.abs() > i64::from(i16::MAX));
+                    assert_eq!(flushes, wide, "{what}: the case does not test the flush");
+                }
+                for simd in Simd::available() {
+                    let layer = IntLinear::new(simd, &weight, outputs, tokens, max_value).unwrap();
+                    assert_eq!(layer.flushes(), flushes, "{what}");
+                    let mut sums = Sums::new(tokens * outputs, flushes);
+                    assert_eq!(
+                        layer.scatter(&events, &mut sums),
+                        events.len() as u64 * outputs as u64
+                    );
+                    let got: Vec<i64> = (0..want.len()).map(|i| i64::from(sums.take(i))).collect();
+                    assert_eq!(got, want, "{what}, {simd:?}");
+                }
             }
         }
     }
