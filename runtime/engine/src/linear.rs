@@ -8,10 +8,12 @@
 //! where `rest` is the bias, plus the positional term per token for the embeddings (summed once at
 //! load as `bias + pos`). Each event touches `out_features` connections.
 
+use std::ops::Range;
+
 use crate::error::EngineError;
 use crate::events::{Events, IndexSplit, Scatter, add_row};
 use crate::neuron::Lif;
-use crate::pages::Rows;
+use crate::pages::{PREFETCH_AHEAD, Rows};
 use crate::simd::Simd;
 use crate::tensors::{Weights, expect_len};
 
@@ -129,28 +131,37 @@ impl EventLinear {
 
     /// Adds `value * weight row` of every event into `current`; returns connections touched.
     pub(crate) fn scatter(&self, events: &Events, current: &mut [f32]) -> u64 {
+        let all = 0..events.len();
         if events.all_unit() {
-            self.add_events::<true>(events.iter(), current, 0);
+            self.add_events::<true>(events, all, current, 0);
         } else {
-            self.add_events::<false>(events.iter(), current, 0);
+            self.add_events::<false>(events, all, current, 0);
         }
         (events.len() * self.out_features) as u64
     }
 
-    /// Adds `value * weight row` of each event into `current`, which holds the outputs of the
-    /// tokens from `first` on (ascending events keep the dense order). `UNIT` as in [`add_row`].
+    /// Adds `value * weight row` of the events `range` of `input` into `current`, which holds
+    /// the outputs of the tokens from `first` on (ascending events keep the dense order); the
+    /// rows of a large layer are prefetched [`PREFETCH_AHEAD`] events ahead. `UNIT` as in
+    /// [`add_row`].
     #[inline(always)]
     fn add_events<const UNIT: bool>(
         &self,
-        events: impl Iterator<Item = (u32, f32)>,
+        input: &Events,
+        range: Range<usize>,
         current: &mut [f32],
         first: usize,
     ) {
         let fo = self.out_features;
-        for (index, value) in events {
-            let (t, i) = self.feature_split.split(index);
+        let (indices, values) = (input.indices(), input.values());
+        for e in range {
+            if let Some(&ahead) = indices.get(e + PREFETCH_AHEAD) {
+                let (_, i) = self.feature_split.split(ahead);
+                self.weights.prefetch(i * fo, fo);
+            }
+            let (t, i) = self.feature_split.split(indices[e]);
             let w = &self.weights[i * fo..][..fo];
-            add_row::<UNIT>(&mut current[(t - first) * fo..][..fo], w, value);
+            add_row::<UNIT>(&mut current[(t - first) * fo..][..fo], w, values[e]);
         }
     }
 }
@@ -233,21 +244,23 @@ impl EventLinear {
         );
         let (fi, fo, unit) = (self.in_features, self.out_features, input.all_unit());
         let before = out.len();
-        let (mut events, mut residual) =
-            (input.iter().peekable(), extra.map(|e| e.iter().peekable()));
+        let mut residual = extra.map(|e| e.iter().peekable());
+        let mut cursor = 0;
         let rows = block.tokens * fo;
         let blocks = membrane.chunks_mut(rows).zip(self.rest.chunks(rows));
         for (b, (v, rest)) in blocks.enumerate() {
             let (first, end) = (b * block.tokens, b * block.tokens + v.len() / fo);
             let (current, flags) = (&mut block.current[..v.len()], &mut block.flags[..v.len()]);
             current.copy_from_slice(rest);
-            let below = |limit: usize| move |&(index, _): &(u32, f32)| (index as usize) < limit;
-            let block_events = std::iter::from_fn(|| events.next_if(below(end * fi)));
+            let stop = cursor
+                + input.indices()[cursor..].partition_point(|&index| (index as usize) < end * fi);
             if unit {
-                self.add_events::<true>(block_events, current, first);
+                self.add_events::<true>(input, cursor..stop, current, first);
             } else {
-                self.add_events::<false>(block_events, current, first);
+                self.add_events::<false>(input, cursor..stop, current, first);
             }
+            cursor = stop;
+            let below = |limit: usize| move |&(index, _): &(u32, f32)| (index as usize) < limit;
             if let Some(residual) = &mut residual {
                 while let Some((index, value)) = residual.next_if(below(end * fo)) {
                     current[index as usize - first * fo] += value;

@@ -20,6 +20,11 @@ pub(crate) const HUGE_PAGE: usize = 2 << 20;
 /// Arrays from this size on are allocated aligned to a huge page, so they fill at least one.
 pub(crate) const HUGE_MIN: usize = HUGE_PAGE;
 
+/// Events ahead whose weight rows an event-driven layer on a large array prefetches
+/// ([`Rows::prefetch`]): far enough for a row to arrive from memory while the rows before it are
+/// added.
+pub(crate) const PREFETCH_AHEAD: usize = 8;
+
 /// A read-only array of weights, in huge pages when large ([`Rows::new`]).
 pub(crate) struct Rows<T: Copy>(Store<T>);
 
@@ -53,6 +58,25 @@ impl<T: Copy> Rows<T> {
             Some(aligned) => Rows(Store::Huge(aligned)),
             None => Rows(Store::Plain(data)),
         }
+    }
+
+    /// Asks the CPU to bring the values `start..start + len` into the first-level cache ahead
+    /// of their use, when the array is large (at least [`HUGE_MIN`] bytes, so it does not stay
+    /// in the second-level cache and every row an event reads would start with a miss). A hint:
+    /// it reads and changes nothing; no instruction outside x86-64.
+    #[inline(always)]
+    pub(crate) fn prefetch(&self, start: usize, len: usize) {
+        #[cfg(target_arch = "x86_64")]
+        if std::mem::size_of_val::<[T]>(self) >= HUGE_MIN {
+            use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+            let per_line = (64 / std::mem::size_of::<T>()).max(1);
+            for line in self[start..][..len].chunks(per_line) {
+                // SAFETY: a prefetch of an address inside the array; it dereferences nothing.
+                unsafe { _mm_prefetch::<_MM_HINT_T0>(line.as_ptr().cast()) };
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = (start, len);
     }
 
     /// Whether the values are in the huge-page-aligned allocation.

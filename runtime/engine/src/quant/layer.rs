@@ -17,7 +17,7 @@
 use crate::error::EngineError;
 use crate::events::IndexSplit;
 use crate::pack::{PACK_SLACK, pack_words};
-use crate::pages::Rows;
+use crate::pages::{PREFETCH_AHEAD, Rows};
 use crate::simd::Simd;
 use spikedrive_model::Leak;
 
@@ -607,8 +607,12 @@ impl IntLinear {
             }
             return;
         }
-        for (&index, &value) in index.iter().zip(value) {
-            let (token, c) = self.split.split(index);
+        for (e, (&i, &value)) in index.iter().zip(value).enumerate() {
+            if let Some(&ahead) = index.get(e + PREFETCH_AHEAD) {
+                let (_, c) = self.split.split(ahead);
+                self.weights.prefetch(c * m, m);
+            }
+            let (token, c) = self.split.split(i);
             add_row(
                 &mut partial[token * m..][..m],
                 &self.weights[c * m..][..m],
