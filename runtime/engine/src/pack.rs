@@ -52,6 +52,20 @@ impl PackValue for i8 {
     }
 }
 
+impl PackValue for u8 {
+    #[inline(always)]
+    fn from_flag(flag: i8) -> u8 {
+        flag as u8
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    unsafe fn store8(flags: __m128i, at: *mut u8) {
+        // SAFETY: the caller's promise: eight bytes writable at `at`.
+        unsafe { _mm_storel_epi64(at.cast(), flags) }
+    }
+}
+
 impl PackValue for f32 {
     #[inline(always)]
     fn from_flag(flag: i8) -> f32 {
@@ -91,10 +105,11 @@ const fn lane_table() -> [u64; 256] {
 }
 
 /// Appends the events of `bytes` to `index[..len]` / `value[..len]`: the entries read eight at a
-/// time by `word` as flag words (byte k of the word: 0x00 silent, 0x01 a +1 event, 0xFF a -1
-/// event, for entry k of the eight), entry i with index `base + i`. `index` and `value` must
-/// have room for `len + bytes.len()` events plus [`PACK_SLACK`]. Returns the new length and the
-/// number of -1 events appended.
+/// time by `word` as words of eight bytes (byte k of the word for entry k of the eight: 0x00 no
+/// event, any other byte an event with that byte as its value: 0x01 a +1 spike, 0xFF a -1 spike,
+/// or a raster byte), entry i with index `base + i`. `index` and `value` must have room for
+/// `len + bytes.len()` events plus [`PACK_SLACK`]. Returns the new length and the number of 0xFF
+/// (-1) events appended.
 #[inline(always)]
 pub(crate) fn pack_words<B: Copy + Default, V: PackValue>(
     simd: Simd,
@@ -124,7 +139,7 @@ pub(crate) fn pack_words<B: Copy + Default, V: PackValue>(
     }
 }
 
-/// [`pack_words`]' portable loop: per word, its set bytes by `trailing_zeros`.
+/// [`pack_words`]' portable loop: per word, its nonzero bytes by `trailing_zeros`.
 #[inline(always)]
 fn pack_portable<V: PackValue>(
     words: impl Iterator<Item = u64>,
@@ -138,22 +153,33 @@ fn pack_portable<V: PackValue>(
         if w == 0 {
             continue;
         }
-        // Ternary layers only; binary ones skip the (software, on baseline x86-64) popcount.
-        let minus = (w >> 1) & LOW_BITS;
+        // 0xFF bytes: the zero bytes of !w (most words have none: no popcount, which is
+        // software on baseline x86-64).
+        let minus = !nonzero_bytes(!w) & HIGH_BITS;
         if minus != 0 {
             negative += minus.count_ones() as usize;
         }
-        let mut spikes = w & LOW_BITS;
-        while spikes != 0 {
-            let b = spikes.trailing_zeros() / 8;
+        let mut set = nonzero_bytes(w);
+        while set != 0 {
+            let b = set.trailing_zeros() / 8;
             index[len] = base + 8 * k as u32 + b;
             value[len] = V::from_flag((w >> (8 * b)) as u8 as i8);
             len += 1;
-            spikes &= spikes - 1;
+            set &= set - 1;
         }
     }
     (len, negative)
 }
+
+/// Bit 7 of each nonzero byte of `w`: the low seven bits plus 0x7F carry into bit 7 exactly when
+/// one of them is set (never into the next byte), and bit 7 itself is or-ed in.
+#[inline(always)]
+fn nonzero_bytes(w: u64) -> u64 {
+    ((w & !HIGH_BITS).wrapping_add(!HIGH_BITS) | w) & HIGH_BITS
+}
+
+/// Bit 7 of each byte of a word.
+const HIGH_BITS: u64 = 0x8080_8080_8080_8080;
 
 /// [`pack_words`]' AVX2 loop: eight flags per step without a branch.
 ///
@@ -254,6 +280,41 @@ mod tests {
                         "{what}: i8 values"
                     );
                 }
+            }
+        }
+    }
+
+    /// Any nonzero byte is an event with its value (raster bytes, 0x80 and 0xFF included), in
+    /// every copy; the count of 0xFF bytes comes back.
+    #[test]
+    fn every_copy_packs_any_nonzero_byte() {
+        for len in [5, 8, 21, 64, 147] {
+            let bytes: Vec<u8> = (0..len)
+                .map(|i| match draw(len as u64, i, 6) {
+                    0 | 1 => 0,
+                    2 => 0xFF,
+                    3 => 0x80,
+                    _ => draw(len as u64 ^ 9, i, 256) as u8,
+                })
+                .collect();
+            let expect: Vec<(u32, u8)> = (bytes.iter().enumerate())
+                .filter(|&(_, &b)| b != 0)
+                .map(|(i, &b)| (7 + i as u32, b))
+                .collect();
+            let ff = bytes.iter().filter(|&&b| b == 0xFF).count();
+            for simd in Simd::available() {
+                let room = len + PACK_SLACK;
+                let (mut index, mut value) = (vec![0u32; room], vec![0u8; room]);
+                let word = |w: &[u8; 8]| u64::from_le_bytes(*w);
+                let lists = (&mut index[..], &mut value[..]);
+                let (n, minus) = pack_words(simd, &bytes, 7, word, lists, 0);
+                let got: Vec<(u32, u8)> = index[..n]
+                    .iter()
+                    .copied()
+                    .zip(value[..n].iter().copied())
+                    .collect();
+                assert_eq!(got, expect, "{simd:?} len {len}");
+                assert_eq!(minus, ff, "{simd:?} len {len}: 0xFF bytes");
             }
         }
     }

@@ -4,8 +4,8 @@
 //!
 //! The trunk depends on nothing after it, so each output position is visited once per frame, in
 //! chunks of up to eight steps (the bits of one raster byte). For a chunk, the taps (ky, kx, c) of
-//! the position's receptive field whose input fires at some step of the chunk are collected
-//! (branch-free: every tap is written, the count advances past a nonzero byte); then for each
+//! the position's receptive field whose input fires at some step of the chunk are collected (the
+//! nonzero chunk bytes of each kernel row packed eight at a time, `crate::pack`); then for each
 //! collected tap its weight row is added into the current of every step of the chunk, masked to
 //! zero at the steps where the input is silent, the currents of all steps held in registers; then
 //! the position's neurons advance through the chunk's steps in order. The masked adds run the same
@@ -31,6 +31,7 @@
 use std::ops::{Add, BitAnd, BitOr, BitXor};
 
 use crate::error::EngineError;
+use crate::pack::{PACK_SLACK, pack_words};
 use crate::simd::Simd;
 use spikedrive_model::{ConvShape, Leak};
 
@@ -39,9 +40,6 @@ pub(crate) const MAX_STEPS: usize = 64;
 
 /// Steps of one chunk: the bits of one raster byte.
 const CHUNK: usize = 8;
-
-/// Taps of a receptive field are numbered below this (24 bits beside a raster byte in a u32).
-const MAX_FAN_IN: usize = 1 << 24;
 
 /// A raster: bit t says "spike at step t". A layer's input may be bytes (frames of up to 8
 /// steps: the encoder's rasters, the largest, take an eighth of the memory) or u64 words.
@@ -172,9 +170,10 @@ pub(crate) struct RasterConv {
 /// Per-frame buffers of one conv.
 #[derive(Clone, Debug)]
 struct Scratch {
-    /// The collected taps of one position's chunk, `tap << 8 | raster byte` (one slot per tap of
-    /// a field, written branch-free).
-    taps: Vec<u32>,
+    /// The collected taps of one position's chunk: tap numbers in field order and their raster
+    /// bytes (room for every tap of a field plus the packing slack).
+    tap_index: Vec<u32>,
+    tap_byte: Vec<u8>,
     /// Membranes of one position, per padded channel.
     membrane: Vec<i32>,
     /// Synaptic ops and output spikes of each position this frame (a twin's are copied).
@@ -194,11 +193,10 @@ impl RasterConv {
     ) -> Result<RasterConv, EngineError> {
         let (ci, co, k) = (shape.in_channels, shape.out_channels, shape.kernel);
         let fan_in = ci * k * k;
-        if fan_in >= MAX_FAN_IN {
+        if u32::try_from(fan_in).is_err() {
             return Err(EngineError::Unsupported {
                 reason: format!(
-                    "{}: {fan_in} taps per receptive field (the integer engine takes fewer than \
-                     2^24)",
+                    "{}: {fan_in} taps per receptive field (the integer engine numbers them in u32)",
                     shape.name
                 ),
             });
@@ -245,7 +243,8 @@ impl RasterConv {
                 threshold: pad(threshold, i32::MAX),
             },
             scratch: Scratch {
-                taps: vec![0; fan_in],
+                tap_index: vec![0; fan_in + PACK_SLACK],
+                tap_byte: vec![0; fan_in + PACK_SLACK],
                 membrane: vec![0; channels],
                 ops: vec![0; shape.output[0] * shape.output[1]],
                 spikes: vec![0; shape.output[0] * shape.output[1]],
@@ -288,13 +287,25 @@ impl RasterConv {
     /// [`RasterConv::fire_frame`] on input rasters of type `W`.
     #[inline(always)]
     fn frame_on<W: Word>(&mut self, input: &[W], steps: usize, out: &mut [u64]) -> (u64, u64) {
-        let g = self.geometry;
+        let (g, simd) = (self.geometry, self.simd);
         self.scratch.twins.build(input, &g);
         let (neurons, scratch) = (&self.neurons, &mut self.scratch);
         // One copy per lane type and leak form (`Frame::run_with`).
         match &self.rows {
-            Rows::Narrow(rows) => Frame { g, rows, neurons }.run_with(input, steps, out, scratch),
-            Rows::Wide(rows) => Frame { g, rows, neurons }.run_with(input, steps, out, scratch),
+            Rows::Narrow(rows) => Frame {
+                g,
+                rows,
+                neurons,
+                simd,
+            }
+            .run_with(input, steps, out, scratch),
+            Rows::Wide(rows) => Frame {
+                g,
+                rows,
+                neurons,
+                simd,
+            }
+            .run_with(input, steps, out, scratch),
         }
     }
 }
@@ -321,6 +332,8 @@ struct Frame<'a, A, const L: usize> {
     g: Geometry,
     rows: &'a [[A; L]],
     neurons: &'a ConvNeurons,
+    /// The copy of the tap packing to run.
+    simd: Simd,
 }
 
 impl<A: Lane, const L: usize> Frame<'_, A, L> {
@@ -396,15 +409,16 @@ impl<A: Lane, const L: usize> Frame<'_, A, L> {
         scratch: &mut Scratch,
         leak: impl Fn(i32, i32) -> i32 + Copy,
     ) -> u64 {
-        let taps = &mut scratch.taps[..];
+        let taps = (&mut scratch.tap_index[..], &mut scratch.tap_byte[..]);
         let membrane = scratch.membrane.as_chunks_mut::<L>().0;
         membrane.fill([0; L]);
         out.fill(0);
         let mut spikes = 0;
         for first in (0..steps).step_by(CHUNK) {
-            let (n, chunk_spikes) = self.collect(input, (ox, oy), first, taps);
+            let (n, chunk_spikes) =
+                self.collect(input, (ox, oy), first, (&mut *taps.0, &mut *taps.1));
             spikes += chunk_spikes;
-            let collected = &taps[..n];
+            let collected = (&taps.0[..n], &taps.1[..n]);
             let args = (collected, &mut *membrane, &mut *out, first, leak);
             match steps - first {
                 1 => self.chunk::<1>(args),
@@ -421,31 +435,31 @@ impl<A: Lane, const L: usize> Frame<'_, A, L> {
     }
 
     /// Collects the taps of the field of (ox, oy) whose raster byte of the chunk from step
-    /// `first` is nonzero into `taps` (field order, each `tap << 8 | byte`); returns how many and
-    /// the chunk's spikes in the field.
+    /// `first` is nonzero into `taps` (tap numbers in field order, their bytes); returns how many
+    /// and the chunk's spikes in the field.
     #[inline(always)]
     fn collect<W: Word>(
         &self,
         input: &[W],
         (ox, oy): (usize, usize),
         first: usize,
-        taps: &mut [u32],
+        (index, bytes): (&mut [u32], &mut [u8]),
     ) -> (usize, u64) {
         let row_len = self.g.kernel * self.g.in_channels;
-        // Every tap is written at slot n <= its own index (< the field's taps): `min` only tells
-        // the compiler so.
-        let last = taps.len() - 1;
-        let (mut n, mut spikes) = (0, 0);
+        // A byte raster holds the frame's only chunk (`first` is 0).
+        let shift = if W::BITS == 8 { 0 } else { first };
+        let word = |rasters: &[W; 8]| {
+            (rasters.iter().enumerate())
+                .fold(0u64, |w, (k, &r)| w | (r.into() >> shift & 0xFF) << (8 * k))
+        };
+        let mut n = 0;
         for ky in 0..self.g.kernel {
             let start = self.g.field_start(ox, oy, ky);
             let row = &input[start..start + row_len];
-            for (tap, &raster) in (ky * row_len..).zip(row) {
-                let byte = (raster.into() >> first) as u8;
-                taps[n.min(last)] = (tap as u32) << 8 | u32::from(byte);
-                n += usize::from(byte != 0);
-                spikes += byte.count_ones();
-            }
+            let base = (ky * row_len) as u32;
+            (n, _) = pack_words(self.simd, row, base, word, (&mut *index, &mut *bytes), n);
         }
+        let spikes: u32 = bytes[..n].iter().map(|b| b.count_ones()).sum();
         (n, u64::from(spikes))
     }
 
@@ -455,8 +469,8 @@ impl<A: Lane, const L: usize> Frame<'_, A, L> {
     #[allow(clippy::type_complexity)]
     fn chunk<const S: usize>(
         &self,
-        (taps, membrane, out, first, leak): (
-            &[u32],
+        ((taps, bytes), membrane, out, first, leak): (
+            (&[u32], &[u8]),
             &mut [[i32; L]],
             &mut [u64],
             usize,
@@ -470,9 +484,9 @@ impl<A: Lane, const L: usize> Frame<'_, A, L> {
         for (b, v) in membrane.iter_mut().enumerate() {
             // Row t: this block's currents at step first + t, one register each.
             let mut current = [[A::default(); L]; S];
-            for &tap in taps {
-                let w = &self.rows[(tap >> 8) as usize * blocks + b];
-                let masks = A::step_masks(tap as u8);
+            for (&tap, &byte) in taps.iter().zip(bytes) {
+                let w = &self.rows[tap as usize * blocks + b];
+                let masks = A::step_masks(byte);
                 for (current, &mask) in current.iter_mut().zip(masks) {
                     for (x, &w) in current.iter_mut().zip(w) {
                         *x = *x + (w & mask);
