@@ -10,6 +10,10 @@
 //! [`HUGE_PAGE`], advised `MADV_HUGEPAGE` before it is written (Linux with transparent huge pages
 //! in `madvise` or `always` mode; elsewhere the advice is skipped and the array is just aligned);
 //! smaller arrays stay plain vectors.
+//!
+//! Such an array does not stay in the second-level cache either, so the first load of each row an
+//! event reads would wait for memory: [`Rows::prefetch`] asks for a row [`PREFETCH_AHEAD`] events
+//! before it is added (what it gained: docs/bench/engine-ab.txt, "Session 15").
 
 use std::alloc::{Layout, alloc, dealloc};
 use std::ops::Deref;

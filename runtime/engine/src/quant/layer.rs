@@ -367,30 +367,32 @@ impl TokenNeurons<'_> {
         down: Option<&[i32]>,
         wide: Option<&mut [i32]>,
     ) {
+        // A copy per neuron kind: binary neurons skip the negative threshold's compare, select
+        // and flag.
         match down {
-            None => self.with_wide(leak, |_| i32::MIN, wide),
-            Some(down) => self.with_wide(leak, |i| down[i], wide),
+            None => self.with_wide::<false>(leak, |_| i32::MIN, wide),
+            Some(down) => self.with_wide::<true>(leak, |i| down[i], wide),
         }
     }
 
     /// [`TokenNeurons::pass`] with or without wide sums.
     #[inline(always)]
-    fn with_wide(
+    fn with_wide<const TERNARY: bool>(
         self,
         leak: impl Fn(i32, i32) -> i32,
         down: impl Fn(usize) -> i32,
         wide: Option<&mut [i32]>,
     ) {
         match wide {
-            None => self.pass(leak, down, |_| 0),
-            Some(wide) => self.pass(leak, down, |i| std::mem::take(&mut wide[i])),
+            None => self.pass::<TERNARY>(leak, down, |_| 0),
+            Some(wide) => self.pass::<TERNARY>(leak, down, |i| std::mem::take(&mut wide[i])),
         }
     }
 
-    /// The branch-free update with the leak `leak(v, x)`, negative threshold `down(i)`
-    /// (`i32::MIN`: binary) and `wide(i)`, which takes neuron i's wide sum.
+    /// The branch-free update with the leak `leak(v, x)`, negative threshold `down(i)` (read
+    /// only when `TERNARY`) and `wide(i)`, which takes neuron i's wide sum.
     #[inline(always)]
-    fn pass(
+    fn pass<const TERNARY: bool>(
         self,
         leak: impl Fn(i32, i32) -> i32,
         down: impl Fn(usize) -> i32,
@@ -407,7 +409,7 @@ impl TokenNeurons<'_> {
             let sum = wide(i) + i32::from(std::mem::take(&mut partial[i]));
             let v = leak(membrane[i], (sum << self.shift) + rest[i]);
             let (up, down) = (up[i], down(i));
-            let (fire, fire_down) = (v >= up, v < up && v <= down);
+            let (fire, fire_down) = (v >= up, TERNARY && v < up && v <= down);
             let reset = if fire {
                 up
             } else if fire_down {
