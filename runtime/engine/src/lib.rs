@@ -66,6 +66,8 @@ mod pages;
 mod quant;
 mod spiking;
 mod tensors;
+#[cfg(test)]
+mod testing;
 
 pub use encoder::{episode_frame_seed, rate_uniform};
 pub use error::EngineError;

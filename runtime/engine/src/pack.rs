@@ -38,33 +38,27 @@ pub(crate) trait PackValue: Copy {
     unsafe fn store8(flags: __m128i, at: *mut Self);
 }
 
-impl PackValue for i8 {
-    #[inline(always)]
-    fn from_flag(flag: i8) -> i8 {
-        flag
-    }
+/// The byte types hold a flag's byte as it is.
+macro_rules! byte_value {
+    ($t:ty) => {
+        impl PackValue for $t {
+            #[inline(always)]
+            fn from_flag(flag: i8) -> $t {
+                flag as $t
+            }
 
-    #[cfg(target_arch = "x86_64")]
-    #[inline(always)]
-    unsafe fn store8(flags: __m128i, at: *mut i8) {
-        // SAFETY: the caller's promise: eight bytes writable at `at`.
-        unsafe { _mm_storel_epi64(at.cast(), flags) }
-    }
+            #[cfg(target_arch = "x86_64")]
+            #[inline(always)]
+            unsafe fn store8(flags: __m128i, at: *mut $t) {
+                // SAFETY: the caller's promise: eight bytes writable at `at`.
+                unsafe { _mm_storel_epi64(at.cast(), flags) }
+            }
+        }
+    };
 }
 
-impl PackValue for u8 {
-    #[inline(always)]
-    fn from_flag(flag: i8) -> u8 {
-        flag as u8
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[inline(always)]
-    unsafe fn store8(flags: __m128i, at: *mut u8) {
-        // SAFETY: the caller's promise: eight bytes writable at `at`.
-        unsafe { _mm_storel_epi64(at.cast(), flags) }
-    }
-}
+byte_value!(i8);
+byte_value!(u8);
 
 impl PackValue for f32 {
     #[inline(always)]
@@ -223,13 +217,7 @@ pub(crate) const LOW_BITS: u64 = 0x0101_0101_0101_0101;
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// A deterministic draw in 0..n for (seed, i).
-    fn draw(seed: u64, i: usize, n: u64) -> u64 {
-        let z = (seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
-            .wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        (z ^ (z >> 31)) % n
-    }
+    use crate::testing::draw;
 
     /// Every copy packs the same events as a plain filter, for lengths around the word size,
     /// densities from silent to full, both value types, after events already held.

@@ -498,13 +498,7 @@ impl IntAttention {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// A deterministic draw in 0..n for (seed, i).
-    fn draw(seed: u64, i: usize, n: u64) -> u64 {
-        let z = (seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
-            .wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        (z ^ (z >> 31)) % n
-    }
+    use crate::testing::draw;
 
     /// `len` neurons firing with probability `percent` %, ternary (-1 one time in eight) or not.
     fn spikes(seed: u64, len: usize, percent: u64, ternary: bool) -> Spikes {
