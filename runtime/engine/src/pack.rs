@@ -119,11 +119,13 @@ pub(crate) fn pack_words<B: Copy + Default, V: PackValue>(
         "event list without room for {} entries and the packing slack",
         bytes.len()
     );
-    let (words, rest) = bytes.as_chunks::<8>();
+    let (whole, rest) = bytes.as_chunks::<8>();
     let mut padded = [B::default(); 8];
     padded[..rest.len()].copy_from_slice(rest);
-    let words = words.iter().chain((!rest.is_empty()).then_some(&padded));
-    let words = words.map(word);
+    let tail = (!rest.is_empty()).then_some(&padded);
+    // Whole words by index, then the padded tail (a chained iterator tests which half it is in
+    // at every word).
+    let words = Words { whole, tail, word };
     match simd {
         Simd::Portable => pack_portable(words, base, index, value, len),
         #[cfg(target_arch = "x86_64")]
@@ -133,19 +135,40 @@ pub(crate) fn pack_words<B: Copy + Default, V: PackValue>(
     }
 }
 
+/// The words of [`pack_words`]' entries: `whole` ones, then the padded `tail`, each read by
+/// `word`.
+struct Words<'a, B, F> {
+    whole: &'a [[B; 8]],
+    tail: Option<&'a [B; 8]>,
+    word: F,
+}
+
+impl<B, F: Fn(&[B; 8]) -> u64> Words<'_, B, F> {
+    /// Calls `f(k, word k)` for every word in order.
+    #[inline(always)]
+    fn for_each(&self, mut f: impl FnMut(usize, u64)) {
+        for k in 0..self.whole.len() {
+            f(k, (self.word)(&self.whole[k]));
+        }
+        if let Some(tail) = self.tail {
+            f(self.whole.len(), (self.word)(tail));
+        }
+    }
+}
+
 /// [`pack_words`]' portable loop: per word, its nonzero bytes by `trailing_zeros`.
 #[inline(always)]
-fn pack_portable<V: PackValue>(
-    words: impl Iterator<Item = u64>,
+fn pack_portable<B, V: PackValue>(
+    words: Words<'_, B, impl Fn(&[B; 8]) -> u64>,
     base: u32,
     index: &mut [u32],
     value: &mut [V],
     mut len: usize,
 ) -> (usize, usize) {
     let mut negative = 0;
-    for (k, w) in words.enumerate() {
+    words.for_each(|k, w| {
         if w == 0 {
-            continue;
+            return;
         }
         // 0xFF bytes: the zero bytes of !w (most words have none: no popcount, which is
         // software on baseline x86-64).
@@ -161,7 +184,7 @@ fn pack_portable<V: PackValue>(
             len += 1;
             set &= set - 1;
         }
-    }
+    });
     (len, negative)
 }
 
@@ -182,8 +205,8 @@ const HIGH_BITS: u64 = 0x8080_8080_8080_8080;
 /// length the loop reaches before its last word, i.e. `len + 8 * words` slots.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,bmi1,popcnt")]
-unsafe fn pack_avx2<V: PackValue>(
-    words: impl Iterator<Item = u64>,
+unsafe fn pack_avx2<B, V: PackValue>(
+    words: Words<'_, B, impl Fn(&[B; 8]) -> u64>,
     base: u32,
     index: &mut [u32],
     value: &mut [V],
@@ -192,13 +215,14 @@ unsafe fn pack_avx2<V: PackValue>(
     let mut negative = 0;
     let (index, value) = (index.as_mut_ptr(), value.as_mut_ptr());
     let (zero, minus_one) = (_mm_setzero_si128(), _mm_set1_epi8(-1));
-    for (k, w) in words.enumerate() {
+    let (mut offset, eight) = (_mm256_set1_epi32(base as i32), _mm256_set1_epi32(8));
+    words.for_each(|_, w| {
         let flags = _mm_cvtsi64_si128(w as i64);
         let silent = _mm_movemask_epi8(_mm_cmpeq_epi8(flags, zero)) as u32;
         let set = !silent & 0xFF;
-        let minus = _mm_movemask_epi8(_mm_cmpeq_epi8(flags, minus_one)) as u32 & 0xFF;
+        // The upper eight bytes are zero, never -1: no mask needed.
+        let minus = _mm_movemask_epi8(_mm_cmpeq_epi8(flags, minus_one)) as u32;
         let lanes = _mm_cvtsi64_si128(LANES[set as usize] as i64);
-        let offset = _mm256_set1_epi32((base + 8 * k as u32) as i32);
         let indices = _mm256_add_epi32(_mm256_cvtepu8_epi32(lanes), offset);
         // SAFETY: the caller's room: eight slots from `len` (at most 8 k events so far).
         unsafe {
@@ -207,7 +231,8 @@ unsafe fn pack_avx2<V: PackValue>(
         }
         len += set.count_ones() as usize;
         negative += minus.count_ones() as usize;
-    }
+        offset = _mm256_add_epi32(offset, eight);
+    });
     (len, negative)
 }
 
