@@ -126,13 +126,21 @@ pub(crate) fn pack_words<B: Copy + Default, V: PackValue>(
     // Whole words by index, then the padded tail (a chained iterator tests which half it is in
     // at every word).
     let words = Words { whole, tail, word };
+    let slots = Slots { index, value, len };
     match simd {
-        Simd::Portable => pack_portable(words, base, index, value, len),
+        Simd::Portable => pack_portable(words, base, slots),
         #[cfg(target_arch = "x86_64")]
         // SAFETY: `Simd::Avx2` is only made on a CPU with AVX2, BMI1 and POPCNT; the room for
         // every word's eight slots was checked above (each word adds at most eight events).
-        Simd::Avx2 => unsafe { pack_avx2(words, base, index, value, len) },
+        Simd::Avx2 => unsafe { pack_avx2(words, base, slots) },
     }
+}
+
+/// The event list [`pack_words`] appends to: its slots and the events held.
+struct Slots<'a, V> {
+    index: &'a mut [u32],
+    value: &'a mut [V],
+    len: usize,
 }
 
 /// The words of [`pack_words`]' entries: `whole` ones, then the padded `tail`, each read by
@@ -161,10 +169,13 @@ impl<B, F: Fn(&[B; 8]) -> u64> Words<'_, B, F> {
 fn pack_portable<B, V: PackValue>(
     words: Words<'_, B, impl Fn(&[B; 8]) -> u64>,
     base: u32,
-    index: &mut [u32],
-    value: &mut [V],
-    mut len: usize,
+    slots: Slots<'_, V>,
 ) -> (usize, usize) {
+    let Slots {
+        index,
+        value,
+        mut len,
+    } = slots;
     let mut negative = 0;
     words.for_each(|k, w| {
         if w == 0 {
@@ -208,12 +219,10 @@ const HIGH_BITS: u64 = 0x8080_8080_8080_8080;
 unsafe fn pack_avx2<B, V: PackValue>(
     words: Words<'_, B, impl Fn(&[B; 8]) -> u64>,
     base: u32,
-    index: &mut [u32],
-    value: &mut [V],
-    mut len: usize,
+    slots: Slots<'_, V>,
 ) -> (usize, usize) {
-    let mut negative = 0;
-    let (index, value) = (index.as_mut_ptr(), value.as_mut_ptr());
+    let (index, value) = (slots.index.as_mut_ptr(), slots.value.as_mut_ptr());
+    let (mut len, mut negative) = (slots.len, 0);
     let (zero, minus_one) = (_mm_setzero_si128(), _mm_set1_epi8(-1));
     let (mut offset, eight) = (_mm256_set1_epi32(base as i32), _mm256_set1_epi32(8));
     words.for_each(|_, w| {
