@@ -6,7 +6,7 @@
 //! layer. Consumers multiply each weight row by the value; for spike values this is exact (a sign
 //! flip or a doubling), so the accumulate-only result equals the dense product bit for bit.
 
-use crate::pack::{LOW_BITS, PACK_SLACK, pack_words};
+use crate::pack::{PACK_SLACK, pack_words};
 use crate::simd::Simd;
 
 /// A preallocated list of events. Pushing never allocates as long as at most `capacity()` events
@@ -166,6 +166,9 @@ impl Events {
         dense
     }
 }
+
+/// Bit 0 of each byte of a word.
+const LOW_BITS: u64 = 0x0101_0101_0101_0101;
 
 /// The spikes held in a raster (one byte per neuron, one bit per step): its set bits.
 pub(crate) fn raster_spikes(raster: &[u8]) -> u64 {

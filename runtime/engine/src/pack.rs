@@ -245,9 +245,6 @@ unsafe fn pack_avx2<B, V: PackValue>(
     (len, negative)
 }
 
-/// Bit 0 of each byte of a word.
-pub(crate) const LOW_BITS: u64 = 0x0101_0101_0101_0101;
-
 #[cfg(test)]
 mod tests {
     use super::*;

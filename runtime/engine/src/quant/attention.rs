@@ -18,11 +18,10 @@
 //! vector, half the bytes of the membranes, which outgrow the second-level cache at the paper's
 //! sizes), i32 otherwise ([`Lanes`]).
 
-use std::ops::{Add, Mul, Shl, Shr, Sub};
-
 use spikedrive_model::Leak;
 
-use super::layer::{Spikes, for_each_nonzero};
+use super::lane::Lane;
+use super::layer::Spikes;
 use crate::attention::{AttentionShape, AttentionStep, DENSE_ROW_COINCIDENCES};
 use crate::error::EngineError;
 use crate::events::IndexSplit;
@@ -58,49 +57,6 @@ pub(crate) struct IntAttention {
     /// and by the trace as it reads them).
     fired: Vec<u8>,
     sparse: SparseRows,
-}
-
-/// An integer type of score membranes and scores (i16 or i32): the arithmetic of the dense
-/// row kernel, which the compiler vectorises in lanes of this type.
-trait Lane:
-    Copy
-    + Default
-    + PartialOrd
-    + From<i8>
-    + Add<Output = Self>
-    + Sub<Output = Self>
-    + Mul<Output = Self>
-    + Shl<u32, Output = Self>
-    + Shr<u32, Output = Self>
-{
-    /// `v` in this type; the caller's bound makes it fit.
-    fn narrow(v: i32) -> Self;
-    fn widen(self) -> i32;
-}
-
-impl Lane for i16 {
-    #[inline(always)]
-    fn narrow(v: i32) -> i16 {
-        debug_assert!(i16::try_from(v).is_ok(), "{v} outside the i16 bound");
-        v as i16
-    }
-
-    #[inline(always)]
-    fn widen(self) -> i32 {
-        i32::from(self)
-    }
-}
-
-impl Lane for i32 {
-    #[inline(always)]
-    fn narrow(v: i32) -> i32 {
-        v
-    }
-
-    #[inline(always)]
-    fn widen(self) -> i32 {
-        self
-    }
 }
 
 /// The score membranes [(i, h)][keys] and one dense row's scores [keys], in i16 when the leak is
@@ -491,6 +447,28 @@ impl IntAttention {
         for (o, &val) in o_row.iter_mut().zip(values) {
             *o += i32::from(val);
             out.value_ops += u64::from(val);
+        }
+    }
+}
+
+/// Calls `f` with the position of every nonzero flag, ascending: the flags are read eight at a
+/// time as one word (most are zero: a zero word costs one test), the set bytes of a word visited
+/// with `trailing_zeros` (a test per flag mispredicts often at a few percent set).
+#[inline(always)]
+fn for_each_nonzero(flags: &[u8], mut f: impl FnMut(usize)) {
+    let (words, tail) = flags.as_chunks::<8>();
+    for (k, word) in words.iter().enumerate() {
+        let mut bits = u64::from_le_bytes(*word);
+        while bits != 0 {
+            let b = (bits.trailing_zeros() / 8) as usize;
+            bits &= !(0xFF << (8 * b));
+            f(8 * k + b);
+        }
+    }
+    let at = words.len() * 8;
+    for (i, &flag) in tail.iter().enumerate() {
+        if flag != 0 {
+            f(at + i);
         }
     }
 }

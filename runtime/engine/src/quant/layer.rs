@@ -423,47 +423,6 @@ impl TokenNeurons<'_> {
     }
 }
 
-/// A flag of one byte, zero when unset.
-pub(crate) trait Flag: Copy {
-    fn byte(self) -> u8;
-}
-
-impl Flag for u8 {
-    #[inline(always)]
-    fn byte(self) -> u8 {
-        self
-    }
-}
-
-impl Flag for i8 {
-    #[inline(always)]
-    fn byte(self) -> u8 {
-        self as u8
-    }
-}
-
-/// Calls `f` with the position of every nonzero flag, ascending: the flags are read eight at a
-/// time as one word (most are zero: a zero word costs one test), the set bytes of a word visited
-/// with `trailing_zeros` (a test per flag mispredicts often at a few percent set).
-#[inline(always)]
-pub(crate) fn for_each_nonzero<F: Flag>(flags: &[F], mut f: impl FnMut(usize)) {
-    let (words, tail) = flags.as_chunks::<8>();
-    for (k, word) in words.iter().enumerate() {
-        let mut bits = u64::from_le_bytes(word.map(F::byte));
-        while bits != 0 {
-            let b = (bits.trailing_zeros() / 8) as usize;
-            bits &= !(0xFF << (8 * b));
-            f(8 * k + b);
-        }
-    }
-    let at = words.len() * 8;
-    for (i, &flag) in tail.iter().enumerate() {
-        if flag.byte() != 0 {
-            f(at + i);
-        }
-    }
-}
-
 /// Adds the I8 row `w` times `value` into `sum` (sign-extended sixteen at a time with AVX2).
 #[inline(always)]
 fn add_row(sum: &mut [i16], w: &[i8], value: i8) {

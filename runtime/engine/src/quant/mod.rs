@@ -10,6 +10,7 @@
 
 mod attention;
 mod encoder;
+mod lane;
 mod layer;
 mod raster;
 

@@ -28,8 +28,9 @@
 //! Counting follows the per-step definitions: synaptic ops are out channels per (input spike,
 //! valid tap), i.e. the popcounts of the receptive fields times out channels, copies included.
 
-use std::ops::{Add, BitAnd, BitOr, BitXor};
+use std::ops::{BitOr, BitXor};
 
+use super::lane::Lane;
 use crate::error::EngineError;
 use crate::pack::{PACK_SLACK, pack_words};
 use crate::simd::Simd;
@@ -79,15 +80,15 @@ pub(crate) enum Rasters<'a> {
     Words(&'a [u64]),
 }
 
-/// A lane of a layer's currents (i16 or i32).
-trait Lane: 'static + Copy + Default + Add<Output = Self> + BitAnd<Output = Self> + Into<i32> {
+/// A lane of a layer's currents (i16 or i32) with its table of step masks.
+trait MaskLane: Lane {
     /// Row t: all ones if bit t of `byte` is set, else zero (a table: one operand per step).
     fn step_masks(byte: u8) -> &'static [Self; CHUNK];
 }
 
-macro_rules! lane {
+macro_rules! mask_lane {
     ($t:ty) => {
-        impl Lane for $t {
+        impl MaskLane for $t {
             #[inline(always)]
             fn step_masks(byte: u8) -> &'static [$t; CHUNK] {
                 static MASKS: [[$t; CHUNK]; 256] = {
@@ -111,8 +112,8 @@ macro_rules! lane {
     };
 }
 
-lane!(i16);
-lane!(i32);
+mask_lane!(i16);
+mask_lane!(i32);
 
 /// Channels per block: one 256-bit register of i16 or of i32 lanes.
 const NARROW: usize = 16;
@@ -336,7 +337,7 @@ struct Frame<'a, A, const L: usize> {
     simd: Simd,
 }
 
-impl<A: Lane, const L: usize> Frame<'_, A, L> {
+impl<A: MaskLane, const L: usize> Frame<'_, A, L> {
     /// `run` with the neurons' leak as a closure of its own form: the shift form is exact in i32
     /// as in `IntNeurons::update`.
     #[inline(always)]
@@ -497,7 +498,7 @@ impl<A: Lane, const L: usize> Frame<'_, A, L> {
             let mut fired = [0u8; L];
             for (t, current) in current.iter().enumerate() {
                 for o in 0..L {
-                    let x = (current[o].into() << shift) + bias[o];
+                    let x = (current[o].widen() << shift) + bias[o];
                     let u = leak(v[o], x);
                     let fire = u >= threshold[o];
                     v[o] = u - i32::from(fire) * threshold[o];
