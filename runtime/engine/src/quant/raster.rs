@@ -22,8 +22,8 @@
 //!
 //! A position whose receptive field holds the same rasters as its left or upper neighbour's
 //! (uniform background) has the same currents, hence the same spikes: they are copied. Which
-//! fields are such twins is read from per-row prefix counts of the input positions that differ
-//! from the one a stride to their left (or above), built once per frame ([`Twins`]).
+//! fields are such twins is read from per-row bit sets of the input positions that differ from the
+//! one a stride to their left (or above), built once per frame ([`Twins`]).
 //!
 //! Counting follows the per-step definitions: synaptic ops are out channels per (input spike,
 //! valid tap), i.e. the popcounts of the receptive fields times out channels, copies included.
@@ -194,6 +194,14 @@ impl RasterConv {
     ) -> Result<RasterConv, EngineError> {
         let (ci, co, k) = (shape.in_channels, shape.out_channels, shape.kernel);
         let fan_in = ci * k * k;
+        if !(1..=MAX_KERNEL).contains(&k) {
+            return Err(EngineError::Unsupported {
+                reason: format!(
+                    "{}: kernel {k} (the integer engine's convs take sides 1 to {MAX_KERNEL})",
+                    shape.name
+                ),
+            });
+        }
         if u32::try_from(fan_in).is_err() {
             return Err(EngineError::Unsupported {
                 reason: format!(
@@ -368,10 +376,11 @@ impl<A: MaskLane, const L: usize> Frame<'_, A, L> {
         let (co, width) = (self.g.out_channels, self.g.output[1]);
         let (mut ops, mut spikes) = (0, 0);
         for ox in 0..self.g.output[0] {
+            scratch.twins.begin_row(&self.g, ox);
             for oy in 0..width {
                 let p = ox * width + oy;
                 // The left neighbour, else the one above, when it saw the same rasters.
-                let twin = if scratch.twins.left_twin(&self.g, ox, oy) {
+                let twin = if scratch.twins.left_twin(&self.g, oy) {
                     Some(p - 1)
                 } else if scratch.twins.up_twin(&self.g, ox, oy) {
                     Some(p - width)
@@ -380,9 +389,10 @@ impl<A: MaskLane, const L: usize> Frame<'_, A, L> {
                 };
                 (scratch.ops[p], scratch.spikes[p]) = match twin {
                     Some(q) => {
-                        // A few values: a loop, not a call to memmove.
-                        for o in 0..co {
-                            out[p * co + o] = out[q * co + o];
+                        // The twin lies before p: disjoint halves, copied without a memmove call.
+                        let (before, from_p) = out.split_at_mut(p * co);
+                        for (o, &r) in from_p[..co].iter_mut().zip(&before[q * co..][..co]) {
+                            *o = r;
                         }
                         (scratch.ops[q], scratch.spikes[q])
                     }
@@ -513,17 +523,25 @@ impl<A: MaskLane, const L: usize> Frame<'_, A, L> {
     }
 }
 
-/// Per input row x, per column y: the input positions before y in row x whose rasters differ
-/// from the position `stride` columns to their left (`left`) or `stride` rows above (`up`), for
-/// positions that have one; [rows][columns + 1]. Two horizontally adjacent output fields are
-/// equal exactly when none of the later field's positions differs from its left-hand partner,
-/// which is one difference of prefix counts per kernel row.
+/// Which input positions differ from the one `stride` columns to their left (`left`) or `stride`
+/// rows above (`up`): per input row one bit per position, in whole u64 words plus one of padding,
+/// so that any run of up to [`MAX_KERNEL`] bits lies in two adjacent words. Bit y of row x's `up`
+/// bits is position (x, y) against (x - stride, y); bit i of its `left` bits is (x, i + stride)
+/// against (x, i), so that each row is one comparison of two runs of positions. Two horizontally
+/// adjacent output fields are equal exactly when none of the later field's positions differs from
+/// its left-hand partner: with the field's kernel rows ORed once per output row
+/// ([`Twins::begin_row`]), one bit-range test per field.
 ///
 /// Positions whose rasters fit a u32 (the encoder's three bytes) are compared by key.
 #[derive(Clone, Debug)]
 struct Twins {
-    left: Vec<u32>,
-    up: Vec<u32>,
+    /// Words per input row.
+    words: usize,
+    left: Vec<u64>,
+    up: Vec<u64>,
+    /// The ORs of `left` and `up` over the kernel rows of the output row last begun.
+    row_left: Vec<u64>,
+    row_up: Vec<u64>,
     /// Per input position, its rasters in one u32 when they fit: equal exactly when the rasters
     /// are, one comparison instead of one per channel (allocated for inputs of
     /// [`KEYED_CHANNELS`] channels only).
@@ -533,18 +551,24 @@ struct Twins {
 /// Channels of the inputs whose byte rasters are compared by key (the encoders' three).
 const KEYED_CHANNELS: usize = 3;
 
+/// The largest kernel side: a field row's bits must fit the window [`range_clear`] reads.
+pub(crate) const MAX_KERNEL: usize = 64;
+
 impl Twins {
     fn new(input: [usize; 2], in_channels: usize) -> Twins {
-        let len = input[0] * (input[1] + 1);
+        let words = input[1].div_ceil(64) + 1;
         let keyed = in_channels == KEYED_CHANNELS;
         Twins {
-            left: vec![0; len],
-            up: vec![0; len],
+            words,
+            left: vec![0; input[0] * words],
+            up: vec![0; input[0] * words],
+            row_left: vec![0; words],
+            row_up: vec![0; words],
             keys: vec![0; if keyed { input[0] * input[1] } else { 0 }],
         }
     }
 
-    /// The counts of this frame's `input` rasters. The trunk's input widths have a copy each
+    /// The bits of this frame's `input` rasters. The trunk's input widths have a copy each
     /// (the comparison of a position's rasters unrolled).
     #[inline(always)]
     fn build<W: Word>(&mut self, input: &[W], g: &Geometry) {
@@ -553,14 +577,11 @@ impl Twins {
             3 => self.build_fixed::<W, 3>(input, g),
             8 => self.build_fixed::<W, 8>(input, g),
             16 => self.build_fixed::<W, 16>(input, g),
-            ci => self.build_with(g, |a, b| {
-                let (a, b) = (&input[a * ci..][..ci], &input[b * ci..][..ci]);
-                differs(a, b)
-            }),
+            _ => self.build_any(input, g),
         }
     }
 
-    /// The counts of `CI` channels of rasters whose bits fit a key.
+    /// The bits of `CI` channels of rasters whose bits fit a key.
     #[inline(always)]
     fn build_keyed<W: Word, const CI: usize>(&mut self, input: &[W], g: &Geometry) {
         debug_assert!(CI as u32 * W::BITS <= u32::BITS);
@@ -568,61 +589,126 @@ impl Twins {
         for (k, position) in keys.iter_mut().zip(input.as_chunks::<CI>().0) {
             *k = key::<W>(position);
         }
-        self.build_with(g, |a, b| keys[a] != keys[b]);
+        self.build_on(g, &keys, |a, b| a != b);
         self.keys = keys;
     }
 
     #[inline(always)]
     fn build_fixed<W: Word, const CI: usize>(&mut self, input: &[W], g: &Geometry) {
-        let positions = input.as_chunks::<CI>().0;
-        self.build_with(g, |a, b| differs(&positions[a], &positions[b]));
+        self.build_on(g, input.as_chunks::<CI>().0, |a, b| differs(a, b));
     }
 
-    /// The counts with `differ(a, b)` telling whether input positions a and b differ.
+    /// The bits of the positions `positions` (one element each, row by row) with `differ`.
     #[inline(always)]
-    fn build_with(&mut self, g: &Geometry, differ: impl Fn(usize, usize) -> bool) {
-        let ([h, w], s) = (g.input, g.stride);
+    fn build_on<P>(&mut self, g: &Geometry, positions: &[P], differ: impl Fn(&P, &P) -> bool) {
+        self.build_with(
+            g,
+            |row: usize, partner: usize, n: usize, bits: &mut [u64]| {
+                let (a, b) = (&positions[row..][..n], &positions[partner..][..n]);
+                set_bits(bits, n, |i| differ(&a[i], &b[i]));
+            },
+        );
+    }
+
+    fn build_any<W: Word>(&mut self, input: &[W], g: &Geometry) {
+        let ci = g.in_channels;
+        let position = |p: usize| &input[p * ci..][..ci];
+        self.build_with(
+            g,
+            |row: usize, partner: usize, n: usize, bits: &mut [u64]| {
+                set_bits(bits, n, |i| {
+                    differs(position(row + i), position(partner + i))
+                });
+            },
+        );
+    }
+
+    /// The bits of every row, `compare(row, partner, n, bits)` setting bit i of `bits` to whether
+    /// input positions `row + i` and `partner + i` differ, for i < n (the other bits clear).
+    /// Bit i of a row's `left` bits compares column i + stride with column i; bit y of its `up`
+    /// bits compares it with the row `stride` above (rows without one: clear).
+    #[inline(always)]
+    fn build_with(
+        &mut self,
+        g: &Geometry,
+        mut compare: impl FnMut(usize, usize, usize, &mut [u64]),
+    ) {
+        let ([h, w], s, words) = (g.input, g.stride, self.words);
         for x in 0..h {
+            let row = x * w;
             let (left, up) = (
-                &mut self.left[x * (w + 1)..][..w + 1],
-                &mut self.up[x * (w + 1)..][..w + 1],
+                &mut self.left[x * words..][..words],
+                &mut self.up[x * words..][..words],
             );
-            let (mut l, mut u) = (0, 0);
-            for y in 0..w {
-                (left[y], up[y]) = (l, u);
-                let p = x * w + y;
-                if y >= s {
-                    l += u32::from(differ(p, p - s));
-                }
-                if x >= s {
-                    u += u32::from(differ(p, p - s * w));
-                }
+            compare(row + s, row, w.saturating_sub(s), left);
+            if x >= s {
+                compare(row, row - s * w, w, up);
+            } else {
+                up.fill(0);
             }
-            (left[w], up[w]) = (l, u);
         }
     }
 
-    /// Whether the field of (ox, oy) equals that of (ox, oy - 1).
+    /// ORs the bits of the kernel rows of output row `ox`, for [`Twins::left_twin`] and
+    /// [`Twins::up_twin`] on its fields.
     #[inline(always)]
-    fn left_twin(&self, g: &Geometry, ox: usize, oy: usize) -> bool {
-        oy > 0 && Twins::none_differ(&self.left, g, ox, oy)
+    fn begin_row(&mut self, g: &Geometry, ox: usize) {
+        let words = self.words;
+        self.row_left.fill(0);
+        self.row_up.fill(0);
+        for x in ox * g.stride..ox * g.stride + g.kernel {
+            let (left, up) = (
+                &self.left[x * words..][..words],
+                &self.up[x * words..][..words],
+            );
+            for ((o, &l), (p, &u)) in self
+                .row_left
+                .iter_mut()
+                .zip(left)
+                .zip(self.row_up.iter_mut().zip(up))
+            {
+                *o |= l;
+                *p |= u;
+            }
+        }
     }
 
-    /// Whether the field of (ox, oy) equals that of (ox - 1, oy).
+    /// Whether the field of (ox, oy) equals that of (ox, oy - 1), `ox` the row last begun.
+    #[inline(always)]
+    fn left_twin(&self, g: &Geometry, oy: usize) -> bool {
+        // Bit i of the left bits compares column i + stride with column i.
+        oy > 0 && range_clear(&self.row_left, (oy - 1) * g.stride, g.kernel)
+    }
+
+    /// Whether the field of (ox, oy) equals that of (ox - 1, oy), `ox` the row last begun.
     #[inline(always)]
     fn up_twin(&self, g: &Geometry, ox: usize, oy: usize) -> bool {
-        ox > 0 && Twins::none_differ(&self.up, g, ox, oy)
+        ox > 0 && range_clear(&self.row_up, oy * g.stride, g.kernel)
     }
+}
 
-    /// No position of the field of (ox, oy) is counted in `prefix`.
-    #[inline(always)]
-    fn none_differ(prefix: &[u32], g: &Geometry, ox: usize, oy: usize) -> bool {
-        let (k, s, w) = (g.kernel, g.stride, g.input[1]);
-        (0..k).all(|ky| {
-            let row = &prefix[(ox * s + ky) * (w + 1)..][..w + 1];
-            row[oy * s + k] == row[oy * s]
-        })
+/// Sets bit i of `bits` to `differ(i)` for i < n and clears the others, a word at a time.
+#[inline(always)]
+fn set_bits(bits: &mut [u64], n: usize, differ: impl Fn(usize) -> bool) {
+    for (j, word) in bits.iter_mut().enumerate() {
+        let (lo, hi) = (64 * j, n.min(64 * (j + 1)));
+        let mut w = 0;
+        for i in lo..hi {
+            w |= u64::from(differ(i)) << (i - lo);
+        }
+        *word = w;
     }
+}
+
+/// Whether bits `start..start + len` (`len` <= [`MAX_KERNEL`]) of `bits` are all clear; the
+/// word after the one holding `start` must exist.
+#[inline(always)]
+fn range_clear(bits: &[u64], start: usize, len: usize) -> bool {
+    let (i, offset) = (start / 64, start % 64);
+    // The two words' bits from `start` on; `<< 1 << 63 - offset` is 0 at offset 0.
+    let window = bits[i] >> offset | bits[i + 1] << 1 << (63 - offset);
+    debug_assert!((1..=MAX_KERNEL).contains(&len));
+    window & (u64::MAX >> (64 - len)) == 0
 }
 
 /// The key of one position's rasters (channel c in bits `c * W::BITS..`; they must fit a u32).
@@ -851,6 +937,9 @@ mod tests {
             (8, 3, 2, [15, 13], 12),
             (16, 3, 1, [9, 10], 20),
             (5, 2, 1, [6, 7], 6),
+            // Rows of several bit words: fields across the words' boundaries.
+            (3, 5, 3, [14, 140], 40),
+            (8, 7, 1, [9, 131], 30),
         ] {
             let shape = shape(ci, 4, k, s, input);
             let conv = RasterConv::new(
@@ -879,12 +968,14 @@ mod tests {
             };
             let (mut left, mut up) = (0, 0);
             for ox in 0..shape.output[0] {
+                twins.begin_row(&g, ox);
+                byte_twins.begin_row(&g, ox);
                 for oy in 0..shape.output[1] {
                     let l = oy > 0 && field(ox, oy) == field(ox, oy - 1);
                     let u = ox > 0 && field(ox, oy) == field(ox - 1, oy);
                     for (twins, width) in [(&twins, "words"), (&byte_twins, "bytes")] {
                         let at = format!("ci {ci} ({ox}, {oy}) {width}");
-                        assert_eq!(twins.left_twin(&g, ox, oy), l, "{at} left");
+                        assert_eq!(twins.left_twin(&g, oy), l, "{at} left");
                         assert_eq!(twins.up_twin(&g, ox, oy), u, "{at} up");
                     }
                     (left, up) = (left + usize::from(l), up + usize::from(u));
