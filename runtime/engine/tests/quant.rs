@@ -182,7 +182,7 @@ fn a_general_tau_and_a_firing_attention_match_the_oracle() {
     }
 }
 
-/// Frames of more than eight steps: the encoders' rasters are u64 words, not bytes, and the
+/// Frames of more than eight steps: the trunks' rasters are u64 words, not bytes, and the
 /// trunk convolutions run chunks of eight steps and a remainder.
 #[test]
 fn frames_of_more_than_eight_steps_match_the_oracle() {

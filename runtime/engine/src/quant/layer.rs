@@ -14,6 +14,7 @@
 //! is associative while nothing overflows, so the sums, hence the spikes, are exactly the i32
 //! ones.
 
+use super::raster::Word;
 use crate::error::EngineError;
 use crate::events::IndexSplit;
 use crate::pack::{PACK_SLACK, pack_words};
@@ -55,8 +56,8 @@ impl Spikes {
         }
     }
 
-    /// The spikes (value 1) of step `t` of a layer's `rasters` (bit t of one u64 per neuron).
-    pub(crate) fn set_step(&mut self, rasters: &[u64], t: usize) {
+    /// The spikes (value 1) of step `t` of a layer's `rasters` (bit t of one raster per neuron).
+    pub(crate) fn set_step<W: Word>(&mut self, rasters: &[W], t: usize) {
         // Every neuron's index is written, the length advances past a spike: no branch per
         // neuron (which mispredicts at a few percent firing).
         self.clear();
@@ -66,7 +67,7 @@ impl Spikes {
         for (i, &r) in rasters.iter().enumerate() {
             // n <= i: `min` only tells the compiler so.
             index[n.min(i)] = i as u32;
-            n += (r >> t & 1) as usize;
+            n += (r.into() >> t & 1) as usize;
         }
         value[..n].fill(1);
         self.len = n;

@@ -17,7 +17,7 @@ mod raster;
 use attention::IntAttention;
 use encoder::IntEncoder;
 use layer::{IntLinear, IntNeurons, Rest, Spikes, Sums, merge_counts};
-use raster::{MAX_STEPS, RasterConv, Rasters, Word, step_events};
+use raster::{MAX_STEPS, RasterConv, Word, step_events};
 
 use crate::attention::AttentionShape;
 use crate::decoder::PopulationDecoder;
@@ -34,12 +34,11 @@ struct Synaptic {
     layer: usize,
 }
 
-/// One trunk convolution, its ledger index and its output rasters of the frame.
+/// One trunk convolution and its ledger index.
 #[derive(Clone, Debug)]
 struct TrunkConv {
     kernel: RasterConv,
     layer: usize,
-    raster: Vec<u64>,
 }
 
 /// One modality: encoder and conv stack, run over the whole frame before the other layers (they
@@ -48,41 +47,39 @@ struct TrunkConv {
 struct IntTrunk {
     encoder: IntEncoder,
     encoder_layer: usize,
-    /// The encoder's rasters of the frame.
-    input: EncoderRasters,
     convs: Vec<TrunkConv>,
+    rasters: TrunkRasters,
     tokens: Spikes,
 }
 
-/// An encoder's rasters: bytes when the frame's steps fit (an eighth of the memory for the
-/// trunk's largest layer), else u64 words.
+/// A trunk's rasters of the frame, the encoder's and then each conv's: bytes when the frame's
+/// steps fit (an eighth of the memory of words, and the trunk's layers are the network's
+/// largest), else u64 words. One width for the whole trunk, so that each conv reads and writes
+/// rasters of the same width.
 #[derive(Clone, Debug)]
-enum EncoderRasters {
-    Bytes(Vec<u8>),
-    Words(Vec<u64>),
+enum TrunkRasters {
+    Bytes(Vec<Vec<u8>>),
+    Words(Vec<Vec<u64>>),
 }
 
-impl EncoderRasters {
-    /// `len` rasters of `steps` steps.
-    fn new(len: usize, steps: usize) -> EncoderRasters {
-        if steps <= 8 {
-            EncoderRasters::Bytes(vec![0; len])
+impl TrunkRasters {
+    /// Rasters of `steps` steps for layers of `neurons` neurons each.
+    fn new(neurons: &[usize], steps: usize) -> TrunkRasters {
+        fn layers<W: Word>(neurons: &[usize]) -> Vec<Vec<W>> {
+            neurons.iter().map(|&n| vec![W::default(); n]).collect()
+        }
+        if steps <= u8::BITS as usize {
+            TrunkRasters::Bytes(layers(neurons))
         } else {
-            EncoderRasters::Words(vec![0; len])
+            TrunkRasters::Words(layers(neurons))
         }
     }
 
-    fn len(&self) -> usize {
+    /// The spikes of step `t` of the last layer into `tokens`.
+    fn last_step(&self, tokens: &mut Spikes, t: usize) {
         match self {
-            EncoderRasters::Bytes(r) => r.len(),
-            EncoderRasters::Words(r) => r.len(),
-        }
-    }
-
-    fn rasters(&self) -> Rasters<'_> {
-        match self {
-            EncoderRasters::Bytes(r) => Rasters::Bytes(r),
-            EncoderRasters::Words(r) => Rasters::Words(r),
+            TrunkRasters::Bytes(r) => tokens.set_step(r.last().map_or(&[], Vec::as_slice), t),
+            TrunkRasters::Words(r) => tokens.set_step(r.last().map_or(&[], Vec::as_slice), t),
         }
     }
 }
@@ -211,6 +208,8 @@ impl Builder<'_> {
         );
         let encoder_layer = layers.register(&format!("enc.{prefix}"), encoder.neurons(), 0);
         let mut convs = Vec::with_capacity(trunk.convs.len());
+        // The encoder's neurons, then each conv's.
+        let mut neurons = vec![encoder.neurons()];
         for shape in &trunk.convs {
             let tensor = |kind: &str| format!("{}.{kind}", shape.name);
             let kernel = RasterConv::new(
@@ -226,16 +225,15 @@ impl Builder<'_> {
             convs.push(TrunkConv {
                 kernel,
                 layer: layers.register(&shape.name, n, dense),
-                raster: vec![0; n],
             });
+            neurons.push(n);
         }
-        let last = convs.last().map_or(0, |c| c.raster.len());
         Ok(IntTrunk {
-            input: EncoderRasters::new(encoder.neurons(), self.steps),
+            rasters: TrunkRasters::new(&neurons, self.steps),
+            tokens: Spikes::with_capacity(neurons.last().copied().unwrap_or(0)),
             encoder,
             encoder_layer,
             convs,
-            tokens: Spikes::with_capacity(last),
         })
     }
 }
@@ -465,8 +463,7 @@ impl QuantNet {
     fn step(&mut self, t: usize, layers: &mut Layers, mut trace: Option<&mut Trace>) {
         let tr = &mut trace;
         for trunk in [&mut self.bev, &mut self.lidar] {
-            let last = trunk.convs.last().expect("a trunk has convs");
-            trunk.tokens.set_step(&last.raster, t);
+            trunk.rasters.last_step(&mut trunk.tokens, t);
         }
         linear_step(
             &mut self.embed_bev,
@@ -583,41 +580,45 @@ fn booked(layers: &mut Layers, layer: usize, neurons: usize, spikes: u64) {
 }
 
 /// All `steps` of one trunk: the encoder's rasters, then each conv on the rasters before.
-fn trunk_frame(
-    trunk: &mut IntTrunk,
+fn trunk_frame(trunk: &mut IntTrunk, steps: usize, layers: &mut Layers, trace: Option<&mut Trace>) {
+    let IntTrunk {
+        encoder,
+        encoder_layer,
+        convs,
+        rasters,
+        ..
+    } = trunk;
+    let trunk = (encoder, *encoder_layer, &mut convs[..]);
+    match rasters {
+        TrunkRasters::Bytes(r) => trunk_frame_on(trunk, r, steps, layers, trace),
+        TrunkRasters::Words(r) => trunk_frame_on(trunk, r, steps, layers, trace),
+    }
+}
+
+/// [`trunk_frame`] on rasters of type `W`: `rasters[0]` the encoder's, `rasters[i + 1]` conv i's.
+fn trunk_frame_on<W: Word>(
+    (encoder, encoder_layer, convs): (&mut IntEncoder, usize, &mut [TrunkConv]),
+    rasters: &mut [Vec<W>],
     steps: usize,
     layers: &mut Layers,
     mut trace: Option<&mut Trace>,
 ) {
-    let (degrees, mut input_spikes) = match &mut trunk.input {
-        EncoderRasters::Bytes(r) => trunk.encoder.encode(steps, r),
-        EncoderRasters::Words(r) => trunk.encoder.encode(steps, r),
-    };
-    layers[trunk.encoder_layer].counts.macs += degrees;
-    booked(
-        layers,
-        trunk.encoder_layer,
-        trunk.input.len() * steps,
-        input_spikes,
-    );
-    let layer = trunk.encoder_layer;
-    match &trunk.input {
-        EncoderRasters::Bytes(r) => record_rasters(trace.as_deref_mut(), layer, steps, r),
-        EncoderRasters::Words(r) => record_rasters(trace.as_deref_mut(), layer, steps, r),
-    }
-    for i in 0..trunk.convs.len() {
-        let (done, rest) = trunk.convs.split_at_mut(i);
-        let input = done
-            .last()
-            .map_or(trunk.input.rasters(), |prev| Rasters::Words(&prev.raster));
-        let conv = &mut rest[0];
-        let (ops, spikes) = conv.kernel.fire_frame(input, steps, &mut conv.raster);
+    let (encoded, outputs) = rasters.split_at_mut(1);
+    let encoded = &mut encoded[0];
+    let (degrees, mut input_spikes) = encoder.encode(steps, encoded);
+    layers[encoder_layer].counts.macs += degrees;
+    booked(layers, encoder_layer, encoded.len() * steps, input_spikes);
+    record_rasters(trace.as_deref_mut(), encoder_layer, steps, encoded);
+    let mut input: &[W] = encoded;
+    for (conv, out) in convs.iter_mut().zip(outputs) {
+        let (ops, spikes) = conv.kernel.fire_frame(W::frame(input, out), steps);
         let counts = &mut layers[conv.layer].counts;
         counts.input_events += input_spikes;
         counts.synaptic_ops += ops;
         input_spikes = spikes;
-        booked(layers, conv.layer, conv.raster.len() * steps, input_spikes);
-        record_rasters(trace.as_deref_mut(), conv.layer, steps, &conv.raster);
+        booked(layers, conv.layer, out.len() * steps, input_spikes);
+        record_rasters(trace.as_deref_mut(), conv.layer, steps, out);
+        input = out;
     }
 }
 

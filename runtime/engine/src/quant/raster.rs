@@ -42,8 +42,9 @@ pub(crate) const MAX_STEPS: usize = 64;
 /// Steps of one chunk: the bits of one raster byte.
 const CHUNK: usize = 8;
 
-/// A raster: bit t says "spike at step t". A layer's input may be bytes (frames of up to 8
-/// steps: the encoder's rasters, the largest, take an eighth of the memory) or u64 words.
+/// A raster: bit t says "spike at step t". A trunk's rasters are bytes in frames of up to 8
+/// steps (an eighth of the memory of words: the trunk's layers are the network's largest) or u64
+/// words.
 pub(crate) trait Word:
     'static + Copy + Default + PartialEq + BitXor<Output = Self> + BitOr<Output = Self> + Into<u64>
 {
@@ -52,6 +53,12 @@ pub(crate) trait Word:
 
     /// The raster of `bits` (no bits at or above this type's width).
     fn from_bits(bits: u64) -> Self;
+
+    /// A conv's input and output rasters of one frame, of this width.
+    fn frame<'a>(input: &'a [Self], out: &'a mut [Self]) -> FrameRasters<'a>;
+
+    /// Steps `first..first + 8` of eight rasters as the bytes of a word (raster k in byte k).
+    fn chunk_bytes(rasters: &[Self; 8], first: usize) -> u64;
 }
 
 impl Word for u8 {
@@ -62,6 +69,17 @@ impl Word for u8 {
         debug_assert!(bits >> 8 == 0, "a byte raster holds eight steps");
         bits as u8
     }
+
+    fn frame<'a>(input: &'a [u8], out: &'a mut [u8]) -> FrameRasters<'a> {
+        FrameRasters::Bytes(input, out)
+    }
+
+    /// A byte raster holds the frame's only chunk (`first` is 0): one load.
+    #[inline(always)]
+    fn chunk_bytes(rasters: &[u8; 8], first: usize) -> u64 {
+        debug_assert_eq!(first, 0);
+        u64::from_le_bytes(*rasters)
+    }
 }
 
 impl Word for u64 {
@@ -71,13 +89,22 @@ impl Word for u64 {
     fn from_bits(bits: u64) -> u64 {
         bits
     }
+
+    fn frame<'a>(input: &'a [u64], out: &'a mut [u64]) -> FrameRasters<'a> {
+        FrameRasters::Words(input, out)
+    }
+
+    #[inline(always)]
+    fn chunk_bytes(rasters: &[u64; 8], first: usize) -> u64 {
+        (rasters.iter().enumerate()).fold(0, |w, (k, &r)| w | (r >> first & 0xFF) << (8 * k))
+    }
 }
 
-/// The input rasters of a conv, of either width.
-#[derive(Clone, Copy, Debug)]
-pub(crate) enum Rasters<'a> {
-    Bytes(&'a [u8]),
-    Words(&'a [u64]),
+/// The input and output rasters of a conv's frame, both of one width.
+#[derive(Debug)]
+pub(crate) enum FrameRasters<'a> {
+    Bytes(&'a [u8], &'a mut [u8]),
+    Words(&'a [u64], &'a mut [u64]),
 }
 
 /// A lane of a layer's currents (i16 or i32) with its table of step masks.
@@ -274,28 +301,32 @@ impl RasterConv {
     }
 
     simd_copies! {
-        /// All `steps` (<= [`MAX_STEPS`]) of the frame: input rasters ([first][second][in]) in,
-        /// output rasters ([first][second][out], overwritten) out; returns the synaptic ops and
-        /// the output spikes.
+        /// All `steps` (<= [`MAX_STEPS`], and at most the rasters' width) of the frame: input
+        /// rasters ([first][second][in]) in, output rasters ([first][second][out], overwritten)
+        /// out; returns the synaptic ops and the output spikes.
         pub(crate) fn fire_frame(
             &mut self,
-            input: Rasters<'_>,
+            rasters: FrameRasters<'_>,
             steps: usize,
-            out: &mut [u64],
         ) -> (u64, u64) = fire_frame_avx2 => fire_frame_pass, by self.simd
     }
 
     #[inline(always)]
-    fn fire_frame_pass(&mut self, input: Rasters<'_>, steps: usize, out: &mut [u64]) -> (u64, u64) {
-        match input {
-            Rasters::Bytes(input) => self.frame_on(input, steps, out),
-            Rasters::Words(input) => self.frame_on(input, steps, out),
+    fn fire_frame_pass(&mut self, rasters: FrameRasters<'_>, steps: usize) -> (u64, u64) {
+        match rasters {
+            FrameRasters::Bytes(input, out) => self.frame_on(input, steps, out),
+            FrameRasters::Words(input, out) => self.frame_on(input, steps, out),
         }
     }
 
-    /// [`RasterConv::fire_frame`] on input rasters of type `W`.
+    /// [`RasterConv::fire_frame`] on rasters of type `W`.
     #[inline(always)]
-    fn frame_on<W: Word>(&mut self, input: &[W], steps: usize, out: &mut [u64]) -> (u64, u64) {
+    fn frame_on<W: Word>(&mut self, input: &[W], steps: usize, out: &mut [W]) -> (u64, u64) {
+        debug_assert!(
+            steps <= W::BITS as usize,
+            "{steps} steps in rasters of {}",
+            W::BITS
+        );
         let (g, simd) = (self.geometry, self.simd);
         self.scratch.twins.build(input, &g);
         let (neurons, scratch) = (&self.neurons, &mut self.scratch);
@@ -353,7 +384,7 @@ impl<A: MaskLane, const L: usize> Frame<'_, A, L> {
         &self,
         input: &[W],
         steps: usize,
-        out: &mut [u64],
+        out: &mut [W],
         scratch: &mut Scratch,
     ) -> (u64, u64) {
         match self.neurons.leak {
@@ -369,7 +400,7 @@ impl<A: MaskLane, const L: usize> Frame<'_, A, L> {
         &self,
         input: &[W],
         steps: usize,
-        out: &mut [u64],
+        out: &mut [W],
         scratch: &mut Scratch,
         leak: impl Fn(i32, i32) -> i32 + Copy,
     ) -> (u64, u64) {
@@ -399,7 +430,10 @@ impl<A: MaskLane, const L: usize> Frame<'_, A, L> {
                     None => {
                         let out = &mut out[p * co..(p + 1) * co];
                         let ops = self.position(input, (ox, oy), steps, out, scratch, leak);
-                        (ops, out.iter().map(|r| u64::from(r.count_ones())).sum())
+                        (
+                            ops,
+                            out.iter().map(|&r| u64::from(r.into().count_ones())).sum(),
+                        )
                     }
                 };
                 ops += scratch.ops[p];
@@ -416,14 +450,14 @@ impl<A: MaskLane, const L: usize> Frame<'_, A, L> {
         input: &[W],
         (ox, oy): (usize, usize),
         steps: usize,
-        out: &mut [u64],
+        out: &mut [W],
         scratch: &mut Scratch,
         leak: impl Fn(i32, i32) -> i32 + Copy,
     ) -> u64 {
         let taps = (&mut scratch.tap_index[..], &mut scratch.tap_byte[..]);
         let membrane = scratch.membrane.as_chunks_mut::<L>().0;
         membrane.fill([0; L]);
-        out.fill(0);
+        out.fill(W::default());
         let mut spikes = 0;
         for first in (0..steps).step_by(CHUNK) {
             let (n, chunk_spikes) =
@@ -432,14 +466,14 @@ impl<A: MaskLane, const L: usize> Frame<'_, A, L> {
             let collected = (&taps.0[..n], &taps.1[..n]);
             let args = (collected, &mut *membrane, &mut *out, first, leak);
             match steps - first {
-                1 => self.chunk::<1>(args),
-                2 => self.chunk::<2>(args),
-                3 => self.chunk::<3>(args),
-                4 => self.chunk::<4>(args),
-                5 => self.chunk::<5>(args),
-                6 => self.chunk::<6>(args),
-                7 => self.chunk::<7>(args),
-                _ => self.chunk::<8>(args),
+                1 => self.chunk::<W, 1>(args),
+                2 => self.chunk::<W, 2>(args),
+                3 => self.chunk::<W, 3>(args),
+                4 => self.chunk::<W, 4>(args),
+                5 => self.chunk::<W, 5>(args),
+                6 => self.chunk::<W, 6>(args),
+                7 => self.chunk::<W, 7>(args),
+                _ => self.chunk::<W, 8>(args),
             }
         }
         spikes * self.g.out_channels as u64
@@ -457,12 +491,7 @@ impl<A: MaskLane, const L: usize> Frame<'_, A, L> {
         (index, bytes): (&mut [u32], &mut [u8]),
     ) -> (usize, u64) {
         let row_len = self.g.kernel * self.g.in_channels;
-        // A byte raster holds the frame's only chunk (`first` is 0).
-        let shift = if W::BITS == 8 { 0 } else { first };
-        let word = |rasters: &[W; 8]| {
-            (rasters.iter().enumerate())
-                .fold(0u64, |w, (k, &r)| w | (r.into() >> shift & 0xFF) << (8 * k))
-        };
+        let word = |rasters: &[W; 8]| W::chunk_bytes(rasters, first);
         let mut n = 0;
         for ky in 0..self.g.kernel {
             let start = self.g.field_start(ox, oy, ky);
@@ -478,12 +507,12 @@ impl<A: MaskLane, const L: usize> Frame<'_, A, L> {
     /// (per block) carried, spikes into bits `first..first + S` of `out`.
     #[inline(always)]
     #[allow(clippy::type_complexity)]
-    fn chunk<const S: usize>(
+    fn chunk<W: Word, const S: usize>(
         &self,
         ((taps, bytes), membrane, out, first, leak): (
             (&[u32], &[u8]),
             &mut [[i32; L]],
-            &mut [u64],
+            &mut [W],
             usize,
             impl Fn(i32, i32) -> i32,
         ),
@@ -517,7 +546,7 @@ impl<A: MaskLane, const L: usize> Frame<'_, A, L> {
             }
             let channels = out.len().saturating_sub(b * L).min(L);
             for (o, &f) in out[b * L..][..channels].iter_mut().zip(&fired) {
-                *o |= u64::from(f) << first;
+                *o = *o | W::from_bits(u64::from(f) << first);
             }
         }
     }
@@ -893,21 +922,25 @@ mod tests {
                         RasterConv::new((simd, leak, 8), &shape, &weight, &bias, &threshold)
                             .unwrap();
                     assert_eq!(conv.narrow(), !heavy, "ci {ci} co {co}: lane choice");
+                    let what = format!("ci {ci} co {co} {leak:?} {steps} steps {simd:?}");
+                    let want_spikes: u64 = want.iter().map(|r| u64::from(r.count_ones())).sum();
+                    let check = |(out, (ops, spikes)): (Vec<u64>, (u64, u64)), width: &str| {
+                        assert_eq!(out, want, "{what} {width}");
+                        assert_eq!((ops, spikes), (want_ops, want_spikes), "{what} {width}");
+                    };
+                    // Outputs start as all ones: every bit must be written.
+                    let mut out = vec![u64::MAX; conv.output_len()];
+                    let counts = conv.fire_frame(u64::frame(&input, &mut out), steps);
+                    check((out, counts), "words");
                     // Byte rasters too where they hold the steps.
-                    let bytes: Vec<u8> = input.iter().map(|&r| r as u8).collect();
-                    let mut inputs = vec![("words", Rasters::Words(&input))];
                     if steps <= 8 {
-                        inputs.push(("bytes", Rasters::Bytes(&bytes)));
-                    }
-                    for (width, rasters) in inputs {
-                        let mut out = vec![u64::MAX; conv.output_len()];
-                        let (ops, spikes) = conv.fire_frame(rasters, steps, &mut out);
-                        let what =
-                            format!("ci {ci} co {co} {leak:?} {steps} steps {simd:?} {width}");
-                        assert_eq!(out, want, "{what}");
-                        assert_eq!(ops, want_ops, "{what}");
-                        let want_spikes: u64 = want.iter().map(|r| u64::from(r.count_ones())).sum();
-                        assert_eq!(spikes, want_spikes, "{what}");
+                        let bytes: Vec<u8> = input.iter().map(|&r| r as u8).collect();
+                        let mut out = vec![u8::MAX; conv.output_len()];
+                        let counts = conv.fire_frame(u8::frame(&bytes, &mut out), steps);
+                        check(
+                            (out.iter().map(|&r| u64::from(r)).collect(), counts),
+                            "bytes",
+                        );
                     }
                 }
             }
