@@ -111,21 +111,25 @@ impl IntEncoder {
     /// rasters.
     pub(crate) fn encode<W: Word>(&mut self, steps: usize, raster: &mut [W]) -> (u64, u64) {
         // The paper's three functions per channel have a copy (the trains of a pixel copied as
-        // three words, not by a call to memcpy); `N` = 0: any count.
-        match self.count {
-            3 => self.encode_with::<W, 3>(steps, raster),
-            _ => self.encode_with::<W, 0>(steps, raster),
+        // three words, not by a call to memcpy), and so do single-channel sensors (highway-v0's
+        // grayscale BEV and the pseudo-image: no channel to track); 0: any count.
+        match (self.count, self.channels) {
+            (3, 1) => self.encode_with::<W, 3, 1>(steps, raster),
+            (3, _) => self.encode_with::<W, 3, 0>(steps, raster),
+            _ => self.encode_with::<W, 0, 0>(steps, raster),
         }
     }
 
-    /// [`IntEncoder::encode`] for `N` functions per channel (0: `self.count`).
+    /// [`IntEncoder::encode`] for `N` functions per channel and `C` channels (0: `self.count`,
+    /// `self.channels`).
     #[inline(always)]
-    fn encode_with<W: Word, const N: usize>(
+    fn encode_with<W: Word, const N: usize, const C: usize>(
         &mut self,
         steps: usize,
         raster: &mut [W],
     ) -> (u64, u64) {
-        let (n, c) = (if N == 0 { self.count } else { N }, self.channels);
+        let n = if N == 0 { self.count } else { N };
+        let c = if C == 0 { self.channels } else { C };
         // The channel of pixel e is e % c, kept as a counter (a division per pixel costs more
         // than the rest of the lookup).
         let mut ch = 0;
