@@ -56,21 +56,14 @@ impl Spikes {
         }
     }
 
-    /// The spikes (value 1) of step `t` of a layer's `rasters` (bit t of one raster per neuron).
-    pub(crate) fn set_step<W: Word>(&mut self, rasters: &[W], t: usize) {
-        // Every neuron's index is written, the length advances past a spike: no branch per
-        // neuron (which mispredicts at a few percent firing).
+    /// The spikes (value 1) of step `t` of a layer's `rasters` (bit t of one raster per neuron),
+    /// packed eight neurons at a time in the copy `simd` selects.
+    pub(crate) fn set_step<W: Word>(&mut self, simd: Simd, rasters: &[W], t: usize) {
         self.clear();
-        self.reserve(rasters.len());
-        let (index, value) = (&mut self.index[..rasters.len()], &mut self.value[..]);
-        let mut n = 0;
-        for (i, &r) in rasters.iter().enumerate() {
-            // n <= i: `min` only tells the compiler so.
-            index[n.min(i)] = i as u32;
-            n += (r.into() >> t & 1) as usize;
-        }
-        value[..n].fill(1);
-        self.len = n;
+        self.reserve(rasters.len() + PACK_SLACK);
+        let word = |r: &[W; 8]| W::step_bytes(r, t);
+        let lists = (&mut self.index[..], &mut self.value[..]);
+        (self.len, _) = pack_words(simd, rasters, 0, word, lists, 0);
     }
 
     /// Appends one event per nonzero entry of `flags` (values -1, 0, +1), with index

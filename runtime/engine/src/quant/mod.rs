@@ -50,6 +50,8 @@ struct IntTrunk {
     convs: Vec<TrunkConv>,
     rasters: TrunkRasters,
     tokens: Spikes,
+    /// The copy of the tokens' packing to run.
+    simd: Simd,
 }
 
 /// A trunk's rasters of the frame, the encoder's and then each conv's: bytes when the frame's
@@ -76,10 +78,10 @@ impl TrunkRasters {
     }
 
     /// The spikes of step `t` of the last layer into `tokens`.
-    fn last_step(&self, tokens: &mut Spikes, t: usize) {
+    fn last_step(&self, simd: Simd, tokens: &mut Spikes, t: usize) {
         match self {
-            TrunkRasters::Bytes(r) => tokens.set_step(r.last().map_or(&[], Vec::as_slice), t),
-            TrunkRasters::Words(r) => tokens.set_step(r.last().map_or(&[], Vec::as_slice), t),
+            TrunkRasters::Bytes(r) => tokens.set_step(simd, r.last().map_or(&[], Vec::as_slice), t),
+            TrunkRasters::Words(r) => tokens.set_step(simd, r.last().map_or(&[], Vec::as_slice), t),
         }
     }
 }
@@ -234,6 +236,7 @@ impl Builder<'_> {
             encoder,
             encoder_layer,
             convs,
+            simd: self.simd,
         })
     }
 }
@@ -463,7 +466,7 @@ impl QuantNet {
     fn step(&mut self, t: usize, layers: &mut Layers, mut trace: Option<&mut Trace>) {
         let tr = &mut trace;
         for trunk in [&mut self.bev, &mut self.lidar] {
-            trunk.rasters.last_step(&mut trunk.tokens, t);
+            trunk.rasters.last_step(trunk.simd, &mut trunk.tokens, t);
         }
         linear_step(
             &mut self.embed_bev,

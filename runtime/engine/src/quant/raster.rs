@@ -59,7 +59,13 @@ pub(crate) trait Word:
 
     /// Steps `first..first + 8` of eight rasters as the bytes of a word (raster k in byte k).
     fn chunk_bytes(rasters: &[Self; 8], first: usize) -> u64;
+
+    /// Step `t` of eight rasters as the bytes of a word: byte k is 1 if raster k spikes then.
+    fn step_bytes(rasters: &[Self; 8], t: usize) -> u64;
 }
+
+/// The lowest bit of each byte of a word.
+const LOW_BITS: u64 = 0x0101_0101_0101_0101;
 
 impl Word for u8 {
     const BITS: u32 = 8;
@@ -80,6 +86,11 @@ impl Word for u8 {
         debug_assert_eq!(first, 0);
         u64::from_le_bytes(*rasters)
     }
+
+    #[inline(always)]
+    fn step_bytes(rasters: &[u8; 8], t: usize) -> u64 {
+        u64::from_le_bytes(*rasters) >> t & LOW_BITS
+    }
 }
 
 impl Word for u64 {
@@ -97,6 +108,11 @@ impl Word for u64 {
     #[inline(always)]
     fn chunk_bytes(rasters: &[u64; 8], first: usize) -> u64 {
         (rasters.iter().enumerate()).fold(0, |w, (k, &r)| w | (r >> first & 0xFF) << (8 * k))
+    }
+
+    #[inline(always)]
+    fn step_bytes(rasters: &[u64; 8], t: usize) -> u64 {
+        (rasters.iter().enumerate()).fold(0, |w, (k, &r)| w | (r >> t & 1) << (8 * k))
     }
 }
 
