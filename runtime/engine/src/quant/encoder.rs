@@ -40,6 +40,20 @@ pub(crate) struct IntEncoder {
     last_pixel: Vec<i32>,
     last_trains: Vec<u64>,
     last_spikes: Vec<u32>,
+    /// Each pixel's class, for a first conv that sums by class ([`IntEncoder::write_classes`]).
+    classes: Option<PixelClasses>,
+}
+
+/// The pixels' classes of a frame: the index of each pixel's tuple of trains among the distinct
+/// tuples of the values a frame can hold ([`IntEncoder::class_trains`]).
+#[derive(Clone, Debug)]
+struct PixelClasses {
+    /// BEV: the class of each byte value (empty: the classes are the pseudo-image table's).
+    of_byte: Vec<u16>,
+    /// This frame's, one per pixel.
+    ids: Vec<u16>,
+    /// Whether every pixel of this frame has one (a value outside the table's window has not).
+    complete: bool,
 }
 
 /// Fraction bits of pixels and degrees.
@@ -69,7 +83,90 @@ impl IntEncoder {
             last_pixel: vec![0; channels],
             last_trains: vec![0; channels * count],
             last_spikes: vec![0; channels],
+            classes: None,
         }
+    }
+
+    /// The pixel classes of a single-channel encoder whose trains are tabled: the trains of
+    /// each class, [class][function], and the class of each byte value (BEV; empty for the
+    /// pseudo-image's table, whose classes these are). `None` for several channels (a position's
+    /// tuple would combine the channels' classes) or untabled trains.
+    pub(crate) fn class_trains(&self) -> Option<(Vec<u64>, Vec<u16>)> {
+        if self.channels != 1 || self.count == 0 {
+            return None;
+        }
+        if let Some(trains) = &self.byte_trains {
+            let mut classes: HashMap<&[u64], u16> = HashMap::new();
+            let mut class_trains = Vec::new();
+            let mut of_byte = Vec::with_capacity(256);
+            for tuple in trains.chunks_exact(self.count) {
+                let next = u16::try_from(classes.len()).ok()?;
+                let id = *classes.entry(tuple).or_insert_with(|| {
+                    class_trains.extend_from_slice(tuple);
+                    next
+                });
+                of_byte.push(id);
+            }
+            return Some((class_trains, of_byte));
+        }
+        self.table.as_ref().map(|t| (t.trains.clone(), Vec::new()))
+    }
+
+    /// Makes [`IntEncoder::encode`] write each pixel's class (`of_byte` as from
+    /// [`IntEncoder::class_trains`]), for [`IntEncoder::class_ids`].
+    pub(crate) fn write_classes(&mut self, of_byte: Vec<u16>) {
+        self.classes = Some(PixelClasses {
+            of_byte,
+            ids: vec![0; self.pixels.len()],
+            complete: false,
+        });
+    }
+
+    /// This frame's pixel classes, when written and every pixel has one.
+    pub(crate) fn class_ids(&self) -> Option<&[u16]> {
+        self.classes
+            .as_ref()
+            .filter(|c| c.complete)
+            .map(|c| c.ids.as_slice())
+    }
+
+    /// Each pixel's class into [`PixelClasses::ids`], if written; returns the frame's spikes
+    /// when every pixel has one.
+    fn classify(&mut self) -> Option<u64> {
+        let classes = self.classes.as_mut()?;
+        let (ids, pixels) = (&mut classes.ids, &self.pixels);
+        let mut spikes = 0;
+        classes.complete = if classes.of_byte.is_empty() {
+            let table = self.table.as_ref()?.lookup();
+            let mut complete = true;
+            for (id, &p) in ids.iter_mut().zip(pixels) {
+                match table.class(0, p) {
+                    Some(k) => {
+                        // Class numbers fit u16 (`PixelTable::new`).
+                        *id = k as u16;
+                        spikes += u64::from(table.spikes[k]);
+                    }
+                    None => complete = false,
+                }
+            }
+            complete
+        } else {
+            let of_byte = &classes.of_byte;
+            for (id, &b) in ids.iter_mut().zip(pixels) {
+                *id = of_byte[b as usize];
+                spikes += u64::from(self.byte_spikes[b as usize]);
+            }
+            true
+        };
+        classes.complete.then_some(spikes)
+    }
+
+    /// This frame's pixel classes only, without the rasters (for a first conv that sums by
+    /// class, when nothing reads the rasters): the degrees and spikes [`IntEncoder::encode`]
+    /// returns, or `None` when classes are not written or a pixel has none (then `encode`).
+    pub(crate) fn encode_classes(&mut self) -> Option<(u64, u64)> {
+        let spikes = self.classify()?;
+        Some(((self.pixels.len() * self.count) as u64, spikes))
     }
 
     /// Makes this encoder read bytes: `pixel_of_byte[b]` is byte b in units of 2^-16; the trains of
@@ -110,6 +207,7 @@ impl IntEncoder {
     /// previous one of its channel has the same trains, which are copied), and the spikes of the
     /// rasters.
     pub(crate) fn encode<W: Word>(&mut self, steps: usize, raster: &mut [W]) -> (u64, u64) {
+        let _ = self.classify();
         // The paper's three functions per channel have a copy (the trains of a pixel copied as
         // three words, not by a call to memcpy), and so do single-channel sensors (highway-v0's
         // grayscale BEV and the pseudo-image: no channel to track); 0: any count.

@@ -64,6 +64,21 @@ enum TrunkRasters {
     Words(Vec<Vec<u64>>),
 }
 
+impl IntTrunk {
+    /// Makes the first conv sum its input per pixel class where it can, and the encoder write
+    /// the classes then (`raster::classes`).
+    fn sum_first_conv_by_class(&mut self, steps: usize) {
+        let (Some((trains, of_byte)), Some(first)) =
+            (self.encoder.class_trains(), self.convs.first_mut())
+        else {
+            return;
+        };
+        if first.kernel.sum_by_class(&trains, steps) {
+            self.encoder.write_classes(of_byte);
+        }
+    }
+}
+
 impl TrunkRasters {
     /// Rasters of `steps` steps for layers of `neurons` neurons each.
     fn new(neurons: &[usize], steps: usize) -> TrunkRasters {
@@ -354,6 +369,9 @@ impl QuantNet {
         lidar
             .encoder
             .tabulate(0..=input_unit as i32, neuron.time_steps);
+        for trunk in [&mut bev, &mut lidar] {
+            trunk.sum_first_conv_by_class(neuron.time_steps);
+        }
         let rows = out_bias.len();
         let out_sums = Sums::new(rows, out.flushes());
         Ok(QuantNet {
@@ -608,13 +626,23 @@ fn trunk_frame_on<W: Word>(
 ) {
     let (encoded, outputs) = rasters.split_at_mut(1);
     let encoded = &mut encoded[0];
-    let (degrees, mut input_spikes) = encoder.encode(steps, encoded);
+    // A first conv that sums by class reads the classes, not the rasters (the trace does).
+    let by_class = convs.first().is_some_and(|c| c.kernel.sums_by_class(steps));
+    let classes_only = (by_class && trace.is_none()).then(|| encoder.encode_classes());
+    let (degrees, mut input_spikes) = match classes_only.flatten() {
+        Some(counts) => counts,
+        None => encoder.encode(steps, encoded),
+    };
     layers[encoder_layer].counts.macs += degrees;
     booked(layers, encoder_layer, encoded.len() * steps, input_spikes);
     record_rasters(trace.as_deref_mut(), encoder_layer, steps, encoded);
     let mut input: &[W] = encoded;
+    // The first conv may sum by pixel class.
+    let mut ids = encoder.class_ids();
     for (conv, out) in convs.iter_mut().zip(outputs) {
-        let (ops, spikes) = conv.kernel.fire_frame(W::frame(input, out), steps);
+        let (ops, spikes) = conv
+            .kernel
+            .fire_frame(W::frame(input, out), ids.take(), steps);
         let counts = &mut layers[conv.layer].counts;
         counts.input_events += input_spikes;
         counts.synaptic_ops += ops;

@@ -28,7 +28,11 @@
 //! Counting follows the per-step definitions: synaptic ops are out channels per (input spike,
 //! valid tap), i.e. the popcounts of the receptive fields times out channels, copies included.
 
+mod classes;
+
 use std::ops::{BitOr, BitXor};
+
+use classes::{ClassTable, Classes};
 
 use super::lane::Lane;
 use crate::error::EngineError;
@@ -209,6 +213,8 @@ pub(crate) struct RasterConv {
     rows: Rows,
     neurons: ConvNeurons,
     scratch: Scratch,
+    /// A first conv's currents per pixel class ([`RasterConv::sum_by_class`]).
+    classes: Option<ClassTable>,
 }
 
 /// Per-frame buffers of one conv.
@@ -302,6 +308,7 @@ impl RasterConv {
                 spikes: vec![0; shape.output[0] * shape.output[1]],
                 twins: Twins::new(shape.input, ci),
             },
+            classes: None,
         })
     }
 
@@ -316,53 +323,130 @@ impl RasterConv {
         self.geometry.output[0] * self.geometry.output[1] * self.geometry.out_channels
     }
 
+    /// Makes this (first) conv sum its input per pixel class where it can (`classes`): the
+    /// classes' trains of `steps` steps, [class][input channel]; afterwards a frame may pass its
+    /// class ids to [`RasterConv::fire_frame`]. Returns whether it can.
+    pub(crate) fn sum_by_class(&mut self, trains: &[u64], steps: usize) -> bool {
+        self.classes = ClassTable::new(&self.geometry, &self.rows, trains, steps);
+        self.classes.is_some()
+    }
+
+    /// Whether frames of `steps` steps with class ids are summed by class (and do not read
+    /// the input rasters).
+    pub(crate) fn sums_by_class(&self, steps: usize) -> bool {
+        self.classes.as_ref().is_some_and(|t| t.steps() == steps)
+    }
+
     simd_copies! {
         /// All `steps` (<= [`MAX_STEPS`], and at most the rasters' width) of the frame: input
         /// rasters ([first][second][in]) in, output rasters ([first][second][out], overwritten)
-        /// out; returns the synaptic ops and the output spikes.
+        /// out; returns the synaptic ops and the output spikes. `ids`, each input position's
+        /// pixel class when the frame has them, lets a conv made to [`RasterConv::sum_by_class`]
+        /// sum by class (same results).
         pub(crate) fn fire_frame(
             &mut self,
             rasters: FrameRasters<'_>,
+            ids: Option<&[u16]>,
             steps: usize,
         ) -> (u64, u64) = fire_frame_avx2 => fire_frame_pass, by self.simd
     }
 
     #[inline(always)]
-    fn fire_frame_pass(&mut self, rasters: FrameRasters<'_>, steps: usize) -> (u64, u64) {
+    fn fire_frame_pass(
+        &mut self,
+        rasters: FrameRasters<'_>,
+        ids: Option<&[u16]>,
+        steps: usize,
+    ) -> (u64, u64) {
         match rasters {
-            FrameRasters::Bytes(input, out) => self.frame_on(input, steps, out),
-            FrameRasters::Words(input, out) => self.frame_on(input, steps, out),
+            FrameRasters::Bytes(input, out) => self.frame_on(input, ids, steps, out),
+            FrameRasters::Words(input, out) => self.frame_on(input, ids, steps, out),
         }
     }
 
     /// [`RasterConv::fire_frame`] on rasters of type `W`.
     #[inline(always)]
-    fn frame_on<W: Word>(&mut self, input: &[W], steps: usize, out: &mut [W]) -> (u64, u64) {
+    fn frame_on<W: Word>(
+        &mut self,
+        input: &[W],
+        ids: Option<&[u16]>,
+        steps: usize,
+        out: &mut [W],
+    ) -> (u64, u64) {
         debug_assert!(
             steps <= W::BITS as usize,
             "{steps} steps in rasters of {}",
             W::BITS
         );
         let (g, simd) = (self.geometry, self.simd);
-        self.scratch.twins.build(input, &g);
+        let by_class = self.sums_by_class(steps);
         let (neurons, scratch) = (&self.neurons, &mut self.scratch);
-        // One copy per lane type and leak form (`Frame::run_with`).
-        match &self.rows {
-            Rows::Narrow(rows) => Frame {
-                g,
-                rows,
-                neurons,
-                simd,
+        let positions = g.input[0] * g.input[1];
+        // One copy per lane type, source of fields and leak form (`Frame::run_with`).
+        match (&self.rows, &self.classes, ids) {
+            (Rows::Narrow(rows), Some(table), Some(ids)) if by_class && ids.len() == positions => {
+                scratch.twins.build_on(&g, ids, |a, b| a != b);
+                let frame = Frame {
+                    g,
+                    rows,
+                    neurons,
+                    simd,
+                };
+                frame.run_with(&Classes { ids, table }, steps, out, scratch)
             }
-            .run_with(input, steps, out, scratch),
-            Rows::Wide(rows) => Frame {
-                g,
-                rows,
-                neurons,
-                simd,
+            (Rows::Narrow(rows), ..) => {
+                scratch.twins.build(input, &g);
+                let frame = Frame {
+                    g,
+                    rows,
+                    neurons,
+                    simd,
+                };
+                frame.run_with(&Rasters(input), steps, out, scratch)
             }
-            .run_with(input, steps, out, scratch),
+            (Rows::Wide(rows), ..) => {
+                scratch.twins.build(input, &g);
+                let frame = Frame {
+                    g,
+                    rows,
+                    neurons,
+                    simd,
+                };
+                frame.run_with(&Rasters(input), steps, out, scratch)
+            }
         }
+    }
+}
+
+/// Where a frame's receptive fields come from: [`Frame::run`] computes each position that is
+/// not a twin by [`Fields::position`].
+trait Fields<W: Word> {
+    /// One position (ox, oy) of `frame` through all steps into its `out` rasters; returns its
+    /// synaptic ops.
+    fn position<A: MaskLane, const L: usize>(
+        &self,
+        frame: &Frame<'_, A, L>,
+        at: (usize, usize),
+        steps: usize,
+        out: (&mut [W], &mut Scratch),
+        leak: impl Fn(i32, i32) -> i32 + Copy,
+    ) -> u64;
+}
+
+/// The fields of the input rasters.
+struct Rasters<'a, W>(&'a [W]);
+
+impl<W: Word> Fields<W> for Rasters<'_, W> {
+    #[inline(always)]
+    fn position<A: MaskLane, const L: usize>(
+        &self,
+        frame: &Frame<'_, A, L>,
+        at: (usize, usize),
+        steps: usize,
+        (out, scratch): (&mut [W], &mut Scratch),
+        leak: impl Fn(i32, i32) -> i32 + Copy,
+    ) -> u64 {
+        frame.position(self.0, at, steps, out, scratch, leak)
     }
 }
 
@@ -398,23 +482,23 @@ impl<A: MaskLane, const L: usize> Frame<'_, A, L> {
     #[inline(always)]
     fn run_with<W: Word>(
         &self,
-        input: &[W],
+        fields: &impl Fields<W>,
         steps: usize,
         out: &mut [W],
         scratch: &mut Scratch,
     ) -> (u64, u64) {
         match self.neurons.leak {
-            Leak::Shift(k) => self.run(input, steps, out, scratch, move |v, x| v + ((x - v) >> k)),
-            leak => self.run(input, steps, out, scratch, move |v, x| leak.apply(v, x)),
+            Leak::Shift(k) => self.run(fields, steps, out, scratch, move |v, x| v + ((x - v) >> k)),
+            leak => self.run(fields, steps, out, scratch, move |v, x| leak.apply(v, x)),
         }
     }
 
     /// Every position: copied from a twin or computed; returns the synaptic ops and the output
     /// spikes.
     #[inline(always)]
-    fn run<W: Word>(
+    fn run<W: Word, F: Fields<W>>(
         &self,
-        input: &[W],
+        fields: &F,
         steps: usize,
         out: &mut [W],
         scratch: &mut Scratch,
@@ -445,7 +529,7 @@ impl<A: MaskLane, const L: usize> Frame<'_, A, L> {
                     }
                     None => {
                         let out = &mut out[p * co..(p + 1) * co];
-                        let ops = self.position(input, (ox, oy), steps, out, scratch, leak);
+                        let ops = fields.position(self, (ox, oy), steps, (out, scratch), leak);
                         (
                             ops,
                             out.iter().map(|&r| u64::from(r.into().count_ones())).sum(),
@@ -549,22 +633,45 @@ impl<A: MaskLane, const L: usize> Frame<'_, A, L> {
                     }
                 }
             }
-            let (bias, threshold) = (&bias[b], &threshold[b]);
-            let mut fired = [0u8; L];
-            for (t, current) in current.iter().enumerate() {
-                for o in 0..L {
-                    let x = (current[o].widen() << shift) + bias[o];
-                    let u = leak(v[o], x);
-                    let fire = u >= threshold[o];
-                    v[o] = u - i32::from(fire) * threshold[o];
-                    fired[o] |= u8::from(fire) << t;
-                }
-            }
             let channels = out.len().saturating_sub(b * L).min(L);
-            for (o, &f) in out[b * L..][..channels].iter_mut().zip(&fired) {
-                *o = *o | W::from_bits(u64::from(f) << first);
-            }
+            let params = (&bias[b], &threshold[b], shift);
+            advance(
+                &current,
+                v,
+                params,
+                &leak,
+                (&mut out[b * L..][..channels], first),
+            );
         }
+    }
+}
+
+/// A block of neurons' biases and thresholds, and the membrane shift.
+type NeuronParams<'a, const L: usize> = (&'a [i32; L], &'a [i32; L], u32);
+
+/// One block of `L` neurons through `S` steps from step `first`: row t of `current` their
+/// currents at step first + t (weight units), membranes `v` carried over, spikes into bits
+/// `first..first + S` of `out` (the block's channels, at most `L`).
+#[inline(always)]
+fn advance<A: Lane, W: Word, const L: usize, const S: usize>(
+    current: &[[A; L]; S],
+    v: &mut [i32; L],
+    (bias, threshold, shift): NeuronParams<'_, L>,
+    leak: impl Fn(i32, i32) -> i32,
+    (out, first): (&mut [W], usize),
+) {
+    let mut fired = [0u8; L];
+    for (t, current) in current.iter().enumerate() {
+        for o in 0..L {
+            let x = (current[o].widen() << shift) + bias[o];
+            let u = leak(v[o], x);
+            let fire = u >= threshold[o];
+            v[o] = u - i32::from(fire) * threshold[o];
+            fired[o] |= u8::from(fire) << t;
+        }
+    }
+    for (o, &f) in out.iter_mut().zip(&fired) {
+        *o = *o | W::from_bits(u64::from(f) << first);
     }
 }
 
@@ -946,13 +1053,13 @@ mod tests {
                     };
                     // Outputs start as all ones: every bit must be written.
                     let mut out = vec![u64::MAX; conv.output_len()];
-                    let counts = conv.fire_frame(u64::frame(&input, &mut out), steps);
+                    let counts = conv.fire_frame(u64::frame(&input, &mut out), None, steps);
                     check((out, counts), "words");
                     // Byte rasters too where they hold the steps.
                     if steps <= 8 {
                         let bytes: Vec<u8> = input.iter().map(|&r| r as u8).collect();
                         let mut out = vec![u8::MAX; conv.output_len()];
-                        let counts = conv.fire_frame(u8::frame(&bytes, &mut out), steps);
+                        let counts = conv.fire_frame(u8::frame(&bytes, &mut out), None, steps);
                         check(
                             (out.iter().map(|&r| u64::from(r)).collect(), counts),
                             "bytes",

@@ -1,0 +1,181 @@
+//! A trunk's first convolution summed per pixel class. The encoder's trains depend on a pixel's
+//! value only (`crate::quant::encoder`), so the pixels of a single-channel sensor fall into a few
+//! classes (21-35 at highway-v0's sizes), each a tuple of one train per membership function; and
+//! tap (ky, kx) of the first conv adds the same currents for every pixel of class `k`: at step
+//! t, `sum over c of w[o][c][ky][kx]` over the functions c whose train of `k` fires at t. Those
+//! are tabled at load per (tap, class), two steps to a register (lanes 0-7 the even step, 8-15
+//! the odd one, channel o in lane o of each half), so a field's currents of a frame take k^2
+//! register adds per pair of steps, where the rasters' kernel takes one masked add per function,
+//! step and firing train and the collection of those trains. Integer addition is associative and
+//! no partial sum leaves the layer's i16 bound (every partial sum is a sum of distinct weights of
+//! one channel, `super`), so the currents, hence the spikes, equal the rasters' kernel's exactly.
+//!
+//! Layers of at most [`PAIRED`] channels with i16 currents only (the presets' first convs have
+//! 4 or 8), frames of at most eight steps, tables of at most [`MAX_TABLE_BYTES`]; each position
+//! compares with its twins by class, equal exactly when its rasters are.
+
+use super::{Frame, Geometry, MaskLane, NARROW, NeuronParams, Rows, Scratch, Word, advance};
+
+/// Most channels of a layer summed per class: one half register per step.
+pub(super) const PAIRED: usize = NARROW / 2;
+
+/// Largest table made: the paper preset's pseudo-image conv (49 taps, ~35 classes, 3 pairs of
+/// steps) takes 165 KiB, which stays in a core's second-level cache beside the rest.
+const MAX_TABLE_BYTES: usize = 1 << 20;
+
+/// The currents of every (tap, class) pair: `entries[(tap * classes + class) * pairs + p]`
+/// holds steps 2p and 2p + 1.
+#[derive(Clone, Debug)]
+pub(super) struct ClassTable {
+    classes: usize,
+    /// The frame's steps, and registers per entry (steps / 2, rounded up).
+    steps: usize,
+    pairs: usize,
+    entries: Vec<[i16; NARROW]>,
+    /// The spikes of each class's trains.
+    spikes: Vec<u32>,
+}
+
+impl ClassTable {
+    /// The table of a layer of weight rows `rows` (row `(ky * k + kx) * in + c`) for classes of
+    /// `in` trains each (`trains`, [class][c]) of `steps` steps; `None` where the layer is not
+    /// summed per class (module doc).
+    pub(super) fn new(
+        g: &Geometry,
+        rows: &Rows,
+        trains: &[u64],
+        steps: usize,
+    ) -> Option<ClassTable> {
+        let (ci, co, k) = (g.in_channels, g.out_channels, g.kernel);
+        let Rows::Narrow(rows) = rows else {
+            return None;
+        };
+        let classes = trains.len() / ci.max(1);
+        let pairs = steps.div_ceil(2);
+        let bytes = k * k * classes * pairs * size_of::<[i16; NARROW]>();
+        let usable = co <= PAIRED && (1..=8).contains(&steps) && bytes <= MAX_TABLE_BYTES;
+        if !usable || ci == 0 || !trains.len().is_multiple_of(ci) || u16::try_from(classes).is_err()
+        {
+            return None;
+        }
+        // Narrow rows of at most 16 channels: one block per row, channel o in lane o.
+        let weight = |tap: usize, o: usize| rows[tap][o];
+        let mut entries = vec![[0; NARROW]; k * k * classes * pairs];
+        for (tap, entry) in entries.chunks_exact_mut(classes * pairs).enumerate() {
+            for (class, entry) in entry.chunks_exact_mut(pairs).enumerate() {
+                let trains = &trains[class * ci..][..ci];
+                for t in 0..steps {
+                    let lanes = &mut entry[t / 2][t % 2 * PAIRED..][..PAIRED];
+                    for (o, lane) in lanes.iter_mut().enumerate().take(co) {
+                        let firing = trains.iter().enumerate().filter(|(_, r)| *r >> t & 1 == 1);
+                        // Within the layer's bound: a sum of distinct weights of channel o.
+                        *lane = firing.map(|(c, _)| weight(tap * ci + c, o)).sum();
+                    }
+                }
+            }
+        }
+        let spikes = trains
+            .chunks_exact(ci)
+            .map(|t| t.iter().map(|r| r.count_ones()).sum());
+        Some(ClassTable {
+            classes,
+            steps,
+            pairs,
+            entries,
+            spikes: spikes.collect(),
+        })
+    }
+
+    /// The frame's steps.
+    pub(super) fn steps(&self) -> usize {
+        self.steps
+    }
+}
+
+/// The fields of a frame's pixel classes (`ids`, one per input position) through `table`.
+pub(super) struct Classes<'a> {
+    pub(super) ids: &'a [u16],
+    pub(super) table: &'a ClassTable,
+}
+
+impl Classes<'_> {
+    /// The currents of `S` steps of the field of (ox, oy), step t in lanes 0..8 of row t, and its
+    /// input spikes.
+    #[inline(always)]
+    fn currents<const S: usize>(
+        &self,
+        g: &Geometry,
+        (ox, oy): (usize, usize),
+    ) -> ([[i16; NARROW]; S], u64) {
+        let mut pairs = [[0i16; NARROW]; 4];
+        let pairs = &mut pairs[..S.div_ceil(2)];
+        let (k, t) = (g.kernel, self.table);
+        let mut spikes = 0;
+        for ky in 0..k {
+            let start = (ox * g.stride + ky) * g.input[1] + oy * g.stride;
+            for (kx, &class) in self.ids[start..start + k].iter().enumerate() {
+                let e = ((ky * k + kx) * t.classes + usize::from(class)) * t.pairs;
+                let entry = &t.entries[e..][..pairs.len()];
+                for (pair, entry) in pairs.iter_mut().zip(entry) {
+                    for (x, &c) in pair.iter_mut().zip(entry) {
+                        *x += c;
+                    }
+                }
+                spikes += u64::from(t.spikes[usize::from(class)]);
+            }
+        }
+        let mut current = [[0; NARROW]; S];
+        for (t, current) in current.iter_mut().enumerate() {
+            current[..PAIRED].copy_from_slice(&pairs[t / 2][t % 2 * PAIRED..][..PAIRED]);
+        }
+        (current, spikes)
+    }
+
+    /// [`Classes::currents`] then the neurons of one position, for `S` steps.
+    #[inline(always)]
+    fn fire<W: Word, const S: usize>(
+        &self,
+        (g, at): (&Geometry, (usize, usize)),
+        (out, v): (&mut [W], &mut [i32; NARROW]),
+        params: NeuronParams<'_, NARROW>,
+        leak: impl Fn(i32, i32) -> i32,
+    ) -> u64 {
+        let (current, spikes) = self.currents::<S>(g, at);
+        advance(&current, v, params, leak, (out, 0));
+        spikes
+    }
+}
+
+impl<W: Word> super::Fields<W> for Classes<'_> {
+    #[inline(always)]
+    fn position<A: MaskLane, const L: usize>(
+        &self,
+        frame: &Frame<'_, A, L>,
+        at: (usize, usize),
+        steps: usize,
+        (out, scratch): (&mut [W], &mut Scratch),
+        leak: impl Fn(i32, i32) -> i32 + Copy,
+    ) -> u64 {
+        let neurons = frame.neurons;
+        let params = (
+            &neurons.bias.as_chunks::<NARROW>().0[0],
+            &neurons.threshold.as_chunks::<NARROW>().0[0],
+            neurons.shift,
+        );
+        let v = &mut scratch.membrane.as_chunks_mut::<NARROW>().0[0];
+        *v = [0; NARROW];
+        out.fill(W::default());
+        let field = (&frame.g, at);
+        let spikes = match steps {
+            1 => self.fire::<W, 1>(field, (out, v), params, leak),
+            2 => self.fire::<W, 2>(field, (out, v), params, leak),
+            3 => self.fire::<W, 3>(field, (out, v), params, leak),
+            4 => self.fire::<W, 4>(field, (out, v), params, leak),
+            5 => self.fire::<W, 5>(field, (out, v), params, leak),
+            6 => self.fire::<W, 6>(field, (out, v), params, leak),
+            7 => self.fire::<W, 7>(field, (out, v), params, leak),
+            _ => self.fire::<W, 8>(field, (out, v), params, leak),
+        };
+        spikes * frame.g.out_channels as u64
+    }
+}
