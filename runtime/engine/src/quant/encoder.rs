@@ -494,6 +494,66 @@ mod tests {
         }
     }
 
+    /// The classes a first conv sums by: each pixel's class holds its trains, for the BEV's
+    /// byte table and the pseudo-image's table; the counts without rasters are `encode`'s; a
+    /// value outside the table's window leaves the frame without classes.
+    #[test]
+    fn every_pixels_class_holds_its_trains() {
+        let one = 1 << 16;
+        let mf = [
+            -one / 2,
+            0,
+            one / 2,
+            0,
+            one / 2,
+            one,
+            one / 2,
+            one,
+            3 * one / 2,
+        ];
+        let bytes: Vec<i32> = (0..700).map(|i| i * 37 % 256).collect();
+        let mut byte_encoder = IntEncoder::new(bytes.len(), 1, 3, &mf, one / 3);
+        byte_encoder.read_bytes(&std::array::from_fn(|b| b as i32 * one / 255), 5);
+        byte_encoder.pixels.copy_from_slice(&bytes);
+        let mut tabled = IntEncoder::new(bytes.len(), 1, 3, &mf, one / 3);
+        tabled.tabulate(0..=one, 5);
+        for (p, &b) in tabled.pixels.iter_mut().zip(&bytes) {
+            *p = b * 97 % (one + 1);
+        }
+        for mut enc in [byte_encoder, tabled] {
+            let (trains, of_byte) = enc.class_trains().expect("tabled trains have classes");
+            enc.write_classes(of_byte);
+            let mut rasters = vec![0u8; 3 * bytes.len()];
+            let counts = enc.encode(5, &mut rasters);
+            let ids = enc.class_ids().expect("every pixel has a class");
+            for (p, &id) in ids.iter().enumerate() {
+                let class: Vec<u8> = (trains[usize::from(id) * 3..][..3].iter())
+                    .map(|&t| t as u8)
+                    .collect();
+                assert_eq!(&rasters[3 * p..][..3], &class[..], "pixel {p}");
+            }
+            let mut distinct = ids.to_vec();
+            distinct.sort_unstable();
+            distinct.dedup();
+            assert!(
+                distinct.len() >= 4,
+                "{} classes test little",
+                distinct.len()
+            );
+            assert_eq!(enc.encode_classes(), Some(counts));
+            if enc.byte_trains.is_none() {
+                enc.pixels[7] = one + 1;
+                assert_eq!(enc.encode_classes(), None);
+                let _ = enc.encode(5, &mut rasters);
+                assert!(enc.class_ids().is_none());
+            }
+        }
+        // Several channels: a position's tuple would combine them; no classes.
+        let mut two = IntEncoder::new(4, 2, 3, &[mf, mf].concat(), one / 3);
+        two.tabulate(0..=one, 5);
+        assert!(two.class_trains().is_none());
+    }
+
     #[test]
     fn windows_too_large_are_not_tabled() {
         let mut enc = IntEncoder::new(1, 1, 1, &[0, 4, 8], 1 << 16);

@@ -179,3 +179,118 @@ impl<W: Word> super::Fields<W> for Classes<'_> {
         spikes * frame.g.out_channels as u64
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::tests::{hash, parameters, shape};
+    use super::super::{FrameRasters, RasterConv};
+    use super::*;
+    use crate::simd::Simd;
+    use spikedrive_model::Leak;
+
+    /// `classes` classes of `ci` trains of `steps` steps: silent, firing at every step, and
+    /// mixed ones.
+    fn class_trains(classes: usize, ci: usize, steps: usize, seed: u64) -> Vec<u64> {
+        let all = (1u64 << steps) - 1;
+        (0..classes * ci)
+            .map(|i| match hash(seed, i) % 4 {
+                0 => 0,
+                1 => all,
+                _ => hash(seed ^ 1, i) & all,
+            })
+            .collect()
+    }
+
+    /// A background class with islands of others at about one position in `island`.
+    fn class_ids(positions: usize, classes: usize, seed: u64, island: u64) -> Vec<u16> {
+        (0..positions)
+            .map(|p| match hash(seed ^ 2, p).is_multiple_of(island) {
+                true => (hash(seed ^ 3, p) % classes as u64) as u16,
+                false => 0,
+            })
+            .collect()
+    }
+
+    /// Summed by class, a first conv gives the rasters' results: the same spikes, synaptic ops
+    /// and output spikes, for both leak forms, chunk lengths 1-8 and both kernel copies.
+    #[test]
+    fn class_sums_equal_the_rasters_kernel() {
+        // (ci, co, k, stride, input): the presets' first convs (4 and 8 channels) and odd sizes.
+        for (ci, co, k, s, input) in [
+            (3, 8, 7, 3, [23, 26]),
+            (3, 8, 5, 3, [20, 17]),
+            (3, 4, 3, 2, [11, 9]),
+            (2, 5, 2, 1, [7, 8]),
+        ] {
+            let shape = shape(ci, co, k, s, input);
+            let (weight, bias, threshold) = parameters(&shape, ci as u64 * 7 + co as u64, false);
+            for (leak, steps, seed) in [
+                (Leak::Shift(1), 5, 1),
+                (Leak::Multiplier(21_845), 8, 2),
+                (Leak::Shift(2), 1, 3),
+                (Leak::Shift(1), 4, 4),
+            ] {
+                let classes = 9;
+                let trains = class_trains(classes, ci, steps, seed);
+                let positions = input[0] * input[1];
+                let ids = class_ids(positions, classes, seed, 5);
+                let rasters: Vec<u8> = (ids.iter())
+                    .flat_map(|&c| &trains[usize::from(c) * ci..][..ci])
+                    .map(|&r| r as u8)
+                    .collect();
+                for simd in Simd::available() {
+                    let params = (&weight[..], &bias[..], &threshold[..]);
+                    let new =
+                        || RasterConv::new((simd, leak, 8), &shape, params.0, params.1, params.2);
+                    let (mut plain, mut summed) = (new().unwrap(), new().unwrap());
+                    assert!(summed.sum_by_class(&trains, steps));
+                    let mut want = vec![0u8; plain.output_len()];
+                    let want_counts =
+                        plain.fire_frame(FrameRasters::Bytes(&rasters, &mut want), None, steps);
+                    // Outputs start as all ones: every bit must be written.
+                    let mut got = vec![u8::MAX; plain.output_len()];
+                    let counts = summed.fire_frame(
+                        FrameRasters::Bytes(&rasters, &mut got),
+                        Some(&ids),
+                        steps,
+                    );
+                    let what = format!("ci {ci} co {co} k {k} {leak:?} {steps} steps {simd:?}");
+                    assert_eq!(got, want, "{what}");
+                    assert_eq!(counts, want_counts, "{what}");
+                    if steps >= 4 {
+                        let tests_something = want.iter().any(|&r| r != 0) && want.contains(&0);
+                        assert!(tests_something, "{what}: the spikes test nothing");
+                    }
+                }
+            }
+        }
+    }
+
+    /// Layers of more than eight channels, with i32 currents, or frames of other lengths than
+    /// the table's are not summed by class (the rasters' kernel runs).
+    #[test]
+    fn layers_and_frames_the_tables_do_not_fit_run_on_rasters() {
+        // Heavy weights over 16 x 5 x 5 taps leave the i16 bound.
+        for (ci, co, heavy, usable) in [
+            (3, 8, false, true),
+            (3, 9, false, false),
+            (16, 8, true, false),
+        ] {
+            let trains = class_trains(4, ci, 5, 9);
+            let shape = shape(ci, co, 5, 1, [8, 8]);
+            let (w, b, t) = parameters(&shape, 5, heavy);
+            let mut conv =
+                RasterConv::new((Simd::Portable, Leak::Shift(1), 8), &shape, &w, &b, &t).unwrap();
+            assert_eq!(
+                conv.sum_by_class(&trains, 5),
+                usable,
+                "co {co} heavy {heavy}"
+            );
+            assert_eq!(conv.sums_by_class(5), usable);
+            assert!(
+                !conv.sums_by_class(4),
+                "a table is made for one frame length"
+            );
+        }
+    }
+}

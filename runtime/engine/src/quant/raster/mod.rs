@@ -893,13 +893,13 @@ pub(crate) fn step_events<W: Word>(raster: &[W], t: usize, mut push: impl FnMut(
 mod tests {
     use super::*;
 
-    fn hash(seed: u64, i: usize) -> u64 {
+    pub(super) fn hash(seed: u64, i: usize) -> u64 {
         let mut z = seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
         z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
         z ^ (z >> 27)
     }
 
-    fn shape(ci: usize, co: usize, k: usize, s: usize, input: [usize; 2]) -> ConvShape {
+    pub(super) fn shape(ci: usize, co: usize, k: usize, s: usize, input: [usize; 2]) -> ConvShape {
         let out = |n: usize| (n - k) / s + 1;
         ConvShape {
             name: "c".into(),
@@ -986,7 +986,11 @@ mod tests {
 
     /// Weights in ±127 (`heavy`: channel 0 all +127, the others of magnitude 100 and more, so
     /// that the sums leave i16), biases and thresholds that make the neurons fire sometimes.
-    fn parameters(shape: &ConvShape, seed: u64, heavy: bool) -> (Vec<i8>, Vec<i32>, Vec<i32>) {
+    pub(super) fn parameters(
+        shape: &ConvShape,
+        seed: u64,
+        heavy: bool,
+    ) -> (Vec<i8>, Vec<i32>, Vec<i32>) {
         let (co, fan_in) = (
             shape.out_channels,
             shape.in_channels * shape.kernel * shape.kernel,
