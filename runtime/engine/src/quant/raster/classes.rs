@@ -184,7 +184,6 @@ impl<W: Word> super::Fields<W> for Classes<'_> {
 mod tests {
     use super::super::tests::{hash, parameters, shape};
     use super::super::{FrameRasters, RasterConv};
-    use super::*;
     use crate::simd::Simd;
     use spikedrive_model::Leak;
 
