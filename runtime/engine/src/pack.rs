@@ -79,6 +79,14 @@ impl PackValue for f32 {
 #[cfg(target_arch = "x86_64")]
 static LANES: [u64; 256] = lane_table();
 
+/// The positions of the set lanes of the eight-lane mask `set`, one per byte from the lowest
+/// (for packers that compute their masks themselves, `crate::quant::layer`).
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+pub(crate) fn lane_positions(set: u8) -> u64 {
+    LANES[usize::from(set)]
+}
+
 #[cfg(target_arch = "x86_64")]
 const fn lane_table() -> [u64; 256] {
     let mut table = [0; 256];

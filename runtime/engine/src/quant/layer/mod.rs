@@ -14,6 +14,8 @@
 //! is associative while nothing overflows, so the sums, hence the spikes, are exactly the i32
 //! ones.
 
+mod fused;
+
 use super::raster::Word;
 use crate::error::EngineError;
 use crate::events::IndexSplit;
@@ -332,10 +334,19 @@ impl IntNeurons {
                 self.threshold_neg.as_deref(),
                 self.sums.wide.get_mut(range.clone()),
             );
-            // One copy of the loop per leak form, neuron kind and sum width.
-            match leak {
-                Leak::Shift(k) => neurons.with_down(move |v, x| v + ((x - v) >> k), down, wide),
-                leak => neurons.with_down(move |v, x| leak.apply(v, x), down, wide),
+            // One copy of the loop per leak form, neuron kind and sum width; with AVX2 the shift
+            // form packs its spikes as it goes (`fused`).
+            match (leak, self.simd) {
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: `Simd::Avx2` is only made on a CPU with AVX2, BMI1 and POPCNT.
+                (Leak::Shift(k), Simd::Avx2) => unsafe {
+                    neurons.fused_shift_avx2(k, (down, wide), &mut self.out, first);
+                    continue;
+                },
+                (Leak::Shift(k), _) => {
+                    neurons.with_down(move |v, x| v + ((x - v) >> k), down, wide)
+                }
+                (leak, _) => neurons.with_down(move |v, x| leak.apply(v, x), down, wide),
             }
             self.out.push_flags(self.simd, &self.flags[..len], first);
         }
@@ -728,12 +739,22 @@ mod tests {
         assert_eq!(out.values(), [1, 1, 2, 1, 1]);
     }
 
-    /// Tokens of 48 channels in passes of 528 neurons (the last one shorter): per-channel
+    /// Tokens of 48 channels in passes of 528 neurons (the last one shorter), and of 36 in
+    /// passes of 540 (not whole words of eight: the fused AVX2 pass's tail): per-channel
     /// thresholds and rests, binary and ternary neurons, with and without wide sums and rests
-    /// per neuron, against the update written out neuron by neuron.
+    /// per neuron, in every copy, against the update written out neuron by neuron.
     #[test]
     fn neurons_in_groups_equal_the_update_per_neuron() {
-        let (channels, neurons) = (48, 48 * 25);
+        for (channels, simd) in [48, 36]
+            .into_iter()
+            .flat_map(|c| Simd::available().into_iter().map(move |s| (c, s)))
+        {
+            groups_equal_the_update_per_neuron(channels, simd);
+        }
+    }
+
+    fn groups_equal_the_update_per_neuron(channels: usize, simd: Simd) {
+        let neurons = channels * 25;
         let hash = |seed: usize, i: usize| {
             let z = (seed as u64 ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
                 .wrapping_mul(0xBF58_476D_1CE4_E5B9);
@@ -755,7 +776,7 @@ mod tests {
             };
             let negative = ternary.then_some(&down[..]);
             let mut n = IntNeurons::new(
-                Simd::Portable,
+                simd,
                 (leak, 2),
                 (neurons, channels),
                 rest,
@@ -789,7 +810,9 @@ mod tests {
                         v
                     };
                 }
-                let what = format!("{leak:?} ternary {ternary} wide {wide} step {step}");
+                let what = format!(
+                    "{channels} channels {simd:?} {leak:?} ternary {ternary} wide {wide} step {step}"
+                );
                 assert_eq!(n.fire(None), want.len() as u64, "{what}");
                 assert_eq!(
                     (n.out.indices(), n.out.values()),
