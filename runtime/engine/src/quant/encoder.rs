@@ -454,23 +454,28 @@ mod tests {
         assert_eq!(degree([0, 3, 6], 1), (one / 3) as i32);
     }
 
+    /// The paper's three triangles partitioning [0, 1] (units `one`), as [a, b, c] each.
+    fn partition(one: i32) -> [i32; 9] {
+        [
+            -one / 2,
+            0,
+            one / 2,
+            0,
+            one / 2,
+            one,
+            one / 2,
+            one,
+            3 * one / 2,
+        ]
+    }
+
     #[test]
     fn tabled_trains_equal_the_computed_ones_at_every_value() {
         let one = 1 << 16;
         // Two channels: the paper's partition of [0, 1] (units of 2^-16), and narrow, uneven,
         // overlapping triangles, some reaching outside the window.
         let mf = [
-            [
-                -one / 2,
-                0,
-                one / 2,
-                0,
-                one / 2,
-                one,
-                one / 2,
-                one,
-                3 * one / 2,
-            ],
+            partition(one),
             [5, 6, 9, 100, 40_000, 40_003, -7, one - 3, one + 20],
         ]
         .concat();
@@ -500,17 +505,7 @@ mod tests {
     #[test]
     fn every_pixels_class_holds_its_trains() {
         let one = 1 << 16;
-        let mf = [
-            -one / 2,
-            0,
-            one / 2,
-            0,
-            one / 2,
-            one,
-            one / 2,
-            one,
-            3 * one / 2,
-        ];
+        let mf = partition(one);
         let bytes: Vec<i32> = (0..700).map(|i| i * 37 % 256).collect();
         let mut byte_encoder = IntEncoder::new(bytes.len(), 1, 3, &mf, one / 3);
         byte_encoder.read_bytes(&std::array::from_fn(|b| b as i32 * one / 255), 5);

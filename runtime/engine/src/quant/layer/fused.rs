@@ -52,19 +52,15 @@ impl TokenNeurons<'_> {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,bmi1,popcnt")]
     unsafe fn fused<const TERNARY: bool>(
-        self,
+        mut self,
         k: u32,
         (down, mut wide): (&[i32], Option<&mut [i32]>),
         out: &mut Spikes,
         first: usize,
     ) {
-        let n = self.flags.len();
-        let (partial, rest, membrane, up) = (
-            &mut self.partial[..n],
-            &self.rest[..n],
-            &mut self.membrane[..n],
-            &self.up[..n],
-        );
+        let shift_by = self.shift;
+        let (partial, rest, membrane, up, flags) = self.slices();
+        let n = flags.len();
         assert!(
             !TERNARY || down.len() >= n,
             "a negative threshold per neuron"
@@ -77,7 +73,7 @@ impl TokenNeurons<'_> {
         let (index, value) = (out.index.as_mut_ptr(), out.value.as_mut_ptr());
         let mut len = out.len;
         let (shift, leak) = (
-            _mm_cvtsi32_si128(self.shift as i32),
+            _mm_cvtsi32_si128(shift_by as i32),
             _mm_cvtsi32_si128(k as i32),
         );
         let (ones, minus_one) = (_mm256_set1_epi32(1), _mm256_set1_epi32(-1));
@@ -138,8 +134,8 @@ impl TokenNeurons<'_> {
             rest: &rest[whole..],
             membrane: &mut membrane[whole..],
             up: &up[whole..],
-            flags: &mut self.flags[whole..],
-            shift: self.shift,
+            flags: &mut flags[whole..],
+            shift: shift_by,
         };
         let down_at = |j: usize| if TERNARY { down[whole + j] } else { i32::MIN };
         let wide_tail = wide.map(|w| &mut w[whole..]);
@@ -148,10 +144,6 @@ impl TokenNeurons<'_> {
             None => tail.pass::<TERNARY>(leak, down_at, |_| 0),
             Some(w) => tail.pass::<TERNARY>(leak, down_at, |j| std::mem::take(&mut w[j])),
         }
-        out.push_flags(
-            crate::simd::Simd::Avx2,
-            &self.flags[whole..n],
-            first + whole,
-        );
+        out.push_flags(crate::simd::Simd::Avx2, &flags[whole..n], first + whole);
     }
 }

@@ -380,6 +380,20 @@ impl TokenNeurons<'_> {
         }
     }
 
+    /// The pass's sums, rests, membranes, thresholds and flags, each of the pass's length.
+    #[allow(clippy::type_complexity)]
+    #[inline(always)]
+    fn slices(&mut self) -> (&mut [i16], &[i32], &mut [i32], &[i32], &mut [i8]) {
+        let n = self.flags.len();
+        (
+            &mut self.partial[..n],
+            &self.rest[..n],
+            &mut self.membrane[..n],
+            &self.up[..n],
+            &mut *self.flags,
+        )
+    }
+
     /// [`TokenNeurons::pass`] with or without wide sums.
     #[inline(always)]
     fn with_wide<const TERNARY: bool>(
@@ -398,21 +412,16 @@ impl TokenNeurons<'_> {
     /// only when `TERNARY`) and `wide(i)`, which takes neuron i's wide sum.
     #[inline(always)]
     fn pass<const TERNARY: bool>(
-        self,
+        mut self,
         leak: impl Fn(i32, i32) -> i32,
         down: impl Fn(usize) -> i32,
         mut wide: impl FnMut(usize) -> i32,
     ) {
-        let n = self.flags.len();
-        let (partial, rest, membrane, up) = (
-            &mut self.partial[..n],
-            &self.rest[..n],
-            &mut self.membrane[..n],
-            &self.up[..n],
-        );
-        for i in 0..n {
+        let shift = self.shift;
+        let (partial, rest, membrane, up, flags) = self.slices();
+        for i in 0..flags.len() {
             let sum = wide(i) + i32::from(std::mem::take(&mut partial[i]));
-            let v = leak(membrane[i], (sum << self.shift) + rest[i]);
+            let v = leak(membrane[i], (sum << shift) + rest[i]);
             let (up, down) = (up[i], down(i));
             let (fire, fire_down) = (v >= up, TERNARY && v < up && v <= down);
             let reset = if fire {
@@ -423,7 +432,7 @@ impl TokenNeurons<'_> {
                 0
             };
             membrane[i] = v - reset;
-            self.flags[i] = i8::from(fire) - i8::from(fire_down);
+            flags[i] = i8::from(fire) - i8::from(fire_down);
         }
     }
 }

@@ -394,26 +394,20 @@ impl RasterConv {
                 };
                 frame.run_with(&Classes { ids, table }, steps, out, scratch)
             }
-            (Rows::Narrow(rows), ..) => {
-                scratch.twins.build(input, &g);
-                let frame = Frame {
-                    g,
-                    rows,
-                    neurons,
-                    simd,
-                };
-                frame.run_with(&Rasters(input), steps, out, scratch)
+            (Rows::Narrow(rows), ..) => Frame {
+                g,
+                rows,
+                neurons,
+                simd,
             }
-            (Rows::Wide(rows), ..) => {
-                scratch.twins.build(input, &g);
-                let frame = Frame {
-                    g,
-                    rows,
-                    neurons,
-                    simd,
-                };
-                frame.run_with(&Rasters(input), steps, out, scratch)
+            .run_on_rasters(input, steps, out, scratch),
+            (Rows::Wide(rows), ..) => Frame {
+                g,
+                rows,
+                neurons,
+                simd,
             }
+            .run_on_rasters(input, steps, out, scratch),
         }
     }
 }
@@ -491,6 +485,19 @@ impl<A: MaskLane, const L: usize> Frame<'_, A, L> {
             Leak::Shift(k) => self.run(fields, steps, out, scratch, move |v, x| v + ((x - v) >> k)),
             leak => self.run(fields, steps, out, scratch, move |v, x| leak.apply(v, x)),
         }
+    }
+
+    /// [`Frame::run_with`] on the input rasters, their twins found first.
+    #[inline(always)]
+    fn run_on_rasters<W: Word>(
+        &self,
+        input: &[W],
+        steps: usize,
+        out: &mut [W],
+        scratch: &mut Scratch,
+    ) -> (u64, u64) {
+        scratch.twins.build(input, &self.g);
+        self.run_with(&Rasters(input), steps, out, scratch)
     }
 
     /// Every position: copied from a twin or computed; returns the synaptic ops and the output
