@@ -428,11 +428,7 @@ impl QuantNet {
         }
         for (p, &v) in self.lidar.encoder.pixels.iter_mut().zip(pseudo) {
             // v is in [0, 1] after scaling (checked by the engine): x is in 0..=2^16.
-            let x = f64::from(v) * self.pseudo_unit;
-            // x.round() (half away from zero) without libm's `round`, which the portable build
-            // calls per pixel: for 0 <= x < 2^31 the truncation t is exact, and so is x - t.
-            let t = x as i32;
-            *p = t + i32::from(x - f64::from(t) >= 0.5);
+            *p = round_half_up(f64::from(v) * self.pseudo_unit);
         }
         self.begin_frame();
         for trunk in [&mut self.bev, &mut self.lidar] {
@@ -653,6 +649,18 @@ fn trunk_frame_on<W: Word>(
     }
 }
 
+/// `x.round()` (half away from zero) for 0 <= x < 2^31, in arithmetic the compiler vectorises:
+/// no call to libm's `round` (the portable build's, per pixel) and no saturating cast. Adding and
+/// removing 2^52 rounds x to an integer r (to nearest: the sum's unit is 1); r - 1 where that
+/// overshot is trunc(x), exact, and so is x - trunc(x); an integer below 2^31 plus 2^52 holds it in
+/// the low bits of its representation.
+fn round_half_up(x: f64) -> i32 {
+    const TWO_52: f64 = 4_503_599_627_370_496.0;
+    let r = (x + TWO_52) - TWO_52;
+    let t = if r > x { r - 1.0 } else { r };
+    (t + TWO_52).to_bits() as i32 + i32::from(x - t >= 0.5)
+}
+
 /// Records a layer's rasters step by step in the trace, if tracing (which allocates anyway).
 fn record_rasters<W: Word>(trace: Option<&mut Trace>, layer: usize, steps: usize, raster: &[W]) {
     let Some(trace) = trace else {
@@ -682,5 +690,31 @@ fn linear_step(
     booked(layers, layer.layer, layer.neurons.len(), spikes);
     if let Some(trace) = trace {
         trace.record_pairs(layer.layer, t, layer.neurons.out.pairs());
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::round_half_up;
+
+    /// Equal to `f64::round` over the pseudo-image's range and up to 2^31: every half, the
+    /// values next to it, integers, and a sweep.
+    #[test]
+    fn rounding_is_half_away_from_zero() {
+        let mut xs = vec![
+            0.0,
+            0.25,
+            2f64.powi(31) - 1.0,
+            2f64.powi(31) - 0.5 - 1e-6,
+            1e-300,
+        ];
+        xs.extend((0..=200_000).map(|k| f64::from(k) * 0.327_71));
+        for i in 0..=(1 << 16) + 2 {
+            let half = f64::from(i) + 0.5;
+            xs.extend([half, half.next_down(), half.next_up(), f64::from(i)]);
+        }
+        for x in xs {
+            assert_eq!(round_half_up(x), x.round() as i32, "{x}");
+        }
     }
 }
