@@ -14,7 +14,10 @@
 //! 4 or 8), frames of at most eight steps, tables of at most [`MAX_TABLE_BYTES`]; each position
 //! compares with its twins by class, equal exactly when its rasters are.
 
-use super::{Frame, Geometry, MaskLane, NARROW, NeuronParams, Rows, Scratch, Word, advance};
+use super::{
+    ClassTable, Fields, Frame, Geometry, MaskLane, NARROW, NeuronParams, RasterConv, Rows, Scratch,
+    Word, advance,
+};
 
 /// Most channels of a layer summed per class: one half register per step.
 pub(super) const PAIRED: usize = NARROW / 2;
@@ -23,29 +26,11 @@ pub(super) const PAIRED: usize = NARROW / 2;
 /// steps) takes 165 KiB, which stays in a core's second-level cache beside the rest.
 const MAX_TABLE_BYTES: usize = 1 << 20;
 
-/// The currents of every (tap, class) pair: `entries[(tap * classes + class) * pairs + p]`
-/// holds steps 2p and 2p + 1.
-#[derive(Clone, Debug)]
-pub(super) struct ClassTable {
-    classes: usize,
-    /// The frame's steps, and registers per entry (steps / 2, rounded up).
-    steps: usize,
-    pairs: usize,
-    entries: Vec<[i16; NARROW]>,
-    /// The spikes of each class's trains.
-    spikes: Vec<u32>,
-}
-
 impl ClassTable {
     /// The table of a layer of weight rows `rows` (row `(ky * k + kx) * in + c`) for classes of
     /// `in` trains each (`trains`, [class][c]) of `steps` steps; `None` where the layer is not
     /// summed per class (module doc).
-    pub(super) fn new(
-        g: &Geometry,
-        rows: &Rows,
-        trains: &[u64],
-        steps: usize,
-    ) -> Option<ClassTable> {
+    fn new(g: &Geometry, rows: &Rows, trains: &[u64], steps: usize) -> Option<ClassTable> {
         let (ci, co, k) = (g.in_channels, g.out_channels, g.kernel);
         let Rows::Narrow(rows) = rows else {
             return None;
@@ -85,17 +70,53 @@ impl ClassTable {
             spikes: spikes.collect(),
         })
     }
+}
 
-    /// The frame's steps.
-    pub(super) fn steps(&self) -> usize {
-        self.steps
+impl RasterConv {
+    /// Makes this (first) conv sum its input per pixel class where it can (module doc): the
+    /// classes' trains of `steps` steps, [class][input channel]; afterwards a frame may pass its
+    /// class ids to [`RasterConv::fire_frame`]. Returns whether it can.
+    pub(crate) fn sum_by_class(&mut self, trains: &[u64], steps: usize) -> bool {
+        self.classes = ClassTable::new(&self.geometry, &self.rows, trains, steps);
+        self.classes.is_some()
+    }
+
+    /// Whether frames of `steps` steps with class ids are summed by class (and do not read
+    /// the input rasters).
+    pub(crate) fn sums_by_class(&self, steps: usize) -> bool {
+        self.classes.as_ref().is_some_and(|t| t.steps == steps)
+    }
+
+    /// The frame summed by class from the input positions' class `ids`, when this conv does
+    /// ([`RasterConv::sums_by_class`]); its synaptic ops and output spikes.
+    #[inline(always)]
+    pub(super) fn frame_by_class<W: Word>(
+        &mut self,
+        ids: &[u16],
+        steps: usize,
+        out: &mut [W],
+    ) -> Option<(u64, u64)> {
+        let (g, simd) = (self.geometry, self.simd);
+        let usable = self.sums_by_class(steps) && ids.len() == g.input[0] * g.input[1];
+        let (Rows::Narrow(rows), Some(table), true) = (&self.rows, &self.classes, usable) else {
+            return None;
+        };
+        let scratch = &mut self.scratch;
+        scratch.twins.build_on(&g, ids, |a, b| a != b);
+        let frame = Frame {
+            g,
+            rows,
+            neurons: &self.neurons,
+            simd,
+        };
+        Some(frame.run_with(&Classes { ids, table }, steps, out, scratch))
     }
 }
 
 /// The fields of a frame's pixel classes (`ids`, one per input position) through `table`.
-pub(super) struct Classes<'a> {
-    pub(super) ids: &'a [u16],
-    pub(super) table: &'a ClassTable,
+struct Classes<'a> {
+    ids: &'a [u16],
+    table: &'a ClassTable,
 }
 
 impl Classes<'_> {
@@ -146,7 +167,7 @@ impl Classes<'_> {
     }
 }
 
-impl<W: Word> super::Fields<W> for Classes<'_> {
+impl<W: Word> Fields<W> for Classes<'_> {
     #[inline(always)]
     fn position<A: MaskLane, const L: usize>(
         &self,

@@ -32,8 +32,6 @@ mod classes;
 
 use std::ops::{BitOr, BitXor};
 
-use classes::{ClassTable, Classes};
-
 use super::lane::Lane;
 use crate::error::EngineError;
 use crate::pack::{PACK_SLACK, pack_words};
@@ -217,6 +215,19 @@ pub(crate) struct RasterConv {
     classes: Option<ClassTable>,
 }
 
+/// The currents of every (tap, class) pair of a first conv summed per pixel class (`classes`):
+/// `entries[(tap * classes + class) * pairs + p]` holds steps 2p and 2p + 1.
+#[derive(Clone, Debug)]
+struct ClassTable {
+    classes: usize,
+    /// The frame's steps, and registers per entry (steps / 2, rounded up).
+    steps: usize,
+    pairs: usize,
+    entries: Vec<[i16; NARROW]>,
+    /// The spikes of each class's trains.
+    spikes: Vec<u32>,
+}
+
 /// Per-frame buffers of one conv.
 #[derive(Clone, Debug)]
 struct Scratch {
@@ -323,20 +334,6 @@ impl RasterConv {
         self.geometry.output[0] * self.geometry.output[1] * self.geometry.out_channels
     }
 
-    /// Makes this (first) conv sum its input per pixel class where it can (`classes`): the
-    /// classes' trains of `steps` steps, [class][input channel]; afterwards a frame may pass its
-    /// class ids to [`RasterConv::fire_frame`]. Returns whether it can.
-    pub(crate) fn sum_by_class(&mut self, trains: &[u64], steps: usize) -> bool {
-        self.classes = ClassTable::new(&self.geometry, &self.rows, trains, steps);
-        self.classes.is_some()
-    }
-
-    /// Whether frames of `steps` steps with class ids are summed by class (and do not read
-    /// the input rasters).
-    pub(crate) fn sums_by_class(&self, steps: usize) -> bool {
-        self.classes.as_ref().is_some_and(|t| t.steps() == steps)
-    }
-
     simd_copies! {
         /// All `steps` (<= [`MAX_STEPS`], and at most the rasters' width) of the frame: input
         /// rasters ([first][second][in]) in, output rasters ([first][second][out], overwritten)
@@ -378,30 +375,24 @@ impl RasterConv {
             "{steps} steps in rasters of {}",
             W::BITS
         );
+        // (No closure: it would not inherit the kernel copy's target features.)
+        if let Some(ids) = ids
+            && let Some(counts) = self.frame_by_class(ids, steps, out)
+        {
+            return counts;
+        }
         let (g, simd) = (self.geometry, self.simd);
-        let by_class = self.sums_by_class(steps);
         let (neurons, scratch) = (&self.neurons, &mut self.scratch);
-        let positions = g.input[0] * g.input[1];
-        // One copy per lane type, source of fields and leak form (`Frame::run_with`).
-        match (&self.rows, &self.classes, ids) {
-            (Rows::Narrow(rows), Some(table), Some(ids)) if by_class && ids.len() == positions => {
-                scratch.twins.build_on(&g, ids, |a, b| a != b);
-                let frame = Frame {
-                    g,
-                    rows,
-                    neurons,
-                    simd,
-                };
-                frame.run_with(&Classes { ids, table }, steps, out, scratch)
-            }
-            (Rows::Narrow(rows), ..) => Frame {
+        // One copy per lane type and leak form (`Frame::run_with`).
+        match &self.rows {
+            Rows::Narrow(rows) => Frame {
                 g,
                 rows,
                 neurons,
                 simd,
             }
             .run_on_rasters(input, steps, out, scratch),
-            (Rows::Wide(rows), ..) => Frame {
+            Rows::Wide(rows) => Frame {
                 g,
                 rows,
                 neurons,
