@@ -3,8 +3,9 @@
 //!
 //! `cold`: the daemon's loop (`spikedrive_daemon::Daemon` on its own thread; frames over real
 //! iceoryx2 from this thread on a fixed clock, 10 Hz by default) serves frames in blocks
-//! that rotate through its levers against cold frames (none, spin, 1-3 warming decisions without
-//! and with spinning, two with spinning after a lead: 40 ms of polling, 20 and 40 ms of warming;
+//! that rotate through its levers against cold frames (none, spin, 1, 2, 3 and 8 warming decisions
+//! with spinning, 2 without, at least 2 and as many as fit in 4 ms with spinning, two with
+//! spinning after a lead: 40 ms of polling, 20 and 40 ms of warming;
 //! `runtime/daemon/src/anticipate.rs`), with a hot loop before and after every block: the same
 //! frames back to back through the same `Policy::decide` call, after [`HOT_SETTLE`] on the warm-up
 //! frames (a shorter hot loop measures a core just woken from idle). Every block
@@ -328,27 +329,37 @@ fn hot_block(model: &Model, frames: &[Box<SensorFrame>]) -> anyhow::Result<[Time
 const ARMS: [(&str, Anticipation); 11] = [
     ("daemon, no lever", Anticipation::OFF),
     ("daemon, spin", levers(0, true, 0)),
-    ("daemon, warm 1", levers(1, false, 0)),
     ("daemon, warm 1 + spin", levers(1, true, 0)),
     ("daemon, warm 2", levers(2, false, 0)),
     ("daemon, warm 2 + spin", levers(2, true, 0)),
-    ("daemon, warm 3", levers(3, false, 0)),
     ("daemon, warm 3 + spin", levers(3, true, 0)),
+    ("daemon, warm 8 + spin", levers(8, true, 0)),
+    ("daemon, 4 ms warm + spin", warm_for(4)),
     ("lead 40 ms polling", lead(40, LeadBy::Poll)),
     ("lead 20 ms warming", lead(20, LeadBy::Warm)),
     ("lead 40 ms warming", lead(40, LeadBy::Warm)),
 ];
 
+/// Exactly `warm` warming decisions (no time budget).
 const fn levers(warm: u32, spin: bool, lead_ms: u32) -> Anticipation {
     Anticipation {
         warm,
+        warm_for_us: 0,
         spin,
         lead_us: lead_ms * 1000,
         lead_by: LeadBy::Warm,
     }
 }
 
-/// The default levers (2 warming decisions + spinning) after a lead.
+/// At least 2 warming decisions and as many as fit in `ms` by the last inference, + spinning.
+const fn warm_for(ms: u32) -> Anticipation {
+    Anticipation {
+        warm_for_us: ms * 1000,
+        ..levers(2, true, 0)
+    }
+}
+
+/// 2 warming decisions + spinning after a lead.
 const fn lead(ms: u32, by: LeadBy) -> Anticipation {
     Anticipation {
         lead_by: by,
@@ -478,7 +489,7 @@ fn cold(name: &str, model: &Model, o: &Options) -> anyhow::Result<()> {
         row(label, &split_quantiles(&arm.times), &hot_q, Some(arm));
     }
     println!(
-        "  [ms]; blocks: each block's cpu p50 over the hot loops' just before and after it; s->d: send to decision; warms: frames warmed for; spun: frames caught spinning; cut: frames that arrived during warming; core: the serving thread's CPU time over its time serving; lead: 2 warms + spin after it"
+        "  [ms]; blocks: each block's cpu p50 over the hot loops' just before and after it; s->d: send to decision; warms: frames warmed for; spun: frames caught spinning; cut: frames that arrived during warming; core: the serving thread's CPU time over its time serving; lead: 2 warms + spin after it; 4 ms warm: at least 2 warms, as many as fit in 4 ms"
     );
     Ok(())
 }

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use spikedrive_daemon::EnginePolicy;
-use spikedrive_daemon::anticipate::DEFAULT_WARM_PASSES;
+use spikedrive_daemon::anticipate::{DEFAULT_WARM_FOR_US, DEFAULT_WARM_PASSES};
 use spikedrive_daemon::{Anticipation, Daemon, DaemonConfig, DaemonSummary, LeadBy};
 use spikedrive_ipc::host::{MEMORY_WARMUP_FRAMES, MemoryUse};
 use spikedrive_ipc::services::{DEFAULT_PREFIX, ServiceNames};
@@ -75,8 +75,15 @@ pub(crate) struct RealtimeArgs {
 pub(crate) struct AnticipationArgs {
     /// Decisions on a copy of the last frame shortly before the next frame is due, results
     /// discarded: warming changes no decision; it brings weights and state back into the caches.
+    /// At least N (more with --warm-for-ms).
     #[arg(long, value_name = "N", default_value_t = DEFAULT_WARM_PASSES)]
     pub(crate) warm_passes: u32,
+    /// Warm for about this long [ms] before each frame: decisions beyond --warm-passes while the
+    /// warming, at the last inference's time per decision, stays within it (0, the default:
+    /// exactly --warm-passes). 4 ms gives the cpu preset 8 decisions, the paper preset its 2; on
+    /// the host measured it did not help reliably (docs/bench/README.md, "Cold frames").
+    #[arg(long, value_name = "MS", default_value_t = f64::from(DEFAULT_WARM_FOR_US) / 1000.0, value_parser = warm_ms)]
+    pub(crate) warm_for_ms: f64,
     /// No warming (`--warm-passes 0`).
     #[arg(long, conflicts_with = "warm_passes")]
     pub(crate) no_warm: bool,
@@ -106,15 +113,25 @@ pub(crate) enum LeadArg {
     Poll,
 }
 
+/// A `--warm-for-ms` value: 0 to 50 ms (half the 10 Hz period).
+fn warm_ms(s: &str) -> Result<f64, String> {
+    millis(s, 50.0)
+}
+
 /// A `--lead-ms` value: 0 to 1000 ms.
 fn lead_ms(s: &str) -> Result<f64, String> {
+    millis(s, 1000.0)
+}
+
+/// A number of milliseconds in 0..=`max`.
+fn millis(s: &str, max: f64) -> Result<f64, String> {
     let ms: f64 = s
         .parse()
         .map_err(|e| format!("{s:?} is not a number: {e}"))?;
-    if (0.0..=1000.0).contains(&ms) {
+    if (0.0..=max).contains(&ms) {
         Ok(ms)
     } else {
-        Err(format!("{ms} ms is outside 0..=1000"))
+        Err(format!("{ms} ms is outside 0..={max}"))
     }
 }
 
@@ -123,6 +140,7 @@ impl AnticipationArgs {
     pub(crate) fn levers(self) -> Anticipation {
         Anticipation {
             warm: if self.no_warm { 0 } else { self.warm_passes },
+            warm_for_us: (self.warm_for_ms * 1000.0).round() as u32,
             spin: !self.no_spin,
             lead_us: (self.lead_ms * 1000.0).round() as u32,
             lead_by: match self.lead_by {
@@ -180,8 +198,10 @@ pub(crate) fn print_summary(s: &DaemonSummary) {
     println!("  synaptic ops per frame: {:.0}", s.sops_per_frame);
     let (levers, a) = (s.anticipation, s.anticipated);
     println!(
-        "  before each frame: {} warming decisions (before {} frames, {} frames arrived while warming), spinning {} ({} windows, {} frames caught)",
+        "  before each frame: warming, at least {} decisions and up to {:.1} ms ({:.1} decisions on average, before {} frames, {} frames arrived while warming), spinning {} ({} windows, {} frames caught)",
         levers.warm,
+        f64::from(levers.warm_for_us) / 1000.0,
+        a.warm_decisions as f64 / a.warms.max(1) as f64,
         a.warms,
         a.caught_warming,
         if levers.spin { "on" } else { "off" },

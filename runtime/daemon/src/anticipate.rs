@@ -3,8 +3,8 @@
 //! an inference takes longer than in a back-to-back loop (docs/bench/README.md, "cold frames"). The
 //! daemon knows when the next frame is due (the last arrival plus the period the recent arrivals
 //! show), so shortly before that it can
-//! - **warm**: decide on a copy of the last frame again, [`DEFAULT_WARM_PASSES`] times, and discard
-//!   the results. The engine's results depend only on the model, the frame and its seed
+//! - **warm**: decide on a copy of the last frame again, [`DEFAULT_WARM_PASSES`] times (or as many
+//!   as fill [`Anticipation::warm_for_us`], if more), and discard the results. The engine's results depend only on the model, the frame and its seed
 //!   (`spikedrive_engine`), so this changes no decision; it brings the weights, state and code the
 //!   next frame reads back into the caches (a second pass gets closer to the hot loop than one,
 //!   docs/bench/README.md);
@@ -27,13 +27,23 @@ use spikedrive_ipc::frame::SensorFrame;
 /// Warming decisions before each frame unless configured otherwise.
 pub const DEFAULT_WARM_PASSES: u32 = 2;
 
+/// The [`Anticipation::warm_for_us`] default: none, the warming makes exactly its decisions. A
+/// warming planned by time (`--warm-for-ms 4`: 8 decisions at the `cpu` preset's 0.5 ms, the
+/// `paper` preset's 2) read 1.14x-1.23x against 2 decisions' 1.49x-1.61x at the cpu preset in one
+/// run of the benchmark and no better in the next (docs/bench/latency-margin-amd.txt, runs
+/// 17-18): not shown to help on this host.
+pub const DEFAULT_WARM_FOR_US: u32 = 0;
+
 /// What the daemon does before a frame is due (both on by default; `--warm-passes N`, `--no-warm`,
 /// `--no-spin`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 pub struct Anticipation {
     /// Decisions on a copy of the last frame shortly before the next one is due, results discarded
-    /// (0: no warming).
+    /// (0: no warming), at least...
     pub warm: u32,
+    /// ...and more while the warming, at the last inference's time per decision, would last no
+    /// longer than this [us] ([`Anticipation::warm_passes`]; 0: exactly `warm`).
+    pub warm_for_us: u32,
     /// Poll the frame channel instead of sleeping around the time the next frame is due.
     pub spin: bool,
     /// Keep the core busy for this long [µs] before the warming starts (before the spin window
@@ -62,6 +72,7 @@ impl Anticipation {
     /// Both levers.
     pub const ON: Anticipation = Anticipation {
         warm: DEFAULT_WARM_PASSES,
+        warm_for_us: DEFAULT_WARM_FOR_US,
         spin: true,
         lead_us: 0,
         lead_by: LeadBy::Warm,
@@ -69,6 +80,7 @@ impl Anticipation {
     /// Neither: the daemon sleeps in its WaitSet until a frame arrives.
     pub const OFF: Anticipation = Anticipation {
         warm: 0,
+        warm_for_us: 0,
         spin: false,
         lead_us: 0,
         lead_by: LeadBy::Warm,
@@ -77,6 +89,17 @@ impl Anticipation {
     /// Whether either lever is on.
     pub fn any(self) -> bool {
         self.warm > 0 || self.spin
+    }
+
+    /// Warming decisions before a frame when one decision takes `inference_ns`: `warm`, or as
+    /// many as fill [`Anticipation::warm_for_us`] if more (none without warming; `warm` before
+    /// any inference was timed).
+    pub fn warm_passes(self, inference_ns: u64) -> u32 {
+        if self.warm == 0 || inference_ns == 0 {
+            return self.warm;
+        }
+        let fill = (u64::from(self.warm_for_us) * 1000).div_ceil(inference_ns);
+        self.warm.max(u32::try_from(fill).unwrap_or(u32::MAX))
     }
 }
 
@@ -89,8 +112,10 @@ impl Default for Anticipation {
 /// What anticipation did during a run.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
 pub struct AnticipationCounts {
-    /// Frames warmed for (each with [`Anticipation::warm`] decisions on the last frame).
+    /// Frames warmed for (each with [`Anticipation::warm_passes`] decisions on the last frame).
     pub warms: u64,
+    /// The decisions of those warmings.
+    pub warm_decisions: u64,
     /// Spin windows entered.
     pub spins: u64,
     /// Frames that arrived while the daemon polled the channel: in the spin window or in the last
@@ -369,6 +394,38 @@ mod tests {
         assert_eq!(p.spin_ns, Some((199 * MS + MS / 2, 203 * MS)));
         assert_eq!(p.start_ns(), 191 * MS + MS / 2);
         assert_eq!(p.end_ns(), 203 * MS);
+    }
+
+    #[test]
+    fn warming_fills_its_time_with_at_least_the_set_decisions() {
+        let on = Anticipation {
+            warm_for_us: 4_000,
+            ..Anticipation::ON
+        };
+        // 4 ms at 0.5 ms per decision: 8; at 3 ms: still the 2; before any inference: 2.
+        assert_eq!(on.warm_passes(500_000), 8);
+        assert_eq!(on.warm_passes(3_000_000), DEFAULT_WARM_PASSES);
+        assert_eq!(on.warm_passes(0), DEFAULT_WARM_PASSES);
+        assert_eq!(
+            on.warm_passes(1_300_000),
+            4,
+            "3.08 decisions fill 4 ms: rounded up"
+        );
+        let exact = Anticipation {
+            warm_for_us: 0,
+            ..on
+        };
+        assert_eq!(exact.warm_passes(500_000), DEFAULT_WARM_PASSES);
+        assert_eq!(
+            Anticipation::ON.warm_passes(500_000),
+            DEFAULT_WARM_PASSES,
+            "the default"
+        );
+        assert_eq!(
+            Anticipation::OFF.warm_passes(500_000),
+            0,
+            "no warming, no budget"
+        );
     }
 
     #[test]

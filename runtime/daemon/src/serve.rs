@@ -535,7 +535,9 @@ impl<P: Policy> Daemon<P> {
         until_ns: u64,
     ) -> Result<Option<bool>, DaemonError> {
         let kept = self.last_frame.as_ref().and_then(LastFrame::get).is_some();
-        if self.config.anticipation.lead_by != LeadBy::Warm || !kept {
+        let levers = self.config.anticipation;
+        // Without a lead the plan is entered early only by the WaitSet's rounding: no decisions.
+        if levers.lead_us == 0 || levers.lead_by != LeadBy::Warm || !kept {
             return Ok(None);
         }
         let deadline_ns = until_ns.saturating_sub(self.last_inference_ns);
@@ -597,7 +599,8 @@ impl<P: Policy> Daemon<P> {
             return Ok(true);
         };
         let start = monotonic_ns();
-        for _ in 0..self.config.anticipation.warm {
+        let passes = self.config.anticipation.warm_passes(self.last_inference_ns);
+        for _ in 0..passes {
             if iox("has_samples", frames.subscriber.has_samples())? {
                 return Ok(false);
             }
@@ -607,6 +610,7 @@ impl<P: Policy> Daemon<P> {
         self.last_warming_ns = Some(end - start);
         self.warm_ended_ns = Some(end);
         self.anticipated.warms += 1;
+        self.anticipated.warm_decisions += u64::from(passes);
         Ok(true)
     }
 
@@ -614,8 +618,9 @@ impl<P: Policy> Daemon<P> {
     /// inference time per decision with half again for the first, cold one.
     fn warming_estimate_ns(&self) -> u64 {
         self.last_warming_ns.unwrap_or_else(|| {
-            let passes = u64::from(self.config.anticipation.warm);
-            passes * self.last_inference_ns + self.last_inference_ns / 2
+            let inference = self.last_inference_ns;
+            let passes = u64::from(self.config.anticipation.warm_passes(inference));
+            passes * inference + inference / 2
         })
     }
 
