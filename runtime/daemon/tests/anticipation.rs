@@ -126,8 +126,23 @@ fn the_daemon_sends_the_same_decisions_with_and_without_warming_and_spinning() {
     };
     let (polled, polled_counts) = drive(lead(LeadBy::Poll), "lead-poll");
     let (warmed, warmed_counts) = drive(lead(LeadBy::Warm), "lead-warm");
+    // Warming planned by time: at the test policy's speed many decisions per frame, and still
+    // none outside the warming without a lead.
+    let timed = Anticipation {
+        warm_for_us: 4_000,
+        ..Anticipation::ON
+    };
+    let (by_time, by_time_counts) = drive(timed, "warm-for");
+    assert!(
+        by_time_counts.warm_decisions > 2 * by_time_counts.warms,
+        "{by_time_counts:?}: the time budget adds decisions"
+    );
     assert_eq!(off_counts.warms, 0);
-    for (counts, what) in [(on_counts, "no lead"), (polled_counts, "polling lead")] {
+    for (counts, what) in [
+        (on_counts, "no lead"),
+        (polled_counts, "polling lead"),
+        (by_time_counts, "warming by time"),
+    ] {
         assert!(
             counts.warms > 0,
             "{what}: the daemon warmed before some frame"
@@ -139,7 +154,7 @@ fn the_daemon_sends_the_same_decisions_with_and_without_warming_and_spinning() {
         warmed_counts.lead_decisions > 0,
         "the daemon decided during its leads"
     );
-    let with_levers = [&on, &polled, &warmed];
+    let with_levers = [&on, &polled, &warmed, &by_time];
     for (a, b) in with_levers
         .iter()
         .flat_map(|run| off.iter().zip(run.iter()))
