@@ -30,8 +30,8 @@ pub const DEFAULT_WARM_PASSES: u32 = 2;
 /// The [`Anticipation::warm_for_us`] default: none, the warming makes exactly its decisions. A
 /// warming planned by time (`--warm-for-ms 4`: 8 decisions at the `cpu` preset's 0.5 ms, the
 /// `paper` preset's 2) read 1.14x-1.23x against 2 decisions' 1.49x-1.61x at the cpu preset in one
-/// run of the benchmark and no better in the next (docs/bench/latency-margin-amd.txt, runs
-/// 17-18): not shown to help on this host.
+/// run of the benchmark and no better in the next three (docs/bench/latency-margin-amd.txt, runs
+/// 17-20): not shown to help on this host.
 pub const DEFAULT_WARM_FOR_US: u32 = 0;
 
 /// What the daemon does before a frame is due (both on by default; `--warm-passes N`, `--no-warm`,
