@@ -126,16 +126,17 @@ fn the_daemon_sends_the_same_decisions_with_and_without_warming_and_spinning() {
     };
     let (polled, polled_counts) = drive(lead(LeadBy::Poll), "lead-poll");
     let (warmed, warmed_counts) = drive(lead(LeadBy::Warm), "lead-warm");
-    // Warming planned by time: at the test policy's speed many decisions per frame, and still
-    // none outside the warming without a lead.
+    // Warming planned by time: at least the set decisions per frame (how many more depends on
+    // the build's speed: `Anticipation::warm_passes`' unit test counts them), and none outside
+    // the warming without a lead (which an optimised build's fast policy used to show).
     let timed = Anticipation {
         warm_for_us: 4_000,
         ..Anticipation::ON
     };
     let (by_time, by_time_counts) = drive(timed, "warm-for");
     assert!(
-        by_time_counts.warm_decisions > 2 * by_time_counts.warms,
-        "{by_time_counts:?}: the time budget adds decisions"
+        by_time_counts.warm_decisions >= 2 * by_time_counts.warms,
+        "{by_time_counts:?}: at least the set decisions"
     );
     assert_eq!(off_counts.warms, 0);
     for (counts, what) in [
