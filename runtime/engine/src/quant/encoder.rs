@@ -96,18 +96,10 @@ impl IntEncoder {
             return None;
         }
         if let Some(trains) = &self.byte_trains {
-            let mut classes: HashMap<&[u64], u16> = HashMap::new();
-            let mut class_trains = Vec::new();
-            let mut of_byte = Vec::with_capacity(256);
-            for tuple in trains.chunks_exact(self.count) {
-                let next = u16::try_from(classes.len()).ok()?;
-                let id = *classes.entry(tuple).or_insert_with(|| {
-                    class_trains.extend_from_slice(tuple);
-                    next
-                });
-                of_byte.push(id);
-            }
-            return Some((class_trains, of_byte));
+            let mut classes = TrainClasses::default();
+            let of_byte = trains.chunks_exact(self.count).map(|t| classes.of(t));
+            let of_byte = of_byte.collect::<Option<Vec<u16>>>()?;
+            return Some((classes.trains, of_byte));
         }
         self.table.as_ref().map(|t| (t.trains.clone(), Vec::new()))
     }
@@ -330,30 +322,18 @@ impl PixelTable {
         if len > MAX_TABLE || count == 0 {
             return None;
         }
-        let mut classes: HashMap<Vec<u64>, u16> = HashMap::new();
-        let (mut class, mut trains) = (
-            Vec::with_capacity(len * triangles.len() / count),
-            Vec::new(),
-        );
+        let mut classes = TrainClasses::default();
+        let mut class = Vec::with_capacity(len * triangles.len() / count);
+        let mut tuple = vec![0; count];
         for channel in triangles.chunks_exact(count) {
             for p in window.clone() {
-                let tuple: Vec<u64> = channel
-                    .iter()
-                    .map(|&t| train_of(degree(t, i64::from(p))))
-                    .collect();
-                let next = u16::try_from(classes.len()).ok();
-                let id = match classes.get(&tuple) {
-                    Some(&id) => id,
-                    None => {
-                        let id = next?;
-                        trains.extend_from_slice(&tuple);
-                        classes.insert(tuple, id);
-                        id
-                    }
-                };
-                class.push(id);
+                for (train, &t) in tuple.iter_mut().zip(channel) {
+                    *train = train_of(degree(t, i64::from(p)));
+                }
+                class.push(classes.of(&tuple)?);
             }
         }
+        let trains = classes.trains;
         let spikes = trains.chunks_exact(count).map(spikes_of).collect();
         Some(PixelTable {
             first,
@@ -374,6 +354,27 @@ impl PixelTable {
             trains: &self.trains,
             spikes: &self.spikes,
         }
+    }
+}
+
+/// The distinct tuples of trains seen so far, numbered in order: a class per tuple.
+#[derive(Default)]
+struct TrainClasses {
+    ids: HashMap<Vec<u64>, u16>,
+    /// The classes' tuples, [class][function].
+    trains: Vec<u64>,
+}
+
+impl TrainClasses {
+    /// The class of `tuple`, a new one if unseen; `None` past 2^16 classes.
+    fn of(&mut self, tuple: &[u64]) -> Option<u16> {
+        if let Some(&id) = self.ids.get(tuple) {
+            return Some(id);
+        }
+        let id = u16::try_from(self.ids.len()).ok()?;
+        self.trains.extend_from_slice(tuple);
+        self.ids.insert(tuple.to_vec(), id);
+        Some(id)
     }
 }
 

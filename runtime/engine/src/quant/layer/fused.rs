@@ -138,12 +138,8 @@ impl TokenNeurons<'_> {
             shift: shift_by,
         };
         let down_at = |j: usize| if TERNARY { down[whole + j] } else { i32::MIN };
-        let wide_tail = wide.map(|w| &mut w[whole..]);
         let leak = move |v: i32, x: i32| v + ((x - v) >> k);
-        match wide_tail {
-            None => tail.pass::<TERNARY>(leak, down_at, |_| 0),
-            Some(w) => tail.pass::<TERNARY>(leak, down_at, |j| std::mem::take(&mut w[j])),
-        }
+        tail.with_wide::<TERNARY>(leak, down_at, wide.map(|w| &mut w[whole..]));
         out.push_flags(crate::simd::Simd::Avx2, &flags[whole..n], first + whole);
     }
 }

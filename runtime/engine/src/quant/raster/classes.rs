@@ -133,7 +133,7 @@ impl Classes<'_> {
         let (k, t) = (g.kernel, self.table);
         let mut spikes = 0;
         for ky in 0..k {
-            let start = (ox * g.stride + ky) * g.input[1] + oy * g.stride;
+            let start = g.field_position(ox, oy, ky);
             for (kx, &class) in self.ids[start..start + k].iter().enumerate() {
                 let e = ((ky * k + kx) * t.classes + usize::from(class)) * t.pairs;
                 let entry = &t.entries[e..][..pairs.len()];
@@ -184,8 +184,6 @@ impl<W: Word> Fields<W> for Classes<'_> {
             neurons.shift,
         );
         let v = &mut scratch.membrane.as_chunks_mut::<NARROW>().0[0];
-        *v = [0; NARROW];
-        out.fill(W::default());
         let field = (&frame.g, at);
         let spikes = match steps {
             1 => self.fire::<W, 1>(field, (out, v), params, leak),

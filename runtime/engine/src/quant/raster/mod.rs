@@ -189,7 +189,14 @@ impl Geometry {
     /// `kernel * in_channels` contiguous rasters.
     #[inline(always)]
     fn field_start(&self, ox: usize, oy: usize, ky: usize) -> usize {
-        ((ox * self.stride + ky) * self.input[1] + oy * self.stride) * self.in_channels
+        self.field_position(ox, oy, ky) * self.in_channels
+    }
+
+    /// The input position of the first tap of kernel row `ky` of the field of (ox, oy); the row
+    /// is `kernel` consecutive positions.
+    #[inline(always)]
+    fn field_position(&self, ox: usize, oy: usize, ky: usize) -> usize {
+        (ox * self.stride + ky) * self.input[1] + oy * self.stride
     }
 }
 
@@ -526,7 +533,10 @@ impl<A: MaskLane, const L: usize> Frame<'_, A, L> {
                         (scratch.ops[q], scratch.spikes[q])
                     }
                     None => {
+                        // Membranes at rest, outputs clear: the position's fields fill them.
                         let out = &mut out[p * co..(p + 1) * co];
+                        out.fill(W::default());
+                        scratch.membrane.fill(0);
                         let ops = fields.position(self, (ox, oy), steps, (out, scratch), leak);
                         (
                             ops,
@@ -554,8 +564,6 @@ impl<A: MaskLane, const L: usize> Frame<'_, A, L> {
     ) -> u64 {
         let taps = (&mut scratch.tap_index[..], &mut scratch.tap_byte[..]);
         let membrane = scratch.membrane.as_chunks_mut::<L>().0;
-        membrane.fill([0; L]);
-        out.fill(W::default());
         let mut spikes = 0;
         for first in (0..steps).step_by(CHUNK) {
             let (n, chunk_spikes) =
