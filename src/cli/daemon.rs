@@ -197,10 +197,13 @@ pub(crate) fn print_summary(s: &DaemonSummary) {
     }
     println!("  synaptic ops per frame: {:.0}", s.sops_per_frame);
     let (levers, a) = (s.anticipation, s.anticipated);
+    let budget = match levers.warm_for_us {
+        0 => String::new(),
+        us => format!(" and more to fill {:.1} ms", f64::from(us) / 1000.0),
+    };
     println!(
-        "  before each frame: warming, at least {} decisions and up to {:.1} ms ({:.1} decisions on average, before {} frames, {} frames arrived while warming), spinning {} ({} windows, {} frames caught)",
+        "  before each frame: warming, {} decisions{budget} ({:.1} on average, before {} frames, {} frames arrived while warming), spinning {} ({} windows, {} frames caught)",
         levers.warm,
-        f64::from(levers.warm_for_us) / 1000.0,
         a.warm_decisions as f64 / a.warms.max(1) as f64,
         a.warms,
         a.caught_warming,
