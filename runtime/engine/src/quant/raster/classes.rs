@@ -1,6 +1,7 @@
 //! A trunk's first convolution summed per pixel class. The encoder's trains depend on a pixel's
 //! value only (`crate::quant::encoder`), so the pixels of a single-channel sensor fall into a few
-//! classes (21-35 at highway-v0's sizes), each a tuple of one train per membership function; and
+//! classes (21-35 at highway-v0's sizes, docs/bench/engine-ab.txt), each a tuple of one train
+//! per membership function; and
 //! tap (ky, kx) of the first conv adds the same currents for every pixel of class `k`: at step
 //! t, `sum over c of w[o][c][ky][kx]` over the functions c whose train of `k` fires at t. Those
 //! are tabled at load per (tap, class), two steps to a register (lanes 0-7 the even step, 8-15
@@ -22,8 +23,9 @@ use super::{
 /// Most channels of a layer summed per class: one half register per step.
 pub(super) const PAIRED: usize = NARROW / 2;
 
-/// Largest table made: the paper preset's pseudo-image conv (49 taps, ~35 classes, 3 pairs of
-/// steps) takes 165 KiB, which stays in a core's second-level cache beside the rest.
+/// Largest table made: the paper preset's pseudo-image conv (49 taps, 35 classes, 3 pairs of
+/// steps, 32 bytes each) takes 161 KiB, which stays in a core's second-level cache beside the
+/// rest.
 const MAX_TABLE_BYTES: usize = 1 << 20;
 
 impl ClassTable {
