@@ -3,9 +3,10 @@
 //!
 //! `cold`: the daemon's loop (`spikedrive_daemon::Daemon` on its own thread; frames over real
 //! iceoryx2 from this thread on a fixed clock, 10 Hz by default) serves frames in blocks
-//! that rotate through its levers against cold frames (none, spin, 1, 2, 3 and 8 warming decisions
-//! with spinning, 2 without, at least 2 and as many as fit in 4 ms with spinning, two with
-//! spinning after a lead: 40 ms of polling, 20 and 40 ms of warming;
+//! that rotate through its levers against cold frames (none, spin, 2, 3 and 8 warming decisions
+//! with spinning, at least 2 and as many as fit in 4 ms with spinning, two with spinning after a
+//! lead: 40 ms of polling, 20 and 40 ms and the whole period (100 ms at 10 Hz) of napping, 20 and
+//! 40 ms of warming;
 //! `runtime/daemon/src/anticipate.rs`), with a hot loop before and after every block: the same
 //! frames back to back through the same `Policy::decide` call, after [`HOT_SETTLE`] on the warm-up
 //! frames (a shorter hot loop measures a core just woken from idle). Every block
@@ -14,7 +15,8 @@
 //! p50 over the hot loop's (the cold-frame penalty; goal 1.1x at most), pooled over the run and per
 //! block against the two hot loops beside it: the speed of a shared host drifts within minutes
 //! (docs/bench/README.md, "Cold frames"), and the per-block ratio compares times taken seconds
-//! apart.
+//! apart. The A/A row takes the same ratio for each hot loop against the next ones before and
+//! after it: how far a block ratio strays on this host when nothing differs.
 //!
 //! The frames are those the drive's publisher renders at the benchmark's rate, the ego under IDLE
 //! (`spikedrive_drive::sim::Simulation`: consecutive frames 0.1 s of simulated time apart at 10 Hz,
@@ -35,7 +37,9 @@
 //! `--no-realtime` keeps the normal scheduling).
 //!
 //! `cargo bench --bench latency [-- cold|heavy] [--shipped|--paper] [--rounds N] [--block N]
-//! [--rate HZ] [--no-realtime] [--recording FILE [--skip N]]`. Not part of CI.
+//! [--rate HZ] [--no-realtime] [--recording FILE [--skip N]] [--arms I,J,..]`; `--arms` runs only
+//! those of the cold part's arms (indexes into [`ARMS`], from 0), for more rounds of a few. Not
+//! part of CI.
 
 #[path = "common/bench.rs"]
 mod bench;
@@ -82,6 +86,8 @@ struct Options {
     realtime: bool,
     recording: Option<std::path::PathBuf>,
     skip: usize,
+    /// Indexes into [`ARMS`] of the arms to run.
+    arms: Vec<usize>,
 }
 
 fn options() -> Options {
@@ -96,6 +102,7 @@ fn options() -> Options {
         realtime: true,
         recording: None,
         skip: 0,
+        arms: (0..ARMS.len()).collect(),
     };
     let args: Vec<String> = std::env::args().skip(1).collect();
     let mut it = args.iter();
@@ -112,6 +119,11 @@ fn options() -> Options {
             "--no-realtime" => o.realtime = false,
             "--recording" => o.recording = Some(value("--recording").into()),
             "--skip" => o.skip = value("--skip").parse().expect("--skip N"),
+            "--arms" => {
+                let list: Result<Vec<usize>, _> =
+                    value("--arms").split(',').map(str::parse).collect();
+                o.arms = list.expect("--arms I,J,.. (indexes into ARMS)");
+            }
             _ => {} // cargo bench passes --bench
         }
     }
@@ -122,6 +134,11 @@ fn options() -> Options {
         (o.shipped, o.paper) = (true, true);
     }
     assert!(o.block > UNCOUNTED, "--block must exceed {UNCOUNTED}");
+    assert!(
+        o.arms.iter().all(|&i| i < ARMS.len()),
+        "--arms: indexes below {}",
+        ARMS.len()
+    );
     o
 }
 
@@ -326,16 +343,17 @@ fn hot_block(model: &Model, frames: &[Box<SensorFrame>]) -> anyhow::Result<[Time
 }
 
 /// The daemon's configurations, in the order each round runs them.
-const ARMS: [(&str, Anticipation); 11] = [
+const ARMS: [(&str, Anticipation); 12] = [
     ("daemon, no lever", Anticipation::OFF),
     ("daemon, spin", levers(0, true, 0)),
-    ("daemon, warm 1 + spin", levers(1, true, 0)),
-    ("daemon, warm 2", levers(2, false, 0)),
     ("daemon, warm 2 + spin", levers(2, true, 0)),
     ("daemon, warm 3 + spin", levers(3, true, 0)),
     ("daemon, warm 8 + spin", levers(8, true, 0)),
     ("daemon, 4 ms warm + spin", warm_for(4)),
     ("lead 40 ms polling", lead(40, LeadBy::Poll)),
+    ("lead 20 ms napping", lead(20, LeadBy::Nap)),
+    ("lead 40 ms napping", lead(40, LeadBy::Nap)),
+    ("default (nap period)", Anticipation::ON),
     ("lead 20 ms warming", lead(20, LeadBy::Warm)),
     ("lead 40 ms warming", lead(40, LeadBy::Warm)),
 ];
@@ -422,18 +440,20 @@ fn cold(name: &str, model: &Model, o: &Options) -> anyhow::Result<()> {
         Some(frames) => frames,
         None => driven_frames(model, o)?,
     };
-    let (mut first, mut hot) = (Times::new(), Times::new());
-    let mut arms = vec![Arm::default(); ARMS.len()];
+    let (mut first, mut hot, mut hot_p50) = (Times::new(), Times::new(), vec![]);
+    let chosen: Vec<_> = o.arms.iter().map(|&i| ARMS[i]).collect();
+    let mut arms = vec![Arm::default(); chosen.len()];
     let mut hot_loop = || -> anyhow::Result<Duration> {
         let [a, b] = hot_block(model, &frames)?;
         let p50 = cpu_p50(&b);
         first.extend(a);
         hot.extend(b);
+        hot_p50.push(p50);
         Ok(p50)
     };
     let mut hot_before = hot_loop()?;
     for round in 0..o.rounds {
-        for (i, (_, levers)) in ARMS.iter().enumerate() {
+        for (i, (_, levers)) in chosen.iter().enumerate() {
             let tag = format!("{round}-{i}");
             let arm = &mut arms[i];
             let from = arm.times.len();
@@ -459,9 +479,9 @@ fn cold(name: &str, model: &Model, o: &Options) -> anyhow::Result<()> {
         load_average()
     );
     println!(
-        "  {:<22} {:>20} | {:>8} {:>8} | {:>9} {:>9} {:>9} | {:>9} {:>9} {:>9} | {:>8} {:>8} | {:>5} {:>5} {:>5} {:>6}",
+        "  {:<22} {:>32} | {:>8} {:>8} | {:>9} {:>9} {:>9} | {:>9} {:>9} {:>9} | {:>8} {:>8} | {:>5} {:>5} {:>5} {:>6}",
         "policy time per frame",
-        "blocks: median [range]",
+        "blocks: median [range] (interval)",
         "cpu/hot",
         "wall/hot",
         "cpu p50",
@@ -485,13 +505,57 @@ fn cold(name: &str, model: &Model, o: &Options) -> anyhow::Result<()> {
         &hot_q,
         None,
     );
-    for ((label, _), arm) in ARMS.iter().zip(&arms) {
+    println!(
+        "  {:<22} {:>32} |",
+        "hot loop, A/A",
+        median_range(&neighbour_ratios(&hot_p50))
+    );
+    for ((label, _), arm) in chosen.iter().zip(&arms) {
         row(label, &split_quantiles(&arm.times), &hot_q, Some(arm));
     }
     println!(
-        "  [ms]; blocks: each block's cpu p50 over the hot loops' just before and after it; s->d: send to decision; warms: frames warmed for; spun: frames caught spinning; cut: frames that arrived during warming; core: the serving thread's CPU time over its time serving; lead: 2 warms + spin after it; 4 ms warm: at least 2 warms, as many as fit in 4 ms"
+        "  [ms]; blocks: each block's cpu p50 over the hot loops' just before and after it, median [range] (95 % interval of the median, from 6 blocks on); A/A: each hot loop's over the next hot loops before and after it, the spread of a block ratio where nothing differs; s->d: send to decision; warms: frames warmed for; spun: frames caught spinning; cut: frames that arrived during warming; core: the serving thread's CPU time over its time serving; lead: 2 warms + spin after it; 4 ms warm: at least 2 warms, as many as fit in 4 ms"
     );
     Ok(())
+}
+
+/// "1.23x [1.10-1.45] (1.15-1.30)": the median of `ratios`, their range and, from 6 values on,
+/// a distribution-free interval of at least 95 % for the median (empty for none).
+fn median_range(ratios: &[f64]) -> String {
+    let mut r = ratios.to_vec();
+    r.sort_by(f64::total_cmp);
+    let (Some(lo), Some(hi)) = (r.first(), r.last()) else {
+        return String::new();
+    };
+    let median = (r[(r.len() - 1) / 2] + r[r.len() / 2]) / 2.0;
+    let interval = median_interval(r.len()).map_or(String::new(), |(a, b)| {
+        format!(" ({:.2}-{:.2})", r[a], r[b])
+    });
+    format!("{median:.2}x [{lo:.2}-{hi:.2}]{interval}")
+}
+
+/// The ranks (0-based, into `n` sorted values) of the narrowest order-statistic interval that
+/// holds the median with probability at least 95 %: values `k` and `n - 1 - k` for the largest `k`
+/// with P(Binomial(n, 1/2) <= k) <= 2.5 %; `None` below 6 values, where no such interval exists.
+fn median_interval(n: usize) -> Option<(usize, usize)> {
+    let (mut below, mut term) = (0.0, 0.5f64.powi(i32::try_from(n).ok()?));
+    let mut k = None;
+    for j in 0..n / 2 {
+        below += term;
+        if below > 0.025 {
+            break;
+        }
+        k = Some(j);
+        term *= (n - j) as f64 / (j + 1) as f64;
+    }
+    k.map(|k| (k, n - 1 - k))
+}
+
+/// Each inner value over the mean of its neighbours.
+fn neighbour_ratios(p50: &[Duration]) -> Vec<f64> {
+    p50.windows(3)
+        .map(|w| 2.0 * w[1].as_secs_f64() / (w[0] + w[2]).as_secs_f64())
+        .collect()
 }
 
 /// Thread-CPU and wall p50/p99/max.
@@ -502,17 +566,7 @@ fn split_quantiles(times: &[(Duration, Duration)]) -> [[Duration; 3]; 2] {
 
 fn row(label: &str, q: &[[Duration; 3]; 2], hot: &[[Duration; 3]; 2], arm: Option<&Arm>) {
     let over = |a: Duration, b: Duration| a.as_secs_f64() / b.as_secs_f64();
-    let blocks = arm.map_or(String::new(), |a| {
-        let mut r = a.block_ratios.clone();
-        r.sort_by(f64::total_cmp);
-        match (r.first(), r.last()) {
-            (Some(lo), Some(hi)) => {
-                let median = (r[(r.len() - 1) / 2] + r[r.len() / 2]) / 2.0;
-                format!("{median:.2}x [{lo:.2}-{hi:.2}]")
-            }
-            _ => String::new(),
-        }
-    });
+    let blocks = arm.map_or(String::new(), |a| median_range(&a.block_ratios));
     let counts = arm.map_or(String::new(), |a| {
         let [p50, p99, _] = quantiles(&mut a.latency.clone());
         let c = a.counts;
@@ -527,7 +581,7 @@ fn row(label: &str, q: &[[Duration; 3]; 2], hot: &[[Duration; 3]; 2], arm: Optio
         )
     });
     println!(
-        "  {label:<22} {blocks:>20} | {:>7.2}x {:>7.2}x | {:>9} {:>9} {:>9} | {:>9} {:>9} {:>9}{counts}",
+        "  {label:<22} {blocks:>32} | {:>7.2}x {:>7.2}x | {:>9} {:>9} {:>9} | {:>9} {:>9} {:>9}{counts}",
         over(q[0][0], hot[0][0]),
         over(q[1][0], hot[1][0]),
         ms(q[0][0]),

@@ -106,6 +106,8 @@ fn report_writes_json_and_svg() {
         / v["hot_loop_inference_us"]["p50"].as_f64().unwrap();
     assert!(ratio > 0.0 && (ratio - expected).abs() < 1e-9, "{v}");
     assert_eq!(v["daemon"]["anticipation"]["warm"], 2, "{v}");
+    assert_eq!(v["daemon"]["anticipation"]["lead_by"], "nap", "{v}");
+    assert_eq!(v["daemon"]["anticipation"]["lead_us"], 100_000, "{v}");
     let on_disk: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     assert_eq!(on_disk["frames_counted"], 12);

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use spikedrive_daemon::EnginePolicy;
-use spikedrive_daemon::anticipate::{DEFAULT_WARM_FOR_US, DEFAULT_WARM_PASSES};
+use spikedrive_daemon::anticipate::{DEFAULT_LEAD_US, DEFAULT_WARM_FOR_US, DEFAULT_WARM_PASSES};
 use spikedrive_daemon::{Anticipation, Daemon, DaemonConfig, DaemonSummary, LeadBy};
 use spikedrive_ipc::host::{MEMORY_WARMUP_FRAMES, MemoryUse};
 use spikedrive_ipc::services::{DEFAULT_PREFIX, ServiceNames};
@@ -91,23 +91,29 @@ pub(crate) struct AnticipationArgs {
     /// time (sleep in the WaitSet until it arrives instead).
     #[arg(long)]
     pub(crate) no_spin: bool,
-    /// Keep the core busy for this many milliseconds before the warming starts (see --lead-by): on
-    /// the AMD EPYC VM measured, 40 ms brought a frame to about its back-to-back time in most runs
-    /// and 20 ms did not (docs/bench/README.md, "Cold frames"). Costs that much CPU time per frame
-    /// (the summary prints the serving thread's share of a core); at most half the frame period.
-    #[arg(long, value_name = "MS", default_value_t = 0.0, value_parser = lead_ms)]
+    /// Keep the core from idling for this many milliseconds before the warming starts (see
+    /// --lead-by; capped to the frame period when napping, to half of it otherwise; 0: none). On
+    /// the AMD EPYC VM measured, napping through the period took cold frames from 1.14x to 1.04x
+    /// the back-to-back time at the paper preset and from 1.21x to 1.13x at the cpu preset, for
+    /// 1-4 % more of a core (docs/bench/README.md, "Cold frames"); the summary prints the serving
+    /// thread's share of a core.
+    #[arg(long, value_name = "MS", default_value_t = f64::from(DEFAULT_LEAD_US) / 1000.0, value_parser = lead_ms)]
     pub(crate) lead_ms: f64,
-    /// What the lead does: `warm` decides on the last frame again and again (results discarded,
-    /// as warming: no decision changes), `poll` polls the frame channel.
-    #[arg(long, value_name = "HOW", default_value = "warm", requires = "lead_ms")]
+    /// What the lead does: `nap` polls the frame channel between sleeps of 200 us (the core never
+    /// idles longer, for a fraction of polling's CPU time), `warm` decides on the last frame again
+    /// and again (results discarded, as warming: no decision changes), `poll` polls the frame
+    /// channel without a pause. Warming and polling hold the core: about 40 % of it for 40 ms.
+    #[arg(long, value_name = "HOW", default_value = "nap")]
     pub(crate) lead_by: LeadArg,
 }
 
 /// `--lead-by` values.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub(crate) enum LeadArg {
-    /// Decisions on the last frame.
+    /// Polling the frame channel between naps of 200 us.
     #[default]
+    Nap,
+    /// Decisions on the last frame.
     Warm,
     /// Polling the frame channel.
     Poll,
@@ -146,6 +152,7 @@ impl AnticipationArgs {
             lead_by: match self.lead_by {
                 LeadArg::Warm => LeadBy::Warm,
                 LeadArg::Poll => LeadBy::Poll,
+                LeadArg::Nap => LeadBy::Nap,
             },
         }
     }
@@ -231,6 +238,7 @@ pub(crate) fn print_core_use(s: &DaemonSummary) {
         let how = match levers.lead_by {
             LeadBy::Warm => format!("warming ({} decisions)", a.lead_decisions),
             LeadBy::Poll => "polling".to_string(),
+            LeadBy::Nap => "napping".to_string(),
         };
         println!(
             "  lead: {:.1} ms before the warming, {how}",

@@ -12,11 +12,15 @@
 //!   shortly after, so the core stays awake; past that window the daemon sleeps in its WaitSet
 //!   again, so a stalled publisher costs at most one short window per expected frame. (Warming alone
 //!   polls too, for at most a millisecond before it starts: the WaitSet wakes to the millisecond.)
-//! - **lead** (off by default): keep the core busy for a set time before the warming, by deciding on
-//!   the last frame again and again ([`LeadBy::Warm`]) or by polling the channel ([`LeadBy::Poll`])
-//!   ([`Anticipation::lead_us`]). On the host measured, a 40 ms lead brought frames to about the
-//!   time of a back-to-back loop, 20 ms did not; in a one-thread probe only warming did, in the
-//!   daemon's benchmark both ways did (docs/bench/README.md, "Cold frames").
+//! - **lead**: keep the core from idling for a set time before the warming
+//!   ([`Anticipation::lead_us`]), by polling the frame channel between naps of [`NAP`]
+//!   ([`LeadBy::Nap`], the default, through the whole period), by deciding on the last frame again
+//!   and again ([`LeadBy::Warm`]) or by polling without a pause ([`LeadBy::Poll`]). On the host
+//!   measured a core that had slept 100 ms ran a register-only loop 1.16-1.23x slower than a busy one,
+//!   and one that had napped as fast; napping through the period took the `paper` preset's cold
+//!   frames from 1.14x to 1.04x the back-to-back time and the `cpu` preset's from 1.21x to 1.13x,
+//!   for 1-4 % more of a core, about what a 40 ms lead by warming or polling did for 40 % of one
+//!   (docs/bench/README.md, "Cold frames").
 //!
 //! [`Anticipation`] says which of them a daemon does; [`ArrivalClock`] predicts the next arrival;
 //! [`Plan`] is the schedule for one expected frame; [`LastFrame`] holds the copy warming decides on.
@@ -27,6 +31,10 @@ use spikedrive_ipc::frame::SensorFrame;
 /// Warming decisions before each frame unless configured otherwise.
 pub const DEFAULT_WARM_PASSES: u32 = 2;
 
+/// The [`Anticipation::lead_us`] default: 100 ms, the whole period at the 10 Hz of the sensors
+/// (capped to the period at higher rates), by napping ([`LeadBy::Nap`]).
+pub const DEFAULT_LEAD_US: u32 = 100_000;
+
 /// The [`Anticipation::warm_for_us`] default: none, the warming makes exactly its decisions. A
 /// warming planned by time (`--warm-for-ms 4`: 8 decisions at the `cpu` preset's 0.5 ms, the
 /// `paper` preset's 2) read 1.14x-1.23x against 2 decisions' 1.49x-1.61x at the cpu preset in one
@@ -34,8 +42,8 @@ pub const DEFAULT_WARM_PASSES: u32 = 2;
 /// 17-20): not shown to help on this host.
 pub const DEFAULT_WARM_FOR_US: u32 = 0;
 
-/// What the daemon does before a frame is due (both on by default; `--warm-passes N`, `--no-warm`,
-/// `--no-spin`).
+/// What the daemon does before a frame is due (all on by default; `--warm-passes N`, `--no-warm`,
+/// `--no-spin`, `--lead-ms MS`, `--lead-by HOW`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 pub struct Anticipation {
     /// Decisions on a copy of the last frame shortly before the next one is due, results discarded
@@ -46,36 +54,47 @@ pub struct Anticipation {
     pub warm_for_us: u32,
     /// Poll the frame channel instead of sleeping around the time the next frame is due.
     pub spin: bool,
-    /// Keep the core busy for this long [µs] before the warming starts (before the spin window
-    /// without warming), in the way [`Anticipation::lead_by`] says: on the host measured the engine
-    /// ran slower after the core had idled until it had been busy for some tens of milliseconds
-    /// (docs/bench/README.md, "Cold frames"). It costs this much CPU time per frame (at most half
-    /// the period is used); 0 (the default) keeps the core free until the warming.
+    /// Keep the core from idling for this long [µs] before the warming starts (before the spin
+    /// window without warming), in the way [`Anticipation::lead_by`] says: on the host measured
+    /// the engine ran slower on a core that had idled (docs/bench/README.md, "Cold frames"). By
+    /// warming or polling it costs this much CPU time per frame (at most half the period is
+    /// used), by napping a fraction of it (the whole period may be used; [`DEFAULT_LEAD_US`]);
+    /// 0 keeps the core free until the warming.
     pub lead_us: u32,
     /// What the daemon does during the lead.
     pub lead_by: LeadBy,
 }
 
-/// How the daemon keeps its core busy during [`Anticipation::lead_us`].
+/// How the daemon keeps its core from idling during [`Anticipation::lead_us`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum LeadBy {
     /// Decide on the copy of the last frame again until the next decision would run into the
     /// warming (results discarded, as for warming); polls instead until a frame was kept.
-    #[default]
     Warm,
     /// Poll the frame channel.
     Poll,
+    /// Poll the frame channel between naps of [`NAP`]: the core idles only that long at a time, so
+    /// it stays out of deep sleep states (a cpuidle governor picks a shallow one for a short
+    /// predicted idle; a KVM host polls a halted vCPU for a while before giving its core away) at a
+    /// small share of the CPU time of polling.
+    #[default]
+    Nap,
 }
 
+/// How long the thread sleeps between polls in a lead by napping ([`LeadBy::Nap`]). On the host
+/// measured a register-only loop ran at its busy speed after napping in steps of 50-200 µs and
+/// was slower now and then after steps of 500 µs and 1 ms (docs/bench/README.md, "Cold frames").
+pub const NAP: std::time::Duration = std::time::Duration::from_micros(200);
+
 impl Anticipation {
-    /// Both levers.
+    /// The defaults: napping through the period, two warming decisions, spinning.
     pub const ON: Anticipation = Anticipation {
         warm: DEFAULT_WARM_PASSES,
         warm_for_us: DEFAULT_WARM_FOR_US,
         spin: true,
-        lead_us: 0,
-        lead_by: LeadBy::Warm,
+        lead_us: DEFAULT_LEAD_US,
+        lead_by: LeadBy::Nap,
     };
     /// Neither: the daemon sleeps in its WaitSet until a frame arrives.
     pub const OFF: Anticipation = Anticipation {
@@ -103,6 +122,21 @@ impl Anticipation {
     }
 }
 
+impl Anticipation {
+    /// What the next warming is expected to take when one decision takes `inference_ns`: the last
+    /// complete warming (`last`: its duration and decisions) scaled to the next one's decisions (a
+    /// warming planned by time makes as many as the last inference's time fits, so two warmings
+    /// may differ), or before any complete warming the decisions at `inference_ns` with half
+    /// again for the first, cold one.
+    pub fn warming_estimate_ns(self, inference_ns: u64, last: Option<(u64, u32)>) -> u64 {
+        let passes = u64::from(self.warm_passes(inference_ns));
+        match last {
+            Some((ns, then)) => ns * passes / u64::from(then.max(1)),
+            None => passes * inference_ns + inference_ns / 2,
+        }
+    }
+}
+
 impl Default for Anticipation {
     fn default() -> Anticipation {
         Anticipation::ON
@@ -118,8 +152,8 @@ pub struct AnticipationCounts {
     pub warm_decisions: u64,
     /// Spin windows entered.
     pub spins: u64,
-    /// Frames that arrived while the daemon polled the channel: in the spin window or in the last
-    /// millisecond before warming (the WaitSet wakes to the millisecond, so the daemon asks to wake a
+    /// Frames that arrived while the daemon polled the channel: in the spin window, in a lead by
+    /// polling or napping, or in the last millisecond before warming (the WaitSet wakes to the millisecond, so the daemon asks to wake a
     /// millisecond early and polls for the rest); the others arrived while it slept or warmed.
     pub caught_spinning: u64,
     /// Frames that arrived while the daemon was warming, in the lead or after it (it stopped
@@ -243,11 +277,18 @@ impl Plan {
             let after = SPIN_AFTER_NS.min(period / 4);
             (expected_ns - before, expected_ns + after)
         });
+        // Napping leaves the core to other work between naps, so its lead may fill the period;
+        // a lead by warming or polling holds the core and gets at most half of it.
+        let lead_cap = if levers.lead_by == LeadBy::Nap {
+            period
+        } else {
+            period / 2
+        };
         (warm_at_ns.is_some() || spin_ns.is_some()).then_some(Plan {
             expected_ns,
             warm_at_ns,
             spin_ns,
-            lead_ns: (u64::from(levers.lead_us) * 1000).min(period / 2),
+            lead_ns: (u64::from(levers.lead_us) * 1000).min(lead_cap),
         })
     }
 
@@ -392,8 +433,22 @@ mod tests {
             "8 ms of warming + the margin"
         );
         assert_eq!(p.spin_ns, Some((199 * MS + MS / 2, 203 * MS)));
-        assert_eq!(p.start_ns(), 191 * MS + MS / 2);
+        assert_eq!(
+            p.start_ns(),
+            91 * MS + MS / 2,
+            "the default lead naps through the period: from before the last arrival, so at once"
+        );
         assert_eq!(p.end_ns(), 203 * MS);
+        let no_lead = Anticipation {
+            lead_us: 0,
+            ..Anticipation::ON
+        };
+        let p = Plan::next(no_lead, &c, 8 * MS).unwrap();
+        assert_eq!(
+            p.start_ns(),
+            191 * MS + MS / 2,
+            "without a lead: the warming"
+        );
     }
 
     #[test]
@@ -429,10 +484,34 @@ mod tests {
     }
 
     #[test]
-    fn a_lead_starts_before_the_work_for_at_most_half_the_period() {
+    fn the_warming_estimate_scales_the_last_warming_to_the_next_decisions() {
+        let by_time = Anticipation {
+            warm_for_us: 4_000,
+            ..Anticipation::ON
+        };
+        // The last warming: 5 decisions in 3 ms; the next, at 0.5 ms per inference, makes 8.
+        assert_eq!(
+            by_time.warming_estimate_ns(500_000, Some((3_000_000, 5))),
+            4_800_000
+        );
+        assert_eq!(
+            Anticipation::ON.warming_estimate_ns(500_000, Some((1_300_000, 2))),
+            1_300_000,
+            "the same decisions: the last warming's time"
+        );
+        assert_eq!(
+            Anticipation::ON.warming_estimate_ns(500_000, None),
+            1_250_000,
+            "before any warming: 2 decisions and half of one for the cold first"
+        );
+    }
+
+    #[test]
+    fn a_lead_starts_before_the_work_for_at_most_half_the_period_or_all_of_it_napping() {
         let c = clock(&[0, 100 * MS]);
         let levers = |lead_us| Anticipation {
             lead_us,
+            lead_by: LeadBy::Warm,
             ..Anticipation::ON
         };
         let p = Plan::next(levers(20_000), &c, 8 * MS).unwrap();
@@ -449,6 +528,16 @@ mod tests {
         );
         let p = Plan::next(levers(90_000), &c, 8 * MS).unwrap();
         assert_eq!(p.start_ns(), 141 * MS + MS / 2, "half of the 100 ms period");
+        let napping = Anticipation {
+            lead_by: LeadBy::Nap,
+            ..levers(150_000)
+        };
+        let p = Plan::next(napping, &c, 8 * MS).unwrap();
+        assert_eq!(
+            p.start_ns(),
+            91 * MS + MS / 2,
+            "napping: the whole period, from before the last arrival (so at once)"
+        );
     }
 
     #[test]

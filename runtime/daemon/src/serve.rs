@@ -28,7 +28,9 @@ use spikedrive_ipc::monotonic_ns;
 use spikedrive_ipc::services::{self, Receiver, Sender, ServiceError, ServiceNames};
 use spikedrive_ipc::stats::{Histogram, LatencySummary};
 
-use crate::anticipate::{Anticipation, AnticipationCounts, ArrivalClock, LastFrame, LeadBy, Plan};
+use crate::anticipate::{
+    Anticipation, AnticipationCounts, ArrivalClock, LastFrame, LeadBy, NAP, Plan,
+};
 
 /// What a policy computes for one valid frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -340,10 +342,10 @@ pub struct Daemon<P: Policy> {
     plan: Option<Plan>,
     /// The copy of the last valid frame that warming decides on (`None` when warming is off).
     last_frame: Option<LastFrame>,
-    /// Inference time of the last valid frame, and how long the last complete warming took: what
-    /// the next warming is expected to take.
+    /// Inference time of the last valid frame, and how long the last complete warming took and
+    /// its decisions: what the next warming is expected to take.
     last_inference_ns: u64,
-    last_warming_ns: Option<u64>,
+    last_warming: Option<(u64, u32)>,
     /// When the last complete warming ended, until the next frame arrives.
     warm_ended_ns: Option<u64>,
     anticipated: AnticipationCounts,
@@ -373,7 +375,7 @@ impl<P: Policy> Daemon<P> {
             plan: None,
             last_frame: None,
             last_inference_ns: 0,
-            last_warming_ns: None,
+            last_warming: None,
             warm_ended_ns: None,
             anticipated: AnticipationCounts::default(),
         }
@@ -536,9 +538,14 @@ impl<P: Policy> Daemon<P> {
     ) -> Result<Option<bool>, DaemonError> {
         let kept = self.last_frame.as_ref().and_then(LastFrame::get).is_some();
         let levers = self.config.anticipation;
-        // Without a lead the plan is entered early only by the WaitSet's rounding: no decisions.
-        if levers.lead_us == 0 || levers.lead_by != LeadBy::Warm || !kept {
+        // Without a lead the plan is entered early only by the WaitSet's rounding: nothing to do.
+        if levers.lead_us == 0 {
             return Ok(None);
+        }
+        match levers.lead_by {
+            LeadBy::Warm if kept => {}
+            LeadBy::Warm | LeadBy::Poll => return Ok(None),
+            LeadBy::Nap => return self.nap_until(frames, decisions, until_ns),
         }
         let deadline_ns = until_ns.saturating_sub(self.last_inference_ns);
         let arrived = self.frame_before(frames, deadline_ns, |d| {
@@ -551,6 +558,23 @@ impl<P: Policy> Daemon<P> {
             return Ok(None);
         }
         self.anticipated.caught_warming += 1;
+        self.serve_pending(frames, decisions).map(Some)
+    }
+
+    /// The lead by napping ([`LeadBy::Nap`]): polls the frame channel between naps of [`NAP`]
+    /// until two naps before `until_ns` (a nap may end late; the caller polls the rest). Serves a
+    /// frame that arrives and returns what [`Daemon::serve_pending`] returned, else `None`.
+    fn nap_until(
+        &mut self,
+        frames: &Receiver<SensorFrame>,
+        decisions: &Sender<Decision>,
+        until_ns: u64,
+    ) -> Result<Option<bool>, DaemonError> {
+        let deadline_ns = until_ns.saturating_sub(2 * NAP.as_nanos() as u64);
+        if !self.frame_before(frames, deadline_ns, |_| std::thread::sleep(NAP))? {
+            return Ok(None);
+        }
+        self.anticipated.caught_spinning += 1;
         self.serve_pending(frames, decisions).map(Some)
     }
 
@@ -607,21 +631,11 @@ impl<P: Policy> Daemon<P> {
             let _ = self.policy.decide(frame);
         }
         let end = monotonic_ns();
-        self.last_warming_ns = Some(end - start);
+        self.last_warming = Some((end - start, passes));
         self.warm_ended_ns = Some(end);
         self.anticipated.warms += 1;
         self.anticipated.warm_decisions += u64::from(passes);
         Ok(true)
-    }
-
-    /// What the next warming is expected to take: the last complete one, or before any the last
-    /// inference time per decision with half again for the first, cold one.
-    fn warming_estimate_ns(&self) -> u64 {
-        self.last_warming_ns.unwrap_or_else(|| {
-            let inference = self.last_inference_ns;
-            let passes = u64::from(self.config.anticipation.warm_passes(inference));
-            passes * inference + inference / 2
-        })
     }
 
     /// Drains wake-ups, then serves the newest pending frame if any. Returns false once the frame limit
@@ -663,11 +677,9 @@ impl<P: Policy> Daemon<P> {
         }
         drop(sample);
         self.clock.arrived(receive_ns);
-        self.plan = Plan::next(
-            self.config.anticipation,
-            &self.clock,
-            self.warming_estimate_ns(),
-        );
+        let levers = self.config.anticipation;
+        let warming_ns = levers.warming_estimate_ns(self.last_inference_ns, self.last_warming);
+        self.plan = Plan::next(levers, &self.clock, warming_ns);
         self.record(&decision);
         Ok(self
             .config

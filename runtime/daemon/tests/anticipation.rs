@@ -125,6 +125,7 @@ fn the_daemon_sends_the_same_decisions_with_and_without_warming_and_spinning() {
         ..Anticipation::ON
     };
     let (polled, polled_counts) = drive(lead(LeadBy::Poll), "lead-poll");
+    let (napped, napped_counts) = drive(lead(LeadBy::Nap), "lead-nap");
     let (warmed, warmed_counts) = drive(lead(LeadBy::Warm), "lead-warm");
     // Warming planned by time: at least the set decisions per frame (how many more depends on
     // the build's speed: `Anticipation::warm_passes`' unit test counts them), and none outside
@@ -142,6 +143,7 @@ fn the_daemon_sends_the_same_decisions_with_and_without_warming_and_spinning() {
     for (counts, what) in [
         (on_counts, "no lead"),
         (polled_counts, "polling lead"),
+        (napped_counts, "napping lead"),
         (by_time_counts, "warming by time"),
     ] {
         assert!(
@@ -155,7 +157,7 @@ fn the_daemon_sends_the_same_decisions_with_and_without_warming_and_spinning() {
         warmed_counts.lead_decisions > 0,
         "the daemon decided during its leads"
     );
-    let with_levers = [&on, &polled, &warmed, &by_time];
+    let with_levers = [&on, &polled, &napped, &warmed, &by_time];
     for (a, b) in with_levers
         .iter()
         .flat_map(|run| off.iter().zip(run.iter()))
