@@ -3,10 +3,10 @@
 //!
 //! `cold`: the daemon's loop (`spikedrive_daemon::Daemon` on its own thread; frames over real
 //! iceoryx2 from this thread on a fixed clock, 10 Hz by default) serves frames in blocks
-//! that rotate through its levers against cold frames (none, spin, 2, 3 and 8 warming decisions
-//! with spinning, at least 2 and as many as fit in 4 ms with spinning, two with spinning after a
-//! lead: 40 ms of polling, 20 and 40 ms and the whole period (100 ms at 10 Hz) of napping, 20 and
-//! 40 ms of warming;
+//! that rotate through its levers against cold frames (none, spin, 2 warming decisions with
+//! spinning, the same after a lead: 40 ms of polling, 20 and 40 ms of napping, 20 and 40 ms of
+//! warming; the default, which naps through the period and warms for 4 ms, and the default with
+//! exactly 2 warming decisions or as many as fit in 2 or 8 ms;
 //! `runtime/daemon/src/anticipate.rs`), with a hot loop before and after every block: the same
 //! frames back to back through the same `Policy::decide` call, after [`HOT_SETTLE`] on the warm-up
 //! frames (a shorter hot loop measures a core just woken from idle). Every block
@@ -347,13 +347,31 @@ const ARMS: [(&str, Anticipation); 12] = [
     ("daemon, no lever", Anticipation::OFF),
     ("daemon, spin", levers(0, true, 0)),
     ("daemon, warm 2 + spin", levers(2, true, 0)),
-    ("daemon, warm 3 + spin", levers(3, true, 0)),
-    ("daemon, warm 8 + spin", levers(8, true, 0)),
-    ("daemon, 4 ms warm + spin", warm_for(4)),
     ("lead 40 ms polling", lead(40, LeadBy::Poll)),
     ("lead 20 ms napping", lead(20, LeadBy::Nap)),
     ("lead 40 ms napping", lead(40, LeadBy::Nap)),
-    ("default (nap period)", Anticipation::ON),
+    ("default (nap, 4 ms warm)", Anticipation::ON),
+    (
+        "default, exactly 2 warms",
+        Anticipation {
+            warm_for_us: 0,
+            ..Anticipation::ON
+        },
+    ),
+    (
+        "default, 2 ms warm",
+        Anticipation {
+            warm_for_us: 2_000,
+            ..Anticipation::ON
+        },
+    ),
+    (
+        "default, 8 ms warm",
+        Anticipation {
+            warm_for_us: 8_000,
+            ..Anticipation::ON
+        },
+    ),
     ("lead 20 ms warming", lead(20, LeadBy::Warm)),
     ("lead 40 ms warming", lead(40, LeadBy::Warm)),
 ];
@@ -366,14 +384,6 @@ const fn levers(warm: u32, spin: bool, lead_ms: u32) -> Anticipation {
         spin,
         lead_us: lead_ms * 1000,
         lead_by: LeadBy::Warm,
-    }
-}
-
-/// At least 2 warming decisions and as many as fit in `ms` by the last inference, + spinning.
-const fn warm_for(ms: u32) -> Anticipation {
-    Anticipation {
-        warm_for_us: ms * 1000,
-        ..levers(2, true, 0)
     }
 }
 
@@ -514,7 +524,7 @@ fn cold(name: &str, model: &Model, o: &Options) -> anyhow::Result<()> {
         row(label, &split_quantiles(&arm.times), &hot_q, Some(arm));
     }
     println!(
-        "  [ms]; blocks: each block's cpu p50 over the hot loops' just before and after it, median [range] (95 % interval of the median, from 6 blocks on); A/A: each hot loop's over the next hot loops before and after it, the spread of a block ratio where nothing differs; s->d: send to decision; warms: frames warmed for; spun: frames caught spinning; cut: frames that arrived during warming; core: the serving thread's CPU time over its time serving; lead: 2 warms + spin after it; 4 ms warm: at least 2 warms, as many as fit in 4 ms"
+        "  [ms]; blocks: each block's cpu p50 over the hot loops' just before and after it, median [range] (95 % interval of the median, from 6 blocks on); A/A: each hot loop's over the next hot loops before and after it, the spread of a block ratio where nothing differs; s->d: send to decision; warms: frames warmed for; spun: frames caught spinning; cut: frames that arrived during warming; core: the serving thread's CPU time over its time serving; lead: 2 warms + spin after it; default: napping the period, 4 ms of warming (at least 2 warms), spin; 2 or 8 ms warm: at least 2 warms, as many as fit in 2 or 8 ms"
     );
     Ok(())
 }

@@ -108,6 +108,7 @@ fn report_writes_json_and_svg() {
     assert_eq!(v["daemon"]["anticipation"]["warm"], 2, "{v}");
     assert_eq!(v["daemon"]["anticipation"]["lead_by"], "nap", "{v}");
     assert_eq!(v["daemon"]["anticipation"]["lead_us"], 100_000, "{v}");
+    assert_eq!(v["daemon"]["anticipation"]["warm_for_us"], 4_000, "{v}");
     let on_disk: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     assert_eq!(on_disk["frames_counted"], 12);

@@ -79,9 +79,10 @@ pub(crate) struct AnticipationArgs {
     #[arg(long, value_name = "N", default_value_t = DEFAULT_WARM_PASSES)]
     pub(crate) warm_passes: u32,
     /// Warm for about this long [ms] before each frame: decisions beyond --warm-passes while the
-    /// warming, at the last inference's time per decision, stays within it (0, the default:
-    /// exactly --warm-passes). 4 ms gives the cpu preset 8 decisions, the paper preset its 2; on
-    /// the host measured it did not help reliably (docs/bench/README.md, "Cold frames").
+    /// warming, at the last inference's time per decision, stays within it (0: exactly
+    /// --warm-passes). The default 4 ms gives the cpu preset 8-10 decisions, the paper preset its
+    /// 2; with the naps of --lead-by nap it took the cpu preset's cold frames from 1.19x to 1.07x
+    /// the back-to-back time on the host measured (docs/bench/README.md, "Cold frames").
     #[arg(long, value_name = "MS", default_value_t = f64::from(DEFAULT_WARM_FOR_US) / 1000.0, value_parser = warm_ms)]
     pub(crate) warm_for_ms: f64,
     /// No warming (`--warm-passes 0`).

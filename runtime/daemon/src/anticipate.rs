@@ -3,8 +3,8 @@
 //! an inference takes longer than in a back-to-back loop (docs/bench/README.md, "cold frames"). The
 //! daemon knows when the next frame is due (the last arrival plus the period the recent arrivals
 //! show), so shortly before that it can
-//! - **warm**: decide on a copy of the last frame again, [`DEFAULT_WARM_PASSES`] times (or as many
-//!   as fill [`Anticipation::warm_for_us`], if more), and discard the results. The engine's results depend only on the model, the frame and its seed
+//! - **warm**: decide on a copy of the last frame again, [`DEFAULT_WARM_PASSES`] times or as many
+//!   as fill [`Anticipation::warm_for_us`] (4 ms by default), if more, and discard the results. The engine's results depend only on the model, the frame and its seed
 //!   (`spikedrive_engine`), so this changes no decision; it brings the weights, state and code the
 //!   next frame reads back into the caches (a second pass gets closer to the hot loop than one,
 //!   docs/bench/README.md);
@@ -35,12 +35,14 @@ pub const DEFAULT_WARM_PASSES: u32 = 2;
 /// (capped to the period at higher rates), by napping ([`LeadBy::Nap`]).
 pub const DEFAULT_LEAD_US: u32 = 100_000;
 
-/// The [`Anticipation::warm_for_us`] default: none, the warming makes exactly its decisions. A
-/// warming planned by time (`--warm-for-ms 4`: 8 decisions at the `cpu` preset's 0.5 ms, the
-/// `paper` preset's 2) read 1.14x-1.23x against 2 decisions' 1.49x-1.61x at the cpu preset in one
-/// run of the benchmark and no better in the next three (docs/bench/latency-margin-amd.txt, runs
-/// 17-20): not shown to help on this host.
-pub const DEFAULT_WARM_FOR_US: u32 = 0;
+/// The [`Anticipation::warm_for_us`] default: 4 ms, so a fast model makes more than the
+/// [`DEFAULT_WARM_PASSES`] decisions (8-10 at the `cpu` preset's 0.4-0.5 ms, still 2 at the `paper`
+/// preset's 2-3 ms). With napping through the period, 20-round runs of the latency benchmark read
+/// at the cpu preset 1.07x (1.04-1.12) the back-to-back time with it against 1.19x (1.07-1.25)
+/// with exactly 2 decisions, for 3 % more of a core; at the paper preset 1.03x against 1.02x
+/// (docs/bench/latency-margin-amd.txt, run 27). Before the naps it did not separate from 2
+/// decisions (runs 17-20).
+pub const DEFAULT_WARM_FOR_US: u32 = 4_000;
 
 /// What the daemon does before a frame is due (all on by default; `--warm-passes N`, `--no-warm`,
 /// `--no-spin`, `--lead-ms MS`, `--lead-by HOW`).
@@ -88,7 +90,8 @@ pub enum LeadBy {
 pub const NAP: std::time::Duration = std::time::Duration::from_micros(200);
 
 impl Anticipation {
-    /// The defaults: napping through the period, two warming decisions, spinning.
+    /// The defaults: napping through the period, warming for 4 ms (at least two decisions),
+    /// spinning.
     pub const ON: Anticipation = Anticipation {
         warm: DEFAULT_WARM_PASSES,
         warm_for_us: DEFAULT_WARM_FOR_US,
@@ -473,8 +476,8 @@ mod tests {
         assert_eq!(exact.warm_passes(500_000), DEFAULT_WARM_PASSES);
         assert_eq!(
             Anticipation::ON.warm_passes(500_000),
-            DEFAULT_WARM_PASSES,
-            "the default"
+            8,
+            "the default fills 4 ms"
         );
         assert_eq!(
             Anticipation::OFF.warm_passes(500_000),
@@ -494,13 +497,17 @@ mod tests {
             by_time.warming_estimate_ns(500_000, Some((3_000_000, 5))),
             4_800_000
         );
+        let exact = Anticipation {
+            warm_for_us: 0,
+            ..Anticipation::ON
+        };
         assert_eq!(
-            Anticipation::ON.warming_estimate_ns(500_000, Some((1_300_000, 2))),
+            exact.warming_estimate_ns(500_000, Some((1_300_000, 2))),
             1_300_000,
             "the same decisions: the last warming's time"
         );
         assert_eq!(
-            Anticipation::ON.warming_estimate_ns(500_000, None),
+            exact.warming_estimate_ns(500_000, None),
             1_250_000,
             "before any warming: 2 decisions and half of one for the cold first"
         );

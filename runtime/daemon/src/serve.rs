@@ -342,8 +342,9 @@ pub struct Daemon<P: Policy> {
     plan: Option<Plan>,
     /// The copy of the last valid frame that warming decides on (`None` when warming is off).
     last_frame: Option<LastFrame>,
-    /// Inference time of the last valid frame, and how long the last complete warming took and
-    /// its decisions: what the next warming is expected to take.
+    /// Inference time of the last valid frame, and how long the last warming took (complete, or
+    /// until a frame arrived during it) and its decisions: what the next warming is expected to
+    /// take.
     last_inference_ns: u64,
     last_warming: Option<(u64, u32)>,
     /// When the last complete warming ended, until the next frame arrives.
@@ -617,15 +618,20 @@ impl<P: Policy> Daemon<P> {
 
     /// Decides on the copy of the last frame as often as configured and discards the results (errors
     /// too: the same frame was decided on before, and the next real frame reports its own). Stops
-    /// early, returning false, when the next frame arrives in between.
+    /// early, returning false, when the next frame arrives in between; the decisions made until
+    /// then still time the next warming (only complete warmings did, so a warming that ran long
+    /// never corrected the estimate and the next ones ran into their frames too).
     fn warm(&mut self, frames: &Receiver<SensorFrame>) -> Result<bool, DaemonError> {
         let Some(frame) = self.last_frame.as_ref().and_then(LastFrame::get) else {
             return Ok(true);
         };
         let start = monotonic_ns();
         let passes = self.config.anticipation.warm_passes(self.last_inference_ns);
-        for _ in 0..passes {
+        for done in 0..passes {
             if iox("has_samples", frames.subscriber.has_samples())? {
+                if done > 0 {
+                    self.last_warming = Some((monotonic_ns() - start, done));
+                }
                 return Ok(false);
             }
             let _ = self.policy.decide(frame);
