@@ -512,7 +512,7 @@ impl<P: Policy> Daemon<P> {
         if let Some(served) = self.lead(frames, decisions, plan.work_ns())? {
             return Ok(served);
         }
-        if let Some(served) = self.poll_until(frames, decisions, plan.work_ns())? {
+        if let Some(served) = self.poll_until(frames, decisions, plan.work_ns(), false)? {
             return Ok(served);
         }
         if plan.warm_at_ns.is_some() && monotonic_ns() < plan.expected_ns && !self.warm(frames)? {
@@ -523,14 +523,17 @@ impl<P: Policy> Daemon<P> {
             return Ok(true);
         };
         self.anticipated.spins += 1;
-        Ok(self.poll_until(frames, decisions, until)?.unwrap_or(true))
+        Ok(self
+            .poll_until(frames, decisions, until, false)?
+            .unwrap_or(true))
     }
 
-    /// The lead by warming ([`LeadBy::Warm`]): decisions on the copy of the last frame, results
-    /// discarded, while the next one (expected to take as long as the last inference) would end
-    /// before `until_ns`, the start of the work. A frame that arrives meanwhile is served after the
-    /// decision under way; returns what [`Daemon::serve_pending`] returned then, else `None` (the
-    /// caller polls the rest of the lead).
+    /// The lead up to `until_ns`, the start of the work: by napping ([`LeadBy::Nap`]), or by
+    /// warming ([`LeadBy::Warm`]): decisions on the copy of the last frame, results discarded,
+    /// while the next one (expected to take as long as the last inference) would end before
+    /// `until_ns`; a frame that arrives meanwhile is served after the decision under way. Returns
+    /// what [`Daemon::serve_pending`] returned then, else `None` (the caller polls the rest of the
+    /// lead; all of it by [`LeadBy::Poll`]).
     fn lead(
         &mut self,
         frames: &Receiver<SensorFrame>,
@@ -546,7 +549,11 @@ impl<P: Policy> Daemon<P> {
         match levers.lead_by {
             LeadBy::Warm if kept => {}
             LeadBy::Warm | LeadBy::Poll => return Ok(None),
-            LeadBy::Nap => return self.nap_until(frames, decisions, until_ns),
+            // A nap may end late: the naps stop two before the work, the caller polls the rest.
+            LeadBy::Nap => {
+                let naps_end_ns = until_ns.saturating_sub(2 * NAP.as_nanos() as u64);
+                return self.poll_until(frames, decisions, naps_end_ns, true);
+            }
         }
         let deadline_ns = until_ns.saturating_sub(self.last_inference_ns);
         let arrived = self.frame_before(frames, deadline_ns, |d| {
@@ -562,32 +569,24 @@ impl<P: Policy> Daemon<P> {
         self.serve_pending(frames, decisions).map(Some)
     }
 
-    /// The lead by napping ([`LeadBy::Nap`]): polls the frame channel between naps of [`NAP`]
-    /// until two naps before `until_ns` (a nap may end late; the caller polls the rest). Serves a
-    /// frame that arrives and returns what [`Daemon::serve_pending`] returned, else `None`.
-    fn nap_until(
-        &mut self,
-        frames: &Receiver<SensorFrame>,
-        decisions: &Sender<Decision>,
-        until_ns: u64,
-    ) -> Result<Option<bool>, DaemonError> {
-        let deadline_ns = until_ns.saturating_sub(2 * NAP.as_nanos() as u64);
-        if !self.frame_before(frames, deadline_ns, |_| std::thread::sleep(NAP))? {
-            return Ok(None);
-        }
-        self.anticipated.caught_spinning += 1;
-        self.serve_pending(frames, decisions).map(Some)
-    }
-
-    /// Polls the frame channel until `deadline_ns`: serves a frame that arrives and returns what
+    /// Polls the frame channel until `deadline_ns`, spinning between polls or, with `nap`, sleeping
+    /// [`NAP`] (the lead by napping, [`LeadBy::Nap`]): serves a frame that arrives and returns what
     /// [`Daemon::serve_pending`] returned, or `None` when none came.
     fn poll_until(
         &mut self,
         frames: &Receiver<SensorFrame>,
         decisions: &Sender<Decision>,
         deadline_ns: u64,
+        nap: bool,
     ) -> Result<Option<bool>, DaemonError> {
-        if !self.frame_before(frames, deadline_ns, |_| core::hint::spin_loop())? {
+        let pause = |_: &mut Self| {
+            if nap {
+                std::thread::sleep(NAP);
+            } else {
+                core::hint::spin_loop();
+            }
+        };
+        if !self.frame_before(frames, deadline_ns, pause)? {
             return Ok(None);
         }
         self.anticipated.caught_spinning += 1;
