@@ -40,8 +40,8 @@ pub const DEFAULT_LEAD_US: u32 = 100_000;
 /// preset's 2-3 ms). With napping through the period, 20-round runs of the latency benchmark read
 /// at the cpu preset 1.07x (1.04-1.12) the back-to-back time with it against 1.19x (1.07-1.25)
 /// with exactly 2 decisions, for 3 % more of a core; at the paper preset 1.03x against 1.02x
-/// (docs/bench/latency-margin-amd.txt, run 27). Before the naps it did not separate from 2
-/// decisions (runs 17-20).
+/// (docs/bench/latency-margin-amd.txt, run 27; the defaults in runs 28-30: docs/bench/README.md,
+/// "Cold frames"). Before the naps it did not separate from 2 decisions (runs 17-20).
 pub const DEFAULT_WARM_FOR_US: u32 = 4_000;
 
 /// What the daemon does before a frame is due (all on by default; `--warm-passes N`, `--no-warm`,

@@ -515,7 +515,10 @@ impl<P: Policy> Daemon<P> {
         if let Some(served) = self.poll_until(frames, decisions, plan.work_ns(), false)? {
             return Ok(served);
         }
-        if plan.warm_at_ns.is_some() && monotonic_ns() < plan.expected_ns && !self.warm(frames)? {
+        if plan.warm_at_ns.is_some()
+            && monotonic_ns() < plan.expected_ns
+            && !self.warm(frames, plan.expected_ns)?
+        {
             self.anticipated.caught_warming += 1;
             return self.serve_pending(frames, decisions);
         }
@@ -616,31 +619,41 @@ impl<P: Policy> Daemon<P> {
     }
 
     /// Decides on the copy of the last frame as often as configured and discards the results (errors
-    /// too: the same frame was decided on before, and the next real frame reports its own). Stops
-    /// early, returning false, when the next frame arrives in between; the decisions made until
-    /// then still time the next warming (only complete warmings did, so a warming that ran long
-    /// never corrected the estimate and the next ones ran into their frames too).
-    fn warm(&mut self, frames: &Receiver<SensorFrame>) -> Result<bool, DaemonError> {
+    /// too: the same frame was decided on before, and the next real frame reports its own), but
+    /// starts no decision that would end after `due_ns`, when the next frame is due (at the time
+    /// the last decision took): a frame that arrives during a decision waits for it. Stops early,
+    /// returning false, when the next frame arrives in between. Either way the decisions made time
+    /// the next warming (only complete warmings used to, so a warming that ran long never
+    /// corrected the estimate and the next ones ran into their frames too).
+    fn warm(&mut self, frames: &Receiver<SensorFrame>, due_ns: u64) -> Result<bool, DaemonError> {
         let Some(frame) = self.last_frame.as_ref().and_then(LastFrame::get) else {
             return Ok(true);
         };
         let start = monotonic_ns();
         let passes = self.config.anticipation.warm_passes(self.last_inference_ns);
-        for done in 0..passes {
+        let (mut done, mut decision_ns, mut now) = (0, self.last_inference_ns, start);
+        while done < passes && now + decision_ns <= due_ns {
             if iox("has_samples", frames.subscriber.has_samples())? {
-                if done > 0 {
-                    self.last_warming = Some((monotonic_ns() - start, done));
-                }
+                self.time_warming(start, done);
                 return Ok(false);
             }
             let _ = self.policy.decide(frame);
+            let end = monotonic_ns();
+            (done, decision_ns, now) = (done + 1, end - now, end);
         }
-        let end = monotonic_ns();
-        self.last_warming = Some((end - start, passes));
-        self.warm_ended_ns = Some(end);
+        self.time_warming(start, done);
+        self.warm_ended_ns = Some(monotonic_ns());
         self.anticipated.warms += 1;
-        self.anticipated.warm_decisions += u64::from(passes);
+        self.anticipated.warm_decisions += u64::from(done);
         Ok(true)
+    }
+
+    /// Keeps the time of a warming begun at `start_ns` that made `done` decisions (none: nothing
+    /// to learn) for the next one's estimate.
+    fn time_warming(&mut self, start_ns: u64, done: u32) {
+        if done > 0 {
+            self.last_warming = Some((monotonic_ns() - start_ns, done));
+        }
     }
 
     /// Drains wake-ups, then serves the newest pending frame if any. Returns false once the frame limit
