@@ -32,7 +32,7 @@ fn main() -> anyhow::Result<()> {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(3.0);
-    println!("host: {}", cpu_model());
+    println!("host: {}", bench::host());
     let shipped = Model::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default"))?;
     let paper = Model::random_with_gain(Variant::Fuzzy, &Preset::by_name("paper")?, 1, gain)?;
     for (name, model) in [
@@ -45,16 +45,6 @@ fn main() -> anyhow::Result<()> {
         compare(&name, &model, &int8, &frames)?;
     }
     Ok(())
-}
-
-/// The first "model name" line of /proc/cpuinfo.
-fn cpu_model() -> String {
-    let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
-    info.lines()
-        .find_map(|l| l.strip_prefix("model name"))
-        .map_or("unknown".into(), |l| {
-            l.trim_start_matches([' ', '\t', ':']).to_owned()
-        })
 }
 
 /// Thread-CPU times of each engine per frame and pass, and both engines' last inference per frame.

@@ -620,8 +620,9 @@ impl<P: Policy> Daemon<P> {
 
     /// Decides on the copy of the last frame as often as configured and discards the results (errors
     /// too: the same frame was decided on before, and the next real frame reports its own), but
-    /// starts no decision that would end after `due_ns`, when the next frame is due (at the time
-    /// the last decision took): a frame that arrives during a decision waits for it. Stops early,
+    /// beyond the set minimum ([`Anticipation::warm`]) starts no decision that would end after
+    /// `due_ns`, when the next frame is due (at the time the last decision took): a frame that
+    /// arrives during a decision waits for it. Stops early,
     /// returning false, when the next frame arrives in between. Either way the decisions made time
     /// the next warming (only complete warmings used to, so a warming that ran long never
     /// corrected the estimate and the next ones ran into their frames too).
@@ -630,9 +631,10 @@ impl<P: Policy> Daemon<P> {
             return Ok(true);
         };
         let start = monotonic_ns();
-        let passes = self.config.anticipation.warm_passes(self.last_inference_ns);
+        let levers = self.config.anticipation;
+        let passes = levers.warm_passes(self.last_inference_ns);
         let (mut done, mut decision_ns, mut now) = (0, self.last_inference_ns, start);
-        while done < passes && now + decision_ns <= due_ns {
+        while done < passes && (done < levers.warm || now + decision_ns <= due_ns) {
             if iox("has_samples", frames.subscriber.has_samples())? {
                 self.time_warming(start, done);
                 return Ok(false);
