@@ -336,7 +336,7 @@ fn libtorch(model: &Model, which: Method) -> anyhow::Result<Forward<'static>> {
     let (vs, net) = import(model, Device::Cpu)?;
     let spec = net.spec().clone();
     Ok(Box::new(move |(bev, pseudo, seed): &Frame| {
-        let _weights = &vs;
+        let _weights = &vs; // the forward owns the weights' store, which the net's tensors use
         tch::no_grad(|| {
             let bev = dqn::frames(bev, 1, spec.bev_input, Device::Cpu);
             let pseudo = dqn::images(pseudo, 1, spec.lidar_input, Device::Cpu);

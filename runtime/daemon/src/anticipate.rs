@@ -16,8 +16,8 @@
 //!   ([`Anticipation::lead_us`]), by polling the frame channel between naps of [`NAP`]
 //!   ([`LeadBy::Nap`], the default, through the whole period), by deciding on the last frame again
 //!   and again ([`LeadBy::Warm`]) or by polling without a pause ([`LeadBy::Poll`]). On the host
-//!   measured a core that had slept 100 ms ran a register-only loop 1.16-1.23x slower than a busy one,
-//!   and one that had napped as fast; napping through the period took the `paper` preset's cold
+//!   measured a core that had slept 100 ms ran a register-only loop 1.16-1.23x slower than a busy
+//!   one, and one that had napped as fast; napping through the period took the `paper` preset's cold
 //!   frames from 1.14x to 1.04x the back-to-back time and the `cpu` preset's from 1.21x to 1.13x,
 //!   for 1-4 % more of a core, about what a 40 ms lead by warming or polling did for 40 % of one
 //!   (docs/bench/README.md, "Cold frames").
@@ -123,14 +123,12 @@ impl Anticipation {
         let fill = (u64::from(self.warm_for_us) * 1000).div_ceil(inference_ns);
         self.warm.max(u32::try_from(fill).unwrap_or(u32::MAX))
     }
-}
 
-impl Anticipation {
     /// What the next warming is expected to take when one decision takes `inference_ns`: the last
-    /// complete warming (`last`: its duration and decisions) scaled to the next one's decisions (a
-    /// warming planned by time makes as many as the last inference's time fits, so two warmings
-    /// may differ), or before any complete warming the decisions at `inference_ns` with half
-    /// again for the first, cold one.
+    /// warming (`last`: its duration and decisions, up to a frame's arrival if one cut it short)
+    /// scaled to the next one's decisions (a warming planned by time makes as many as the last
+    /// inference's time fits, so two warmings may differ), or before any warming the decisions at
+    /// `inference_ns` with half again for the first, cold one.
     pub fn warming_estimate_ns(self, inference_ns: u64, last: Option<(u64, u32)>) -> u64 {
         let passes = u64::from(self.warm_passes(inference_ns));
         match last {
