@@ -9,7 +9,9 @@
 //! exactly 2 warming decisions or as many as fit in 2 or 8 ms;
 //! `runtime/daemon/src/anticipate.rs`), with a hot loop before and after every block: the same
 //! frames back to back through the same `Policy::decide` call, after [`HOT_SETTLE`] on the warm-up
-//! frames (a shorter hot loop measures a core just woken from idle). Every block
+//! frames (a shorter hot loop measures a core just woken from idle), on the same CPU: the serving
+//! thread is pinned to it (`--cpu N`, default the last CPU allowed; the last arm, the default not
+//! pinned, leaves it to the scheduler), the frames are sent from the other CPUs. Every block
 //! serves the same frames; a block's first two frames (before the daemon knows the period) are not
 //! counted. For each arm: the policy's time per frame, thread-CPU and wall, p50/p99/max, and its
 //! p50 over the hot loop's (the cold-frame penalty; goal 1.1x at most), pooled over the run and per
@@ -30,14 +32,16 @@
 //!
 //! Models: the shipped one (`models/default`, `cpu` preset) and a `paper`-preset `fuzzy` model with
 //! the weights of `spikedrive init-model --variant fuzzy --preset paper --seed 4` (the default
-//! gain; no trained paper model exists).
+//! gain; no trained paper model exists); with `--int8` both quantized to 8 bits as
+//! `spikedrive quantize --bits 8` does (`models/default-int8` for the shipped one), a quarter of
+//! the weights' footprint.
 //!
 //! Both run in real-time mode as on board (memory locked; the daemon's serving thread and this
 //! thread, which sends the frames and runs the hot loop, SCHED_FIFO at priority 50;
 //! `--no-realtime` keeps the normal scheduling).
 //!
 //! `cargo bench --bench latency [-- cold|heavy] [--shipped|--paper] [--rounds N] [--block N]
-//! [--rate HZ] [--no-realtime] [--recording FILE [--skip N]] [--arms I,J,..]`; `--arms` runs only
+//! [--int8] [--rate HZ] [--no-realtime] [--recording FILE [--skip N]] [--arms I,J,..] [--cpu N]`; `--arms` runs only
 //! those of the cold part's arms (indexes into [`ARMS`], from 0), for more rounds of a few. Not
 //! part of CI.
 
@@ -57,8 +61,9 @@ use spikedrive_drive::recording::Replay;
 use spikedrive_drive::sim::Simulation;
 use spikedrive_engine::{Engine, EngineError, FrameInput};
 use spikedrive_ipc::frame::{SensorFrame, SensorGeometry};
+use spikedrive_ipc::host as cpu;
 use spikedrive_ipc::services::{self, ServiceNames};
-use spikedrive_model::{Model, Preset, Variant};
+use spikedrive_model::{Granularity, Model, Preset, Variant};
 use spikedrive_scene::highway_config;
 
 /// SCHED_FIFO priority of the daemon's and this thread (the CLI's default).
@@ -88,6 +93,12 @@ struct Options {
     skip: usize,
     /// Indexes into [`ARMS`] of the arms to run.
     arms: Vec<usize>,
+    /// The models quantized to 8 bits (`Model::quantize`, per-channel scales) instead: a quarter of
+    /// the weight footprint.
+    int8: bool,
+    /// The CPU the daemon serves on and the hot loops run on (`--cpu N`, default the last one
+    /// this process may use); frames are sent from the others.
+    cpu: Option<usize>,
 }
 
 fn options() -> Options {
@@ -103,6 +114,8 @@ fn options() -> Options {
         recording: None,
         skip: 0,
         arms: (0..ARMS.len()).collect(),
+        cpu: None,
+        int8: false,
     };
     let args: Vec<String> = std::env::args().skip(1).collect();
     let mut it = args.iter();
@@ -113,12 +126,14 @@ fn options() -> Options {
             "heavy" => o.heavy = true,
             "--shipped" => o.shipped = true,
             "--paper" => o.paper = true,
+            "--int8" => o.int8 = true,
             "--rounds" => o.rounds = value("--rounds").parse().expect("--rounds N"),
             "--block" => o.block = value("--block").parse().expect("--block N"),
             "--rate" => o.rate = value("--rate").parse().expect("--rate HZ"),
             "--no-realtime" => o.realtime = false,
             "--recording" => o.recording = Some(value("--recording").into()),
             "--skip" => o.skip = value("--skip").parse().expect("--skip N"),
+            "--cpu" => o.cpu = Some(value("--cpu").parse().expect("--cpu N")),
             "--arms" => {
                 let list: Result<Vec<usize>, _> =
                     value("--arms").split(',').map(str::parse).collect();
@@ -142,20 +157,62 @@ fn options() -> Options {
     o
 }
 
-fn models(o: &Options) -> anyhow::Result<Vec<(&'static str, Model)>> {
+fn models(o: &Options) -> anyhow::Result<Vec<(String, Model)>> {
     let mut out = vec![];
     if o.shipped {
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default");
-        out.push(("shipped model (cpu preset)", Model::load(&dir)?));
+        out.push(("shipped model (cpu preset)".into(), Model::load(&dir)?));
     }
     if o.paper {
         let preset = Preset::by_name("paper")?;
         out.push((
-            "paper preset, init-model --seed 4",
+            "paper preset, init-model --seed 4".into(),
             Model::random(Variant::Fuzzy, &preset, 4)?,
         ));
     }
+    if o.int8 {
+        out = out
+            .into_iter()
+            .map(|(name, m)| {
+                Ok((
+                    format!("{name}, int8"),
+                    m.quantize(8, Granularity::Channel)?,
+                ))
+            })
+            .collect::<anyhow::Result<_>>()?;
+    }
     Ok(out)
+}
+
+/// Where the threads run: the daemon's serving thread and the hot loops on `serving`, so a block
+/// and the hot loops beside it run on the same core (before, the hot loop ran wherever this thread
+/// was and the scheduler put the daemon on the other CPU); the frames are sent from `others`.
+struct Cpus {
+    serving: usize,
+    others: Vec<usize>,
+    all: Vec<usize>,
+}
+
+impl Cpus {
+    /// `asked`, or the last CPU allowed, for serving; the rest (all, on a 1-CPU host) for sending.
+    fn new(asked: Option<usize>) -> anyhow::Result<Cpus> {
+        let all = cpu::allowed_cpus()?;
+        let serving = match asked {
+            Some(c) => cpu::check_cpu(c).map(|()| c)?,
+            None => *all
+                .last()
+                .ok_or_else(|| anyhow::anyhow!("no CPU allowed"))?,
+        };
+        let mut others: Vec<usize> = all.iter().copied().filter(|&c| c != serving).collect();
+        if others.is_empty() {
+            others.clone_from(&all);
+        }
+        Ok(Cpus {
+            serving,
+            others,
+            all,
+        })
+    }
 }
 
 fn main() -> anyhow::Result<()> {
@@ -164,6 +221,12 @@ fn main() -> anyhow::Result<()> {
         "latency benchmark; host {}; load average {}",
         host(),
         load_average()
+    );
+    let cpus = Cpus::new(o.cpu)?;
+    cpu::set_thread_cpus(&cpus.others)?;
+    println!(
+        "daemon and hot loops on CPU {}, frames sent from CPU {:?}",
+        cpus.serving, cpus.others
     );
     spikedrive_daemon_quiet();
     if o.realtime {
@@ -183,11 +246,11 @@ fn main() -> anyhow::Result<()> {
     for (name, model) in models(&o)? {
         let m = model.manifest();
         if o.cold {
-            cold(name, &model, &o)?;
+            cold(&name, &model, &o, &cpus)?;
         }
         if o.heavy {
             let frames = simulator_frames(m.policy_frequency, &m.sensors, o.block as usize)?;
-            heavy(name, &model, &frames)?;
+            heavy(&name, &model, &frames)?;
         }
     }
     println!("load average at the end {}", load_average());
@@ -263,13 +326,13 @@ struct Arm {
     block_ratios: Vec<f64>,
 }
 
-/// One block: a fresh daemon with `levers` serves `frames` at the benchmark's rate; adds what it
+/// One block: a fresh daemon as `spec` says serves `frames` at the benchmark's rate; adds what it
 /// gave to `arm`.
 fn daemon_block(
     model: &Model,
     frames: &[Box<SensorFrame>],
-    levers: Anticipation,
-    o: &Options,
+    spec: ArmSpec,
+    (o, cpus): (&Options, &Cpus),
     tag: &str,
     arm: &mut Arm,
 ) -> anyhow::Result<()> {
@@ -287,12 +350,16 @@ fn daemon_block(
         log: false,
         shutdown: None,
         realtime: o.realtime.then_some(PRIORITY),
-        anticipation: levers,
+        anticipation: spec.levers,
+        cpu: spec.pinned.then_some(cpus.serving),
     };
     let node = services::create_node(&format!("latency-publisher-{tag}"))?;
     let decisions = services::decision_receiver(&node, &names)?;
     let sender = services::frame_sender(&node, &names)?;
+    // A thread starts with its creator's CPUs: an unpinned daemon may run on any.
+    cpu::set_thread_cpus(&cpus.all)?;
     let daemon = std::thread::spawn(move || Daemon::new(policy, config).run());
+    cpu::set_thread_cpus(&cpus.others)?;
     while sender.subscribers() == 0 {
         std::thread::sleep(Duration::from_millis(5));
     }
@@ -320,10 +387,23 @@ fn daemon_block(
     Ok(())
 }
 
-/// The hot loop: a fresh policy, warmed up as the daemon's is for at least [`HOT_SETTLE`], on the
-/// counted frames back to back, twice; the times of the first pass (each frame seen for the first
-/// time) and of the second (the same frames replayed, as `benches/engine.rs` replays its frames).
-fn hot_block(model: &Model, frames: &[Box<SensorFrame>]) -> anyhow::Result<[Times; 2]> {
+/// The hot loop on the serving CPU: a fresh policy, warmed up as the daemon's is for at least
+/// [`HOT_SETTLE`], on the counted frames back to back, twice; the times of the first pass (each
+/// frame seen for the first time) and of the second (the same frames replayed, as
+/// `benches/engine.rs` replays its frames).
+fn hot_block(
+    model: &Model,
+    frames: &[Box<SensorFrame>],
+    cpus: &Cpus,
+) -> anyhow::Result<[Times; 2]> {
+    cpu::set_thread_cpus(&[cpus.serving])?;
+    let passes = hot_passes(model, frames);
+    cpu::set_thread_cpus(&cpus.others)?;
+    passes
+}
+
+/// [`hot_block`]'s passes on the calling thread.
+fn hot_passes(model: &Model, frames: &[Box<SensorFrame>]) -> anyhow::Result<[Times; 2]> {
     let mut policy = EnginePolicy::new(model)?;
     let start = Instant::now();
     while start.elapsed() < HOT_SETTLE {
@@ -342,38 +422,61 @@ fn hot_block(model: &Model, frames: &[Box<SensorFrame>]) -> anyhow::Result<[Time
     Ok([pass()?, pass()?])
 }
 
+/// One configuration of the daemon: its levers, and whether its serving thread is pinned to the
+/// serving CPU (else the scheduler places it, on any CPU).
+#[derive(Clone, Copy)]
+struct ArmSpec {
+    label: &'static str,
+    levers: Anticipation,
+    pinned: bool,
+}
+
+/// A pinned daemon with `levers`.
+const fn arm(label: &'static str, levers: Anticipation) -> ArmSpec {
+    ArmSpec {
+        label,
+        levers,
+        pinned: true,
+    }
+}
+
 /// The daemon's configurations, in the order each round runs them.
-const ARMS: [(&str, Anticipation); 12] = [
-    ("daemon, no lever", Anticipation::OFF),
-    ("daemon, spin", levers(0, true, 0)),
-    ("daemon, warm 2 + spin", levers(2, true, 0)),
-    ("lead 40 ms polling", lead(40, LeadBy::Poll)),
-    ("lead 20 ms napping", lead(20, LeadBy::Nap)),
-    ("lead 40 ms napping", lead(40, LeadBy::Nap)),
-    ("default (nap, 4 ms warm)", Anticipation::ON),
-    (
+const ARMS: [ArmSpec; 13] = [
+    arm("daemon, no lever", Anticipation::OFF),
+    arm("daemon, spin", levers(0, true, 0)),
+    arm("daemon, warm 2 + spin", levers(2, true, 0)),
+    arm("lead 40 ms polling", lead(40, LeadBy::Poll)),
+    arm("lead 20 ms napping", lead(20, LeadBy::Nap)),
+    arm("lead 40 ms napping", lead(40, LeadBy::Nap)),
+    arm("default (nap, 4 ms warm)", Anticipation::ON),
+    arm(
         "default, exactly 2 warms",
         Anticipation {
             warm_for_us: 0,
             ..Anticipation::ON
         },
     ),
-    (
+    arm(
         "default, 2 ms warm",
         Anticipation {
             warm_for_us: 2_000,
             ..Anticipation::ON
         },
     ),
-    (
+    arm(
         "default, 8 ms warm",
         Anticipation {
             warm_for_us: 8_000,
             ..Anticipation::ON
         },
     ),
-    ("lead 20 ms warming", lead(20, LeadBy::Warm)),
-    ("lead 40 ms warming", lead(40, LeadBy::Warm)),
+    arm("lead 20 ms warming", lead(20, LeadBy::Warm)),
+    arm("lead 40 ms warming", lead(40, LeadBy::Warm)),
+    ArmSpec {
+        label: "default, not pinned",
+        levers: Anticipation::ON,
+        pinned: false,
+    },
 ];
 
 /// Exactly `warm` warming decisions (no time budget).
@@ -434,7 +537,7 @@ fn recorded_frames(
     Ok(Some(frames))
 }
 
-fn cold(name: &str, model: &Model, o: &Options) -> anyhow::Result<()> {
+fn cold(name: &str, model: &Model, o: &Options, cpus: &Cpus) -> anyhow::Result<()> {
     let geometry = SensorGeometry::of_model(&model.manifest().sensors)?;
     let recorded = recorded_frames(o, geometry)?;
     let source = match &o.recording {
@@ -454,7 +557,7 @@ fn cold(name: &str, model: &Model, o: &Options) -> anyhow::Result<()> {
     let chosen: Vec<_> = o.arms.iter().map(|&i| ARMS[i]).collect();
     let mut arms = vec![Arm::default(); chosen.len()];
     let mut hot_loop = || -> anyhow::Result<Duration> {
-        let [a, b] = hot_block(model, &frames)?;
+        let [a, b] = hot_block(model, &frames, cpus)?;
         let p50 = cpu_p50(&b);
         first.extend(a);
         hot.extend(b);
@@ -463,11 +566,11 @@ fn cold(name: &str, model: &Model, o: &Options) -> anyhow::Result<()> {
     };
     let mut hot_before = hot_loop()?;
     for round in 0..o.rounds {
-        for (i, (_, levers)) in chosen.iter().enumerate() {
+        for (i, spec) in chosen.iter().enumerate() {
             let tag = format!("{round}-{i}");
             let arm = &mut arms[i];
             let from = arm.times.len();
-            daemon_block(model, &frames, *levers, o, &tag, arm)?;
+            daemon_block(model, &frames, *spec, (o, cpus), &tag, arm)?;
             let hot_after = hot_loop()?;
             let beside = (hot_before + hot_after) / 2;
             arm.block_ratios
@@ -520,11 +623,11 @@ fn cold(name: &str, model: &Model, o: &Options) -> anyhow::Result<()> {
         "hot loop, A/A",
         median_range(&neighbour_ratios(&hot_p50))
     );
-    for ((label, _), arm) in chosen.iter().zip(&arms) {
-        row(label, &split_quantiles(&arm.times), &hot_q, Some(arm));
+    for (spec, arm) in chosen.iter().zip(&arms) {
+        row(spec.label, &split_quantiles(&arm.times), &hot_q, Some(arm));
     }
     println!(
-        "  [ms]; blocks: each block's cpu p50 over the hot loops' just before and after it, median [range] (95 % interval of the median, from 6 blocks on); A/A: each hot loop's over the next hot loops before and after it, the spread of a block ratio where nothing differs; s->d: send to decision; warms: frames warmed for; spun: frames caught spinning; cut: frames that arrived during warming; core: the serving thread's CPU time over its time serving; lead: 2 warms + spin after it; default: napping the period, 4 ms of warming (at least 2 warms), spin; 2 or 8 ms warm: at least 2 warms, as many as fit in 2 or 8 ms"
+        "  [ms]; blocks: each block's cpu p50 over the hot loops' just before and after it, median [range] (95 % interval of the median, from 6 blocks on); A/A: each hot loop's over the next hot loops before and after it, the spread of a block ratio where nothing differs; s->d: send to decision; warms: frames warmed for; spun: frames caught spinning; cut: frames that arrived during warming; core: the serving thread's CPU time over its time serving; lead: 2 warms + spin after it; default: napping the period, 4 ms of warming (at least 2 warms), spin; 2 or 8 ms warm: at least 2 warms, as many as fit in 2 or 8 ms; every daemon but the one not pinned is pinned to the hot loops' CPU"
     );
     Ok(())
 }

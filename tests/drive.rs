@@ -61,6 +61,8 @@ fn drive_json_summary_covers_every_frame() {
     // One process, two time-critical threads: each reports what it got.
     assert_eq!(v["realtime"]["priority"], 50, "{v}");
     assert_eq!(v["daemon"]["realtime"]["priority"], 50, "{v}");
+    assert!(v["daemon"]["pinned_cpu"].is_null(), "not pinned: {v}");
+    assert!(v["daemon"]["serving_cpu"].is_u64(), "{v}");
 }
 
 #[test]
@@ -68,9 +70,10 @@ fn report_writes_json_and_svg() {
     let s = Scratch::new("report");
     let model = s.model();
     let out = s.dir.join("report");
+    let cpu = spikedrive_ipc::host::allowed_cpus().unwrap()[0];
     let child = bin()
+        .args(["report", "--cpu", &cpu.to_string()])
         .args([
-            "report",
             "--json",
             "--lockstep",
             "--frames",
@@ -109,6 +112,11 @@ fn report_writes_json_and_svg() {
     assert_eq!(v["daemon"]["anticipation"]["lead_by"], "nap", "{v}");
     assert_eq!(v["daemon"]["anticipation"]["lead_us"], 100_000, "{v}");
     assert_eq!(v["daemon"]["anticipation"]["warm_for_us"], 4_000, "{v}");
+    // Pinned as asked, and the hot loop ran on the daemon's CPU.
+    for key in ["pinned_cpu", "serving_cpu"] {
+        assert_eq!(u(&v["daemon"], key), cpu as u64, "{key}: {v}");
+    }
+    assert_eq!(u(&v, "hot_loop_cpu"), cpu as u64, "{v}");
     let on_disk: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     assert_eq!(on_disk["frames_counted"], 12);

@@ -105,6 +105,32 @@ fn out_of_range_realtime_priorities_are_refused_by_name() {
     }
 }
 
+#[test]
+fn a_cpu_outside_the_affinity_mask_is_refused_with_the_cpus_allowed() {
+    let beyond = spikedrive_ipc::host::allowed_cpus()
+        .unwrap()
+        .last()
+        .unwrap()
+        + 1;
+    for command in ["daemon", "drive", "report"] {
+        let out = common::bin()
+            .args([command, "--cpu", &beyond.to_string()])
+            .output()
+            .unwrap();
+        assert!(
+            !out.status.success(),
+            "{command}: --cpu {beyond} was accepted"
+        );
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains(&format!(
+                "--cpu: CPU {beyond} is not one this thread may run on (allowed: "
+            )),
+            "{command}: {err}"
+        );
+    }
+}
+
 /// The kinds of frames the malformed-frame test sends, in a fixed rotation.
 #[derive(Clone, Copy, Debug)]
 enum Kind {

@@ -108,6 +108,36 @@ pub(crate) struct AnticipationArgs {
     pub(crate) lead_by: LeadArg,
 }
 
+/// How the daemon serves, for `daemon`, `drive` and `report`: its levers against cold frames and
+/// its core.
+#[derive(clap::Args, Clone, Copy, Debug, Default)]
+pub(crate) struct ServeArgs {
+    #[command(flatten)]
+    pub(crate) anticipation: AnticipationArgs,
+    /// Pin the daemon's serving thread to CPU N before its warm-up, so it never migrates and its
+    /// caches stay on one core between frames; with the kernel's `isolcpus=N` or a cpuset, a core
+    /// nothing else runs on. N must be in the process's affinity mask (`taskset -p $$` shows it).
+    /// On the 2-vCPU VM measured the scheduler kept the thread on one CPU anyway: cold frames
+    /// 1.12x the back-to-back time pinned, 1.14x not (docs/bench/README.md, "Cold frames").
+    /// `report` runs its hot loop on the serving thread's CPU, pinned or not.
+    #[arg(long, value_name = "N")]
+    pub(crate) cpu: Option<usize>,
+}
+
+impl ServeArgs {
+    /// Refuses a `--cpu` outside the affinity mask, with the CPUs allowed, before anything starts
+    /// (the serving thread would refuse it only after the model is loaded and the publisher of
+    /// `drive` started).
+    pub(crate) fn check_cpu(&self) -> anyhow::Result<()> {
+        match self.cpu {
+            Some(cpu) => {
+                spikedrive_ipc::host::check_cpu(cpu).map_err(|e| anyhow::anyhow!("--cpu: {e}"))
+            }
+            None => Ok(()),
+        }
+    }
+}
+
 /// `--lead-by` values.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub(crate) enum LeadArg {
@@ -180,7 +210,7 @@ pub(crate) struct Args {
     #[command(flatten)]
     pub(crate) realtime: RealtimeArgs,
     #[command(flatten)]
-    pub(crate) anticipation: AnticipationArgs,
+    pub(crate) serve: ServeArgs,
 }
 
 /// Prints a daemon summary for people.
@@ -223,13 +253,18 @@ pub(crate) fn print_summary(s: &DaemonSummary) {
     print_memory("daemon", &s.memory);
 }
 
-/// Prints the serving thread's CPU time over its time serving, and what the lead did.
+/// Prints the serving thread's CPU time over its time serving, its CPU, and what the lead did.
 pub(crate) fn print_core_use(s: &DaemonSummary) {
     let (levers, a) = (s.anticipation, s.anticipated);
     let cpu = s.thread_usage.cpu_us as f64;
+    let place = match (s.pinned_cpu, s.serving_cpu) {
+        (Some(pinned), _) => format!(", pinned to CPU {pinned}"),
+        (None, Some(last)) => format!(", last on CPU {last}"),
+        (None, None) => String::new(),
+    };
     if s.serving_us > 0.0 {
         println!(
-            "  daemon serving thread: {:.2} s of CPU in {:.2} s ({:.1} % of a core)",
+            "  daemon serving thread: {:.2} s of CPU in {:.2} s ({:.1} % of a core){place}",
             cpu / 1e6,
             s.serving_us / 1e6,
             100.0 * cpu / s.serving_us
@@ -262,6 +297,7 @@ pub(crate) fn print_memory(who: &str, m: &MemoryUse) {
 
 pub(crate) fn run(args: Args) -> anyhow::Result<()> {
     quiet_iceoryx();
+    args.serve.check_cpu()?;
     let (model, dir) = load_model(args.model.as_deref())?;
     let policy = EnginePolicy::new(&model)
         .with_context(|| format!("model {dir} cannot drive the daemon"))?;
@@ -280,7 +316,8 @@ pub(crate) fn run(args: Args) -> anyhow::Result<()> {
         log: !args.quiet,
         shutdown: None,
         realtime: args.realtime.realtime,
-        anticipation: args.anticipation.levers(),
+        anticipation: args.serve.anticipation.levers(),
+        cpu: args.serve.cpu,
     };
     let summary = Daemon::new(policy, config).run()?;
     if args.json {

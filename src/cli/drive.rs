@@ -10,10 +10,11 @@ use std::time::Duration;
 use anyhow::Context;
 use serde::Serialize;
 use spikedrive_daemon::EnginePolicy;
-use spikedrive_daemon::{Anticipation, Daemon, DaemonConfig, DaemonSummary};
+use spikedrive_daemon::{Daemon, DaemonConfig, DaemonSummary};
 use spikedrive_ipc::services::{self, ServiceNames};
 use spikedrive_model::Model;
 
+use super::daemon::ServeArgs;
 use super::publish::{DriveArgs, build_publisher, end_status, print_summary, show_status};
 use spikedrive_drive::{DriveSummary, Status};
 
@@ -29,7 +30,7 @@ pub(crate) struct Args {
     #[command(flatten)]
     pub(crate) drive: DriveArgs,
     #[command(flatten)]
-    pub(crate) anticipation: super::daemon::AnticipationArgs,
+    pub(crate) serve: super::daemon::ServeArgs,
 }
 
 /// `drive --json`: the publisher's summary plus the daemon's view and the model used.
@@ -42,11 +43,11 @@ struct JsonSummary<'a> {
 }
 
 pub(crate) fn run(args: Args) -> anyhow::Result<()> {
+    args.serve.check_cpu()?;
     super::daemon::quiet_iceoryx();
     let (model, dir) = super::daemon::load_model(args.model.as_deref())?;
     let json = args.drive.json;
-    let levers = args.anticipation.levers();
-    let (summary, daemon_summary) = closed_loop(&model, &dir, &args.drive, levers, |s| {
+    let (summary, daemon_summary) = closed_loop(&model, &dir, &args.drive, args.serve, |s| {
         if !json {
             show_status(s);
         }
@@ -68,13 +69,13 @@ pub(crate) fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Runs the in-process daemon on `model` (with `levers` before each frame) and the publisher against
-/// it until the drive ends; returns both summaries. `status` sees every frame.
+/// Runs the in-process daemon on `model` (serving as `serve` says) and the publisher against it
+/// until the drive ends; returns both summaries. `status` sees every frame.
 pub(crate) fn closed_loop(
     model: &Model,
     dir: &str,
     args: &DriveArgs,
-    levers: Anticipation,
+    serve: ServeArgs,
     status: impl FnMut(&Status),
 ) -> anyhow::Result<(DriveSummary, DaemonSummary)> {
     let names = ServiceNames::new(&args.service_prefix)?;
@@ -88,7 +89,8 @@ pub(crate) fn closed_loop(
         log: true,
         shutdown: Some(shutdown.clone()),
         realtime: args.realtime.realtime,
-        anticipation: levers,
+        anticipation: serve.anticipation.levers(),
+        cpu: serve.cpu,
     };
     let daemon = std::thread::spawn(move || Daemon::new(policy, config).run());
     let result = publisher.run(status);

@@ -13,6 +13,7 @@ use spikedrive_daemon::serve::Policy;
 use spikedrive_daemon::{DaemonSummary, EnginePolicy};
 use spikedrive_engine::{Energy, Engine, FrameInput, OpCounts};
 use spikedrive_ipc::frame::SensorFrame;
+use spikedrive_ipc::host;
 use spikedrive_ipc::monotonic_ns;
 use spikedrive_ipc::stats::{Histogram, LatencySummary};
 use spikedrive_model::Model;
@@ -35,7 +36,7 @@ pub(crate) struct Args {
     #[command(flatten)]
     pub(crate) drive: DriveArgs,
     #[command(flatten)]
-    pub(crate) anticipation: super::daemon::AnticipationArgs,
+    pub(crate) serve: super::daemon::ServeArgs,
 }
 
 /// Recorded frames the hot loop times (the first ones of the drive; ~110 KB each in memory).
@@ -78,6 +79,9 @@ pub(crate) struct Report<'a> {
     /// The policy's time per frame on the recorded frames back to back [µs] (the daemon's
     /// `inference_us` measures the same call at the drive's rate).
     pub(crate) hot_loop_inference_us: LatencySummary,
+    /// The CPU the hot loop ran on: the daemon's serving thread's (`None` where the OS did not
+    /// say which that was).
+    pub(crate) hot_loop_cpu: Option<usize>,
     /// The daemon's inference p50 and p99 over the hot loop's: the cold-frame penalty.
     pub(crate) cold_to_hot_p50: f64,
     pub(crate) cold_to_hot_p99: f64,
@@ -98,8 +102,10 @@ impl Report<'_> {
 /// Times the policy's decision on the first [`HOT_LOOP_FRAMES`] recorded frames, back to back, as
 /// the daemon times it (the same `Policy::decide` call on the same frames), over
 /// [`HOT_LOOP_PASSES`] passes after one untimed pass. It runs on the calling thread, the
-/// publisher's, so under `--realtime` it is SCHED_FIFO like the daemon's serving thread.
-fn hot_loop(model: &Model, recording: &Path) -> anyhow::Result<LatencySummary> {
+/// publisher's, so under `--realtime` it is SCHED_FIFO like the daemon's serving thread, pinned for
+/// the while to `cpu`, the core the daemon served on: the two CPUs of a host need not be equally
+/// fast, nor their caches equally shared.
+fn hot_loop(model: &Model, recording: &Path, cpu: Option<usize>) -> anyhow::Result<LatencySummary> {
     let mut replay = Replay::open(recording)?;
     let mut frames = Vec::new();
     loop {
@@ -111,15 +117,25 @@ fn hot_loop(model: &Model, recording: &Path) -> anyhow::Result<LatencySummary> {
     }
     let mut policy = EnginePolicy::new(model)?;
     let mut times = Histogram::default();
-    for pass in 0..=HOT_LOOP_PASSES {
-        for frame in &frames {
-            let start = monotonic_ns();
-            std::hint::black_box(policy.decide(frame)?);
-            if pass > 0 {
-                times.record(monotonic_ns() - start);
+    let allowed = host::allowed_cpus()?;
+    if let Some(cpu) = cpu {
+        host::pin_thread(cpu).context("the hot loop on the daemon's CPU")?;
+    }
+    let mut passes = || -> anyhow::Result<()> {
+        for pass in 0..=HOT_LOOP_PASSES {
+            for frame in &frames {
+                let start = monotonic_ns();
+                std::hint::black_box(policy.decide(frame)?);
+                if pass > 0 {
+                    times.record(monotonic_ns() - start);
+                }
             }
         }
-    }
+        Ok(())
+    };
+    let timed = passes();
+    host::set_thread_cpus(&allowed)?;
+    timed?;
     Ok(times.summary_us())
 }
 
@@ -258,6 +274,7 @@ pub(crate) fn figure(report: &Report) -> Figure {
 }
 
 pub(crate) fn run(args: Args) -> anyhow::Result<()> {
+    args.serve.check_cpu()?;
     super::daemon::quiet_iceoryx();
     let (model, dir) = super::daemon::load_model(args.model.as_deref())?;
     std::fs::create_dir_all(&args.out)
@@ -269,12 +286,12 @@ pub(crate) fn run(args: Args) -> anyhow::Result<()> {
         &model,
         &dir,
         &drive,
-        args.anticipation.levers(),
+        args.serve,
         super::publish::show_status,
     )?;
     super::publish::end_status();
     let (n, layers, total, dense) = count_layers(&model, &recording)?;
-    let hot = hot_loop(&model, &recording)?;
+    let hot = hot_loop(&model, &recording, daemon.serving_cpu)?;
     let ratio = |daemon: f64, hot: f64| if hot > 0.0 { daemon / hot } else { 0.0 };
     let mean = |v: u64| v as f64 / n as f64;
     let per_frame = OpCounts {
@@ -305,6 +322,7 @@ pub(crate) fn run(args: Args) -> anyhow::Result<()> {
         cold_to_hot_p50: ratio(daemon.inference_us.p50, hot.p50),
         cold_to_hot_p99: ratio(daemon.inference_us.p99, hot.p99),
         hot_loop_inference_us: hot,
+        hot_loop_cpu: daemon.serving_cpu,
     };
     let (snn, ann) = report.headline_pj();
     report.ann_to_snn_energy_ratio = if snn > 0.0 { ann / snn } else { 0.0 };
@@ -325,8 +343,11 @@ pub(crate) fn run(args: Args) -> anyhow::Result<()> {
             args.out.join("report.{json,svg,png}").display()
         );
         println!(
-            "inference: daemon at {} Hz p50 {:.0} us p99 {:.0} us; hot loop on the same frames p50 {:.0} us p99 {:.0} us; daemon / hot loop p50 {:.2}x p99 {:.2}x",
+            "inference: daemon at {} Hz p50 {:.0} us p99 {:.0} us; hot loop on the same frames and CPU ({}) p50 {:.0} us p99 {:.0} us; daemon / hot loop p50 {:.2}x p99 {:.2}x",
             args.drive.rate,
+            report
+                .hot_loop_cpu
+                .map_or("unknown".into(), |c| c.to_string()),
             report.daemon.inference_us.p50,
             report.daemon.inference_us.p99,
             report.hot_loop_inference_us.p50,

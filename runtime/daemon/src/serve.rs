@@ -104,6 +104,9 @@ pub struct DaemonConfig {
     pub realtime: Option<i32>,
     /// What the loop does before each expected frame ([`crate::anticipate`]).
     pub anticipation: Anticipation,
+    /// The CPU to pin the serving thread to before its warm-up ([`host::pin_thread`]); `None` lets
+    /// the scheduler place it.
+    pub cpu: Option<usize>,
 }
 
 /// Why the loop stopped with an error.
@@ -120,6 +123,9 @@ pub enum DaemonError {
         /// iceoryx2's error, as its `Debug` form.
         reason: String,
     },
+    /// The serving thread could not be pinned to the CPU asked for.
+    #[error("cannot pin the serving thread: {0}")]
+    Pin(host::HostError),
     /// The policy failed on a synthetic warm-up frame, before serving began; its error message.
     #[error("the policy failed on a warm-up frame: {0}")]
     WarmUp(String),
@@ -189,6 +195,11 @@ pub struct DaemonSummary {
     pub serving_us: f64,
     /// The levers pulled before each expected frame.
     pub anticipation: Anticipation,
+    /// The CPU the serving thread was pinned to (`None`: not pinned).
+    pub pinned_cpu: Option<usize>,
+    /// The CPU the serving thread ran on when the summary was taken: where a hot loop compared
+    /// with this run should run (`spikedrive report` runs its own there).
+    pub serving_cpu: Option<usize>,
     /// How often they were pulled.
     pub anticipated: AnticipationCounts,
 }
@@ -297,6 +308,8 @@ impl Counters {
             thread_usage: ThreadUsage::default(),
             serving_us: 0.0,
             anticipation: Anticipation::OFF,
+            pinned_cpu: None,
+            serving_cpu: None,
             anticipated: AnticipationCounts::default(),
         }
     }
@@ -382,11 +395,14 @@ impl<P: Policy> Daemon<P> {
         }
     }
 
-    /// Warms the policy up, then enters real-time mode if configured; both before any port exists,
-    /// because a publisher starts sending as soon as it sees the daemon subscribed (frames sent during a
-    /// warm-up went stale and were skipped). The memory lock covers the ports' shared memory too: with
+    /// Pins the thread if configured, warms the policy up (on that core), then enters real-time
+    /// mode if configured; all before any port exists, because a publisher starts sending as soon
+    /// as it sees the daemon subscribed (frames sent during a warm-up went stale and were skipped). The memory lock covers the ports' shared memory too: with
     /// MCL_FUTURE every later mapping is faulted in and locked when it is made.
     fn prepare(&mut self) -> Result<(), DaemonError> {
+        if let Some(cpu) = self.config.cpu {
+            host::pin_thread(cpu).map_err(DaemonError::Pin)?;
+        }
         let start = monotonic_ns();
         self.policy
             .warm_up()
@@ -414,6 +430,8 @@ impl<P: Policy> Daemon<P> {
             thread_usage: ThreadUsage::now().since(self.serving_from),
             serving_us: monotonic_ns().saturating_sub(self.serving_from_ns) as f64 / 1000.0,
             anticipation: self.config.anticipation,
+            pinned_cpu: self.config.cpu,
+            serving_cpu: host::current_cpu(),
             anticipated: self.anticipated,
             ..self.counters.summary(stopped_by)
         }
@@ -828,6 +846,7 @@ mod tests {
 
     #[test]
     fn daemon_answers_rejects_and_stops_at_the_frame_limit() {
+        let last_cpu = *host::allowed_cpus().unwrap().last().unwrap();
         let names = ServiceNames::new(&format!("spikedrive-unit/{}", std::process::id())).unwrap();
         let config = DaemonConfig {
             names: names.clone(),
@@ -837,6 +856,7 @@ mod tests {
             shutdown: None,
             realtime: None,
             anticipation: Anticipation::ON,
+            cpu: Some(last_cpu),
         };
         let node = services::create_node("unit-publisher").unwrap();
         let decisions = services::decision_receiver(&node, &names).unwrap();
@@ -886,6 +906,10 @@ mod tests {
         assert_eq!(summary.rejected_by_reason[0], ("bad_magic", 1));
         assert_eq!(summary.transport_us.count, 2);
         assert!(summary.warm_up_us > 0.0 && summary.realtime.is_none());
+        assert_eq!(
+            (summary.pinned_cpu, summary.serving_cpu),
+            (Some(last_cpu), Some(last_cpu))
+        );
     }
 
     #[test]
@@ -932,11 +956,41 @@ mod tests {
             shutdown: None,
             realtime: None,
             anticipation: Anticipation::ON,
+            cpu: None,
         };
         let err = Daemon::new(Broken, config).run().unwrap_err();
         assert_eq!(
             err.to_string(),
             "the policy failed on a warm-up frame: broken"
+        );
+    }
+
+    #[test]
+    fn a_cpu_the_thread_may_not_use_stops_the_daemon_before_it_subscribes() {
+        let names =
+            ServiceNames::new(&format!("spikedrive-unit/pin-{}", std::process::id())).unwrap();
+        let cpu = host::allowed_cpus().unwrap().last().unwrap() + 1;
+        let config = DaemonConfig {
+            names,
+            node_name: "unit-pin".into(),
+            max_frames: None,
+            log: false,
+            shutdown: None,
+            realtime: None,
+            anticipation: Anticipation::ON,
+            cpu: Some(cpu),
+        };
+        let err = Daemon::new(EchoPolicy, config).run().unwrap_err();
+        assert!(
+            matches!(err, DaemonError::Pin(host::HostError::CpuNotAllowed { .. })),
+            "{err:?}"
+        );
+        let message = err.to_string();
+        assert!(
+            message.starts_with(&format!(
+                "cannot pin the serving thread: CPU {cpu} is not one"
+            )),
+            "{message}"
         );
     }
 

@@ -1,8 +1,8 @@
 //! Warming and spinning change no decision: the shipped model's policy gives the same Q-values,
 //! actions and op counts on a sequence of frames whether or not it decided on the previous frame
 //! again in between (what warming does), and the real daemon over real iceoryx2 sends the same
-//! decisions with its levers on (without a lead, with a lead of polling and with one of warming) as
-//! with them off.
+//! decisions with its levers on (without a lead, with a lead of polling, napping or warming, with
+//! warming by time, with its serving thread pinned to a CPU) as with them off.
 
 mod common;
 
@@ -70,9 +70,13 @@ fn deciding_on_the_last_frame_again_changes_no_later_decision() {
     assert!(nonzero, "the frames drive the network");
 }
 
-/// Serves [`FRAMES`] frames at [`PERIOD`] through a daemon with `levers`; returns its decisions and
-/// what its levers did.
-fn drive(levers: Anticipation, tag: &str) -> (Vec<Decision>, AnticipationCounts) {
+/// Serves [`FRAMES`] frames at [`PERIOD`] through a daemon with `levers`, its serving thread pinned
+/// to `cpu` if given; returns its decisions and what its levers did.
+fn drive(
+    levers: Anticipation,
+    cpu: Option<usize>,
+    tag: &str,
+) -> (Vec<Decision>, AnticipationCounts) {
     let model = shipped();
     let policy = EnginePolicy::new(&model).unwrap();
     let geometry = policy.geometry();
@@ -89,6 +93,7 @@ fn drive(levers: Anticipation, tag: &str) -> (Vec<Decision>, AnticipationCounts)
         shutdown: None,
         realtime: None,
         anticipation: levers,
+        cpu,
     };
     let node = services::create_node(&format!("anticipation-publisher-{tag}")).unwrap();
     let decisions = services::decision_receiver(&node, &names).unwrap();
@@ -108,6 +113,10 @@ fn drive(levers: Anticipation, tag: &str) -> (Vec<Decision>, AnticipationCounts)
     }
     let summary = daemon.join().unwrap().unwrap();
     assert_eq!(summary.anticipation, levers);
+    assert_eq!(summary.pinned_cpu, cpu);
+    if cpu.is_some() {
+        assert_eq!(summary.serving_cpu, cpu, "a pinned thread stays on its CPU");
+    }
     assert_eq!(
         summary.warm_to_frame_us.count, summary.anticipated.warms,
         "every complete warming is followed by one frame, whose wait is booked"
@@ -117,16 +126,18 @@ fn drive(levers: Anticipation, tag: &str) -> (Vec<Decision>, AnticipationCounts)
 
 #[test]
 fn the_daemon_sends_the_same_decisions_with_and_without_warming_and_spinning() {
-    let (off, off_counts) = drive(Anticipation::OFF, "off");
-    let (on, on_counts) = drive(Anticipation::ON, "on");
+    let (off, off_counts) = drive(Anticipation::OFF, None, "off");
+    let (on, on_counts) = drive(Anticipation::ON, None, "on");
     let lead = |lead_by| Anticipation {
         lead_us: 15_000,
         lead_by,
         ..Anticipation::ON
     };
-    let (polled, polled_counts) = drive(lead(LeadBy::Poll), "lead-poll");
-    let (napped, napped_counts) = drive(lead(LeadBy::Nap), "lead-nap");
-    let (warmed, warmed_counts) = drive(lead(LeadBy::Warm), "lead-warm");
+    let (polled, polled_counts) = drive(lead(LeadBy::Poll), None, "lead-poll");
+    let (napped, napped_counts) = drive(lead(LeadBy::Nap), None, "lead-nap");
+    let (warmed, warmed_counts) = drive(lead(LeadBy::Warm), None, "lead-warm");
+    let last_cpu = spikedrive_ipc::host::allowed_cpus().unwrap().pop();
+    let (pinned, pinned_counts) = drive(Anticipation::ON, last_cpu, "pinned");
     // Warming planned by time: at least the set decisions per frame (how many more depends on
     // the build's speed: `Anticipation::warm_passes`' unit test counts them), and none outside
     // the warming without a lead (which an optimised build's fast policy used to show).
@@ -134,7 +145,7 @@ fn the_daemon_sends_the_same_decisions_with_and_without_warming_and_spinning() {
         warm_for_us: 4_000,
         ..Anticipation::ON
     };
-    let (by_time, by_time_counts) = drive(timed, "warm-for");
+    let (by_time, by_time_counts) = drive(timed, None, "warm-for");
     assert!(
         by_time_counts.warm_decisions >= 2 * by_time_counts.warms,
         "{by_time_counts:?}: at least the set decisions"
@@ -145,6 +156,7 @@ fn the_daemon_sends_the_same_decisions_with_and_without_warming_and_spinning() {
         (polled_counts, "polling lead"),
         (napped_counts, "napping lead"),
         (by_time_counts, "warming by time"),
+        (pinned_counts, "pinned"),
     ] {
         assert!(
             counts.warms > 0,
@@ -157,7 +169,7 @@ fn the_daemon_sends_the_same_decisions_with_and_without_warming_and_spinning() {
         warmed_counts.lead_decisions > 0,
         "the daemon decided during its leads"
     );
-    let with_levers = [&on, &polled, &napped, &warmed, &by_time];
+    let with_levers = [&on, &polled, &napped, &warmed, &by_time, &pinned];
     for (a, b) in with_levers
         .iter()
         .flat_map(|run| off.iter().zip(run.iter()))

@@ -31,6 +31,23 @@ pub enum HostError {
         /// The OS error (EPERM when the caller lacks CAP_SYS_NICE or a high enough rtprio limit).
         source: std::io::Error,
     },
+    /// A CPU was asked for that the calling thread may not run on (its affinity mask, set by
+    /// `taskset`, a cpuset or the CPUs online, does not hold it).
+    #[error("CPU {cpu} is not one this thread may run on (allowed: {allowed})")]
+    CpuNotAllowed {
+        /// The CPU asked for.
+        cpu: usize,
+        /// The CPUs allowed, as a list such as `0-3,6`.
+        allowed: String,
+    },
+    /// `sched_getaffinity` or `sched_setaffinity` failed.
+    #[error("the OS refused to {what} the thread's CPU affinity: {source}")]
+    Affinity {
+        /// `read` or `set`.
+        what: &'static str,
+        /// The OS error.
+        source: std::io::Error,
+    },
     /// `mlockall` refused to lock the process's memory, usually for lack of privilege.
     #[error(
         "the OS refused to lock the process's memory (mlockall): {source}{}",
@@ -131,6 +148,96 @@ pub fn enter_realtime(who: &str, priority: i32) -> RealtimeOutcome {
     }
 }
 
+/// The CPUs the calling thread may run on (its affinity mask), ascending.
+pub fn allowed_cpus() -> Result<Vec<usize>, HostError> {
+    // SAFETY: an all-zero cpu_set_t is the empty set.
+    let mut set: libc::cpu_set_t = unsafe { core::mem::zeroed() };
+    // SAFETY: pid 0 is the calling thread; `set` is a writable cpu_set_t of the size passed.
+    let rc = unsafe { libc::sched_getaffinity(0, core::mem::size_of_val(&set), &mut set) };
+    if rc != 0 {
+        return Err(HostError::Affinity {
+            what: "read",
+            source: std::io::Error::last_os_error(),
+        });
+    }
+    // SAFETY: CPU_ISSET reads the set for indexes below CPU_SETSIZE.
+    Ok((0..libc::CPU_SETSIZE as usize)
+        .filter(|&cpu| unsafe { libc::CPU_ISSET(cpu, &set) })
+        .collect())
+}
+
+/// Restricts the calling thread to `cpus` (to undo [`pin_thread`], pass what [`allowed_cpus`]
+/// returned before). Every CPU must be one the thread may run on now or was allowed before;
+/// the OS refuses CPUs outside the process's cpuset.
+pub fn set_thread_cpus(cpus: &[usize]) -> Result<(), HostError> {
+    // SAFETY: an all-zero cpu_set_t is the empty set.
+    let mut set: libc::cpu_set_t = unsafe { core::mem::zeroed() };
+    for &cpu in cpus {
+        if cpu >= libc::CPU_SETSIZE as usize {
+            return Err(HostError::CpuNotAllowed {
+                cpu,
+                allowed: cpu_list(&allowed_cpus()?),
+            });
+        }
+        // SAFETY: `cpu` is below CPU_SETSIZE, checked above.
+        unsafe { libc::CPU_SET(cpu, &mut set) };
+    }
+    // SAFETY: pid 0 is the calling thread; `set` is a valid cpu_set_t of the size passed.
+    if unsafe { libc::sched_setaffinity(0, core::mem::size_of_val(&set), &set) } != 0 {
+        return Err(HostError::Affinity {
+            what: "set",
+            source: std::io::Error::last_os_error(),
+        });
+    }
+    Ok(())
+}
+
+/// Refuses a CPU outside the calling thread's affinity mask (which threads it starts inherit),
+/// naming the CPUs allowed.
+pub fn check_cpu(cpu: usize) -> Result<(), HostError> {
+    let allowed = allowed_cpus()?;
+    if allowed.contains(&cpu) {
+        return Ok(());
+    }
+    Err(HostError::CpuNotAllowed {
+        cpu,
+        allowed: cpu_list(&allowed),
+    })
+}
+
+/// Pins the calling thread (only it) to `cpu`, which must be in its affinity mask: the thread then
+/// never migrates, so its caches and predictors stay on one core between frames (with the kernel's
+/// `isolcpus=` or a cpuset, a core no other task uses).
+pub fn pin_thread(cpu: usize) -> Result<(), HostError> {
+    check_cpu(cpu)?;
+    set_thread_cpus(&[cpu])
+}
+
+/// The CPU the calling thread runs on now (`sched_getcpu`), `None` where the OS cannot say.
+pub fn current_cpu() -> Option<usize> {
+    // SAFETY: sched_getcpu takes no arguments.
+    usize::try_from(unsafe { libc::sched_getcpu() }).ok()
+}
+
+/// `cpus` (ascending) as a CPU list in the kernel's notation: `0-3,6`.
+fn cpu_list(cpus: &[usize]) -> String {
+    let mut runs: Vec<(usize, usize)> = Vec::new();
+    for &cpu in cpus {
+        match runs.last_mut() {
+            Some((_, end)) if *end + 1 == cpu => *end = cpu,
+            _ => runs.push((cpu, cpu)),
+        }
+    }
+    let run = |&(a, b): &(usize, usize)| {
+        if a == b {
+            a.to_string()
+        } else {
+            format!("{a}-{b}")
+        }
+    };
+    runs.iter().map(run).collect::<Vec<_>>().join(",")
+}
+
 /// Resident set size of this process [KiB] (VmRSS in /proc/self/status; locked and shared-memory pages
 /// included), or `None` where /proc is not readable.
 pub fn resident_kib() -> Option<u64> {
@@ -229,6 +336,65 @@ mod tests {
     /// Held by the tests that lock the process's memory or count page faults: while `mlockall` with
     /// MCL_FUTURE is in force, new mappings are faulted in at once and a fault count reads zero.
     static PROCESS_MEMORY: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+    #[test]
+    fn a_pinned_thread_runs_on_its_cpu_and_can_be_released() {
+        let thread = std::thread::spawn(|| {
+            let allowed = allowed_cpus().unwrap();
+            assert!(!allowed.is_empty());
+            let cpu = *allowed.last().unwrap();
+            pin_thread(cpu).unwrap();
+            assert_eq!(allowed_cpus().unwrap(), vec![cpu]);
+            let seen: Vec<Option<usize>> = (0..50)
+                .map(|_| {
+                    std::thread::yield_now();
+                    current_cpu()
+                })
+                .collect();
+            set_thread_cpus(&allowed).unwrap();
+            (cpu, seen, allowed_cpus().unwrap(), allowed)
+        });
+        let (cpu, seen, after, before) = thread.join().unwrap();
+        assert!(
+            seen.iter().all(|&c| c == Some(cpu)),
+            "{seen:?} pinned to {cpu}"
+        );
+        assert_eq!(after, before);
+    }
+
+    #[test]
+    fn a_cpu_outside_the_mask_is_refused_with_the_allowed_list() {
+        let allowed = allowed_cpus().unwrap();
+        for cpu in [
+            *allowed.last().unwrap() + 1,
+            libc::CPU_SETSIZE as usize,
+            usize::MAX,
+        ] {
+            match pin_thread(cpu) {
+                Err(e @ HostError::CpuNotAllowed { .. }) => {
+                    assert!(e.to_string().contains(&cpu_list(&allowed)), "{e}")
+                }
+                other => panic!("CPU {cpu}: {other:?}"),
+            }
+            assert!(matches!(
+                set_thread_cpus(&[cpu]),
+                Err(HostError::CpuNotAllowed { .. } | HostError::Affinity { .. })
+            ));
+        }
+        assert_eq!(
+            allowed_cpus().unwrap(),
+            allowed,
+            "a refusal changes nothing"
+        );
+    }
+
+    #[test]
+    fn cpu_lists_use_the_kernel_notation() {
+        assert_eq!(cpu_list(&[]), "");
+        assert_eq!(cpu_list(&[0]), "0");
+        assert_eq!(cpu_list(&[0, 1, 2, 3, 6]), "0-3,6");
+        assert_eq!(cpu_list(&[1, 3, 4, 5, 9, 10]), "1,3-5,9-10");
+    }
 
     #[test]
     fn priorities_outside_the_fifo_range_are_refused_before_asking() {
