@@ -342,12 +342,12 @@ pub(crate) fn run(args: Args) -> anyhow::Result<()> {
             report.ann_to_snn_energy_ratio,
             args.out.join("report.{json,svg,png}").display()
         );
+        let cpu = report
+            .hot_loop_cpu
+            .map_or("unknown".into(), |c| c.to_string());
         println!(
-            "inference: daemon at {} Hz p50 {:.0} us p99 {:.0} us; hot loop on the same frames and CPU ({}) p50 {:.0} us p99 {:.0} us; daemon / hot loop p50 {:.2}x p99 {:.2}x",
+            "inference: daemon at {} Hz p50 {:.0} us p99 {:.0} us; hot loop on the same frames and CPU ({cpu}) p50 {:.0} us p99 {:.0} us; daemon / hot loop p50 {:.2}x p99 {:.2}x",
             args.drive.rate,
-            report
-                .hot_loop_cpu
-                .map_or("unknown".into(), |c| c.to_string()),
             report.daemon.inference_us.p50,
             report.daemon.inference_us.p99,
             report.hot_loop_inference_us.p50,
