@@ -1,7 +1,8 @@
 //! What the deployment asks of the host OS, the way on-board software is run: a real-time scheduling
 //! class for the time-critical thread (SCHED_FIFO, so builds, training runs or a desktop on the same
 //! cores cannot delay a frame by a time slice), all memory locked in RAM (`mlockall`, so no page fault or
-//! swap-in ever lands in a frame's critical path), and the process's resident memory, sampled after
+//! swap-in ever lands in a frame's critical path), the time-critical thread pinned to one CPU where
+//! asked (`sched_setaffinity`), and the process's resident memory, sampled after
 //! warm-up and at the end of a run to show that a long drive does not grow. Linux only, like iceoryx2's
 //! `ipc` services it sits beside.
 
@@ -167,8 +168,8 @@ pub fn allowed_cpus() -> Result<Vec<usize>, HostError> {
 }
 
 /// Restricts the calling thread to `cpus` (to undo [`pin_thread`], pass what [`allowed_cpus`]
-/// returned before). Every CPU must be one the thread may run on now or was allowed before;
-/// the OS refuses CPUs outside the process's cpuset.
+/// returned before). The OS keeps only the CPUs online in the process's cpuset and refuses a set
+/// that keeps none (EINVAL).
 pub fn set_thread_cpus(cpus: &[usize]) -> Result<(), HostError> {
     // SAFETY: an all-zero cpu_set_t is the empty set.
     let mut set: libc::cpu_set_t = unsafe { core::mem::zeroed() };
