@@ -292,6 +292,15 @@ impl Policy for TimedPolicy {
         }
         out
     }
+
+    /// The engine's rehearsal (stopped at its next trunk or step when the frame is there), untimed.
+    fn rehearse(
+        &mut self,
+        frame: &SensorFrame,
+        stop: &mut dyn FnMut() -> bool,
+    ) -> Result<bool, EngineError> {
+        self.inner.rehearse(frame, stop)
+    }
 }
 
 /// `o.block` frames as the drive's publisher renders them at the benchmark's rate (at 10 Hz 0.1 s
