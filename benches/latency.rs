@@ -10,9 +10,8 @@
 //! `runtime/daemon/src/anticipate.rs`), with a hot loop before and after every block: the same
 //! frames back to back through the same `Policy::decide` call, after [`HOT_SETTLE`] on the warm-up
 //! frames (a shorter hot loop measures a core just woken from idle), on the same CPU: the serving
-//! thread is pinned to it (`--cpu N`, default the last CPU allowed; the arm of the default not
-//! pinned leaves it to the scheduler), the frames are sent from the other CPUs; the last arm
-//! rehearses in the spin window. Every block
+//! thread is pinned to it (`--cpu N`, default the last CPU allowed; the last arm, the default not
+//! pinned, leaves it to the scheduler), the frames are sent from the other CPUs. Every block
 //! serves the same frames; a block's first two frames (before the daemon knows the period) are not
 //! counted. For each arm: the policy's time per frame, thread-CPU and wall, p50/p99/max, and its
 //! p50 over the hot loop's (the cold-frame penalty; goal 1.1x at most), pooled over the run and per
@@ -292,15 +291,6 @@ impl Policy for TimedPolicy {
         }
         out
     }
-
-    /// The engine's rehearsal (stopped at its next trunk or step when the frame is there), untimed.
-    fn rehearse(
-        &mut self,
-        frame: &SensorFrame,
-        stop: &mut dyn FnMut() -> bool,
-    ) -> Result<bool, EngineError> {
-        self.inner.rehearse(frame, stop)
-    }
 }
 
 /// `o.block` frames as the drive's publisher renders them at the benchmark's rate (at 10 Hz 0.1 s
@@ -451,7 +441,7 @@ const fn arm(label: &'static str, levers: Anticipation) -> ArmSpec {
 }
 
 /// The daemon's configurations, in the order each round runs them.
-const ARMS: [ArmSpec; 14] = [
+const ARMS: [ArmSpec; 13] = [
     arm("daemon, no lever", Anticipation::OFF),
     arm("daemon, spin", levers(0, true, 0)),
     arm("daemon, warm 2 + spin", levers(2, true, 0)),
@@ -487,13 +477,6 @@ const ARMS: [ArmSpec; 14] = [
         levers: Anticipation::ON,
         pinned: false,
     },
-    arm(
-        "default + rehearsing",
-        Anticipation {
-            rehearse: true,
-            ..Anticipation::ON
-        },
-    ),
 ];
 
 /// Exactly `warm` warming decisions (no time budget).
@@ -504,7 +487,6 @@ const fn levers(warm: u32, spin: bool, lead_ms: u32) -> Anticipation {
         spin,
         lead_us: lead_ms * 1000,
         lead_by: LeadBy::Warm,
-        rehearse: false,
     }
 }
 
@@ -645,7 +627,7 @@ fn cold(name: &str, model: &Model, o: &Options, cpus: &Cpus) -> anyhow::Result<(
         row(spec.label, &split_quantiles(&arm.times), &hot_q, Some(arm));
     }
     println!(
-        "  [ms]; blocks: each block's cpu p50 over the hot loops' just before and after it, median [range] (95 % interval of the median, from 6 blocks on); A/A: each hot loop's over the next hot loops before and after it, the spread of a block ratio where nothing differs; s->d: send to decision; warms: frames warmed for; spun: frames caught spinning; cut: frames that arrived during warming; core: the serving thread's CPU time over its time serving; lead: 2 warms + spin after it; default: napping the period, 4 ms of warming (at least 2 warms), spin; 2 or 8 ms warm: at least 2 warms, as many as fit in 2 or 8 ms; rehearsing: decisions on the last frame in the spin window, abandoned at the next step when the frame arrives; every daemon but the one not pinned is pinned to the hot loops' CPU"
+        "  [ms]; blocks: each block's cpu p50 over the hot loops' just before and after it, median [range] (95 % interval of the median, from 6 blocks on); A/A: each hot loop's over the next hot loops before and after it, the spread of a block ratio where nothing differs; s->d: send to decision; warms: frames warmed for; spun: frames caught spinning; cut: frames that arrived during warming; core: the serving thread's CPU time over its time serving; lead: 2 warms + spin after it; default: napping the period, 4 ms of warming (at least 2 warms), spin; 2 or 8 ms warm: at least 2 warms, as many as fit in 2 or 8 ms; every daemon but the one not pinned is pinned to the hot loops' CPU"
     );
     Ok(())
 }

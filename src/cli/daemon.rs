@@ -106,13 +106,6 @@ pub(crate) struct AnticipationArgs {
     /// channel without a pause. Warming and polling hold the core: about 40 % of it for 40 ms.
     #[arg(long, value_name = "HOW", default_value = "nap")]
     pub(crate) lead_by: LeadArg,
-    /// Between the warming and the frame (the spin window), decide on the last frame again
-    /// between polls instead of only polling, each decision abandoned at its next trunk or time
-    /// step once the frame is there (results discarded: no decision changes), so the caches do
-    /// not cool in the half millisecond before the frame. Costs the window in CPU time and the
-    /// frame up to one step's wait.
-    #[arg(long, conflicts_with = "no_spin")]
-    pub(crate) rehearse: bool,
 }
 
 /// How the daemon serves, for `daemon`, `drive` and `report`: its levers against cold frames and
@@ -192,7 +185,6 @@ impl AnticipationArgs {
                 LeadArg::Poll => LeadBy::Poll,
                 LeadArg::Nap => LeadBy::Nap,
             },
-            rehearse: self.rehearse,
         }
     }
 }
@@ -247,16 +239,8 @@ pub(crate) fn print_summary(s: &DaemonSummary) {
         0 => String::new(),
         us => format!(" and more to fill {:.1} ms", f64::from(us) / 1000.0),
     };
-    let rehearsing = if levers.rehearse {
-        format!(
-            ", rehearsing ({} rehearsals, {} abandoned for their frame)",
-            a.rehearsals, a.rehearsals_abandoned
-        )
-    } else {
-        String::new()
-    };
     println!(
-        "  before each frame: warming, {} decisions{budget} ({:.1} on average, before {} frames, {} frames arrived while warming), spinning {} ({} windows, {} frames caught){rehearsing}",
+        "  before each frame: warming, {} decisions{budget} ({:.1} on average, before {} frames, {} frames arrived while warming), spinning {} ({} windows, {} frames caught)",
         levers.warm,
         a.warm_decisions as f64 / a.warms.max(1) as f64,
         a.warms,

@@ -12,9 +12,6 @@
 //!   shortly after, so the core stays awake; past that window the daemon sleeps in its WaitSet
 //!   again, so a stalled publisher costs at most one short window per expected frame. (Warming alone
 //!   polls too, for at most a millisecond before it starts: the WaitSet wakes to the millisecond.)
-//! - **rehearse** (off by default): in the spin window, decide on the last frame again between
-//!   polls, each decision abandoned at its next trunk or step once the frame is there
-//!   ([`Anticipation::rehearse`]);
 //! - **lead**: keep the core from idling for a set time before the warming
 //!   ([`Anticipation::lead_us`]), by polling the frame channel between naps of [`NAP`]
 //!   ([`LeadBy::Nap`], the default, through the whole period), by deciding on the last frame again
@@ -68,12 +65,6 @@ pub struct Anticipation {
     pub lead_us: u32,
     /// What the daemon does during the lead.
     pub lead_by: LeadBy,
-    /// In the spin window, rehearse decisions on the copy of the last frame between polls
-    /// ([`crate::serve::Policy::rehearse`]: the engine abandons one at its next trunk or time step
-    /// once the frame has arrived), so the caches stay warm up to the frame instead of cooling
-    /// for the half millisecond between the warming and the frame; costs the window's length in
-    /// CPU time and a frame up to one step's wait.
-    pub rehearse: bool,
 }
 
 /// How the daemon keeps its core from idling during [`Anticipation::lead_us`].
@@ -107,7 +98,6 @@ impl Anticipation {
         spin: true,
         lead_us: DEFAULT_LEAD_US,
         lead_by: LeadBy::Nap,
-        rehearse: false,
     };
     /// Neither: the daemon sleeps in its WaitSet until a frame arrives.
     pub const OFF: Anticipation = Anticipation {
@@ -116,7 +106,6 @@ impl Anticipation {
         spin: false,
         lead_us: 0,
         lead_by: LeadBy::Warm,
-        rehearse: false,
     };
 
     /// Whether either lever is on.
@@ -173,10 +162,6 @@ pub struct AnticipationCounts {
     pub caught_warming: u64,
     /// Decisions made during leads ([`LeadBy::Warm`]), results discarded.
     pub lead_decisions: u64,
-    /// Rehearsals in spin windows ([`Anticipation::rehearse`]), results discarded...
-    pub rehearsals: u64,
-    /// ...of which abandoned because the frame arrived.
-    pub rehearsals_abandoned: u64,
 }
 
 /// Spin from this long before the frame is due...

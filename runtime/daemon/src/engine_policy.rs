@@ -54,7 +54,12 @@ impl Policy for EnginePolicy {
     }
 
     fn decide(&mut self, frame: &SensorFrame) -> Result<PolicyOutput, EngineError> {
-        let inference = self.engine.infer(&input(frame))?;
+        let input = FrameInput {
+            bev: frame.bev(),
+            pseudo: frame.pseudo(),
+            seed: frame.header.frame_id,
+        };
+        let inference = self.engine.infer(&input)?;
         let mut q = [0.0; ACTIONS];
         q.copy_from_slice(&inference.q[..ACTIONS]);
         let t = &inference.total;
@@ -69,24 +74,6 @@ impl Policy for EnginePolicy {
             action: inference.action as u32,
             ops,
         })
-    }
-
-    /// The engine's rehearsal ([`Engine::rehearse`]): stopped at its next trunk or time step.
-    fn rehearse(
-        &mut self,
-        frame: &SensorFrame,
-        stop: &mut dyn FnMut() -> bool,
-    ) -> Result<bool, EngineError> {
-        self.engine.rehearse(&input(frame), stop)
-    }
-}
-
-/// The engine's view of `frame`: its sensor prefixes in shared memory, seeded by the frame id.
-fn input(frame: &SensorFrame) -> FrameInput<'_> {
-    FrameInput {
-        bev: frame.bev(),
-        pseudo: frame.pseudo(),
-        seed: frame.header.frame_id,
     }
 }
 

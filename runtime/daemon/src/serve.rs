@@ -54,17 +54,6 @@ pub trait Policy {
     /// Decides on a frame that passed [`validate_frame`] against [`Policy::geometry`].
     fn decide(&mut self, frame: &SensorFrame) -> Result<PolicyOutput, Self::Error>;
 
-    /// Decides on `frame` only to warm the caches, results discarded: a policy that can may stop
-    /// early once `stop` returns true (which it asks now and then) and return false. The default
-    /// decides in full and returns true.
-    fn rehearse(
-        &mut self,
-        frame: &SensorFrame,
-        _stop: &mut dyn FnMut() -> bool,
-    ) -> Result<bool, Self::Error> {
-        self.decide(frame).map(|_| true)
-    }
-
     /// Decides on [`WARM_UP_FRAMES`] synthetic frames ([`warm_up_frame`]) and discards the results, so
     /// that the first real frame finds code, caches and every buffer the policy touches warm. The daemon
     /// calls it once before it serves.
@@ -421,8 +410,7 @@ impl<P: Policy> Daemon<P> {
         self.warm_up_ns = monotonic_ns() - start;
         let levers = self.config.anticipation;
         let warms_in_lead = levers.lead_us > 0 && levers.lead_by == LeadBy::Warm;
-        self.last_frame =
-            (levers.warm > 0 || warms_in_lead || levers.rehearse).then(LastFrame::new);
+        self.last_frame = (levers.warm > 0 || warms_in_lead).then(LastFrame::new);
         let Some(priority) = self.config.realtime else {
             return Ok(());
         };
@@ -556,41 +544,9 @@ impl<P: Policy> Daemon<P> {
             return Ok(true);
         };
         self.anticipated.spins += 1;
-        let served = if self.config.anticipation.rehearse {
-            self.rehearse_until(frames, decisions, until)?
-        } else {
-            self.poll_until(frames, decisions, until, false)?
-        };
-        Ok(served.unwrap_or(true))
-    }
-
-    /// Polls the frame channel until `deadline_ns` as [`Daemon::poll_until`] does, rehearsing
-    /// decisions on the copy of the last frame between polls ([`Policy::rehearse`], stopped once
-    /// a frame is there; plain polling while no frame was kept).
-    fn rehearse_until(
-        &mut self,
-        frames: &Receiver<SensorFrame>,
-        decisions: &Sender<Decision>,
-        deadline_ns: u64,
-    ) -> Result<Option<bool>, DaemonError> {
-        let subscriber = &frames.subscriber;
-        // An error reads as "a frame is there": the poll after the rehearsal reports it.
-        let mut arrived = || subscriber.has_samples().unwrap_or(true);
-        let rehearse = |d: &mut Self| {
-            let Some(frame) = d.last_frame.as_ref().and_then(LastFrame::get) else {
-                core::hint::spin_loop();
-                return;
-            };
-            d.anticipated.rehearsals += 1;
-            if let Ok(false) = d.policy.rehearse(frame, &mut arrived) {
-                d.anticipated.rehearsals_abandoned += 1;
-            }
-        };
-        if !self.frame_before(frames, deadline_ns, rehearse)? {
-            return Ok(None);
-        }
-        self.anticipated.caught_spinning += 1;
-        self.serve_pending(frames, decisions).map(Some)
+        Ok(self
+            .poll_until(frames, decisions, until, false)?
+            .unwrap_or(true))
     }
 
     /// The lead up to `until_ns`, the start of the work: by napping ([`LeadBy::Nap`]), or by

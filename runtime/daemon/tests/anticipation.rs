@@ -2,8 +2,7 @@
 //! actions and op counts on a sequence of frames whether or not it decided on the previous frame
 //! again in between (what warming does), and the real daemon over real iceoryx2 sends the same
 //! decisions with its levers on (without a lead, with a lead of polling, napping or warming, with
-//! warming by time, with its serving thread pinned to a CPU, rehearsing in the spin window) as
-//! with them off.
+//! warming by time, with its serving thread pinned to a CPU) as with them off.
 
 mod common;
 
@@ -139,15 +138,6 @@ fn the_daemon_sends_the_same_decisions_with_and_without_warming_and_spinning() {
     let (warmed, warmed_counts) = drive(lead(LeadBy::Warm), None, "lead-warm");
     let last_cpu = spikedrive_ipc::host::allowed_cpus().unwrap().pop();
     let (pinned, pinned_counts) = drive(Anticipation::ON, last_cpu, "pinned");
-    let rehearsing = Anticipation {
-        rehearse: true,
-        ..Anticipation::ON
-    };
-    let (rehearsed, rehearsed_counts) = drive(rehearsing, None, "rehearse");
-    assert!(
-        rehearsed_counts.rehearsals > 0,
-        "the daemon rehearsed in its spin windows: {rehearsed_counts:?}"
-    );
     // Warming planned by time: at least the set decisions per frame (how many more depends on
     // the build's speed: `Anticipation::warm_passes`' unit test counts them), and none outside
     // the warming without a lead (which an optimised build's fast policy used to show).
@@ -167,7 +157,6 @@ fn the_daemon_sends_the_same_decisions_with_and_without_warming_and_spinning() {
         (napped_counts, "napping lead"),
         (by_time_counts, "warming by time"),
         (pinned_counts, "pinned"),
-        (rehearsed_counts, "rehearsing"),
     ] {
         assert!(
             counts.warms > 0,
@@ -180,9 +169,7 @@ fn the_daemon_sends_the_same_decisions_with_and_without_warming_and_spinning() {
         warmed_counts.lead_decisions > 0,
         "the daemon decided during its leads"
     );
-    let with_levers = [
-        &on, &polled, &napped, &warmed, &by_time, &pinned, &rehearsed,
-    ];
+    let with_levers = [&on, &polled, &napped, &warmed, &by_time, &pinned];
     for (a, b) in with_levers
         .iter()
         .flat_map(|run| off.iter().zip(run.iter()))

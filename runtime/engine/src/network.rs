@@ -163,31 +163,6 @@ impl Engine {
     /// Runs one frame. Fails, leaving no partial result visible, if an input has the wrong
     /// length or a pseudo-image value is not finite or falls outside [0, 1] after scaling.
     pub fn infer(&mut self, frame: &FrameInput) -> Result<&Inference, EngineError> {
-        self.run_frame(frame, &mut || false)?;
-        Ok(&self.inference)
-    }
-
-    /// Runs `frame` as [`Engine::infer`] does, only to bring the weights and state it reads into
-    /// the caches (the daemon's warming), asking `stop` before each trunk and each time step
-    /// after the trunks (the `ann` variant: before the frame) and abandoning the frame as soon as
-    /// it says so. Returns whether the frame ran to the end. Its results are not shown (the
-    /// trace, if tracing, holds its steps until the next frame), and every frame starts from
-    /// rest, so a rehearsal, abandoned or not, changes no later result.
-    pub fn rehearse(
-        &mut self,
-        frame: &FrameInput,
-        mut stop: &mut dyn FnMut() -> bool,
-    ) -> Result<bool, EngineError> {
-        self.run_frame(frame, &mut stop)
-    }
-
-    /// [`Engine::infer`]'s work, stopping where `stop` says (see [`Engine::rehearse`]); returns
-    /// whether the frame ran to the end.
-    fn run_frame(
-        &mut self,
-        frame: &FrameInput,
-        stop: &mut impl FnMut() -> bool,
-    ) -> Result<bool, EngineError> {
         if frame.bev.len() != self.bev_len {
             return Err(EngineError::InputLength {
                 input: "bev",
@@ -230,38 +205,33 @@ impl Engine {
         if let Some(trace) = &mut self.trace {
             trace.steps.clear();
         }
-        let done = match &mut self.net {
+        match &mut self.net {
             Net::Spiking(net) => {
                 let (bev, pseudo) = net.pixels_mut();
                 scale(bev, pseudo);
                 net.run(
                     frame.seed,
                     &mut self.inference.q,
-                    (&mut layers, self.trace.as_mut()),
-                    stop,
-                )
+                    &mut layers,
+                    self.trace.as_mut(),
+                );
             }
             Net::Ann(net) => {
-                let done = !stop();
-                if done {
-                    let (bev, pseudo) = net.pixels_mut();
-                    scale(bev, pseudo);
-                    net.run(&mut self.inference.q, &mut layers);
-                }
-                done
+                let (bev, pseudo) = net.pixels_mut();
+                scale(bev, pseudo);
+                net.run(&mut self.inference.q, &mut layers);
             }
             Net::Quant(net) => net.run(
-                (frame.bev, frame.pseudo),
+                frame.bev,
+                frame.pseudo,
                 &mut self.inference.q,
-                (&mut layers, self.trace.as_mut()),
-                stop,
+                &mut layers,
+                self.trace.as_mut(),
             ),
-        };
-        self.inference.layers = layers.0;
-        if done {
-            self.finish_frame();
         }
-        Ok(done)
+        self.inference.layers = layers.0;
+        self.finish_frame();
+        Ok(&self.inference)
     }
 
     fn finish_frame(&mut self) {

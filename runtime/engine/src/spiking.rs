@@ -435,29 +435,21 @@ impl SpikingNet {
     }
 
     /// Runs one frame on the pictures already in [`SpikingNet::pixels_mut`] and writes the
-    /// Q-values into `q`, asking `stop` before each trunk chunk and each step after them:
-    /// returns false, with `q` untouched, if it said to stop ([`crate::Engine::rehearse`]).
+    /// Q-values into `q`.
     pub(crate) fn run(
         &mut self,
         seed: u64,
         q: &mut [f32],
-        (layers, mut trace): (&mut Layers, Option<&mut Trace>),
-        stop: &mut impl FnMut() -> bool,
-    ) -> bool {
+        layers: &mut Layers,
+        mut trace: Option<&mut Trace>,
+    ) {
         self.begin_frame(layers, trace.is_some());
         for t0 in (0..self.time_steps).step_by(CHUNK_STEPS) {
             let steps = CHUNK_STEPS.min(self.time_steps - t0);
             let chunk = (t0, steps, t0 + steps == self.time_steps);
-            for trunk in [&mut self.bev, &mut self.lidar] {
-                if stop() {
-                    return false;
-                }
-                trunk.chunk(seed, chunk, layers, trace.as_deref_mut());
-            }
+            self.bev.chunk(seed, chunk, layers, trace.as_deref_mut());
+            self.lidar.chunk(seed, chunk, layers, trace.as_deref_mut());
             for j in 0..steps {
-                if stop() {
-                    return false;
-                }
                 self.step(t0 + j, j, layers, trace.as_deref_mut());
             }
         }
@@ -468,7 +460,6 @@ impl SpikingNet {
             }
             None => q.copy_from_slice(&self.lambda),
         }
-        true
     }
 
     fn begin_frame(&mut self, layers: &mut Layers, tracing: bool) {

@@ -466,65 +466,6 @@ fn same_frame_and_seed_give_the_same_result() {
 }
 
 #[test]
-fn a_rehearsal_abandoned_anywhere_changes_no_later_result() {
-    // 10 steps: two trunk chunks (8 + 2 steps), so the checkpoints span a chunk boundary. The
-    // checkpoints: before each trunk of each chunk and each step after them (f32 spiking: 2 x 2
-    // + 10), before each trunk and step (integer: 2 + 10), before the frame (ann).
-    let model = |v| Model::random_with_gain(v, &preset(0.5, 10), 5, 2.0).unwrap();
-    let mut models: Vec<(String, Model, usize)> = SPIKING
-        .iter()
-        .map(|&v| (v.to_string(), model(v), 14))
-        .collect();
-    models.push(("ann".into(), model(Variant::Ann), 1));
-    let int8 = model(Variant::Fuzzy).quantize(8, spikedrive_model::Granularity::Channel);
-    models.push(("fuzzy int8".into(), int8.unwrap(), 12));
-    for (name, model, expected_checkpoints) in models {
-        let mut reference = Engine::new(&model).unwrap();
-        let (bev, pseudo) = frame(&reference, 7, 20);
-        let (next_bev, next_pseudo) = frame(&reference, 8, 20);
-        let (last, next) = (
-            FrameInput {
-                bev: &bev,
-                pseudo: &pseudo,
-                seed: 3,
-            },
-            FrameInput {
-                bev: &next_bev,
-                pseudo: &next_pseudo,
-                seed: 4,
-            },
-        );
-        let expected = reference.infer(&next).unwrap().clone();
-        let mut engine = Engine::new(&model).unwrap();
-        let mut checkpoints = 0;
-        let done = engine
-            .rehearse(&last, &mut || {
-                checkpoints += 1;
-                false
-            })
-            .unwrap();
-        assert!(done, "{name}: a rehearsal nobody stops runs to the end");
-        assert_eq!(checkpoints, expected_checkpoints, "{name}");
-        for stop_at in 0..checkpoints {
-            let mut asked = 0;
-            let done = engine
-                .rehearse(&last, &mut || {
-                    asked += 1;
-                    asked > stop_at
-                })
-                .unwrap();
-            assert!(!done, "{name}: stopped at checkpoint {stop_at}");
-            assert_eq!(asked, stop_at + 1, "{name}: no checkpoint after the stop");
-            assert_eq!(
-                engine.infer(&next).unwrap(),
-                &expected,
-                "{name}: after a rehearsal stopped at checkpoint {stop_at}"
-            );
-        }
-    }
-}
-
-#[test]
 fn rate_code_depends_on_the_frame_seed() {
     let model = Model::random_with_gain(Variant::Rate, &preset(0.5, 4), 11, 2.0).unwrap();
     let mut engine = Engine::new(&model).unwrap();

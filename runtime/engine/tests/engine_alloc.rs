@@ -1,5 +1,5 @@
-//! After warm-up, [`Engine::infer`] and [`Engine::rehearse`] perform no heap allocation: a
-//! counting global allocator watches a run of frames of every variant (this test binary has no other tests, so nothing else
+//! After warm-up, [`Engine::infer`] performs no heap allocation: a counting global allocator
+//! watches a run of frames of every variant (this test binary has no other tests, so nothing else
 //! allocates meanwhile).
 
 use std::alloc::{GlobalAlloc, Layout, System};
@@ -70,22 +70,15 @@ fn infer_does_not_allocate_after_warm_up() {
         let before = ALLOCATIONS.load(Ordering::SeqCst);
         let mut spikes = 0;
         for (seed, (bev, pseudo)) in frames.iter().enumerate() {
-            let input = FrameInput {
-                bev,
-                pseudo,
-                seed: seed as u64,
-            };
-            // The daemon's rehearsals too, run to the end and abandoned after the first trunk.
-            for stop_after in [usize::MAX, 1] {
-                let mut asked = 0;
-                engine
-                    .rehearse(&input, &mut || {
-                        asked += 1;
-                        asked > stop_after
-                    })
-                    .unwrap();
-            }
-            spikes += engine.infer(&input).unwrap().total.spikes;
+            spikes += engine
+                .infer(&FrameInput {
+                    bev,
+                    pseudo,
+                    seed: seed as u64,
+                })
+                .unwrap()
+                .total
+                .spikes;
         }
         assert_eq!(
             ALLOCATIONS.load(Ordering::SeqCst) - before,

@@ -413,16 +413,15 @@ impl QuantNet {
     }
 
     /// Runs one frame (inputs already validated by the engine) and writes the Q-values into `q`.
-    /// The trace, if given, gets every layer's spikes and the integer head output. Asks `stop`
-    /// before each trunk and each step after them: returns false, with `q` untouched, if it said
-    /// to stop ([`crate::Engine::rehearse`]).
+    /// The trace, if given, gets every layer's spikes and the integer head output.
     pub(crate) fn run(
         &mut self,
-        (bev, pseudo): (&[u8], &[f32]),
+        bev: &[u8],
+        pseudo: &[f32],
         q: &mut [f32],
-        (layers, mut trace): (&mut Layers, Option<&mut Trace>),
-        stop: &mut impl FnMut() -> bool,
-    ) -> bool {
+        layers: &mut Layers,
+        mut trace: Option<&mut Trace>,
+    ) {
         // The BEV encoder reads bytes (its trains per byte value are tabled at load).
         for (p, &b) in self.bev.encoder.pixels.iter_mut().zip(bev) {
             *p = i32::from(b);
@@ -433,15 +432,9 @@ impl QuantNet {
         }
         self.begin_frame();
         for trunk in [&mut self.bev, &mut self.lidar] {
-            if stop() {
-                return false;
-            }
             trunk_frame(trunk, self.time_steps, layers, trace.as_deref_mut());
         }
         for t in 0..self.time_steps {
-            if stop() {
-                return false;
-            }
             self.step(t, layers, trace.as_deref_mut());
         }
         for ((l, &n), unit) in self
@@ -462,7 +455,6 @@ impl QuantNet {
         if let Some(trace) = trace {
             trace.head_output.clone_from(&self.lambda);
         }
-        true
     }
 
     fn begin_frame(&mut self) {
