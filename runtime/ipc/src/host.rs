@@ -377,9 +377,13 @@ mod tests {
                 }
                 other => panic!("CPU {cpu}: {other:?}"),
             }
+        }
+        // set_thread_cpus leaves the rest to the OS (which grants any online CPU of the cpuset,
+        // past the mask or not): it refuses itself only CPUs no CPU set can name.
+        for cpu in [libc::CPU_SETSIZE as usize, usize::MAX] {
             assert!(matches!(
                 set_thread_cpus(&[cpu]),
-                Err(HostError::CpuNotAllowed { .. } | HostError::Affinity { .. })
+                Err(HostError::CpuNotAllowed { .. })
             ));
         }
         assert_eq!(
