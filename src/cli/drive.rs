@@ -30,7 +30,7 @@ pub(crate) struct Args {
     #[command(flatten)]
     pub(crate) drive: DriveArgs,
     #[command(flatten)]
-    pub(crate) serve: super::daemon::ServeArgs,
+    pub(crate) serve: ServeArgs,
 }
 
 /// `drive --json`: the publisher's summary plus the daemon's view and the model used.

@@ -4,7 +4,8 @@
 //! daemon knows when the next frame is due (the last arrival plus the period the recent arrivals
 //! show), so shortly before that it can
 //! - **warm**: decide on a copy of the last frame again, [`DEFAULT_WARM_PASSES`] times or as many
-//!   as fill [`Anticipation::warm_for_us`] (4 ms by default), if more, and discard the results. The engine's results depend only on the model, the frame and its seed
+//!   as fill [`Anticipation::warm_for_us`] (4 ms by default), if more, and discard the results.
+//!   The engine's results depend only on the model, the frame and its seed
 //!   (`spikedrive_engine`), so this changes no decision; it brings the weights, state and code the
 //!   next frame reads back into the caches (a second pass gets closer to the hot loop than one,
 //!   docs/bench/README.md);
@@ -154,8 +155,9 @@ pub struct AnticipationCounts {
     /// Spin windows entered.
     pub spins: u64,
     /// Frames that arrived while the daemon polled the channel: in the spin window, in a lead by
-    /// polling or napping, or in the last millisecond before warming (the WaitSet wakes to the millisecond, so the daemon asks to wake a
-    /// millisecond early and polls for the rest); the others arrived while it slept or warmed.
+    /// polling or napping, or in the last millisecond before warming (the WaitSet wakes to the
+    /// millisecond, so the daemon asks to wake a millisecond early and polls for the rest); the
+    /// others arrived while it slept or warmed.
     pub caught_spinning: u64,
     /// Frames that arrived while the daemon was warming, in the lead or after it (it stopped
     /// warming and served them).

@@ -397,8 +397,9 @@ impl<P: Policy> Daemon<P> {
 
     /// Pins the thread if configured, warms the policy up (on that core), then enters real-time
     /// mode if configured; all before any port exists, because a publisher starts sending as soon
-    /// as it sees the daemon subscribed (frames sent during a warm-up went stale and were skipped). The memory lock covers the ports' shared memory too: with
-    /// MCL_FUTURE every later mapping is faulted in and locked when it is made.
+    /// as it sees the daemon subscribed (frames sent during a warm-up went stale and were
+    /// skipped). The memory lock covers the ports' shared memory too: with MCL_FUTURE every later
+    /// mapping is faulted in and locked when it is made.
     fn prepare(&mut self) -> Result<(), DaemonError> {
         if let Some(cpu) = self.config.cpu {
             host::pin_thread(cpu).map_err(DaemonError::Pin)?;
@@ -654,25 +655,25 @@ impl<P: Policy> Daemon<P> {
         let (mut done, mut decision_ns, mut now) = (0, self.last_inference_ns, start);
         while done < passes && (done < levers.warm || now + decision_ns <= due_ns) {
             if iox("has_samples", frames.subscriber.has_samples())? {
-                self.time_warming(start, done);
+                self.time_warming(now - start, done);
                 return Ok(false);
             }
             let _ = self.policy.decide(frame);
             let end = monotonic_ns();
             (done, decision_ns, now) = (done + 1, end - now, end);
         }
-        self.time_warming(start, done);
-        self.warm_ended_ns = Some(monotonic_ns());
+        self.time_warming(now - start, done);
+        self.warm_ended_ns = Some(now);
         self.anticipated.warms += 1;
         self.anticipated.warm_decisions += u64::from(done);
         Ok(true)
     }
 
-    /// Keeps the time of a warming begun at `start_ns` that made `done` decisions (none: nothing
-    /// to learn) for the next one's estimate.
-    fn time_warming(&mut self, start_ns: u64, done: u32) {
+    /// Keeps the time of a warming that took `took_ns` for `done` decisions (none: nothing to
+    /// learn) for the next one's estimate.
+    fn time_warming(&mut self, took_ns: u64, done: u32) {
         if done > 0 {
-            self.last_warming = Some((monotonic_ns() - start_ns, done));
+            self.last_warming = Some((took_ns, done));
         }
     }
 
