@@ -11,9 +11,12 @@
 //! in `madvise` or `always` mode; elsewhere the advice is skipped and the array is just aligned);
 //! smaller arrays stay plain vectors.
 //!
-//! Such an array does not stay in the second-level cache either, so the first load of each row an
-//! event reads would wait for memory: [`Rows::prefetch`] asks for a row [`PREFETCH_AHEAD`] events
-//! before it is added (what it gained: docs/bench/engine-ab.txt, "Session 15").
+//! An array larger than a core's second-level cache does not stay there between the frames, or
+//! even the time steps, that read its rows, so the first load of each row an event reads would
+//! wait for the third level or memory: from [`PREFETCH_MIN`] bytes on (huge or not),
+//! [`Rows::prefetch`] asks for a row [`PREFETCH_AHEAD`] events before it is added. What it
+//! gained: docs/bench/engine-ab.txt, "Session 15" (the paper head, in the hot loop), and
+//! docs/bench/README.md, "Cold frames" (the shipped model's 1.6 MB head, in the daemon at 10 Hz).
 
 use std::alloc::{Layout, alloc, dealloc};
 use std::ops::Deref;
@@ -23,6 +26,12 @@ use std::ptr::NonNull;
 pub(crate) const HUGE_PAGE: usize = 2 << 20;
 /// Arrays from this size on are allocated aligned to a huge page, so they fill at least one.
 pub(crate) const HUGE_MIN: usize = HUGE_PAGE;
+
+/// Arrays from this size on have their rows prefetched ([`Rows::prefetch`]): the smallest
+/// second-level cache of current x86-64 cores (256 KiB to 2 MiB per core; 512 KiB on the
+/// development host), so an array that may not stay there is prefetched. Below it the hint would
+/// only cost instructions (prefetching every layer's rows made no difference in the hot loop).
+pub(crate) const PREFETCH_MIN: usize = 256 << 10;
 
 /// Events ahead whose weight rows an event-driven layer on a large array prefetches
 /// ([`Rows::prefetch`]): far enough for a row to arrive from memory while the rows before it are
@@ -65,13 +74,13 @@ impl<T: Copy> Rows<T> {
     }
 
     /// Asks the CPU to bring the values `start..start + len` into the first-level cache ahead
-    /// of their use, when the array is large (at least [`HUGE_MIN`] bytes, so it does not stay
+    /// of their use, when the array is large (at least [`PREFETCH_MIN`] bytes, so it may not stay
     /// in the second-level cache and every row an event reads would start with a miss). A hint:
     /// it reads and changes nothing; no instruction outside x86-64.
     #[inline(always)]
     pub(crate) fn prefetch(&self, start: usize, len: usize) {
         #[cfg(target_arch = "x86_64")]
-        if std::mem::size_of_val::<[T]>(self) >= HUGE_MIN {
+        if std::mem::size_of_val::<[T]>(self) >= PREFETCH_MIN {
             use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
             let per_line = (64 / std::mem::size_of::<T>()).max(1);
             for line in self[start..][..len].chunks(per_line) {
