@@ -246,6 +246,20 @@ fn portable_engine_equals_the_detected_one_at_the_paper_preset() {
     }
 }
 
+/// The shipped model (`models/default`, cpu preset), whose head (512 x 800 f32, 1.6 MB) is one of
+/// the arrays whose rows the engine prefetches (`runtime/engine/src/pages.rs`), on a frame busy
+/// enough to drive the head: the same spikes and Q-values as the dense reference.
+#[test]
+fn the_shipped_model_equals_the_dense_reference() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/default");
+    let model = Model::load(&dir).unwrap();
+    let (bev, pseudo) = frame(&Engine::new(&model).unwrap(), 11, 40);
+    let (inf, _) = check_portable(&model, &bev, &pseudo, 11).unwrap();
+    let head = layer(&inf, "head.hidden").1;
+    assert!(head.counts.synaptic_ops > 0, "the head received no event");
+    check_against_dense(&model, &bev, &pseudo, 11).unwrap();
+}
+
 /// Each value after the first repeats its predecessor with probability 1/2 (deterministic in
 /// `seed`): runs of equal nonzero pixels, as uniform picture regions have.
 fn with_runs<T: Copy>(values: &mut [T], seed: u64) {
