@@ -90,13 +90,22 @@ fn median(mut v: Vec<Duration>) -> Duration {
     v[v.len() / 2]
 }
 
+/// What a core does after idling: a register-only chain timed after each way of spending the time
+/// before it.
+#[derive(clap::Parser)]
+#[command(
+    after_help = "Not part of CI. Pin it to a core: taskset -c 1 cargo bench --bench core_wake"
+)]
+struct Args {
+    /// Rounds; each runs every setting's chains once.
+    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u64).range(1..))]
+    rounds: u64,
+    #[command(flatten)]
+    cargo: bench::CargoBench,
+}
+
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let rounds = args
-        .iter()
-        .position(|a| a == "--rounds")
-        .and_then(|i| args.get(i + 1))
-        .map_or(8, |v| v.parse().expect("--rounds N"));
+    let rounds = <Args as clap::Parser>::parse().rounds;
     let fifo = spikedrive_ipc::host::enter_realtime("core_wake", 50).fifo;
     let settings = [
         Before::Nothing,

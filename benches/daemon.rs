@@ -36,6 +36,34 @@ const SLOWEST: usize = 5;
 /// Time a process may take beyond the drive itself to start and to report.
 const GRACE: Duration = Duration::from_secs(120);
 
+/// Deployment benchmark with real processes: `spikedrive daemon` and `spikedrive publish` at a
+/// fixed frame rate, watched from the decision channel.
+#[derive(clap::Parser)]
+#[command(after_help = "Not part of CI. Example: cargo bench --bench daemon -- --long --paper")]
+struct Args {
+    /// The deployment run: 6000 frames at 10 Hz (10 minutes), unless --frames or --rate say
+    /// otherwise (default: 1000 frames at 50 Hz).
+    #[arg(long)]
+    long: bool,
+    /// Frames to drive.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    frames: Option<u64>,
+    /// Frames per second.
+    #[arg(long, value_parser = bench::positive_f64)]
+    rate: Option<f64>,
+    /// A paper-preset `fuzzy` model with random weights at the init gain instead of the shipped one.
+    #[arg(long)]
+    paper: bool,
+    /// Both processes at normal priority instead of `--realtime`.
+    #[arg(long)]
+    no_realtime: bool,
+    /// The daemon without its levers (`--no-warm --no-spin`).
+    #[arg(long)]
+    no_levers: bool,
+    #[command(flatten)]
+    cargo: bench::CargoBench,
+}
+
 struct Options {
     frames: u64,
     rate: f64,
@@ -44,28 +72,17 @@ struct Options {
     levers: bool,
 }
 
+/// The command line with `--long`'s and the short run's defaults resolved.
 fn options() -> Options {
-    let mut opts = Options {
-        frames: 1000,
-        rate: 50.0,
-        paper: false,
-        realtime: true,
-        levers: true,
-    };
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let mut it = args.iter();
-    while let Some(a) = it.next() {
-        match a.as_str() {
-            "--long" => (opts.frames, opts.rate) = (6000, 10.0),
-            "--frames" => opts.frames = it.next().and_then(|v| v.parse().ok()).expect("--frames N"),
-            "--rate" => opts.rate = it.next().and_then(|v| v.parse().ok()).expect("--rate HZ"),
-            "--paper" => opts.paper = true,
-            "--no-realtime" => opts.realtime = false,
-            "--no-levers" => opts.levers = false,
-            _ => {} // cargo bench passes --bench
-        }
+    let a = <Args as clap::Parser>::parse();
+    let (frames, rate) = if a.long { (6000, 10.0) } else { (1000, 50.0) };
+    Options {
+        frames: a.frames.unwrap_or(frames),
+        rate: a.rate.unwrap_or(rate),
+        paper: a.paper,
+        realtime: !a.no_realtime,
+        levers: !a.no_levers,
     }
-    opts
 }
 
 /// Time the hypervisor ran something else on this VM's CPUs so far, summed over CPUs [ms]: the part

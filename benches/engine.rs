@@ -22,7 +22,7 @@ mod engine_dense;
 use std::hint::black_box;
 use std::time::Duration;
 
-use bench::{calibrated_model, network_rate, percentile, simulator_frames, timed};
+use bench::{calibrated_model, env_setting, network_rate, percentile, simulator_frames, timed};
 use spikedrive_engine::{Engine, FrameInput, Inference};
 use spikedrive_model::{Model, Preset, Variant};
 
@@ -30,23 +30,15 @@ use spikedrive_model::{Model, Preset, Variant};
 const ENGINE_PASSES: usize = 5;
 
 fn main() -> anyhow::Result<()> {
-    let n: usize = std::env::var("SPIKEDRIVE_BENCH_FRAMES")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(40);
+    let n = env_setting("SPIKEDRIVE_BENCH_FRAMES")?.unwrap_or(40);
     let preset = Preset::by_name("paper")?;
     let frames = simulator_frames(preset.policy_frequency, &preset.sensors, n)?;
-    let (gain, model) = match std::env::var("SPIKEDRIVE_BENCH_GAIN") {
-        Ok(gain) => {
-            let gain: f32 = gain
-                .parse()
-                .map_err(|e| anyhow::anyhow!("SPIKEDRIVE_BENCH_GAIN {gain:?}: {e}"))?;
-            (
-                gain,
-                Model::random_with_gain(Variant::Fuzzy, &preset, 1, gain)?,
-            )
-        }
-        Err(_) => calibrated_model(&preset, &frames)?,
+    let (gain, model) = match env_setting::<f32>("SPIKEDRIVE_BENCH_GAIN")? {
+        Some(gain) => (
+            gain,
+            Model::random_with_gain(Variant::Fuzzy, &preset, 1, gain)?,
+        ),
+        None => calibrated_model(&preset, &frames)?,
     };
     let mut engine = Engine::new(&model)?;
     let (mut wall, mut cpu) = (

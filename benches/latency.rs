@@ -41,9 +41,8 @@
 //! `--no-realtime` keeps the normal scheduling).
 //!
 //! `cargo bench --bench latency [-- cold|heavy] [--shipped|--paper] [--rounds N] [--block N]
-//! [--int8] [--rate HZ] [--no-realtime] [--recording FILE [--skip N]] [--arms I,J,..] [--cpu N]`; `--arms` runs only
-//! those of the cold part's arms (indexes into [`ARMS`], from 0), for more rounds of a few. Not
-//! part of CI.
+//! [--int8] [--rate HZ] [--no-realtime] [--recording FILE [--skip N]] [--arms I,J,..] [--cpu N]`
+//! (`-- --help` explains each). Not part of CI.
 
 #[path = "common/bench.rs"]
 mod bench;
@@ -80,81 +79,91 @@ const HEAVY_PASSES: usize = 3;
 /// Noise frames per noisy content.
 const NOISE_FRAMES: usize = 8;
 
-struct Options {
-    cold: bool,
-    heavy: bool,
-    shipped: bool,
-    paper: bool,
-    rounds: usize,
-    block: u64,
-    rate: f64,
-    realtime: bool,
-    recording: Option<std::path::PathBuf>,
-    skip: usize,
-    /// Indexes into [`ARMS`] of the arms to run.
-    arms: Vec<usize>,
-    /// The models quantized to 8 bits (`Model::quantize`, per-channel scales) instead: a quarter of
-    /// the weight footprint.
-    int8: bool,
-    /// The CPU the daemon serves on and the hot loops run on (`--cpu N`, default the last one
-    /// this process may use); frames are sent from the others.
-    cpu: Option<usize>,
+/// Which parts of the benchmark run.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Part {
+    /// The daemon at its frame rate against the hot loop, lever by lever.
+    Cold,
+    /// Frames by content back to back: the heaviest ones.
+    Heavy,
 }
 
+/// Latency where it counts: the daemon at its frame rate against the hot loop on the same frames
+/// and core (the cold-frame penalty), and the heaviest frames by content.
+#[derive(clap::Parser)]
+#[command(
+    after_help = "Not part of CI. Example: cargo bench --bench latency -- cold --shipped --rounds 60 --block 20 --arms 6"
+)]
+struct Options {
+    /// The parts to run, `cold` and/or `heavy` (default: both).
+    #[arg(value_enum)]
+    parts: Vec<Part>,
+    /// The shipped model (`models/default`); with neither --shipped nor --paper, both models.
+    #[arg(long)]
+    shipped: bool,
+    /// A paper-preset model (the weights of `init-model --variant fuzzy --preset paper --seed 4`).
+    #[arg(long)]
+    paper: bool,
+    /// The models quantized to 8 bits (per-channel scales, as `spikedrive quantize --bits 8`)
+    /// instead: a quarter of the weights' footprint.
+    #[arg(long)]
+    int8: bool,
+    /// Rounds: each runs one block of every chosen arm, with a hot loop after each block.
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..))]
+    rounds: u64,
+    /// Frames per block (the first two are not counted).
+    #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u64).range(UNCOUNTED + 1..))]
+    block: u64,
+    /// Frames per second sent to the daemon.
+    #[arg(long, default_value_t = 10.0, value_parser = bench::positive_f64)]
+    rate: f64,
+    /// Normal scheduling instead of SCHED_FIFO and locked memory.
+    #[arg(long)]
+    no_realtime: bool,
+    /// Frames from a recorded drive (`spikedrive report` writes `drive.rec`) instead of the
+    /// simulator's under IDLE.
+    #[arg(long)]
+    recording: Option<std::path::PathBuf>,
+    /// Frames of the recording to skip first.
+    #[arg(long, default_value_t = 0, requires = "recording")]
+    skip: usize,
+    /// The cold part's arms to run, as indexes from 0 into `ARMS` (benches/latency.rs; default:
+    /// all), for more rounds of a few.
+    #[arg(long, value_delimiter = ',', value_parser = arm_index)]
+    arms: Vec<usize>,
+    /// The CPU the daemon serves on and the hot loops run on (default: the last one this process
+    /// may use); frames are sent from the others.
+    #[arg(long)]
+    cpu: Option<usize>,
+    #[command(flatten)]
+    cargo: bench::CargoBench,
+}
+
+/// The command line, its defaults resolved: no model named means both, no arm named all of them.
 fn options() -> Options {
-    let mut o = Options {
-        cold: false,
-        heavy: false,
-        shipped: false,
-        paper: false,
-        rounds: 3,
-        block: 30,
-        rate: 10.0,
-        realtime: true,
-        recording: None,
-        skip: 0,
-        arms: (0..ARMS.len()).collect(),
-        cpu: None,
-        int8: false,
-    };
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let mut it = args.iter();
-    while let Some(a) = it.next() {
-        let mut value = |name: &str| it.next().unwrap_or_else(|| panic!("{name} needs a value"));
-        match a.as_str() {
-            "cold" => o.cold = true,
-            "heavy" => o.heavy = true,
-            "--shipped" => o.shipped = true,
-            "--paper" => o.paper = true,
-            "--int8" => o.int8 = true,
-            "--rounds" => o.rounds = value("--rounds").parse().expect("--rounds N"),
-            "--block" => o.block = value("--block").parse().expect("--block N"),
-            "--rate" => o.rate = value("--rate").parse().expect("--rate HZ"),
-            "--no-realtime" => o.realtime = false,
-            "--recording" => o.recording = Some(value("--recording").into()),
-            "--skip" => o.skip = value("--skip").parse().expect("--skip N"),
-            "--cpu" => o.cpu = Some(value("--cpu").parse().expect("--cpu N")),
-            "--arms" => {
-                let list: Result<Vec<usize>, _> =
-                    value("--arms").split(',').map(str::parse).collect();
-                o.arms = list.expect("--arms I,J,.. (indexes into ARMS)");
-            }
-            _ => {} // cargo bench passes --bench
-        }
-    }
-    if !o.cold && !o.heavy {
-        (o.cold, o.heavy) = (true, true);
-    }
+    let mut o = <Options as clap::Parser>::parse();
     if !o.shipped && !o.paper {
         (o.shipped, o.paper) = (true, true);
     }
-    assert!(o.block > UNCOUNTED, "--block must exceed {UNCOUNTED}");
-    assert!(
-        o.arms.iter().all(|&i| i < ARMS.len()),
-        "--arms: indexes below {}",
-        ARMS.len()
-    );
+    if o.arms.is_empty() {
+        o.arms = (0..ARMS.len()).collect();
+    }
     o
+}
+
+impl Options {
+    /// Whether `part` runs: named, or no part named.
+    fn runs(&self, part: Part) -> bool {
+        self.parts.is_empty() || self.parts.contains(&part)
+    }
+}
+
+/// `--arms`: an index into [`ARMS`].
+fn arm_index(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(i) if i < ARMS.len() => Ok(i),
+        _ => Err(format!("an index of an arm, 0 to {}", ARMS.len() - 1)),
+    }
 }
 
 fn models(o: &Options) -> anyhow::Result<Vec<(String, Model)>> {
@@ -229,7 +238,7 @@ fn main() -> anyhow::Result<()> {
         cpus.serving, cpus.others
     );
     spikedrive_daemon_quiet();
-    if o.realtime {
+    if !o.no_realtime {
         let r = spikedrive_ipc::host::enter_realtime("latency benchmark", PRIORITY);
         println!(
             "real-time mode: SCHED_FIFO {PRIORITY} {}, memory {}",
@@ -245,10 +254,10 @@ fn main() -> anyhow::Result<()> {
     }
     for (name, model) in models(&o)? {
         let m = model.manifest();
-        if o.cold {
+        if o.runs(Part::Cold) {
             cold(&name, &model, &o, &cpus)?;
         }
-        if o.heavy {
+        if o.runs(Part::Heavy) {
             let frames = simulator_frames(m.policy_frequency, &m.sensors, o.block as usize)?;
             heavy(&name, &model, &frames)?;
         }
@@ -349,7 +358,7 @@ fn daemon_block(
         max_frames: Some(frames.len() as u64),
         log: false,
         shutdown: None,
-        realtime: o.realtime.then_some(PRIORITY),
+        realtime: (!o.no_realtime).then_some(PRIORITY),
         anticipation: spec.levers,
         cpu: spec.pinned.then_some(cpus.serving),
     };
@@ -584,7 +593,7 @@ fn cold(name: &str, model: &Model, o: &Options, cpus: &Cpus) -> anyhow::Result<(
         o.rounds,
         o.block,
         o.block - UNCOUNTED,
-        if o.realtime {
+        if !o.no_realtime {
             "real-time"
         } else {
             "normal scheduling"

@@ -24,14 +24,8 @@ use spikedrive_model::{Granularity, Model, Preset, Variant};
 const PASSES: usize = 5;
 
 fn main() -> anyhow::Result<()> {
-    let n: usize = std::env::var("SPIKEDRIVE_BENCH_FRAMES")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(100);
-    let gain: f32 = std::env::var("SPIKEDRIVE_BENCH_GAIN")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(3.0);
+    let n = bench::env_setting("SPIKEDRIVE_BENCH_FRAMES")?.unwrap_or(100);
+    let gain = bench::env_setting("SPIKEDRIVE_BENCH_GAIN")?.unwrap_or(3.0f32);
     println!("host: {}", bench::host());
     let shipped = Model::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default"))?;
     let paper = Model::random_with_gain(Variant::Fuzzy, &Preset::by_name("paper")?, 1, gain)?;

@@ -151,3 +151,34 @@ pub(crate) fn calibrated_model(preset: &Preset, frames: &[Frame]) -> anyhow::Res
     }
     unreachable!("the last gain always returns")
 }
+
+/// What `cargo bench` passes to a benchmark without a harness (`--bench`), accepted and ignored
+/// by a benchmark's command line (`#[command(flatten)]`).
+#[derive(clap::Args)]
+pub(crate) struct CargoBench {
+    #[arg(long, hide = true)]
+    bench: bool,
+}
+
+/// A command-line value that must be a positive, finite number (a rate, a duration).
+pub(crate) fn positive_f64(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err("a positive number".to_owned()),
+    }
+}
+
+/// The value of the environment variable `name` (a benchmark's setting): `None` where it is not
+/// set, an error naming it where it is set but does not parse.
+pub(crate) fn env_setting<T: std::str::FromStr>(name: &str) -> anyhow::Result<Option<T>>
+where
+    T::Err: std::fmt::Display,
+{
+    match std::env::var(name) {
+        Err(_) => Ok(None),
+        Ok(v) => v
+            .parse()
+            .map(Some)
+            .map_err(|e| anyhow::anyhow!("{name}={v:?}: {e}")),
+    }
+}

@@ -65,20 +65,27 @@ const DENSE: usize = 2;
 const TORCH: usize = 3;
 const PER_OP: usize = 4;
 
+/// One network, five implementations, the same frames and core: the event-driven engine, its int8
+/// quantization, the dense reference and libtorch's forward of the training crate's network, as
+/// the crate runs it and op by op.
+#[derive(clap::Parser)]
+#[command(
+    after_help = "Not part of CI. Example: eval \"$(scripts/setup-libtorch.sh)\"; taskset -c 1 cargo bench -p spikedrive-train --bench libtorch -- --rounds 3"
+)]
+struct Args {
+    /// Simulator frames per model.
+    #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u64).range(1..))]
+    frames: u64,
+    /// Rounds: each times one block of every implementation.
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..))]
+    rounds: u64,
+    #[command(flatten)]
+    cargo: bench::CargoBench,
+}
+
 fn main() -> anyhow::Result<()> {
-    let args: Vec<String> = std::env::args().collect();
-    let flag = |name: &str, default: usize| -> anyhow::Result<usize> {
-        args.iter()
-            .position(|a| a == name)
-            .and_then(|i| args.get(i + 1))
-            .map_or(Ok(default), |v| v.parse())
-            .map_err(|e| anyhow::anyhow!("{name}: {e}"))
-    };
-    let (n, rounds) = (flag("--frames", 30)?, flag("--rounds", 3)?);
-    anyhow::ensure!(
-        n > 0 && rounds > 0,
-        "--frames and --rounds must be at least 1"
-    );
+    let args = <Args as clap::Parser>::parse();
+    let (n, rounds) = (args.frames as usize, args.rounds as usize);
     tch::set_num_threads(1);
     println!(
         "engine vs int8 engine vs dense reference vs libtorch (1 thread, batch 1, no_grad); host {}; load average {}",

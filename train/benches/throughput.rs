@@ -18,42 +18,46 @@ use spikedrive_train::replay::{Batch, Replay};
 use spikedrive_train::rng::Rng;
 use spikedrive_train::run::{Device, env_config};
 
-fn flag(args: &[String], name: &str, default: u64) -> u64 {
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1))
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
+/// Training throughput per preset and variant: environment steps and gradient steps per second.
+#[derive(clap::Parser)]
+#[command(
+    after_help = "Not part of CI. Example: cargo bench -p spikedrive-train --bench throughput -- cpu --variants fuzzy,ann"
+)]
+struct Args {
+    /// Presets by name (default: cpu paper).
+    presets: Vec<String>,
+    /// Variants, comma-separated (default: all six).
+    #[arg(long, value_delimiter = ',', value_parser = variant)]
+    variants: Vec<Variant>,
+    /// Environment steps timed per preset and variant.
+    #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u64).range(1..))]
+    env_steps: u64,
+    /// Gradient steps timed per preset and variant.
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..))]
+    grad_steps: u64,
+    /// What `cargo bench` passes; ignored.
+    #[arg(long, hide = true)]
+    bench: bool,
 }
 
-fn main() {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let env_steps = flag(&args, "--env-steps", 200);
-    let grad_steps = flag(&args, "--grad-steps", 20);
-    let variants: Vec<Variant> = match args.iter().position(|a| a == "--variants") {
-        Some(i) => args
-            .get(i + 1)
-            .expect("--variants needs a comma-separated list")
-            .split(',')
-            .map(|v| Variant::from_str(v).unwrap_or_else(|e| panic!("--variants: {e}")))
-            .collect(),
-        None => Variant::ALL.to_vec(),
+/// `--variants`: a variant by name.
+fn variant(s: &str) -> Result<Variant, String> {
+    Variant::from_str(s).map_err(|e| e.to_string())
+}
+
+fn main() -> anyhow::Result<()> {
+    let args = <Args as clap::Parser>::parse();
+    let (env_steps, grad_steps) = (args.env_steps, args.grad_steps);
+    let variants = if args.variants.is_empty() {
+        Variant::ALL.to_vec()
+    } else {
+        args.variants
     };
-    let mut presets: Vec<&str> = vec![];
-    let mut i = 0;
-    while i < args.len() {
-        match args[i].as_str() {
-            "--env-steps" | "--grad-steps" | "--variants" => i += 2,
-            a if a.starts_with("--") => i += 1, // `cargo bench` passes `--bench`
-            a => {
-                presets.push(a);
-                i += 1;
-            }
-        }
-    }
-    if presets.is_empty() {
-        presets = vec!["cpu", "paper"];
-    }
+    let presets: Vec<&str> = if args.presets.is_empty() {
+        vec!["cpu", "paper"]
+    } else {
+        args.presets.iter().map(String::as_str).collect()
+    };
     let threads = std::thread::available_parallelism()
         .map_or(1, |n| n.get())
         .saturating_sub(1)
@@ -61,10 +65,10 @@ fn main() {
     tch::set_num_threads(threads as i32);
     println!("libtorch threads: {threads}");
     for name in presets {
-        let preset = resolve_preset(name, &[]).expect("preset");
-        let hp = TrainConfig::from_preset(&preset).expect("[train]");
+        let preset = resolve_preset(name, &[])?;
+        let hp = TrainConfig::from_preset(&preset)?;
         for &variant in &variants {
-            let (env_rate, grad_rate) = measure(&preset, &hp, variant, env_steps, grad_steps);
+            let (env_rate, grad_rate) = measure(&preset, &hp, variant, env_steps, grad_steps)?;
             println!(
                 "{name:>6} {:>11}: {env_rate:8.2} env steps/s ({env_steps} steps), {grad_rate:8.3} gradient steps/s ({grad_steps} steps, batch {})",
                 variant.name(),
@@ -72,6 +76,7 @@ fn main() {
             );
         }
     }
+    Ok(())
 }
 
 /// (env steps/s, gradient steps/s) of `variant` at `preset`.
@@ -81,11 +86,11 @@ fn measure(
     variant: Variant,
     env_steps: u64,
     grad_steps: u64,
-) -> (f64, f64) {
-    let init = initial_model(variant, preset, 0, hp.init_gain).expect("init");
-    let mut dqn = Dqn::new(NetSpec::new(preset, variant), &init, Device::Cpu, hp).expect("dqn");
-    let mut observer = Observer::new(&preset.sensors).expect("sensors");
-    let mut env = Env::new(env_config(preset).expect("env config")).expect("env");
+) -> anyhow::Result<(f64, f64)> {
+    let init = initial_model(variant, preset, 0, hp.init_gain)?;
+    let mut dqn = Dqn::new(NetSpec::new(preset, variant), &init, Device::Cpu, hp)?;
+    let mut observer = Observer::new(&preset.sensors)?;
+    let mut env = Env::new(env_config(preset)?)?;
     let mut replay = Replay::new(
         hp.replay.min(4096),
         observer.bev_len(),
@@ -98,10 +103,8 @@ fn measure(
     let mut pseudo_q = vec![0; observer.pseudo_len()];
     let mut rng = Rng::new(1);
     env.reset(Some(1));
-    observer
-        .observe_quantised(&env, &mut bev, &mut pseudo, &mut pseudo_q)
-        .expect("observe");
-    replay.push_start(&bev, &pseudo_q).expect("replay");
+    observer.observe_quantised(&env, &mut bev, &mut pseudo, &mut pseudo_q)?;
+    replay.push_start(&bev, &pseudo_q)?;
     let t0 = Instant::now();
     for _ in 0..env_steps {
         let greedy = dqn.greedy(&bev, &pseudo, &[rng.next_u64()])[0];
@@ -111,37 +114,29 @@ fn measure(
             greedy as usize
         };
         let out = env.step(Action::ALL[action]);
-        observer
-            .observe_quantised(&env, &mut bev, &mut pseudo, &mut pseudo_q)
-            .expect("observe");
-        replay
-            .push_step(
-                action as u8,
-                out.reward as f32,
-                out.terminated,
-                &bev,
-                &pseudo_q,
-            )
-            .expect("replay");
+        observer.observe_quantised(&env, &mut bev, &mut pseudo, &mut pseudo_q)?;
+        replay.push_step(
+            action as u8,
+            out.reward as f32,
+            out.terminated,
+            &bev,
+            &pseudo_q,
+        )?;
         if out.terminated || out.truncated {
             replay.end_episode();
             env.reset(Some(rng.next_u64() % 100_000));
-            observer
-                .observe_quantised(&env, &mut bev, &mut pseudo, &mut pseudo_q)
-                .expect("observe");
-            replay.push_start(&bev, &pseudo_q).expect("replay");
+            observer.observe_quantised(&env, &mut bev, &mut pseudo, &mut pseudo_q)?;
+            replay.push_start(&bev, &pseudo_q)?;
         }
     }
     let env_rate = env_steps as f64 / t0.elapsed().as_secs_f64();
     let mut batch = Batch::default();
     let t1 = Instant::now();
     for _ in 0..grad_steps {
-        replay
-            .sample(&mut rng, hp.batch, &mut batch)
-            .expect("sample");
+        replay.sample(&mut rng, hp.batch, &mut batch)?;
         let seeds: Vec<u64> = (0..2 * hp.batch).map(|_| rng.next_u64()).collect();
         dqn.train_step(&batch, &seeds);
     }
     let grad_rate = grad_steps as f64 / t1.elapsed().as_secs_f64();
-    (env_rate, grad_rate)
+    Ok((env_rate, grad_rate))
 }
