@@ -366,9 +366,9 @@ fn daemon_block(
     let decisions = services::decision_receiver(&node, &names)?;
     let sender = services::frame_sender(&node, &names)?;
     // A thread starts with its creator's CPUs: an unpinned daemon may run on any.
-    cpu::set_thread_cpus(&cpus.all)?;
-    let daemon = std::thread::spawn(move || Daemon::new(policy, config).run());
-    cpu::set_thread_cpus(&cpus.others)?;
+    let daemon = cpu::with_thread_cpus(&cpus.all, || {
+        std::thread::spawn(move || Daemon::new(policy, config).run())
+    })?;
     while sender.subscribers() == 0 {
         std::thread::sleep(Duration::from_millis(5));
     }
@@ -396,22 +396,19 @@ fn daemon_block(
     Ok(())
 }
 
-/// The hot loop on the serving CPU: a fresh policy, warmed up as the daemon's is for at least
-/// [`HOT_SETTLE`], on the counted frames back to back, twice; the times of the first pass (each
-/// frame seen for the first time) and of the second (the same frames replayed, as
-/// `benches/engine.rs` replays its frames).
+/// The hot loop on the serving CPU: [`hot_passes`] there.
 fn hot_block(
     model: &Model,
     frames: &[Box<SensorFrame>],
     cpus: &Cpus,
 ) -> anyhow::Result<[Times; 2]> {
-    cpu::set_thread_cpus(&[cpus.serving])?;
-    let passes = hot_passes(model, frames);
-    cpu::set_thread_cpus(&cpus.others)?;
-    passes
+    cpu::with_thread_cpus(&[cpus.serving], || hot_passes(model, frames))?
 }
 
-/// [`hot_block`]'s passes on the calling thread.
+/// A fresh policy, warmed up as the daemon's is for at least [`HOT_SETTLE`], on the counted frames
+/// back to back, twice, on the calling thread; the times of the first pass (each frame seen for
+/// the first time) and of the second (the same frames replayed, as `benches/engine.rs` replays its
+/// frames).
 fn hot_passes(model: &Model, frames: &[Box<SensorFrame>]) -> anyhow::Result<[Times; 2]> {
     let mut policy = EnginePolicy::new(model)?;
     let start = Instant::now();

@@ -1,5 +1,5 @@
-//! What the latency benchmarks share (`benches/engine.rs`, `benches/latency.rs`,
-//! `train/benches/libtorch.rs`): simulator frames, thread-CPU timing and percentiles.
+//! What the benchmarks share (those of `benches/` and `train/benches/`): simulator frames,
+//! thread-CPU timing and percentiles, and the pieces of their command lines.
 
 #![allow(dead_code)] // each benchmark uses its own part
 

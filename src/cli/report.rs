@@ -117,11 +117,14 @@ fn hot_loop(model: &Model, recording: &Path, cpu: Option<usize>) -> anyhow::Resu
     }
     let mut policy = EnginePolicy::new(model)?;
     let mut times = Histogram::default();
-    let allowed = host::allowed_cpus()?;
-    if let Some(cpu) = cpu {
-        host::pin_thread(cpu).context("the hot loop on the daemon's CPU")?;
-    }
-    let mut passes = || -> anyhow::Result<()> {
+    let cpus = match cpu {
+        Some(cpu) => {
+            host::check_cpu(cpu).context("the hot loop on the daemon's CPU")?;
+            vec![cpu]
+        }
+        None => host::allowed_cpus()?,
+    };
+    let passes = || -> anyhow::Result<()> {
         for pass in 0..=HOT_LOOP_PASSES {
             for frame in &frames {
                 let start = monotonic_ns();
@@ -133,9 +136,7 @@ fn hot_loop(model: &Model, recording: &Path, cpu: Option<usize>) -> anyhow::Resu
         }
         Ok(())
     };
-    let timed = passes();
-    host::set_thread_cpus(&allowed)?;
-    timed?;
+    host::with_thread_cpus(&cpus, passes)??;
     Ok(times.summary_us())
 }
 

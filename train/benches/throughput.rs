@@ -4,6 +4,9 @@
 //! `cargo bench -p spikedrive-train --bench throughput [-- PRESET...] [--variants V,V,...]
 //! [--env-steps N] [--grad-steps N]`; presets default to `cpu paper`, variants to all six.
 
+#[path = "../../benches/common/bench.rs"]
+mod bench;
+
 use std::str::FromStr;
 use std::time::Instant;
 
@@ -35,9 +38,8 @@ struct Args {
     /// Gradient steps timed per preset and variant.
     #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..))]
     grad_steps: u64,
-    /// What `cargo bench` passes; ignored.
-    #[arg(long, hide = true)]
-    bench: bool,
+    #[command(flatten)]
+    cargo: bench::CargoBench,
 }
 
 /// `--variants`: a variant by name.

@@ -214,6 +214,17 @@ pub fn pin_thread(cpu: usize) -> Result<(), HostError> {
     set_thread_cpus(&[cpu])
 }
 
+/// Runs `f` with the calling thread restricted to `cpus` ([`set_thread_cpus`]), then gives the
+/// thread back the CPUs it had, whatever `f` returned: for work that must run on given CPUs (a
+/// hot loop on a daemon's core) or start a thread there (a thread starts with its creator's CPUs).
+pub fn with_thread_cpus<T>(cpus: &[usize], f: impl FnOnce() -> T) -> Result<T, HostError> {
+    let before = allowed_cpus()?;
+    set_thread_cpus(cpus)?;
+    let out = f();
+    set_thread_cpus(&before)?;
+    Ok(out)
+}
+
 /// The CPU the calling thread runs on now (`sched_getcpu`), `None` where the OS cannot say.
 pub fn current_cpu() -> Option<usize> {
     // SAFETY: sched_getcpu takes no arguments.
@@ -360,6 +371,19 @@ mod tests {
             seen.iter().all(|&c| c == Some(cpu)),
             "{seen:?} pinned to {cpu}"
         );
+        assert_eq!(after, before);
+    }
+
+    #[test]
+    fn work_on_given_cpus_runs_there_and_the_thread_gets_its_cpus_back() {
+        let thread = std::thread::spawn(|| {
+            let before = allowed_cpus().unwrap();
+            let cpu = *before.last().unwrap();
+            let inside = with_thread_cpus(&[cpu], || (allowed_cpus().unwrap(), current_cpu()));
+            (cpu, inside.unwrap(), allowed_cpus().unwrap(), before)
+        });
+        let (cpu, (mask, ran_on), after, before) = thread.join().unwrap();
+        assert_eq!((mask, ran_on), (vec![cpu], Some(cpu)));
         assert_eq!(after, before);
     }
 
